@@ -1,0 +1,145 @@
+"""The ``rma3c-ray`` command line. Bad input prints one line ``rma3c-ray: error: ...`` and exits 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from rma3c_ray.errors import UserError
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, as argparse does, without the usage block
+        raise UserError(message)
+
+
+def _cmd_toy(args) -> int:
+    from rma3c_ray.theory import toy
+
+    report = toy.toy_report(gamma=args.gamma) if args.gamma is not None else toy.toy_report()
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(toy.format_toy_report(report))
+    return 0
+
+
+def _cmd_solve(args) -> int:
+    from rma3c_ray.theory import SAMG, GameError, robust_agent_policy
+
+    try:
+        with open(args.game) as f:
+            data = json.load(f)
+    except OSError as e:
+        raise UserError(f"cannot read game file {args.game}: {e.strerror}") from None
+    except json.JSONDecodeError as e:
+        raise UserError(f"game file {args.game} is not valid JSON: {e.msg} (line {e.lineno})") from None
+    try:
+        game = SAMG.from_dict(data)
+        result = robust_agent_policy(game)
+    except GameError as e:
+        raise UserError(f"{args.game}: {e}") from None
+    print(json.dumps(result.to_dict(), indent=2))
+    return 0
+
+
+def _cmd_envs(args) -> int:
+    from rma3c_ray.envs import TASKS, get_task, make_env
+    from rma3c_ray.envs.rollout import random_returns
+
+    names = [get_task(n).name for n in args.task] or list(TASKS)
+    rows = []
+    for name in names:
+        env = make_env(name, reward_mode=args.reward_mode, action_mode=args.action_mode)
+        row = {
+            "task": name,
+            "title": env.unwrapped.spec.title,
+            "cooperative": env.unwrapped.spec.cooperative,
+            "reward_mode": args.reward_mode,
+            "action_mode": args.action_mode,
+            "episode_steps": env.max_cycles,
+            "agents": {a: {"obs": list(env.observation_space(a).shape), "action": str(env.action_space(a))}
+                       for a in env.possible_agents},
+        }
+        if args.rollout:
+            r = random_returns(name, episodes=args.rollout, seed=args.seed, reward_mode=args.reward_mode,
+                               action_mode=args.action_mode)
+            row["random_return"] = {"mean": float(r.mean()), "std": float(r.std()), "episodes": int(r.size)}
+        rows.append(row)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for row in rows:
+        kind = "cooperative" if row["cooperative"] else "competitive"
+        print(f"{row['task']:4s} {row['title']}  [{kind}, reward {row['reward_mode']}, "
+              f"actions {row['action_mode']}, {row['episode_steps']} steps]")
+        for a, sp in row["agents"].items():
+            print(f"      {a:12s} obs {tuple(sp['obs'])!s:7s} action {sp['action']}")
+        if "random_return" in row:
+            rr = row["random_return"]
+            print(f"      random policy return (sum over agents and steps, {rr['episodes']} episodes): "
+                  f"{rr['mean']:.2f} +- {rr['std']:.2f}")
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from rma3c_ray.envs import ACTION_MODES, REWARD_MODES, TASKS
+
+    p = _Parser(prog="rma3c-ray", description="Robust multi-agent RL under adversarial state perturbations.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    t = sub.add_parser("toy", help="exact solution of the paper's two-agent two-state toy game")
+    t.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    t.add_argument("--gamma", type=float, default=None, help="discount factor (default 0.99, as in the paper)")
+    t.set_defaults(func=_cmd_toy)
+
+    s = sub.add_parser("solve", help="robust agent policy of a finite SAMG given as a JSON file")
+    s.add_argument("game", help="JSON file with n_actions, P, R, adm, gamma, p0 (see rma3c_ray.theory.SAMG)")
+    s.set_defaults(func=_cmd_solve)
+
+    e = sub.add_parser("envs", help="list the paper's tasks with agents and spaces")
+    e.add_argument("task", nargs="*", metavar="TASK", help=f"subset of {', '.join(TASKS)} (default: all)")
+    e.add_argument("--reward-mode", choices=REWARD_MODES, default="paper")
+    e.add_argument("--action-mode", choices=ACTION_MODES, default="soft")
+    e.add_argument("--rollout", type=_positive_int, nargs="?", const=100, default=0, metavar="EPISODES",
+                   help="also print a uniformly random policy's episode return (default 100 episodes)")
+    e.add_argument("--seed", type=_int, default=0)
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=_cmd_envs)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except UserError as e:
+        print(f"rma3c-ray: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("rma3c-ray: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,163 @@
+"""State perturbation (paper section 3, Def. 3.1) for continuous observations.
+
+The admissible perturbed set of agent i at true observation o_i is the L-inf ball
+P_i(o_i) = {rho : ||rho - o_i||_inf <= d}; it always contains o_i. ``project_linf`` is the one place that
+defines it: it maps any proposal to the closest admissible point (coordinate-wise clipping is the Euclidean
+projection onto a box), so every perturbation mode below returns an admissible observation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Mapping
+
+import numpy as np
+from scipy.special import ndtr, ndtri
+
+from rma3c_ray.errors import UserError
+
+
+def project_linf(true_obs: np.ndarray, proposal: np.ndarray, d: float) -> np.ndarray:
+    """Project ``proposal`` onto P(true_obs) = {rho : ||rho - true_obs||_inf <= d}."""
+    true_obs = np.asarray(true_obs)
+    return (true_obs + np.clip(np.asarray(proposal) - true_obs, -d, d)).astype(true_obs.dtype, copy=False)
+
+
+def is_admissible(true_obs: np.ndarray, rho: np.ndarray, d: float, atol: float = 1e-6) -> bool:
+    """True when rho lies in P(true_obs) (up to ``atol`` for float32 rounding)."""
+    return bool(np.all(np.abs(np.asarray(rho, np.float64) - np.asarray(true_obs, np.float64)) <= d + atol))
+
+
+def check_budget(d) -> float:
+    try:
+        d = float(d)
+    except (TypeError, ValueError):
+        raise UserError(f"perturbation budget d must be a number, got {d!r}") from None
+    if not np.isfinite(d) or d < 0:
+        raise UserError(f"perturbation budget d must be finite and >= 0, got {d}")
+    return d
+
+
+class Perturbation:
+    """Maps the true observations of the perturbed agents to admissible perturbed observations."""
+
+    name = "none"
+    d = 0.0
+
+    def reset(self, seed: int | None) -> None:
+        """Reseed any randomness (called on a seeded env reset)."""
+
+    def __call__(self, obs: dict[str, np.ndarray], agents: list[str]) -> dict[str, np.ndarray]:
+        return obs
+
+
+NoPerturbation = Perturbation
+
+
+class NoisePerturbation(Perturbation):
+    """Random state noise "w/ N": rho = o + d * eps, eps ~ N(0, std^2) truncated to [low, high] per coordinate
+    (defaults std 0.5, bounds [-1, 1], d 1.0: the paper's lambda, l, u). Sampled by inverse CDF, exactly."""
+
+    name = "noise"
+
+    def __init__(self, d: float = 1.0, std: float = 0.5, low: float = -1.0, high: float = 1.0):
+        self.d = check_budget(d)
+        std, low, high = float(std), float(low), float(high)
+        if not (np.isfinite(std) and std > 0):
+            raise UserError(f"noise std (lambda) must be > 0, got {std}")
+        if not (np.isfinite(low) and np.isfinite(high) and low < high):
+            raise UserError(f"noise bounds need low < high, got [{low}, {high}]")
+        self.std, self.low, self.high = std, low, high
+        self._cdf_lo, self._cdf_hi = ndtr(low / std), ndtr(high / std)
+        # with |l|, |u| <= 1 the noise d * eps already lies in the ball: no projection needed
+        self._inside = max(abs(low), abs(high)) <= 1.0
+        self.rng = np.random.default_rng()
+
+    def reset(self, seed: int | None) -> None:
+        if seed is not None:
+            self.rng = np.random.default_rng([int(seed), 0x5EED])
+
+    def sample(self, size) -> np.ndarray:
+        u = self.rng.uniform(self._cdf_lo, self._cdf_hi, size)
+        return np.clip(self.std * ndtri(u), self.low, self.high)
+
+    def __call__(self, obs, agents):
+        sizes = [obs[a].size for a in agents]
+        eps = (self.sample(sum(sizes)) * self.d).astype(np.float32)  # one draw for all agents
+        out = dict(obs)
+        start = 0
+        for a, n in zip(agents, sizes):
+            o = obs[a]
+            rho = o + eps[start:start + n].reshape(o.shape)
+            out[a] = rho if self._inside else project_linf(o, rho, self.d)
+            start += n
+        return out
+
+
+AdversaryFn = Callable[[str, np.ndarray], np.ndarray]
+
+
+class AdversaryPerturbation(Perturbation):
+    """A (learned) adversary: ``fn(agent_id, true_obs) -> delta`` or a mapping agent -> ``fn(true_obs)``.
+    rho = project_linf(o, o + delta, d). RMA3C's adversaries output delta = d * tanh(chi(o))."""
+
+    name = "adversary"
+
+    def __init__(self, fn: AdversaryFn | Mapping[str, Callable[[np.ndarray], np.ndarray]], d: float = 1.0):
+        self.d = check_budget(d)
+        if isinstance(fn, Mapping):
+            table = dict(fn)
+            self.fn = lambda agent, o: table[agent](o)
+        elif callable(fn):
+            self.fn = fn
+        else:
+            raise UserError("adversary must be a callable(agent_id, obs) or a mapping agent -> callable(obs)")
+
+    def __call__(self, obs, agents):
+        out = dict(obs)
+        for a in agents:
+            o = obs[a]
+            delta = np.asarray(self.fn(a, o), dtype=np.float64).reshape(o.shape)
+            out[a] = project_linf(o, o + delta, self.d)
+        return out
+
+
+@dataclass(frozen=True)
+class PerturbSpec:
+    """A parsed ``--perturb`` value: mode ``none`` / ``noise`` / ``adversary`` (+ a checkpoint reference)."""
+
+    mode: str
+    source: str | None = None
+
+    def __str__(self) -> str:
+        return self.mode if self.source is None else f"{self.mode}:{self.source}"
+
+
+PERTURB_MODES = ("none", "noise", "adversary")
+
+
+def parse_perturb(text: str) -> PerturbSpec:
+    """Parse ``none``, ``noise`` or ``adversary:<checkpoint or run>``."""
+    if not isinstance(text, str):
+        raise UserError(f"perturbation must be a string, got {text!r}")
+    mode, _, source = text.partition(":")
+    if mode not in PERTURB_MODES:
+        raise UserError(f"unknown perturbation {text!r}; use none, noise or adversary:<checkpoint>")
+    if mode == "adversary" and not source:
+        raise UserError("perturbation 'adversary' needs a source: adversary:<RMA3C checkpoint or run id>")
+    if mode != "adversary" and source:
+        raise UserError(f"perturbation {mode!r} takes no argument, got {text!r}")
+    return PerturbSpec(mode, source or None)
+
+
+def make_perturbation(mode: str = "none", *, d: float = 1.0, std: float = 0.5, low: float = -1.0,
+                      high: float = 1.0, adversary=None) -> Perturbation:
+    if mode == "none":
+        return Perturbation()
+    if mode == "noise":
+        return NoisePerturbation(d=d, std=std, low=low, high=high)
+    if mode == "adversary":
+        if adversary is None:
+            raise UserError("perturbation 'adversary' needs an adversary callable")
+        return AdversaryPerturbation(adversary, d=d)
+    raise UserError(f"unknown perturbation mode {mode!r}; choose one of: {', '.join(PERTURB_MODES)}")

@@ -1,0 +1,91 @@
+"""The command line: real subprocesses, one-line errors with exit code 2, no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def run(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "rma3c_ray.cli", *args], capture_output=True, text=True,
+                          timeout=120, **kw)
+
+
+def test_toy_json_has_appendix_values():
+    out = run("toy", "--json")
+    assert out.returncode == 0, out.stderr
+    rep = json.loads(out.stdout)
+    g = 0.99
+    pol = rep["policies"]
+    assert pol["no-adversary optimum"]["V_no_adversary"] == pytest.approx([100, 100], rel=1e-12)
+    assert pol["no-adversary optimum"]["Vbar"] == pytest.approx([0, 0], abs=1e-9)
+    assert pol["uniform stochastic"]["Vbar"] == pytest.approx([50, 50], rel=1e-12)
+    assert pol["always differ"]["Vbar"] == pytest.approx([0, 100], abs=1e-9)
+    assert pol["always agree"]["Vbar"] == pytest.approx([1 / (1 - g * g), g / (1 - g * g)], rel=1e-12)
+    assert rep["robust_agent_policy"]["p0=s2"]["value"] == pytest.approx(100, rel=1e-12)
+
+
+def test_toy_plain_text():
+    out = run("toy")
+    assert out.returncode == 0 and "Robust agent policy" in out.stdout and "Thm 4.7" in out.stdout
+
+
+def test_envs_listing_and_rollout():
+    out = run("envs")
+    assert out.returncode == 0
+    for t in ("cn ", "cn4", "cn6", "et ", "ka ", "pd "):
+        assert t in out.stdout
+    out = run("envs", "cn", "ka", "--rollout", "5", "--json")
+    rows = json.loads(out.stdout)
+    assert [r["task"] for r in rows] == ["cn", "ka"]
+    assert rows[0]["agents"]["agent_0"]["obs"] == [18]
+    assert rows[0]["random_return"]["episodes"] == 5 and rows[0]["random_return"]["mean"] < 0
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["envs", "nope"], "unknown task"),
+    (["envs", "--rollout", "-3"], "positive integer"),
+    (["envs", "--reward-mode", "x"], "invalid choice"),
+    (["toy", "--gamma", "1.5"], "gamma"),
+    (["toy", "--gamma", "abc"], "invalid float"),
+    (["solve", "/nonexistent/game.json"], "cannot read"),
+    (["frobnicate"], "invalid choice"),
+    ([], "required"),
+])
+def test_bad_input_one_line_exit_2(args, needle):
+    out = run(*args)
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], out.stderr
+
+
+@pytest.mark.parametrize("content, needle", [
+    ("{", "not valid JSON"),
+    ('{"P": [[1]], "R": [1], "adm": "all", "gamma": 0.9}', "P"),
+    # probabilities that do not sum to one
+    ('{"P": [[[0.5, 0.4]], [[0.0, 1.0]]], "R": [[1.0], [0.0]], "adm": "all", "gamma": 0.9}', "sum"),
+    # ragged arrays
+    ('{"P": [[[1.0, 0.0]], [[0.0]]], "R": [[1.0], [0.0]], "adm": "all", "gamma": 0.9}', "P"),
+])
+def test_solve_bad_game_files(tmp_path, content, needle):
+    f = tmp_path / "game.json"
+    f.write_text(content)
+    out = run("solve", str(f))
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and needle in out.stderr, out.stderr
+
+
+def test_solve_round_trip(tmp_path):
+    from rma3c_ray.theory import two_state_game
+
+    f = tmp_path / "game.json"
+    data = two_state_game().to_dict()
+    data["p0"] = [0.0, 1.0]
+    f.write_text(json.dumps(data))
+    out = run("solve", str(f))
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["value"] == pytest.approx(100, rel=1e-12)
