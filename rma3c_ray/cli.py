@@ -126,6 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=_int, default=0)
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_envs)
+
+    from rma3c_ray.train import add_train_parser
+
+    add_train_parser(sub)
     return p
 
 

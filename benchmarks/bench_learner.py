@@ -1,0 +1,375 @@
+"""One learner update round: the batched core (rma3c_ray.algorithms.core) vs a straightforward per-agent loop,
+and vs a FLOP floor.
+
+Paper settings on cooperative navigation (cn): 3 agents, obs 18, 5 actions, batch 1024, 2x64 hidden,
+20 GDA steps, one thread. Prints ms per round for
+
+  ours       ``update_round`` (stacked networks, no per-agent loop, frozen nets without weight gradients)
+  reference  ``ReferenceLearner`` below: one nn.Sequential actor/critic/adversary and one Adam per agent, a
+             Python loop over agents, GUIDE section 2 written down literally (the test suite checks that it
+             and ``update_round`` produce the same losses and parameters)
+  floor      the round's matmul FLOPs (counted analytically, see ``round_flops``) / the bmm throughput measured
+             in this run on (3, 1024, 64) x (3, 64, 64)
+
+    python benchmarks/bench_learner.py [--device cuda] [--algorithm rma3c] [--rounds 5] [--batch 1024]
+
+The machines here are shared and noisy: each configuration is timed in interleaved rounds and the median is
+reported; only ratios measured side by side mean much.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import statistics
+import time
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from rma3c_ray.algorithms.core import (JointNets, UpdateConfig, gumbel_softmax, make_optimizers, make_sequential,
+                                       sample_uniform, update_round)
+
+
+# =============================================================================================================
+# Reference implementation: one network per agent and a Python loop over agents (GUIDE section 2, literally)
+# =============================================================================================================
+class ReferenceLearner:
+    """MADDPG / M3DDPG / RMA3C with per-agent nn.Sequential networks and per-agent Adam optimizers.
+
+    Written the plain way: every loss is backpropagated with ``loss.backward()`` into whatever it touches (the
+    frozen critic/actor accumulate gradients that the next ``zero_grad`` of their own optimizer discards; only the
+    intended network's optimizer steps). Gumbel noise: one (n, B, A) uniform draw per policy evaluation phase, in
+    the same order as ``update_round``, agent i using slice i, so both implementations see identical noise.
+    """
+
+    def __init__(self, obs_dims: Sequence[int], act_dim: int, cfg: UpdateConfig, hidden=(64, 64),
+                 lr_actor=0.01, lr_critic=0.01, lr_adversary=1e-3, device=None, dtype=None):
+        self.cfg, self.obs_dims, self.act_dim, self.n = cfg, list(obs_dims), act_dim, len(obs_dims)
+        n, S = self.n, sum(obs_dims)
+        kw = dict(device=device, dtype=dtype)
+        self.actors = [make_sequential(obs_dims[i], act_dim, hidden).to(**kw) for i in range(n)]
+        self.critics = [make_sequential(S + n * act_dim, 1, hidden).to(**kw) for i in range(n)]
+        self.advs = ([make_sequential(obs_dims[i], obs_dims[i], hidden).to(**kw) for i in range(n)]
+                     if cfg.has_adversary else [])
+        self._make_targets()
+        self.opt_a = [torch.optim.Adam(m.parameters(), lr=lr_actor) for m in self.actors]
+        self.opt_c = [torch.optim.Adam(m.parameters(), lr=lr_critic) for m in self.critics]
+        self.opt_x = [torch.optim.Adam(m.parameters(), lr=lr_adversary) for m in self.advs]
+        self.device = device
+        self.dtype = dtype or torch.get_default_dtype()
+
+    def _make_targets(self):
+        def tgt(m):
+            t = copy.deepcopy(m)
+            t.requires_grad_(False)
+            return t
+        self.t_actors = [tgt(m) for m in self.actors]
+        self.t_critics = [tgt(m) for m in self.critics]
+        self.t_advs = [tgt(m) for m in self.advs]
+
+    @classmethod
+    def from_joint(cls, nets: JointNets, cfg: UpdateConfig, **kw) -> "ReferenceLearner":
+        """Same initial weights as ``nets`` (online and target)."""
+        ref = cls(nets.obs_dims, nets.act_dim, cfg, nets.hidden, device=nets.device, dtype=nets.dtype, **kw)
+        pairs = [(ref.actors, nets.actors), (ref.t_actors, nets.target_actors), (ref.critics, nets.critics),
+                 (ref.t_critics, nets.target_critics)]
+        if cfg.has_adversary:
+            pairs += [(ref.advs, nets.adversaries), (ref.t_advs, nets.target_adversaries)]
+        for mods, stacked in pairs:
+            for i, m in enumerate(mods):
+                m.load_state_dict(stacked.agent_state(i))
+        return ref
+
+    # ---- helpers -------------------------------------------------------------------------------------------
+    def _split(self, batch):
+        dev, dt = self.device, self.dtype
+        g = lambda k: torch.as_tensor(batch[k]).to(device=dev, dtype=dt)  # noqa: E731
+        obs, nxt = g("obs"), g("next_obs")
+        o = [obs[:, i, :self.obs_dims[i]] for i in range(self.n)]
+        o2 = [nxt[:, i, :self.obs_dims[i]] for i in range(self.n)]
+        acts = [g("actions")[:, j] for j in range(self.n)]
+        rew = g("rewards")
+        done = g("dones")
+        dones = [done if done.dim() == 1 else done[:, i] for i in range(self.n)]
+        return o, o2, acts, rew, dones
+
+    def _noise(self, B, generator):
+        return sample_uniform((self.n, B, self.act_dim), device=self.device, dtype=self.dtype, generator=generator)
+
+    def _clip(self, module):
+        if self.cfg.grad_clip is not None:
+            nn.utils.clip_grad_norm_(module.parameters(), self.cfg.grad_clip)
+
+    def _shift(self, critic, obs_all, acts, i, rates):
+        """M3DDPG: a_j += rate_j * normalize(d(-Q_i)/d a_j) for j != i (per sample, action dim)."""
+        probe = [a.detach().clone().requires_grad_(True) for a in acts]
+        q = critic(torch.cat(obs_all + probe, dim=1))
+        grads = torch.autograd.grad(-q.sum(), probe)
+        out = []
+        for j, (a, gj) in enumerate(zip(acts, grads)):
+            if j == i:
+                out.append(a)
+            else:
+                out.append(a + rates[j] * gj / gj.norm(dim=1, keepdim=True).clamp_min(1e-12))
+        return out
+
+    def _actor_rates(self, i):
+        teams = list(self.cfg.teams) if self.cfg.teams is not None else [0] * self.n
+        return [0.0 if j == i else (self.cfg.adv_eps_s if teams[j] == teams[i] else self.cfg.adv_eps)
+                for j in range(self.n)]
+
+    # ---- the round -----------------------------------------------------------------------------------------
+    def update_round(self, batch, generator=None) -> dict[str, float]:
+        cfg, n = self.cfg, self.n
+        o, o2, buf, rew, dones = self._split(batch)
+        B = o[0].shape[0]
+        log: dict[str, list[float]] = {}
+        add = lambda k, v: log.setdefault(k, []).append(float(v))  # noqa: E731
+
+        # 1. critics: y = r_i + gamma (1 - done) Q'_i(o', a'),  a'_j = Gumbel(pi'_j(o'_j + d tanh chi'_j(o'_j)))
+        u = self._noise(B, generator)
+        with torch.no_grad():
+            a2 = []
+            for j in range(n):
+                x = o2[j] + cfg.d * torch.tanh(self.t_advs[j](o2[j])) if cfg.has_adversary else o2[j]
+                a2.append(gumbel_softmax(self.t_actors[j](x), u[j]))
+        cl, qm, ym = [], [], []
+        for i in range(n):
+            acts = list(a2)
+            if cfg.algorithm == "m3ddpg":
+                acts = self._shift(self.t_critics[i], o2, acts, i, [cfg.adv_eps] * n)
+            with torch.no_grad():
+                y = rew[:, i:i + 1] + cfg.gamma * (1 - dones[i].unsqueeze(1)) * self.t_critics[i](
+                    torch.cat(o2 + acts, dim=1))
+            q = self.critics[i](torch.cat(o + buf, dim=1))
+            loss = ((q - y) ** 2).mean()
+            self.opt_c[i].zero_grad()
+            loss.backward()
+            self._clip(self.critics[i])
+            self.opt_c[i].step()
+            cl.append(loss.item()), qm.append(q.mean().item()), ym.append(y.mean().item())
+        add("critic_loss", sum(cl) / n), add("q_mean", sum(qm) / n), add("target_mean", sum(ym) / n)
+
+        # 2. policies
+        if not cfg.has_adversary:
+            self._actor_phase(o, buf, B, generator, add)
+        else:
+            for _ in range(cfg.gda_steps):
+                if cfg.simultaneous_gda:
+                    self._simultaneous_phase(o, buf, B, generator, add)
+                else:
+                    self._actor_phase(o, buf, B, generator, add)
+                    self._adversary_phase(o, buf, B, generator, add)
+
+        # 3. targets
+        with torch.no_grad():
+            groups = [(self.t_actors, self.actors), (self.t_critics, self.critics)]
+            if cfg.has_adversary:
+                groups.append((self.t_advs, self.advs))
+            for tg, sg in groups:
+                for t, s in zip(tg, sg):
+                    for pt, ps in zip(t.parameters(), s.parameters()):
+                        pt.mul_(1 - cfg.tau).add_(ps, alpha=cfg.tau)
+        return {k: sum(v) / len(v) for k, v in log.items()}
+
+    def _actor_phase(self, o, buf, B, generator, add):
+        cfg, n = self.cfg, self.n
+        u = self._noise(B, generator)
+        al, qm = [], []
+        for i in range(n):
+            with torch.no_grad():
+                x = o[i] + cfg.d * torch.tanh(self.advs[i](o[i])) if cfg.has_adversary else o[i]
+            logits = self.actors[i](x)
+            acts = list(buf)
+            acts[i] = gumbel_softmax(logits, u[i])
+            if cfg.algorithm == "m3ddpg":
+                acts = self._shift(self.critics[i], o, acts, i, self._actor_rates(i))
+            q = self.critics[i](torch.cat(o + acts, dim=1))
+            loss = -q.mean() + cfg.logits_reg * (logits ** 2).mean()
+            self.opt_a[i].zero_grad()
+            loss.backward()
+            self._clip(self.actors[i])
+            self.opt_a[i].step()
+            al.append(loss.item()), qm.append(q.mean().item())
+        add("actor_loss", sum(al) / n), add("actor_q_mean", sum(qm) / n)
+
+    def _adversary_phase(self, o, buf, B, generator, add):
+        cfg, n = self.cfg, self.n
+        u = self._noise(B, generator)
+        xl = []
+        for i in range(n):
+            rho = o[i] + cfg.d * torch.tanh(self.advs[i](o[i]))
+            acts = list(buf)
+            acts[i] = gumbel_softmax(self.actors[i](rho), u[i])
+            loss = self.critics[i](torch.cat(o + acts, dim=1)).mean()
+            self.opt_x[i].zero_grad()
+            loss.backward()
+            self._clip(self.advs[i])
+            self.opt_x[i].step()
+            xl.append(loss.item())
+        add("adversary_loss", sum(xl) / n)
+
+    def _simultaneous_phase(self, o, buf, B, generator, add):
+        """Both players' gradients of L = -mean Q + reg mean(logits^2) at the same point; actor descends L,
+        adversary ascends it."""
+        cfg, n = self.cfg, self.n
+        u = self._noise(B, generator)
+        al, qm = [], []
+        for i in range(n):
+            rho = o[i] + cfg.d * torch.tanh(self.advs[i](o[i]))
+            logits = self.actors[i](rho)
+            acts = list(buf)
+            acts[i] = gumbel_softmax(logits, u[i])
+            q = self.critics[i](torch.cat(o + acts, dim=1))
+            loss = -q.mean() + cfg.logits_reg * (logits ** 2).mean()
+            pa, px = list(self.actors[i].parameters()), list(self.advs[i].parameters())
+            grads = torch.autograd.grad(loss, pa + px)
+            for p, g in zip(pa, grads[:len(pa)]):
+                p.grad = g
+            for p, g in zip(px, grads[len(pa):]):
+                p.grad = -g
+            self._clip(self.actors[i])
+            self._clip(self.advs[i])
+            self.opt_a[i].step()
+            self.opt_x[i].step()
+            al.append(loss.item()), qm.append(q.mean().item())
+        add("actor_loss", sum(al) / n), add("actor_q_mean", sum(qm) / n), add("adversary_loss", sum(qm) / n)
+
+
+# =============================================================================================================
+# FLOP floor
+# =============================================================================================================
+def _mlp_flops(B: int, n: int, sizes: Sequence[int], wgrad: bool, bwd: bool, input_grad: bool) -> int:
+    """Matmul FLOPs (2 m k n) of one stacked MLP evaluation: forward, plus (bwd) input gradients of every layer
+    whose input needs one (layer 0 only if ``input_grad``), plus (wgrad) weight gradients."""
+    f = 0
+    for k in range(len(sizes) - 1):
+        mm = 2 * B * sizes[k] * sizes[k + 1] * n
+        f += mm
+        if wgrad:
+            f += mm
+        if bwd and (k > 0 or input_grad):
+            f += mm
+    return f
+
+
+def round_flops(cfg: UpdateConfig, n: int, obs: int, act: int, B: int, hidden=(64, 64)) -> int:
+    """Matmul FLOPs of one ``update_round`` as the algorithm needs them (frozen weights: no weight gradients;
+    observations: no input gradients)."""
+    h = list(hidden)
+    actor, critic, adv = [obs, *h, act], [n * obs + n * act, *h, 1], [obs, *h, obs]
+    fwd = lambda s: _mlp_flops(B, n, s, False, False, False)  # noqa: E731
+    train = lambda s, ig=False: _mlp_flops(B, n, s, True, True, ig)  # noqa: E731
+    through = lambda s: _mlp_flops(B, n, s, False, True, True)  # frozen, gradient to its input  # noqa: E731
+    m3 = cfg.algorithm == "m3ddpg"
+    # critic step: (target adversary) + target actor + (m3ddpg probe) + target critic forwards, critic trained
+    f = (fwd(adv) if cfg.has_adversary else 0) + fwd(actor) + (through(critic) if m3 else 0) + fwd(critic)
+    f += train(critic)
+    # actor step: (adversary forward) + actor trained + (m3ddpg probe) + critic with gradient to its input
+    fa = (fwd(adv) if cfg.has_adversary else 0) + train(actor) + (through(critic) if m3 else 0) + through(critic)
+    if not cfg.has_adversary:
+        return f + fa
+    if cfg.simultaneous_gda:
+        return f + cfg.gda_steps * (train(adv) + train(actor, ig=True) + through(critic))
+    fx = train(adv) + through(actor) + through(critic)
+    return f + cfg.gda_steps * (fa + fx)
+
+
+def bmm_throughput(device, dtype=torch.float32, shape=(3, 1024, 64, 64), reps=200) -> float:
+    """FLOP/s of torch.bmm on (n, B, k) x (n, k, m), best of 5 timed blocks."""
+    n, B, k, m = shape
+    a = torch.randn(n, B, k, device=device, dtype=dtype)
+    b = torch.randn(n, k, m, device=device, dtype=dtype)
+    for _ in range(20):
+        torch.bmm(a, b)
+    best = float("inf")
+    for _ in range(5):
+        _sync(device)
+        t = time.perf_counter()
+        for _ in range(reps):
+            torch.bmm(a, b)
+        _sync(device)
+        best = min(best, (time.perf_counter() - t) / reps)
+    return 2 * n * B * k * m / best
+
+
+def _sync(device):
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize()
+
+
+def make_batch(n, obs, act, B, device, generator, dtype=torch.float32):
+    g = dict(generator=generator, device=device, dtype=dtype)
+    a = torch.rand(B, n, act, **g)
+    return {"obs": torch.randn(B, n, obs, **g), "actions": a / a.sum(-1, keepdim=True),
+            "rewards": torch.randn(B, n, **g), "next_obs": torch.randn(B, n, obs, **g),
+            "dones": (torch.rand(B, **g) < 0.04).to(dtype)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--algorithm", default="rma3c", choices=["maddpg", "m3ddpg", "rma3c"])
+    ap.add_argument("--simultaneous", action="store_true", help="RMA3C with simultaneous GDA")
+    ap.add_argument("--agents", type=int, default=3)
+    ap.add_argument("--obs", type=int, default=18)
+    ap.add_argument("--act", type=int, default=5)
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--gda-steps", type=int, default=20)
+    ap.add_argument("--rounds", type=int, default=5, help="timed rounds per implementation (interleaved)")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--no-reference", action="store_true")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    dev = torch.device(args.device)
+    n, obs, act, B = args.agents, args.obs, args.act, args.batch
+    cfg = UpdateConfig(algorithm=args.algorithm, gda_steps=args.gda_steps, simultaneous_gda=args.simultaneous)
+    gen = torch.Generator(device=dev).manual_seed(0)
+    nets = JointNets([obs] * n, act, adversary=cfg.has_adversary, device=dev,
+                     generator=torch.Generator().manual_seed(0))
+    opts = make_optimizers(nets)
+    ref = None if args.no_reference else ReferenceLearner.from_joint(nets, cfg)
+    batch = make_batch(n, obs, act, B, dev, gen)
+
+    def time_one(fn):
+        _sync(dev)
+        t = time.perf_counter()
+        fn()
+        _sync(dev)
+        return time.perf_counter() - t
+
+    ours_fn = lambda: update_round(nets, opts, batch, cfg, generator=gen)  # noqa: E731
+    ref_fn = (lambda: ref.update_round(batch, generator=gen)) if ref else None  # noqa: E731
+    for _ in range(2):  # warm-up
+        ours_fn()
+        if ref_fn:
+            ref_fn()
+    t_ours, t_ref = [], []
+    for _ in range(args.rounds):
+        t_ours.append(time_one(ours_fn))
+        if ref_fn:
+            t_ref.append(time_one(ref_fn))
+    flops = round_flops(cfg, n, obs, act, B, nets.hidden)
+    thr = bmm_throughput(dev, shape=(n, B, 64, 64))
+    ms_ours = 1e3 * statistics.median(t_ours)
+    ms_floor = 1e3 * flops / thr
+    name = cfg.algorithm + (" (simultaneous GDA)" if cfg.simultaneous_gda else "")
+    print(f"{name} update round: {n} agents, obs {obs}, act {act}, batch {B}, hidden 2x64"
+          f"{f', {cfg.gda_steps} GDA steps' if cfg.has_adversary else ''}; device {dev}, "
+          f"{torch.get_num_threads()} thread(s), median of {args.rounds} rounds")
+    print(f"  matmul FLOPs per round  {flops / 1e9:.3f} GFLOP;  bmm throughput {thr / 1e9:.1f} GFLOP/s "
+          f"on ({n}, {B}, 64) x ({n}, 64, 64)")
+    print(f"  ours       {ms_ours:9.2f} ms / round")
+    if t_ref:
+        ms_ref = 1e3 * statistics.median(t_ref)
+        print(f"  reference  {ms_ref:9.2f} ms / round")
+    print(f"  floor      {ms_floor:9.2f} ms / round")
+    if t_ref:
+        print(f"  reference / ours = {ms_ref / ms_ours:.2f}   (target >= 2)")
+    print(f"  ours / floor     = {ms_ours / ms_floor:.2f}   (target <= 1.5)")
+
+
+if __name__ == "__main__":
+    main()

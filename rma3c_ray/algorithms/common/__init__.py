@@ -1,0 +1,1 @@
+"""Parts shared by the centralized-critic algorithm family (buffer, env runner, perturbations)."""

@@ -1,0 +1,108 @@
+"""Pure tensor functions of the MADDPG / M3DDPG / RMA3C updates. Layout convention: agent dimension first.
+
+Equation references: paper = paper/state_adversarial_marl.tex (appendix "MADDPG", eqs. equ:critic_maddpg,
+equ:actor_maddpg; "GDA", eq. def_gda_update; Alg. alg:actor-critic), GUIDE = GUIDE.md sections 2-3.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import torch
+
+__all__ = ["gumbel_softmax", "sample_gumbel_softmax", "td_target", "critic_loss", "actor_loss", "adversary_loss",
+           "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_", "UNIFORM_EPS"]
+
+UNIFORM_EPS = 1e-10
+
+
+def gumbel_softmax(logits: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Soft Gumbel-softmax sample, temperature 1, no straight-through (GUIDE section 2 "Actions"; openai/maddpg's
+    SoftCategoricalPd.sample): softmax(logits - log(-log u)) over the last dim, u ~ U(0, 1) given explicitly."""
+    return torch.softmax(logits - torch.log(-torch.log(u)), dim=-1)
+
+
+def sample_uniform(shape, *, device=None, dtype=None, generator: torch.Generator | None = None) -> torch.Tensor:
+    """U(0, 1) clamped to [1e-10, 1 - eps(dtype)] so that log(-log u) is finite (1 - 1e-10 rounds to 1 in
+    float32, hence the dtype's own eps at the top)."""
+    dtype = dtype or torch.get_default_dtype()
+    u = torch.rand(shape, generator=generator, device=device, dtype=dtype)
+    return u.clamp_(UNIFORM_EPS, 1.0 - torch.finfo(dtype).eps)
+
+
+def sample_gumbel_softmax(logits: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``gumbel_softmax`` with u drawn here (from ``generator`` if given; it must live on logits' device)."""
+    u = sample_uniform(logits.shape, device=logits.device, dtype=logits.dtype, generator=generator)
+    return gumbel_softmax(logits, u)
+
+
+def td_target(r: torch.Tensor, done: torch.Tensor, q_next: torch.Tensor, gamma: float) -> torch.Tensor:
+    """MADDPG critic target (paper eq. equ:critic_maddpg; GUIDE section 2 step 1):
+    y = r + gamma * (1 - done) * Q'(x', a'). Broadcasts; the caller detaches (targets carry no gradient)."""
+    return r + gamma * (1.0 - done) * q_next
+
+
+def critic_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Bellman loss (paper eq. equ:critic_maddpg): per agent E[(y - Q_i(x, a))^2]. q, y: (n, B[, 1]) -> (n,).
+    Sum over agents before backward: the agents' parameters are disjoint, so each gets its own gradient."""
+    return (q - y).pow(2).flatten(1).mean(dim=1)
+
+
+def actor_loss(q: torch.Tensor, logits: torch.Tensor, reg: float = 1e-3) -> torch.Tensor:
+    """Policy loss whose gradient is paper eq. equ:actor_maddpg (the deterministic policy gradient through the
+    Gumbel-softmax action) plus openai/maddpg's logits regulariser (GUIDE section 2 step 2):
+    per agent -mean(Q_i) + reg * mean(logits_i^2). q: (n, B[, 1]), logits: (n, B, A) -> (n,)."""
+    return -q.flatten(1).mean(dim=1) + reg * logits.pow(2).flatten(1).mean(dim=1)
+
+
+def adversary_loss(q: torch.Tensor) -> torch.Tensor:
+    """Adversary loss (GUIDE section 2 step 2, paper eq. equ:maximin_objective min over chi): the adversary
+    minimises the agent's value, per agent +mean(Q_i). q: (n, B[, 1]) -> (n,)."""
+    return q.flatten(1).mean(dim=1)
+
+
+def replace_own_action(buffer_actions: torch.Tensor, new_actions: torch.Tensor) -> torch.Tensor:
+    """Joint action seen by critic i in the policy update (paper eq. equ:actor_maddpg: a_i = mu_i(o_i), a_-i
+    from the buffer): buffer_actions (B, n, A), new_actions (n, B, A) -> (n, B, n, A) with
+    out[i, :, j] = new_actions[i] if j == i else buffer_actions[:, j]. Built with a fixed identity mask."""
+    n = new_actions.shape[0]
+    eye = torch.eye(n, device=new_actions.device, dtype=torch.bool).view(n, 1, n, 1)
+    return torch.where(eye, new_actions.unsqueeze(2), buffer_actions.unsqueeze(0))
+
+
+def m3ddpg_shift(actions: torch.Tensor, grad: torch.Tensor, rate: torch.Tensor) -> torch.Tensor:
+    """M3DDPG's one linearised worst-case step (Li et al. 2019, "MAAC"; GUIDE section 3):
+    a_j <- a_j + rate[i, j] * g_ij / max(||g_ij||_2, 1e-12), g_ij = d(-Q_i)/d a_j (per sample, norm over the
+    action dim). actions, grad: (n, B, n, A); rate (n, n) with rate[i, i] = 0 (agent i's own action stays).
+    The caller passes a detached ``grad`` (the shift direction is a constant, tf.stop_gradient in their code).
+    Note: TF's l2_normalize clamps the squared norm at 1e-12 (i.e. the norm at 1e-6); we clamp the norm itself
+    at 1e-12 as specified; they differ only for gradients of norm < 1e-6."""
+    norm = torch.linalg.vector_norm(grad, dim=-1, keepdim=True).clamp_min(1e-12)
+    n = rate.shape[0]
+    return actions + rate.to(actions.dtype).view(n, 1, n, 1) * (grad / norm)
+
+
+@torch.no_grad()
+def polyak_(target_params: Sequence[torch.Tensor], source_params: Sequence[torch.Tensor], tau: float) -> None:
+    """Soft target update (paper Alg. alg:actor-critic last line): theta' <- (1 - tau) theta' + tau theta."""
+    target_params, source_params = list(target_params), list(source_params)
+    torch._foreach_mul_(target_params, 1.0 - tau)
+    torch._foreach_add_(target_params, source_params, alpha=tau)
+
+
+@torch.no_grad()
+def clip_grad_norm_per_agent_(params: Iterable[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """Per-agent ``torch.nn.utils.clip_grad_norm_`` for stacked parameters (first dim = agent): agent i's total
+    L2 gradient norm over all given params is computed on its slices only, and its slices are scaled by
+    min(1, max_norm / (norm_i + 1e-6)), exactly what clip_grad_norm_ does on agent i's own parameters.
+    Returns the per-agent norms before clipping (n,). GUIDE section 2: grad-norm clip 0.5. (openai/maddpg clips
+    each variable separately with tf.clip_by_norm; we clip each agent's network as a whole, as specified.)"""
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return torch.zeros(0)
+    sq = torch.stack([g.pow(2).flatten(1).sum(dim=1) for g in grads]).sum(dim=0)  # (n,)
+    norms = sq.sqrt()
+    coef = (max_norm / (norms + 1e-6)).clamp_(max=1.0)
+    for g in grads:
+        g.mul_(coef.view(-1, *([1] * (g.dim() - 1))).to(g.dtype))
+    return norms

@@ -1,0 +1,230 @@
+"""Stacked per-agent networks: n independent MLPs evaluated with one batched matmul per layer.
+
+Every agent owns its own actor, centralized critic and (RMA3C) adversary, exactly as in openai/maddpg and the
+authors' "pmaddpg" trainer (GUIDE section 2); nothing is shared between agents. Instead of n small networks and a
+Python loop, the n networks' parameters are stacked along a leading agent dimension and evaluated with
+``torch.baddbmm`` on inputs of shape (n, B, in). The agents' parameters stay disjoint, so the gradient of a sum of
+per-agent losses is each agent's own gradient, and an element-wise optimizer (Adam) over the stacked tensors is
+the same as one optimizer per agent.
+
+Agents may have different observation sizes (keep-away: 8 and 19). Observations are zero-padded to
+``obs_max``; padding is exact: agent i's slice is initialised like ``nn.Linear(obs_dims[i], ...)`` with the
+padded input rows (and, for the adversary, padded output columns) set to zero; zero inputs contribute nothing,
+those weights always receive a zero gradient, and the adversary's padded outputs are masked out.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Sequence
+
+import torch
+from torch import nn
+
+__all__ = ["StackedMLP", "JointNets", "make_sequential"]
+
+
+def make_sequential(in_dim: int, out_dim: int, hidden: Sequence[int] = (64, 64)) -> nn.Sequential:
+    """The plain per-agent network that one slice of a ``StackedMLP`` corresponds to (Linear/ReLU.../Linear)."""
+    sizes = [in_dim, *hidden, out_dim]
+    layers: list[nn.Module] = []
+    for k in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[k], sizes[k + 1]))
+        if k < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class StackedMLP(nn.Module):
+    """n MLPs of identical (padded) shape; layer k has weight (n, in_k, out_k) and bias (n, 1, out_k).
+
+    ``in_dims`` / ``out_dims`` (optional, per agent, <= in_dim / out_dim) give each agent's real sizes: agent i's
+    slice is then initialised like ``nn.Linear(in_dims[i], ...)`` (fan-in of the real input) and its padded
+    rows/columns are zero.
+    """
+
+    def __init__(self, n: int, in_dim: int, out_dim: int, hidden: Sequence[int] = (64, 64), *,
+                 in_dims: Sequence[int] | None = None, out_dims: Sequence[int] | None = None,
+                 generator: torch.Generator | None = None, device=None, dtype=None):
+        super().__init__()
+        self.n, self.in_dim, self.out_dim, self.hidden = int(n), int(in_dim), int(out_dim), tuple(hidden)
+        self.in_dims = [int(k) for k in (in_dims if in_dims is not None else [in_dim] * n)]
+        self.out_dims = [int(k) for k in (out_dims if out_dims is not None else [out_dim] * n)]
+        if len(self.in_dims) != n or len(self.out_dims) != n:
+            raise ValueError(f"in_dims/out_dims need one entry per agent ({n})")
+        if max(self.in_dims) > in_dim or max(self.out_dims) > out_dim or min(self.in_dims + self.out_dims) < 1:
+            raise ValueError("per-agent sizes must lie in [1, padded size]")
+        self.sizes = [self.in_dim, *self.hidden, self.out_dim]
+        kw = dict(device=device, dtype=dtype)
+        self.weights = nn.ParameterList(
+            [nn.Parameter(torch.zeros(n, self.sizes[k], self.sizes[k + 1], **kw)) for k in range(self.n_layers)])
+        self.biases = nn.ParameterList(
+            [nn.Parameter(torch.zeros(n, 1, self.sizes[k + 1], **kw)) for k in range(self.n_layers)])
+        self.reset_parameters(generator)
+
+    @property
+    def n_layers(self) -> int:
+        return len(self.sizes) - 1
+
+    def _agent_sizes(self, i: int) -> list[int]:
+        return [self.in_dims[i], *self.hidden, self.out_dims[i]]
+
+    @torch.no_grad()
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """Per agent (agent 0 first), per layer: weight then bias, drawn like ``nn.Linear.reset_parameters``
+        (kaiming-uniform a=sqrt(5) => U(+-1/sqrt(fan_in)), bias U(+-1/sqrt(fan_in))). With the global RNG and the
+        same seed, this draws the same numbers as building ``make_sequential`` n times in a row."""
+        for p in self.parameters():
+            p.zero_()
+        for i in range(self.n):
+            sz = self._agent_sizes(i)
+            for k in range(self.n_layers):
+                fan_in, fan_out = sz[k], sz[k + 1]
+                w = torch.empty(fan_out, fan_in, dtype=self.weights[k].dtype)  # nn.Linear layout (out, in)
+                nn.init.kaiming_uniform_(w, a=math.sqrt(5), generator=generator)
+                bound = 1.0 / math.sqrt(fan_in)
+                b = torch.empty(fan_out, dtype=self.biases[k].dtype).uniform_(-bound, bound, generator=generator)
+                self.weights[k][i, :fan_in, :fan_out] = w.t().to(self.weights[k].device)
+                self.biases[k][i, 0, :fan_out] = b.to(self.biases[k].device)
+
+    def forward(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
+        """x: (n, B, in) -> (n, B, out). ``frozen``: the weights are detached, so no gradient is computed for
+        them (gradients still flow to x)."""
+        last = self.n_layers - 1
+        for k in range(self.n_layers):
+            w, b = self.weights[k], self.biases[k]
+            if frozen:
+                w, b = w.detach(), b.detach()
+            x = torch.baddbmm(b, x, w)
+            if k < last:
+                x = torch.relu(x)
+        return x
+
+    # ---- one agent's slice <-> a plain nn.Sequential (tests, reference implementation, export) -------------
+    def agent_state(self, i: int) -> dict[str, torch.Tensor]:
+        """Agent i's weights as a state dict of ``make_sequential(in_dims[i], out_dims[i], hidden)``."""
+        sz = self._agent_sizes(i)
+        out = {}
+        for k in range(self.n_layers):
+            out[f"{2 * k}.weight"] = self.weights[k][i, :sz[k], :sz[k + 1]].detach().t().clone()
+            out[f"{2 * k}.bias"] = self.biases[k][i, 0, :sz[k + 1]].detach().clone()
+        return out
+
+    @torch.no_grad()
+    def load_agent_state(self, i: int, state: dict[str, torch.Tensor]) -> None:
+        """Inverse of ``agent_state``: padded rows/columns are set to zero."""
+        sz = self._agent_sizes(i)
+        for k in range(self.n_layers):
+            w, b = state[f"{2 * k}.weight"], state[f"{2 * k}.bias"]
+            if tuple(w.shape) != (sz[k + 1], sz[k]):
+                raise ValueError(f"layer {k}: expected weight {(sz[k + 1], sz[k])}, got {tuple(w.shape)}")
+            self.weights[k][i].zero_()
+            self.biases[k][i].zero_()
+            self.weights[k][i, :sz[k], :sz[k + 1]] = w.t()
+            self.biases[k][i, 0, :sz[k + 1]] = b
+
+    def to_sequential(self, i: int) -> nn.Sequential:
+        net = make_sequential(self.in_dims[i], self.out_dims[i], self.hidden)
+        net.load_state_dict(self.agent_state(i))
+        return net.to(device=self.weights[0].device, dtype=self.weights[0].dtype)
+
+
+class JointNets(nn.Module):
+    """All networks of one MADDPG / M3DDPG / RMA3C learner (GUIDE sections 2-3), stacked over the n agents.
+
+    actors      pi_i : padded o_i (obs_max)               -> action logits (act_dim)
+    critics     Q_i  : [o_1..o_n (true, unpadded), a_1..a_n] -> 1     (centralized, one per agent)
+    adversaries chi_i: padded o_i (obs_max)               -> obs_max (tanh-squashed in ``perturb``)
+    and target copies of each (requires_grad False, updated by polyak averaging only).
+    """
+
+    def __init__(self, obs_dims: Sequence[int], act_dim: int, hidden: Sequence[int] = (64, 64), *,
+                 adversary: bool = False, generator: torch.Generator | None = None, device=None, dtype=None):
+        super().__init__()
+        self.obs_dims = [int(k) for k in obs_dims]
+        self.n = len(self.obs_dims)
+        if self.n < 1 or min(self.obs_dims) < 1 or int(act_dim) < 1:
+            raise ValueError(f"need >= 1 agent with positive sizes, got obs_dims={obs_dims}, act_dim={act_dim}")
+        self.act_dim = int(act_dim)
+        self.hidden = tuple(int(h) for h in hidden)
+        self.obs_max = max(self.obs_dims)
+        self.obs_total = sum(self.obs_dims)
+        self.has_adversary = bool(adversary)
+        n, kw = self.n, dict(generator=generator, device=device, dtype=dtype)
+        self.actors = StackedMLP(n, self.obs_max, self.act_dim, self.hidden, in_dims=self.obs_dims, **kw)
+        self.critics = StackedMLP(n, self.obs_total + n * self.act_dim, 1, self.hidden, **kw)
+        self.adversaries = (StackedMLP(n, self.obs_max, self.obs_max, self.hidden, in_dims=self.obs_dims,
+                                       out_dims=self.obs_dims, **kw) if adversary else None)
+        self.target_actors = self._target(self.actors)
+        self.target_critics = self._target(self.critics)
+        self.target_adversaries = self._target(self.adversaries) if adversary else None
+        mask = torch.zeros(n, 1, self.obs_max, device=device, dtype=dtype or torch.get_default_dtype())
+        for i, k in enumerate(self.obs_dims):
+            mask[i, 0, :k] = 1.0
+        self.register_buffer("obs_mask", mask)
+        # flat index of every real observation coordinate in the (B, n * obs_max) layout, agent order
+        idx = torch.cat([torch.arange(k) + i * self.obs_max for i, k in enumerate(self.obs_dims)])
+        self.register_buffer("flat_index", idx.to(device), persistent=False)
+        self._all_same = len(set(self.obs_dims)) == 1
+
+    @staticmethod
+    def _target(net: StackedMLP) -> StackedMLP:
+        t = copy.deepcopy(net)
+        t.requires_grad_(False)
+        return t
+
+    # ---- layout helpers -----------------------------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        return self.obs_mask.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.obs_mask.dtype
+
+    def pad(self, obs_list: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Per-agent observations [(B, obs_dims[i])] -> zero-padded (n, B, obs_max)."""
+        if len(obs_list) != self.n:
+            raise ValueError(f"expected {self.n} observation tensors, got {len(obs_list)}")
+        B = obs_list[0].shape[0]
+        out = torch.zeros(self.n, B, self.obs_max, device=self.device, dtype=self.dtype)
+        for i, o in enumerate(obs_list):  # data preparation, not the update's hot path
+            out[i, :, :self.obs_dims[i]] = o
+        return out
+
+    def flat_obs(self, obs: torch.Tensor) -> torch.Tensor:
+        """Padded (n, B, obs_max) -> (B, sum(obs_dims)): the true observations concatenated in agent order."""
+        B = obs.shape[1]
+        flat = obs.transpose(0, 1).reshape(B, self.n * self.obs_max)
+        return flat if self._all_same else flat.index_select(1, self.flat_index)
+
+    def perturb(self, obs: torch.Tensor, d: float, target: bool = False, frozen: bool = True) -> torch.Tensor:
+        """rho_i = o_i + d * tanh(chi_i(o_i)) (GUIDE section 2: the tanh keeps rho_i in the L-inf ball of
+        radius d around o_i, the admissible set P_i of paper Def. 3.1); the mask keeps padded dims at zero."""
+        if self.adversaries is None:
+            raise ValueError("these JointNets were built with adversary=False")
+        net = self.target_adversaries if target else self.adversaries
+        return obs + d * torch.tanh(net(obs, frozen=frozen)) * self.obs_mask
+
+    def critic_input(self, flat_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """flat_obs (B, sum(obs_dims)) and joint actions (n_critics, B, n, A) (or (B, n, A), the same joint
+        action for every critic) -> (n, B, sum(obs_dims) + n * A): [o_1..o_n, a_1..a_n] as in openai/maddpg."""
+        if actions.dim() == 3:
+            actions = actions.unsqueeze(0).expand(self.n, -1, -1, -1)
+        nc, B = actions.shape[0], actions.shape[1]
+        return torch.cat([flat_obs.unsqueeze(0).expand(nc, -1, -1), actions.reshape(nc, B, -1)], dim=-1)
+
+    # ---- parameter groups ----------------------------------------------------------------------------------
+    def online_target_pairs(self) -> list[tuple[StackedMLP, StackedMLP]]:
+        pairs = [(self.target_actors, self.actors), (self.target_critics, self.critics)]
+        if self.adversaries is not None:
+            pairs.append((self.target_adversaries, self.adversaries))
+        return pairs
+
+    @torch.no_grad()
+    def sync_targets(self) -> None:
+        """Hard copy online -> target (used once at construction by deepcopy; exposed for checkpoint loads)."""
+        for t, s in self.online_target_pairs():
+            for pt, ps in zip(t.parameters(), s.parameters()):
+                pt.copy_(ps)

@@ -1,0 +1,370 @@
+"""One learner update round of MADDPG, M3DDPG and RMA3C, batched over the agent dimension (no per-agent loop).
+
+Reading order (GUIDE section 2, "RMA3C as the authors ran it"; paper Alg. alg:actor-critic):
+  1. ``critic_step``      MGD_Optimizer: Bellman regression of every Q_i on a target built from target networks.
+  2. ``actor_step`` / ``adversary_step`` (alternating) or ``simultaneous_gda_step``: GDA_Optimizer, ``gda_steps``
+     iterations on the same minibatch (MADDPG / M3DDPG: one actor step, no adversary).
+  3. polyak averaging of every target network.
+
+One mechanism serves every variant: the observation an actor sees inside the update is produced by
+  * RMA3C: the learned adversary, rho_i = o_i + d tanh(chi_i(o_i)) (target adversary for the critic target);
+  * baselines: an optional ``perturber(nets, obs, target) -> obs'`` hook, e.g. "w/ N" (``noise_perturber``) or
+    "w/ chi*" (``adversary_perturber`` on nets with loaded, frozen adversaries); default: identity (plain
+    MADDPG/M3DDPG). Like the authors, the perturbed observation feeds the target actions and the policy-gradient
+    input; the critics always see the true observations.
+
+Networks that a step must not train are evaluated with ``frozen=True`` (detached weights): their weight gradients
+are never computed and their ``.grad`` stays untouched; gradients still flow through them to the inputs.
+All randomness (Gumbel noise) comes from ``generator`` (or the global RNG), one (n, B, A) draw per policy
+evaluation, in a fixed order, on the nets' device.
+
+Differences from the authors' sequential per-agent TF code, all deliberate:
+  * all agents' critics are updated, then all actors, then all targets (openai/maddpg updates agent by agent, so
+    agent i's critic target already sees agents j < i's polyak-updated target actors: an ordering artefact);
+  * one Gumbel draw of the next joint action a' is shared by all critics' targets (they draw one per critic; the
+    expectation is the same);
+  * M3DDPG actor loss uses the shifted (adversarial) actions; their code computes adv_q and then uses plain q.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, NamedTuple, Optional, Sequence
+
+import torch
+
+from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, critic_loss, gumbel_softmax,
+                     m3ddpg_shift, polyak_, replace_own_action, sample_uniform, td_target)
+from .nets import JointNets
+
+__all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step", "actor_step",
+           "adversary_step", "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse",
+           "noise_perturber", "adversary_perturber", "ALGORITHMS"]
+
+ALGORITHMS = ("maddpg", "m3ddpg", "rma3c")
+
+# perturb(nets, obs (n, B, obs_max), target: bool) -> obs' (n, B, obs_max); called under torch.no_grad()
+Perturber = Callable[[JointNets, torch.Tensor, bool], torch.Tensor]
+
+
+@dataclass
+class UpdateConfig:
+    """Every hyperparameter of one update round (defaults: the paper's table / GUIDE section 2)."""
+
+    algorithm: str = "rma3c"          # "maddpg" | "m3ddpg" | "rma3c"
+    gamma: float = 0.95               # discount
+    tau: float = 0.01                 # polyak coefficient of every target network
+    d: float = 1.0                    # L-inf perturbation radius of the RMA3C adversary
+    gda_steps: int = 20               # RMA3C: GDA iterations per round on the same minibatch
+    logits_reg: float = 1e-3          # actor logits^2 regulariser (openai/maddpg)
+    grad_clip: Optional[float] = 0.5  # per-agent grad-norm clip of every network; None = off
+    simultaneous_gda: bool = False    # RMA3C: one forward/backward for both players (paper eq. def_gda_update)
+    adv_eps: float = 1e-3             # M3DDPG step size: critic target (all other agents), actor (opponents)
+    adv_eps_s: float = 1e-5           # M3DDPG step size for teammates in the actor loss
+    teams: Optional[Sequence[int]] = field(default=None)  # team id per agent; None = one team
+
+    def __post_init__(self):
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {self.algorithm!r}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
+        if not 0.0 <= self.tau <= 1.0:
+            raise ValueError(f"tau must lie in [0, 1], got {self.tau}")
+        if self.d < 0:
+            raise ValueError(f"d must be >= 0, got {self.d}")
+        if int(self.gda_steps) < 1:
+            raise ValueError(f"gda_steps must be >= 1, got {self.gda_steps}")
+        if self.grad_clip is not None and self.grad_clip <= 0:
+            raise ValueError(f"grad_clip must be > 0 or None, got {self.grad_clip}")
+
+    @property
+    def has_adversary(self) -> bool:
+        return self.algorithm == "rma3c"
+
+    def critic_rate(self, n: int, device=None, dtype=None) -> torch.Tensor:
+        """M3DDPG critic-target rates: adv_eps for every other agent, 0 on the diagonal."""
+        eye = torch.eye(n, device=device, dtype=dtype)
+        return self.adv_eps * (1.0 - eye)
+
+    def actor_rate(self, n: int, device=None, dtype=None) -> torch.Tensor:
+        """M3DDPG actor rates: same team adv_eps_s, other team adv_eps, self 0 (Li et al.'s p_train)."""
+        teams = torch.as_tensor(list(self.teams) if self.teams is not None else [0] * n, device=device)
+        if teams.numel() != n:
+            raise ValueError(f"teams needs one entry per agent ({n}), got {teams.numel()}")
+        same = teams.view(n, 1) == teams.view(1, n)
+        rate = torch.where(same, torch.tensor(self.adv_eps_s), torch.tensor(self.adv_eps)).to(device, dtype)
+        return rate * (1.0 - torch.eye(n, device=device, dtype=dtype))
+
+
+class PreparedBatch(NamedTuple):
+    """A batch in the agent-first layout the stacked networks use (computed once per round)."""
+
+    obs: torch.Tensor        # (n, B, obs_max) true observations, zero padded
+    flat_obs: torch.Tensor   # (B, sum(obs_dims)) critic input part
+    actions: torch.Tensor    # (B, n, A) buffer (soft) actions
+    rewards: torch.Tensor    # (n, B, 1)
+    next_obs: torch.Tensor   # (n, B, obs_max)
+    flat_next: torch.Tensor  # (B, sum(obs_dims))
+    dones: torch.Tensor      # (n, B, 1) or (1, B, 1)
+
+
+def prepare_batch(nets: JointNets, batch: Mapping[str, torch.Tensor] | PreparedBatch) -> PreparedBatch:
+    """batch dict: obs (B, n, obs_max), actions (B, n, A), rewards (B, n), next_obs (B, n, obs_max),
+    dones (B,) or (B, n) float. Tensors are moved to the nets' device/dtype."""
+    if isinstance(batch, PreparedBatch):
+        return batch
+    dev, dt = nets.device, nets.dtype
+    get = lambda k: torch.as_tensor(batch[k]).to(device=dev, dtype=dt)  # noqa: E731
+    obs, nxt, act, rew, done = get("obs"), get("next_obs"), get("actions"), get("rewards"), get("dones")
+    B, n = obs.shape[0], nets.n
+    if obs.shape != (B, n, nets.obs_max) or nxt.shape != obs.shape:
+        raise ValueError(f"obs/next_obs must be (B, {n}, {nets.obs_max}), got {tuple(obs.shape)}, "
+                         f"{tuple(nxt.shape)}")
+    if act.shape != (B, n, nets.act_dim):
+        raise ValueError(f"actions must be (B, {n}, {nets.act_dim}), got {tuple(act.shape)}")
+    if rew.shape != (B, n):
+        raise ValueError(f"rewards must be (B, {n}), got {tuple(rew.shape)}")
+    if done.shape == (B,):
+        done = done.view(1, B, 1)
+    elif done.shape == (B, n):
+        done = done.t().unsqueeze(-1)
+    else:
+        raise ValueError(f"dones must be (B,) or (B, {n}), got {tuple(done.shape)}")
+    obs_t, nxt_t = obs.transpose(0, 1) * nets.obs_mask, nxt.transpose(0, 1) * nets.obs_mask
+    return PreparedBatch(obs_t, nets.flat_obs(obs_t), act, rew.t().unsqueeze(-1), nxt_t, nets.flat_obs(nxt_t),
+                         done)
+
+
+# ---- the observation each policy sees inside the update ----------------------------------------------------
+@torch.no_grad()
+def _policy_obs(nets: JointNets, obs: torch.Tensor, cfg: UpdateConfig, perturber: Perturber | None,
+                target: bool) -> torch.Tensor:
+    """RMA3C: o + d tanh(chi(o)) with the (target) adversary frozen; baselines: perturber or identity."""
+    if cfg.has_adversary:
+        return nets.perturb(obs, cfg.d, target=target, frozen=True)
+    return obs if perturber is None else perturber(nets, obs, target)
+
+
+def _check(nets: JointNets, cfg: UpdateConfig, perturber) -> None:
+    if cfg.has_adversary and nets.adversaries is None:
+        raise ValueError("algorithm 'rma3c' needs JointNets(..., adversary=True)")
+    if cfg.has_adversary and perturber is not None:
+        raise ValueError("rma3c perturbs with its learned adversary; pass perturber=None")
+
+
+def _noise(nets: JointNets, B: int, generator) -> torch.Tensor:
+    return sample_uniform((nets.n, B, nets.act_dim), device=nets.device, dtype=nets.dtype, generator=generator)
+
+
+def _clip_and_step(opt, net, cfg: UpdateConfig) -> None:
+    if cfg.grad_clip is not None:
+        clip_grad_norm_per_agent_(net.parameters(), cfg.grad_clip)
+    opt.step()
+
+
+def _m3ddpg_adversarial(nets: JointNets, critics, flat_obs: torch.Tensor, joint: torch.Tensor,
+                        rate: torch.Tensor) -> torch.Tensor:
+    """Shift the other agents' actions one normalised step along d(-Q_i)/d a_j (the shift is a constant)."""
+    probe = joint.detach().requires_grad_(True)
+    with torch.enable_grad():
+        q = critics(nets.critic_input(flat_obs, probe), frozen=True)
+        (g,) = torch.autograd.grad(-q.sum(), probe)
+    return m3ddpg_shift(joint, g, rate)
+
+
+# ---- 1. critic ---------------------------------------------------------------------------------------------
+def _critic_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, critic_rate=None):
+    n, B = nets.n, p.obs.shape[1]
+    with torch.no_grad():
+        # a'_j = Gumbel(pi'_j(o'_j + d tanh chi'_j(o'_j)))  (GUIDE section 2 step 1; baselines: perturber)
+        nxt = _policy_obs(nets, p.next_obs, cfg, perturber, target=True)
+        a_next = gumbel_softmax(nets.target_actors(nxt, frozen=True), _noise(nets, B, generator))  # (n, B, A)
+        joint = a_next.transpose(0, 1).unsqueeze(0).expand(n, -1, -1, -1)  # (n_critics, B, n, A)
+        if cfg.algorithm == "m3ddpg":
+            rate = critic_rate if critic_rate is not None else cfg.critic_rate(n, nets.device, nets.dtype)
+            joint = _m3ddpg_adversarial(nets, nets.target_critics, p.flat_next, joint, rate)
+        q_next = nets.target_critics(nets.critic_input(p.flat_next, joint), frozen=True)
+        y = td_target(p.rewards, p.dones, q_next, cfg.gamma)  # paper eq. equ:critic_maddpg
+    q = nets.critics(nets.critic_input(p.flat_obs, p.actions))
+    loss = critic_loss(q, y)
+    opt.zero_grad(set_to_none=True)
+    loss.sum().backward()
+    _clip_and_step(opt, nets.critics, cfg)
+    return {"critic_loss": loss.detach().mean(), "q_mean": q.detach().mean(), "target_mean": y.mean()}
+
+
+# ---- 2. policies -------------------------------------------------------------------------------------------
+def _actor_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, actor_rate=None):
+    B = p.obs.shape[1]
+    o_pi = _policy_obs(nets, p.obs, cfg, perturber, target=False)  # adversary frozen (no grad at all)
+    logits = nets.actors(o_pi)
+    a = gumbel_softmax(logits, _noise(nets, B, generator))
+    joint = replace_own_action(p.actions, a)  # a_i fresh, a_-i from the buffer (paper eq. equ:actor_maddpg)
+    if cfg.algorithm == "m3ddpg":
+        # Li et al.: a_-i shifted towards the worst case; unlike the authors' code (adv_q computed, plain q used),
+        # the loss below is evaluated at the shifted actions, as M3DDPG's objective says.
+        rate = actor_rate if actor_rate is not None else cfg.actor_rate(nets.n, nets.device, nets.dtype)
+        joint = _m3ddpg_adversarial(nets, nets.critics, p.flat_obs, joint, rate)
+    q = nets.critics(nets.critic_input(p.flat_obs, joint), frozen=True)
+    loss = actor_loss(q, logits, cfg.logits_reg)
+    opt.zero_grad(set_to_none=True)
+    loss.sum().backward()
+    _clip_and_step(opt, nets.actors, cfg)
+    return {"actor_loss": loss.detach().mean(), "actor_q_mean": q.detach().mean()}
+
+
+def _adversary_step(nets, opt, p: PreparedBatch, cfg, generator):
+    B = p.obs.shape[1]
+    # rho = o + d tanh(chi(o)) with chi live; actor and critic frozen (GUIDE section 2 step 2)
+    rho = nets.perturb(p.obs, cfg.d, target=False, frozen=False)
+    a = gumbel_softmax(nets.actors(rho, frozen=True), _noise(nets, B, generator))
+    q = nets.critics(nets.critic_input(p.flat_obs, replace_own_action(p.actions, a)), frozen=True)
+    loss = adversary_loss(q)
+    opt.zero_grad(set_to_none=True)
+    loss.sum().backward()
+    _clip_and_step(opt, nets.adversaries, cfg)
+    return {"adversary_loss": loss.detach().mean()}
+
+
+class _GradReverse(torch.autograd.Function):
+    """Identity forward, negated gradient backward: lets one backward() serve a min player and a max player."""
+
+    @staticmethod
+    def forward(ctx, x):
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, g):
+        return -g
+
+
+def grad_reverse(x: torch.Tensor) -> torch.Tensor:
+    return _GradReverse.apply(x)
+
+
+def _simultaneous_gda_step(nets, opts, p: PreparedBatch, cfg, generator):
+    """Simultaneous GDA (paper eq. def_gda_update): both players' gradients at the same (theta_t, phi_t).
+
+    One objective L = -mean Q_i + reg * mean(logits_i^2) (the actor's loss). The perturbation d tanh(chi(o))
+    passes through a gradient-reversal node, so a single backward gives the actor dL/dtheta (it descends L) and
+    the adversary -dL/dphi (descending that = ascending L). Here the adversary therefore ascends the actor's full
+    objective, regulariser included, i.e. it minimises Q - reg * mean(logits^2); the alternating version's
+    adversary minimises Q alone. That term is the only difference in the objectives (besides the alternating
+    version's adversary seeing the already-updated actor).
+    """
+    B = p.obs.shape[1]
+    delta = cfg.d * torch.tanh(nets.adversaries(p.obs)) * nets.obs_mask
+    rho = p.obs + grad_reverse(delta)
+    logits = nets.actors(rho)
+    a = gumbel_softmax(logits, _noise(nets, B, generator))
+    q = nets.critics(nets.critic_input(p.flat_obs, replace_own_action(p.actions, a)), frozen=True)
+    loss = actor_loss(q, logits, cfg.logits_reg)
+    opts["actor"].zero_grad(set_to_none=True)
+    opts["adversary"].zero_grad(set_to_none=True)
+    loss.sum().backward()
+    _clip_and_step(opts["actor"], nets.actors, cfg)
+    _clip_and_step(opts["adversary"], nets.adversaries, cfg)
+    qm = q.detach().flatten(1).mean(dim=1)
+    return {"actor_loss": loss.detach().mean(), "actor_q_mean": qm.mean(), "adversary_loss": qm.mean()}
+
+
+def _floats(m: Mapping[str, torch.Tensor]) -> dict[str, float]:
+    keys = list(m)
+    vals = torch.stack([m[k].detach().to(torch.float64) for k in keys]).tolist()  # one device sync
+    return dict(zip(keys, vals))
+
+
+def critic_step(nets: JointNets, critic_opt, batch, cfg: UpdateConfig, perturber: Perturber | None = None,
+                generator: torch.Generator | None = None) -> dict[str, float]:
+    """One Bellman step of every critic Q_i (GUIDE section 2 step 1; M3DDPG: adversarial target actions)."""
+    _check(nets, cfg, perturber)
+    return _floats(_critic_step(nets, critic_opt, prepare_batch(nets, batch), cfg, perturber, generator))
+
+
+def actor_step(nets: JointNets, actor_opt, batch, cfg: UpdateConfig, perturber: Perturber | None = None,
+               generator: torch.Generator | None = None) -> dict[str, float]:
+    """One policy step of every actor, critic frozen (RMA3C: on o + d tanh chi(o), adversary frozen)."""
+    _check(nets, cfg, perturber)
+    return _floats(_actor_step(nets, actor_opt, prepare_batch(nets, batch), cfg, perturber, generator))
+
+
+def adversary_step(nets: JointNets, adversary_opt, batch, cfg: UpdateConfig,
+                   generator: torch.Generator | None = None) -> dict[str, float]:
+    """One step of every RMA3C adversary chi_i minimising mean Q_i, actor and critic frozen."""
+    _check(nets, cfg, None)
+    return _floats(_adversary_step(nets, adversary_opt, prepare_batch(nets, batch), cfg, generator))
+
+
+def simultaneous_gda_step(nets: JointNets, opts: Mapping, batch, cfg: UpdateConfig,
+                          generator: torch.Generator | None = None) -> dict[str, float]:
+    """One simultaneous GDA step of actors and adversaries (one forward, one backward); see the helper's doc."""
+    _check(nets, cfg, None)
+    return _floats(_simultaneous_gda_step(nets, opts, prepare_batch(nets, batch), cfg, generator))
+
+
+def update_round(nets: JointNets, opts: Mapping, batch, cfg: UpdateConfig, perturber: Perturber | None = None,
+                 generator: torch.Generator | None = None) -> dict[str, float]:
+    """One learner round. MADDPG/M3DDPG: critic step, actor step, polyak. RMA3C: critic step, ``gda_steps`` x
+    (actor step then adversary step | simultaneous GDA step), polyak of actors, critics and adversaries.
+    opts: {"critic": ..., "actor": ..., "adversary": ...} (see ``make_optimizers``). Returns metrics averaged
+    over the steps that produced them."""
+    _check(nets, cfg, perturber)
+    p = prepare_batch(nets, batch)
+    n, dev, dt = nets.n, nets.device, nets.dtype
+    rows = [_critic_step(nets, opts["critic"], p, cfg, perturber, generator,
+                         critic_rate=cfg.critic_rate(n, dev, dt) if cfg.algorithm == "m3ddpg" else None)]
+    if not cfg.has_adversary:
+        rows.append(_actor_step(nets, opts["actor"], p, cfg, perturber, generator,
+                                actor_rate=cfg.actor_rate(n, dev, dt) if cfg.algorithm == "m3ddpg" else None))
+    else:
+        for _ in range(int(cfg.gda_steps)):
+            if cfg.simultaneous_gda:
+                rows.append(_simultaneous_gda_step(nets, opts, p, cfg, generator))
+            else:
+                rows.append(_actor_step(nets, opts["actor"], p, cfg, None, generator))
+                rows.append(_adversary_step(nets, opts["adversary"], p, cfg, generator))
+    pairs = [(nets.target_actors, nets.actors), (nets.target_critics, nets.critics)]
+    if cfg.has_adversary:
+        pairs.append((nets.target_adversaries, nets.adversaries))
+    polyak_([t for tn, _ in pairs for t in tn.parameters()], [s for _, sn in pairs for s in sn.parameters()],
+            cfg.tau)
+    sums: dict[str, list[torch.Tensor]] = {}
+    for r in rows:
+        for k, v in r.items():
+            sums.setdefault(k, []).append(v)
+    return _floats({k: torch.stack(v).mean() for k, v in sums.items()})
+
+
+def make_optimizers(nets: JointNets, lr_actor: float = 0.01, lr_critic: float = 0.01,
+                    lr_adversary: float = 1e-3, **adam_kwargs) -> dict:
+    """One Adam per network kind over the stacked parameters (Adam is element-wise, so this equals one Adam per
+    agent). Adversary lr defaults to the paper's 0.001 (the authors' code uses 0.01; GUIDE section 2)."""
+    opts = {"actor": torch.optim.Adam(nets.actors.parameters(), lr=lr_actor, **adam_kwargs),
+            "critic": torch.optim.Adam(nets.critics.parameters(), lr=lr_critic, **adam_kwargs)}
+    if nets.adversaries is not None:
+        opts["adversary"] = torch.optim.Adam(nets.adversaries.parameters(), lr=lr_adversary, **adam_kwargs)
+    return opts
+
+
+# ---- perturbers for the baselines ---------------------------------------------------------------------------
+def noise_perturber(d: float = 1.0, std: float = 0.5, low: float = -1.0, high: float = 1.0,
+                    generator: torch.Generator | None = None) -> Perturber:
+    """"w/ N" inside the update (GUIDE section 3): o + d * eps, eps ~ N(0, std^2) truncated to [low, high],
+    on target-action inputs and policy-gradient inputs alike (padded dims stay zero)."""
+
+    def perturb(nets: JointNets, obs: torch.Tensor, target: bool) -> torch.Tensor:
+        eps = torch.empty_like(obs)
+        torch.nn.init.trunc_normal_(eps, 0.0, std, low, high, generator=generator)
+        return obs + d * eps * nets.obs_mask
+
+    return perturb
+
+
+def adversary_perturber(d: float = 1.0) -> Perturber:
+    """"w/ chi*": perturb with the nets' own (loaded, never trained) adversaries, frozen, for both the target
+    actions and the policy input."""
+
+    def perturb(nets: JointNets, obs: torch.Tensor, target: bool) -> torch.Tensor:
+        return nets.perturb(obs, d, target=False, frozen=True)
+
+    return perturb

@@ -1,0 +1,161 @@
+"""MADDPG config: the paper's hyperparameter table (appendix, "Hyperparameters") as defaults.
+M3DDPG and RMA3C configs subclass this one and add only what they need."""
+
+from __future__ import annotations
+
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+from rma3c_ray.errors import UserError
+
+
+class MADDPGConfig(AlgorithmConfig):
+    """Every hyperparameter has one documented home here.
+
+    task, reward_mode: the env (see ``rma3c_ray.envs``); episode_len 25.
+    actor_lr / critic_lr 0.01, gamma 0.95, tau 0.01 (polyak), hidden (64, 64) ReLU, batch 1024
+    (``train_batch_size_per_learner``), buffer_size 1e6, warmup_steps 1024*25 transitions before the first
+    update, train_every 100 env steps per update round, grad_clip 0.5 (per agent, per network),
+    logits_reg 1e-3 (actor logits regulariser), d 1.0 (L-inf budget of every perturbation).
+    train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint>`` (baselines "w/ N", "w/ chi*");
+    noise_std / noise_low / noise_high: the truncated normal (lambda 0.5, [-1, 1]).
+    steps_per_iteration: env steps sampled per ``train()`` iteration (1000 = 40 episodes).
+    """
+
+    algo_name = "maddpg"
+    has_adversary = False
+
+    def __init__(self, algo_class=None):
+        if algo_class is None:
+            from rma3c_ray.algorithms.maddpg.maddpg import MADDPG
+
+            algo_class = MADDPG
+        super().__init__(algo_class=algo_class)
+        self.task = "cn"
+        self.reward_mode = "paper"
+        self.episode_len = 25
+        self.actor_lr = 0.01
+        self.critic_lr = 0.01
+        self.lr = 0.01  # RLlib's generic lr, unused: actor_lr / critic_lr govern
+        self.gamma = 0.95
+        self.tau = 0.01
+        self.hidden = (64, 64)
+        self.train_batch_size_per_learner = 1024
+        self.buffer_size = 1_000_000
+        self.warmup_steps = 1024 * 25
+        self.train_every = 100
+        self.grad_clip = 0.5
+        self.logits_reg = 1e-3
+        self.d = 1.0
+        self.train_perturb = "none"
+        self.noise_std, self.noise_low, self.noise_high = 0.5, -1.0, 1.0
+        self.steps_per_iteration = 1000
+        # sampling: one local env runner with 4 vectorized env copies; remote runners via env_runners()
+        self.num_env_runners = 0
+        self.num_envs_per_env_runner = 4
+        self.restart_failed_env_runners = True
+        self.min_time_s_per_iteration = None
+        self.min_sample_timesteps_per_iteration = 0
+        self.min_train_timesteps_per_iteration = 0
+        from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
+
+        self.env_runner_cls = JointEnvRunner
+        self.merge_env_runner_states = False
+        self.broadcast_env_runner_states = False
+
+    # one setter for the family's own settings (RLlib's training() keeps lr, gamma, train_batch_size...)
+    def maddpg(self, **kwargs) -> "MADDPGConfig":
+        for k, v in kwargs.items():
+            if v is NotProvided:
+                continue
+            if not hasattr(self, k):
+                raise UserError(f"unknown {self.algo_name} setting {k!r}")
+            setattr(self, k, v)
+        return self
+
+    @property
+    def env_config_for_task(self) -> dict:
+        return {"task": self.task, "reward_mode": self.reward_mode, "max_cycles": self.episode_len}
+
+    def task_info(self) -> dict:
+        """obs_dims, act_dim, agent ids and teams of the configured task (built once, cached)."""
+        key = (self.task, self.reward_mode, self.episode_len)
+        cache = getattr(self, "_task_info_cache", None)
+        if cache is None or cache[0] != key:
+            from rma3c_ray.envs import MPETask
+
+            env = MPETask(self.task, reward_mode=self.reward_mode, max_cycles=self.episode_len)
+            agents = list(env.possible_agents)
+            info = {"agents": agents,
+                    "obs_dims": [int(env.observation_space(a).shape[0]) for a in agents],
+                    "act_dim": int(env.action_space(agents[0]).shape[0]),
+                    "teams": [1 if a.startswith("adversary") else 0 for a in agents],
+                    "cooperative": env.spec.cooperative}
+            object.__setattr__(self, "_task_info_cache", (key, info))
+            cache = (key, info)
+        return cache[1]
+
+    def get_default_rl_module_spec(self):
+        from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs
+
+        info = self.task_info()
+        spec = RLModuleSpec(**module_spec_kwargs(info["obs_dims"], info["act_dim"], self.hidden,
+                                                 self.has_adversary))
+        return MultiRLModuleSpec(rl_module_specs={MODULE_ID: spec})
+
+    def get_multi_rl_module_spec(self, *, env=None, spaces=None, inference_only=False):
+        spec = self.get_default_rl_module_spec()
+        for s in spec.rl_module_specs.values():
+            s.inference_only = inference_only
+        return spec
+
+    def get_default_learner_class(self):
+        from rma3c_ray.algorithms.maddpg.learner import MADDPGTorchLearner
+
+        return MADDPGTorchLearner
+
+    def update_kwargs(self) -> dict:
+        """Arguments of the learner core's UpdateConfig."""
+        return dict(algorithm=self.algo_name, gamma=self.gamma, tau=self.tau, d=self.d,
+                    logits_reg=self.logits_reg, grad_clip=self.grad_clip, teams=self.task_info()["teams"])
+
+    def validate(self) -> None:
+        super().validate()
+        from rma3c_ray.envs import TASKS, parse_perturb
+
+        def need(cond, msg):
+            if not cond:
+                raise UserError(msg)
+
+        need(self.task in TASKS, f"unknown task {self.task!r}; set task to one of {', '.join(TASKS)}")
+        for name in ("actor_lr", "critic_lr"):
+            v = getattr(self, name)
+            need(isinstance(v, (int, float)) and v > 0, f"{name} must be > 0 (paper: 0.01), got {v!r}")
+        need(0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma}")
+        need(0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau}")
+        need(isinstance(self.d, (int, float)) and self.d >= 0, f"budget d must be >= 0 (paper: 1.0), got {self.d}")
+        need(self.grad_clip > 0, f"grad_clip must be > 0 (paper: 0.5), got {self.grad_clip}")
+        need(self.logits_reg >= 0, f"logits_reg must be >= 0 (paper: 1e-3), got {self.logits_reg}")
+        b = self.train_batch_size_per_learner
+        need(isinstance(b, int) and b >= 1, f"train_batch_size_per_learner must be a positive int (paper: 1024), got {b}")
+        need(isinstance(self.buffer_size, int) and self.buffer_size >= b,
+             f"buffer_size ({self.buffer_size}) must be an integer >= the batch size ({b})")
+        need(isinstance(self.warmup_steps, int) and b <= self.warmup_steps <= self.buffer_size,
+             f"warmup_steps ({self.warmup_steps}) must lie between the batch size ({b}) and buffer_size "
+             f"({self.buffer_size}); paper: 1024*25")
+        need(isinstance(self.train_every, int) and self.train_every >= 1,
+             f"train_every must be a positive integer of env steps (paper: 100), got {self.train_every}")
+        need(isinstance(self.steps_per_iteration, int) and self.steps_per_iteration >= 1,
+             f"steps_per_iteration must be a positive integer, got {self.steps_per_iteration}")
+        need(isinstance(self.episode_len, int) and self.episode_len >= 1,
+             f"episode_len must be a positive integer (paper: 25), got {self.episode_len}")
+        need(len(self.hidden) >= 1 and all(isinstance(h, int) and h > 0 for h in self.hidden),
+             f"hidden must be a list of positive layer sizes (paper: [64, 64]), got {self.hidden}")
+        need(self.num_envs_per_env_runner >= 1, "num_envs_per_env_runner must be >= 1")
+        spec = parse_perturb(self.train_perturb)
+        need(not (self.has_adversary and spec.mode != "none"),
+             f"{self.algo_name} trains its own adversary; set train_perturb to 'none' (got {self.train_perturb!r})")
+        if spec.mode == "noise":
+            need(self.noise_std > 0 and self.noise_low < self.noise_high,
+                 "noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")

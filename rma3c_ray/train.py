@@ -1,0 +1,343 @@
+"""``rma3c-ray train``: one training run on a local Ray cluster, tracked in MLflow, checkpointed, resumable.
+
+Run directory (``--out``/<name>): ``run.json`` (arguments + MLflow run id), ``checkpoints/ckpt_<iter>/``
+(RLlib checkpoint + replay buffer + counters), ``latest`` (name of the newest complete checkpoint,
+replaced atomically after the checkpoint is fully written).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from rma3c_ray.errors import UserError
+
+DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
+DEFAULT_EXPERIMENT = "rma3c-ray"
+
+
+@dataclass
+class TrainArgs:
+    algo: str
+    env: str
+    episodes: int
+    seed: int = 0
+    perturb: str = "none"
+    config_file: str | None = None
+    overrides: list[str] = field(default_factory=list)
+    tracking_uri: str = DEFAULT_TRACKING_URI
+    experiment: str = DEFAULT_EXPERIMENT
+    out: str = "runs"
+    name: str | None = None
+    checkpoint_every: int = 10
+    resume: bool = False
+    num_cpus: int | None = None
+    address: str | None = None
+    quiet: bool = False
+    tags: dict = field(default_factory=dict)
+    parent_run_id: str | None = None
+
+    def run_name(self) -> str:
+        tag = self.perturb.split(":")[0]
+        return self.name or f"{self.algo}-{self.env}-s{self.seed}-{tag}"
+
+
+# ------------------------------------------------------------------------------------------ config
+def _parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"--set expects key=value, got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise UserError(f"--set {key}: cannot parse value {value!r}") from None
+    return out
+
+
+def _load_config_file(path: str | None) -> dict:
+    if not path:
+        return {}
+    try:
+        with open(path) as f:
+            data = yaml.safe_load(f)
+    except OSError as e:
+        raise UserError(f"cannot read config file {path}: {e.strerror}") from None
+    except yaml.YAMLError as e:
+        raise UserError(f"config file {path} is not valid YAML: {str(e).splitlines()[0]}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise UserError(f"config file {path} must hold a mapping of setting: value")
+    return data
+
+
+# settings users may change (the algorithm's own plus a few RLlib ones); anything else is refused
+RLLIB_SETTINGS = ("num_env_runners", "num_envs_per_env_runner", "num_gpus_per_learner", "num_learners",
+                  "train_batch_size_per_learner")
+
+
+def build_config(algo: str, task: str, seed: int, perturb: str = "none", settings: dict | None = None):
+    from rma3c_ray.algorithms import get_algorithm
+    from rma3c_ray.envs import get_task, parse_perturb
+
+    spec = get_algorithm(algo)
+    get_task(task)
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise UserError(f"seed must be an integer, got {seed!r}")
+    parse_perturb(perturb)
+    cfg = spec.make_config()
+    cfg.task = task
+    cfg.train_perturb = perturb
+    cfg.seed = seed
+    for key, value in (settings or {}).items():
+        if key in ("task", "seed", "train_perturb"):
+            raise UserError(f"set {key} with its own flag, not as a setting")
+        if key in RLLIB_SETTINGS or (hasattr(cfg, key) and key in vars(cfg) and not key.startswith("_")):
+            if key == "hidden":
+                value = tuple(value) if isinstance(value, (list, tuple)) else value
+            setattr(cfg, key, value)
+        else:
+            raise UserError(f"unknown {algo} setting {key!r}")
+    if spec.cooperative_only and not cfg.task_info()["cooperative"]:
+        raise UserError(f"{algo} supports cooperative tasks only (cn, cn4, cn6, et), as in the paper; got {task!r}")
+    try:
+        cfg.validate()
+    except UserError:
+        raise
+    except (ValueError, TypeError) as e:  # RLlib's own validation
+        raise UserError(f"invalid {algo} config: {str(e).strip().splitlines()[0]}") from None
+    return cfg
+
+
+def config_params(cfg) -> dict:
+    """The run's hyperparameters for MLflow (flat, strings)."""
+    keys = ["task", "reward_mode", "episode_len", "actor_lr", "critic_lr", "gamma", "tau", "hidden",
+            "train_batch_size_per_learner", "buffer_size", "warmup_steps", "train_every", "grad_clip",
+            "logits_reg", "d", "train_perturb", "noise_std", "noise_low", "noise_high", "steps_per_iteration",
+            "num_env_runners", "num_envs_per_env_runner", "seed", "adversary_lr", "gda_steps",
+            "simultaneous_gda", "adv_eps", "adv_eps_s", "num_gpus_per_learner"]
+    out = {"algo": cfg.algo_name}
+    for k in keys:
+        if hasattr(cfg, k):
+            out[k] = str(getattr(cfg, k))
+    return out
+
+
+# ------------------------------------------------------------------------------------------ run dir
+class RunDir:
+    def __init__(self, root: Path):
+        self.root = root
+        self.ckpts = root / "checkpoints"
+
+    @property
+    def meta_file(self) -> Path:
+        return self.root / "run.json"
+
+    def read_meta(self) -> dict:
+        return json.loads(self.meta_file.read_text())
+
+    def write_meta(self, meta: dict) -> None:
+        tmp = self.meta_file.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(meta, indent=2))
+        os.replace(tmp, self.meta_file)
+
+    def latest(self) -> Path | None:
+        f = self.root / "latest"
+        if not f.exists():
+            return None
+        p = self.ckpts / f.read_text().strip()
+        return p if p.is_dir() else None
+
+    def save(self, algo, keep: int = 2) -> Path:
+        """Checkpoint into a temp dir, rename it into place, then point ``latest`` at it (atomic)."""
+        self.ckpts.mkdir(parents=True, exist_ok=True)
+        name = f"ckpt_{algo.iteration:06d}"
+        final = self.ckpts / name
+        tmp = self.ckpts / (name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        algo.save_to_path(str(tmp))
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+        ptr = self.root / "latest.tmp"
+        ptr.write_text(name)
+        os.replace(ptr, self.root / "latest")
+        done = sorted(p for p in self.ckpts.iterdir() if p.is_dir() and not p.name.endswith(".tmp"))
+        for old in done[:-keep]:
+            shutil.rmtree(old, ignore_errors=True)
+        return final
+
+
+# ------------------------------------------------------------------------------------------ training
+def _fmt(v) -> str:
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+def train(args: TrainArgs) -> dict:
+    """Run (or resume) one training; returns a summary dict."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    if not isinstance(args.episodes, int) or args.episodes < 1:
+        raise UserError(f"--episodes must be a positive integer, got {args.episodes!r}")
+    if args.checkpoint_every < 1:
+        raise UserError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    run_dir = RunDir(Path(args.out).resolve() / args.run_name())
+    meta = None
+    if args.resume:
+        if not run_dir.meta_file.exists():
+            raise UserError(f"nothing to resume at {run_dir.root} (no run.json); start without --resume")
+        meta = run_dir.read_meta()
+        args.algo, args.env, args.seed, args.perturb = meta["algo"], meta["env"], meta["seed"], meta["perturb"]
+        settings = meta["settings"]
+        args.episodes = max(args.episodes, meta["episodes"]) if args.episodes else meta["episodes"]
+    else:
+        if run_dir.meta_file.exists():
+            raise UserError(f"run directory {run_dir.root} already holds a run; use --resume or another --name")
+        settings = {**_load_config_file(args.config_file), **_parse_overrides(args.overrides)}
+    cfg = build_config(args.algo, args.env, args.seed, args.perturb, settings)
+
+    try:
+        run_dir.root.mkdir(parents=True, exist_ok=True)
+        probe = run_dir.root / ".write_probe"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as e:
+        raise UserError(f"cannot write to run directory {run_dir.root}: {e.strerror}") from None
+
+    mlflow.set_tracking_uri(args.tracking_uri)
+    client = MlflowClient(args.tracking_uri)
+    try:
+        exp = client.get_experiment_by_name(args.experiment)
+        exp_id = exp.experiment_id if exp else client.create_experiment(args.experiment)
+    except Exception as e:  # noqa: BLE001 - an unreachable or invalid store is bad input
+        raise UserError(f"MLflow tracking URI {args.tracking_uri!r} is not usable: "
+                        f"{str(e).strip().splitlines()[0][:200]}") from None
+
+    import ray
+
+    if not ray.is_initialized():
+        try:
+            ray.init(address=args.address, num_cpus=args.num_cpus, include_dashboard=False,
+                     log_to_driver=False, configure_logging=False)
+        except (ConnectionError, ValueError, RuntimeError) as e:
+            raise UserError(f"cannot reach Ray at {args.address!r}: {str(e).strip().splitlines()[0][:200]}") from None
+
+    algo = cfg.build_algo()
+    resumed_from = None
+    if meta is not None:
+        ckpt = run_dir.latest()
+        if ckpt is not None:
+            algo.restore_from_path(str(ckpt))
+            resumed_from = str(ckpt)
+        run_id = meta["mlflow_run_id"]
+        run = client.get_run(run_id)
+        mlflow.start_run(run_id=run_id)
+        mlflow.set_tag("resumed_from", resumed_from or "scratch")
+    else:
+        tags = {"algo": args.algo, "task": args.env, "seed": str(args.seed), "train_mode": args.perturb,
+                **{k: str(v) for k, v in args.tags.items()}}
+        if args.parent_run_id:
+            tags["mlflow.parentRunId"] = args.parent_run_id
+        run = mlflow.start_run(experiment_id=exp_id, run_name=args.run_name(), tags=tags)
+        mlflow.log_params(config_params(cfg))
+        run_dir.write_meta({"algo": args.algo, "env": args.env, "seed": args.seed, "perturb": args.perturb,
+                            "episodes": args.episodes, "settings": settings,
+                            "mlflow_run_id": run.info.run_id, "tracking_uri": args.tracking_uri,
+                            "experiment": args.experiment})
+    run_id = mlflow.active_run().info.run_id
+    summary = {"run_id": run_id, "run_dir": str(run_dir.root), "resumed_from": resumed_from}
+    status = "FAILED"
+    last = {}
+    try:
+        t_start = time.time()
+        while algo.counters["episodes"] < args.episodes:
+            result = algo.train()
+            fam = result["family"]
+            it = algo.iteration
+            metrics = {k: float(v) for k, v in fam.items() if isinstance(v, (int, float))}
+            mlflow.log_metrics(metrics, step=it)
+            last = fam
+            if not args.quiet:
+                ret = fam.get("episode_return_mean")
+                losses = " ".join(f"{k.split('/')[-1]} {_fmt(v)}" for k, v in fam.items() if k.startswith("loss/"))
+                print(f"[{args.run_name()}] iter {it} | episodes {fam['episodes_lifetime']}/{args.episodes} | "
+                      f"return {_fmt(ret) if ret is not None else '-'} | {fam['env_steps_per_s']:.0f} steps/s"
+                      f"{' | ' + losses if losses else ''}", flush=True)
+            if it % args.checkpoint_every == 0:
+                run_dir.save(algo)
+        final = run_dir.save(algo)
+        _log_checkpoint(final)
+        mlflow.set_tag("checkpoint_path", str(final.resolve()))
+        status = "FINISHED"
+        summary.update({"iterations": algo.iteration, "episodes": algo.counters["episodes"],
+                        "final_return": last.get("episode_return_mean"), "checkpoint": str(final),
+                        "seconds": time.time() - t_start})
+        return summary
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    except Exception as e:
+        mlflow.set_tag("failure_reason", f"{type(e).__name__}: {str(e).strip()[:400]}")
+        raise
+    finally:
+        mlflow.end_run(status=status)
+        algo.stop()
+
+
+def _log_checkpoint(path: Path) -> None:
+    """The checkpoint as an MLflow artifact, without the replay buffer (it stays in the run directory)."""
+    import mlflow
+
+    for f in sorted(path.rglob("*")):
+        if f.is_file() and f.name != "replay_buffer.npz":
+            rel = f.parent.relative_to(path)
+            mlflow.log_artifact(str(f), artifact_path=str(Path("checkpoint") / rel) if str(rel) != "." else "checkpoint")
+
+
+def add_train_parser(sub) -> None:
+    from rma3c_ray.algorithms import ALGORITHMS
+    from rma3c_ray.envs import TASKS
+
+    p = sub.add_parser("train", help="train one algorithm on one task (local Ray, MLflow tracking)")
+    p.add_argument("--algo", required=True, help=f"one of {', '.join(ALGORITHMS)}")
+    p.add_argument("--env", required=True, help=f"task: one of {', '.join(TASKS)}")
+    p.add_argument("--episodes", type=int, required=True, help="training budget in episodes")
+    p.add_argument("--seed", type=str, default="0")
+    p.add_argument("--perturb", default="none", help="training perturbation: none | noise | adversary:<RMA3C checkpoint>")
+    p.add_argument("--config", dest="config_file", help="YAML file of settings (see the algorithm's config)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one setting (repeatable), e.g. --set warmup_steps=5000")
+    p.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI)
+    p.add_argument("--experiment", default=DEFAULT_EXPERIMENT)
+    p.add_argument("--out", default="runs", help="parent of the run directory (checkpoints, run.json)")
+    p.add_argument("--name", help="run directory name (default algo-task-sSEED-mode)")
+    p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints")
+    p.add_argument("--resume", action="store_true", help="continue the run in the run directory")
+    p.add_argument("--num-cpus", type=int, default=None)
+    p.add_argument("--address", default=None, help="Ray address (default: start a local cluster)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(a) -> int:
+    try:
+        seed = int(a.seed)
+    except ValueError:
+        raise UserError(f"--seed must be an integer, got {a.seed!r}") from None
+    args = TrainArgs(algo=a.algo, env=a.env, episodes=a.episodes, seed=seed, perturb=a.perturb,
+                     config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
+                     experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,
+                     resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet)
+    summary = train(args)
+    print(json.dumps(summary), file=sys.stdout)
+    return 0
