@@ -6,15 +6,20 @@ Paper settings on cooperative navigation (cn): 3 agents, obs 18, 5 actions, batc
 
   ours       ``update_round`` (stacked networks, no per-agent loop, frozen nets without weight gradients)
   reference  ``ReferenceLearner`` below: one nn.Sequential actor/critic/adversary and one Adam per agent, a
-             Python loop over agents, GUIDE section 2 written down literally (the test suite checks that it
-             and ``update_round`` produce the same losses and parameters)
-  floor      the round's matmul FLOPs (counted analytically, see ``round_flops``) / the bmm throughput measured
-             in this run on (3, 1024, 64) x (3, 64, 64)
+             Python loop over agents, GUIDE section 2 written down literally (tests/test_core_math.py checks
+             that it and ``update_round`` produce the same losses and parameters)
+  floor      the round's matmul FLOPs as the algorithm is written (``round_flops``: 2 m k n per forward matmul,
+             plus weight gradients where a network is trained and input gradients where one flows) divided by
+             the bmm throughput measured in the same run on (3, 1024, 64) x (3, 64, 64), single thread
+  floor'     the same for the FLOPs ``update_round`` actually executes (it caches the frozen critic's
+             observation part and shares one adversary forward per GDA step, so it does fewer)
 
-    python benchmarks/bench_learner.py [--device cuda] [--algorithm rma3c] [--rounds 5] [--batch 1024]
+    python benchmarks/bench_learner.py [--device cuda] [--algorithm rma3c|maddpg|m3ddpg] [--simultaneous]
+                                       [--rounds 7] [--batch 1024] [--no-malloc-tune]
 
-The machines here are shared and noisy: each configuration is timed in interleaved rounds and the median is
-reported; only ratios measured side by side mean much.
+CPU timings use thread CPU time and are interleaved (one round of each implementation and one bmm throughput
+block per repetition); ratios are per-repetition medians, because the machines here are shared and noisy. By
+default the process calls ``tune_malloc()`` (both implementations run in this process and benefit alike).
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import torch
 from torch import nn
 
 from rma3c_ray.algorithms.core import (JointNets, UpdateConfig, gumbel_softmax, make_optimizers, make_sequential,
-                                       sample_uniform, update_round)
+                                       sample_uniform, tune_malloc, update_round)
 
 
 # =============================================================================================================
@@ -255,31 +260,46 @@ def _mlp_flops(B: int, n: int, sizes: Sequence[int], wgrad: bool, bwd: bool, inp
     return f
 
 
-def round_flops(cfg: UpdateConfig, n: int, obs: int, act: int, B: int, hidden=(64, 64)) -> int:
-    """Matmul FLOPs of one ``update_round`` as the algorithm needs them (frozen weights: no weight gradients;
-    observations: no input gradients)."""
+def round_flops(cfg: UpdateConfig, n: int, obs: int, act: int, B: int, hidden=(64, 64),
+                executed: bool = False) -> int:
+    """Matmul FLOPs of one update round. Frozen weights get no weight gradients, observations no input
+    gradients (both as the algorithm needs).
+
+    executed=False: the algorithm as written (GUIDE section 2): every critic evaluation multiplies the full
+    [o, a] input, the actor step and the adversary step each run the adversary forward.
+    executed=True: what ``update_round`` actually computes: during the policy phase the frozen critic's first
+    layer is split into a constant part computed once per round and the A own-action columns
+    (``_OwnActionCritic``), and the alternating actor/adversary steps share one adversary forward.
+    """
     h = list(hidden)
-    actor, critic, adv = [obs, *h, act], [n * obs + n * act, *h, 1], [obs, *h, obs]
+    S, J = n * obs, n * act
+    actor, critic, adv = [obs, *h, act], [S + J, *h, 1], [obs, *h, obs]
+    own = [act, *h, 1]  # the critic as a function of the own action (first layer: A columns only)
     fwd = lambda s: _mlp_flops(B, n, s, False, False, False)  # noqa: E731
     train = lambda s, ig=False: _mlp_flops(B, n, s, True, True, ig)  # noqa: E731
     through = lambda s: _mlp_flops(B, n, s, False, True, True)  # frozen, gradient to its input  # noqa: E731
     m3 = cfg.algorithm == "m3ddpg"
+    pol_critic = own if executed else critic
+    const = 2 * B * (S + J) * h[0] * n if executed else 0  # the own-action critic's constant, once per round
     # critic step: (target adversary) + target actor + (m3ddpg probe) + target critic forwards, critic trained
     f = (fwd(adv) if cfg.has_adversary else 0) + fwd(actor) + (through(critic) if m3 else 0) + fwd(critic)
     f += train(critic)
-    # actor step: (adversary forward) + actor trained + (m3ddpg probe) + critic with gradient to its input
-    fa = (fwd(adv) if cfg.has_adversary else 0) + train(actor) + (through(critic) if m3 else 0) + through(critic)
-    if not cfg.has_adversary:
+    if not cfg.has_adversary:  # one actor step, adversary-free; m3ddpg: probe + critic on the shifted actions
+        fa = train(actor) + (2 * through(critic) if m3 else through(pol_critic) + const)
         return f + fa
     if cfg.simultaneous_gda:
-        return f + cfg.gda_steps * (train(adv) + train(actor, ig=True) + through(critic))
-    fx = train(adv) + through(actor) + through(critic)
-    return f + cfg.gda_steps * (fa + fx)
+        return f + const + cfg.gda_steps * (train(adv) + train(actor, ig=True) + through(pol_critic))
+    adv_fwd_in_actor_step = 0 if executed else fwd(adv)
+    fa = adv_fwd_in_actor_step + train(actor) + through(pol_critic)
+    fx = train(adv) + through(actor) + through(pol_critic)
+    return f + const + cfg.gda_steps * (fa + fx)
 
 
 def bmm_throughput(device, dtype=torch.float32, shape=(3, 1024, 64, 64), reps=200) -> float:
-    """FLOP/s of torch.bmm on (n, B, k) x (n, k, m), best of 5 timed blocks."""
+    """FLOP/s of torch.bmm on (n, B, k) x (n, k, m), best of 5 timed blocks (same clock as the rounds)."""
     n, B, k, m = shape
+    device = torch.device(device)
+    clock = time.perf_counter if device.type == "cuda" else time.thread_time
     a = torch.randn(n, B, k, device=device, dtype=dtype)
     b = torch.randn(n, k, m, device=device, dtype=dtype)
     for _ in range(20):
@@ -287,11 +307,11 @@ def bmm_throughput(device, dtype=torch.float32, shape=(3, 1024, 64, 64), reps=20
     best = float("inf")
     for _ in range(5):
         _sync(device)
-        t = time.perf_counter()
+        t = clock()
         for _ in range(reps):
             torch.bmm(a, b)
         _sync(device)
-        best = min(best, (time.perf_counter() - t) / reps)
+        best = min(best, (clock() - t) / reps)
     return 2 * n * B * k * m / best
 
 
@@ -318,11 +338,14 @@ def main(argv=None):
     ap.add_argument("--act", type=int, default=5)
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--gda-steps", type=int, default=20)
-    ap.add_argument("--rounds", type=int, default=5, help="timed rounds per implementation (interleaved)")
+    ap.add_argument("--rounds", type=int, default=7, help="timed repetitions (ours, reference, bmm interleaved)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--no-malloc-tune", action="store_true",
+                    help="leave glibc's malloc trimming on (see rma3c_ray.algorithms.core.runtime)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    tuned = False if args.no_malloc_tune else tune_malloc()
     dev = torch.device(args.device)
     n, obs, act, B = args.agents, args.obs, args.act, args.batch
     cfg = UpdateConfig(algorithm=args.algorithm, gda_steps=args.gda_steps, simultaneous_gda=args.simultaneous)
@@ -333,42 +356,58 @@ def main(argv=None):
     ref = None if args.no_reference else ReferenceLearner.from_joint(nets, cfg)
     batch = make_batch(n, obs, act, B, dev, gen)
 
+    # CPU: thread CPU time (the machines here are shared: wall time also counts the time other processes hold
+    # the core; with one intra-op thread all the work runs on this thread). CUDA: wall time after a sync.
+    clock = time.perf_counter if dev.type == "cuda" else time.thread_time
+
     def time_one(fn):
         _sync(dev)
-        t = time.perf_counter()
+        t = clock()
         fn()
         _sync(dev)
-        return time.perf_counter() - t
+        return clock() - t
 
     ours_fn = lambda: update_round(nets, opts, batch, cfg, generator=gen)  # noqa: E731
     ref_fn = (lambda: ref.update_round(batch, generator=gen)) if ref else None  # noqa: E731
+    flops = round_flops(cfg, n, obs, act, B, nets.hidden)
+    flops_x = round_flops(cfg, n, obs, act, B, nets.hidden, executed=True)
     for _ in range(2):  # warm-up
         ours_fn()
         if ref_fn:
             ref_fn()
-    t_ours, t_ref = [], []
+    # interleaved repetitions: one round of each and one bmm throughput block, so that each ratio compares
+    # measurements taken under the same load
+    t_ours, t_ref, thr = [], [], []
     for _ in range(args.rounds):
         t_ours.append(time_one(ours_fn))
         if ref_fn:
             t_ref.append(time_one(ref_fn))
-    flops = round_flops(cfg, n, obs, act, B, nets.hidden)
-    thr = bmm_throughput(dev, shape=(n, B, 64, 64))
-    ms_ours = 1e3 * statistics.median(t_ours)
-    ms_floor = 1e3 * flops / thr
+        thr.append(bmm_throughput(dev, shape=(n, B, 64, 64), reps=50))
+    med = statistics.median
+    ms = lambda t: 1e3 * med(t)  # noqa: E731
+    floor = [1e3 * flops / x for x in thr]
+    floor_x = [1e3 * flops_x / x for x in thr]
     name = cfg.algorithm + (" (simultaneous GDA)" if cfg.simultaneous_gda else "")
     print(f"{name} update round: {n} agents, obs {obs}, act {act}, batch {B}, hidden 2x64"
           f"{f', {cfg.gda_steps} GDA steps' if cfg.has_adversary else ''}; device {dev}, "
-          f"{torch.get_num_threads()} thread(s), median of {args.rounds} rounds")
-    print(f"  matmul FLOPs per round  {flops / 1e9:.3f} GFLOP;  bmm throughput {thr / 1e9:.1f} GFLOP/s "
-          f"on ({n}, {B}, 64) x ({n}, 64, 64)")
-    print(f"  ours       {ms_ours:9.2f} ms / round")
+          f"{torch.get_num_threads()} thread(s), malloc tuned: {tuned}; median of {args.rounds} interleaved "
+          f"repetitions ({'wall' if dev.type == 'cuda' else 'thread CPU'} time)")
+    print(f"  matmul FLOPs per round: {flops / 1e9:.3f} GFLOP as written, {flops_x / 1e9:.3f} GFLOP as executed "
+          f"by ours;  bmm throughput {med(thr) / 1e9:.1f} GFLOP/s on ({n}, {B}, 64) x ({n}, 64, 64)")
+    spread = lambda t: f"(min {1e3 * min(t):.2f}, max {1e3 * max(t):.2f})"  # noqa: E731
+    print(f"  ours       {ms(t_ours):9.2f} ms / round  {spread(t_ours)}")
     if t_ref:
-        ms_ref = 1e3 * statistics.median(t_ref)
-        print(f"  reference  {ms_ref:9.2f} ms / round")
-    print(f"  floor      {ms_floor:9.2f} ms / round")
+        print(f"  reference  {ms(t_ref):9.2f} ms / round  {spread(t_ref)}")
+    print(f"  floor      {med(floor):9.2f} ms / round  (algorithm FLOPs / bmm throughput)")
+    print(f"  floor'     {med(floor_x):9.2f} ms / round  (FLOPs ours executes / bmm throughput)")
     if t_ref:
-        print(f"  reference / ours = {ms_ref / ms_ours:.2f}   (target >= 2)")
-    print(f"  ours / floor     = {ms_ours / ms_floor:.2f}   (target <= 1.5)")
+        r = [b / a for a, b in zip(t_ours, t_ref)]
+        print(f"  reference / ours = {med(r):.2f}   (target >= 2; per-repetition median, range "
+              f"{min(r):.2f}-{max(r):.2f})")
+    f1 = [1e3 * a / f for a, f in zip(t_ours, floor)]
+    f2 = [1e3 * a / f for a, f in zip(t_ours, floor_x)]
+    print(f"  ours / floor     = {med(f1):.2f}   (target <= 1.5; range {min(f1):.2f}-{max(f1):.2f});  "
+          f"ours / floor' = {med(f2):.2f}")
 
 
 if __name__ == "__main__":

@@ -215,16 +215,20 @@ def train(args: TrainArgs) -> dict:
         raise UserError(f"cannot write to run directory {run_dir.root}: {e.strerror}") from None
 
     mlflow.set_tracking_uri(args.tracking_uri)
-    client = MlflowClient(args.tracking_uri)
     try:
+        client = MlflowClient(args.tracking_uri)
         exp = client.get_experiment_by_name(args.experiment)
         exp_id = exp.experiment_id if exp else client.create_experiment(args.experiment)
     except Exception as e:  # noqa: BLE001 - an unreachable or invalid store is bad input
         raise UserError(f"MLflow tracking URI {args.tracking_uri!r} is not usable: "
                         f"{str(e).strip().splitlines()[0][:200]}") from None
 
+    import logging
+
     import ray
 
+    for name in ("ray", "ray.rllib", "ray.tune"):  # after import: ray configures its loggers on import
+        logging.getLogger(name).setLevel(logging.ERROR)
     if not ray.is_initialized():
         try:
             ray.init(address=args.address, num_cpus=args.num_cpus, include_dashboard=False,

@@ -42,6 +42,7 @@ class JointEnvRunner(EnvRunner, Checkpointable):
         from rma3c_ray.algorithms.common.perturbers import build_perturber
 
         self.perturber = build_perturber(cfg, self.module.nets)
+        self.use_own_adversary = bool(cfg.has_adversary)  # evaluation switches it off
         self.d = float(cfg.d)
         self._obs = None
         self._ep_returns = np.zeros((self.num_envs, self.n))
@@ -86,7 +87,7 @@ class JointEnvRunner(EnvRunner, Checkpointable):
             else:
                 x = torch.from_numpy(obs).transpose(0, 1)  # (n, E, obs_max)
                 a, _ = self.module.act(x, d=self.d, perturber=self.perturber, explore=explore,
-                                       generator=self.generator)
+                                       use_own_adversary=self.use_own_adversary, generator=self.generator)
                 acts = a.transpose(0, 1).numpy()
             next_obs, rew = [], np.empty((E, n), np.float32)
             done = False

@@ -3,13 +3,16 @@
 nets:   StackedMLP, JointNets            (per-agent networks stacked along a leading agent dim)
 losses: pure tensor functions            (each names the paper / GUIDE equation it implements)
 update: UpdateConfig, update_round, ...  (one learner round; the steps it is made of)
+runtime: tune_malloc                     (opt-in process setting: keep freed CPU memory for reuse)
 """
 
 from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, critic_loss, gumbel_softmax,
                      m3ddpg_shift, polyak_, replace_own_action, sample_gumbel_softmax, sample_uniform, td_target)
 from .nets import JointNets, StackedMLP, make_sequential
-from .update import (ALGORITHMS, Perturber, PreparedBatch, UpdateConfig, actor_step, adversary_perturber,
-                     adversary_step, critic_step, grad_reverse, make_optimizers, noise_perturber, prepare_batch,
+from .perturbers import FixedPerturber
+from .runtime import tune_malloc
+from .update import (ALGORITHMS, Perturber, PreparedBatch, UpdateConfig, actor_step,
+                     adversary_step, critic_step, grad_reverse, make_optimizers, prepare_batch,
                      simultaneous_gda_step, update_round)
 
 __all__ = [
@@ -17,6 +20,6 @@ __all__ = [
     "gumbel_softmax", "sample_gumbel_softmax", "sample_uniform", "td_target", "critic_loss", "actor_loss",
     "adversary_loss", "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_",
     "UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step", "actor_step", "adversary_step",
-    "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse", "noise_perturber",
-    "adversary_perturber", "ALGORITHMS",
+    "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse",
+    "FixedPerturber", "ALGORITHMS", "tune_malloc",
 ]

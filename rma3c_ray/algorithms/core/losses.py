@@ -10,8 +10,9 @@ from typing import Iterable, Sequence
 
 import torch
 
-__all__ = ["gumbel_softmax", "sample_gumbel_softmax", "td_target", "critic_loss", "actor_loss", "adversary_loss",
-           "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_", "UNIFORM_EPS"]
+__all__ = ["gumbel_softmax", "sample_gumbel_softmax", "sample_uniform", "td_target", "critic_loss", "actor_loss",
+           "adversary_loss", "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_",
+           "UNIFORM_EPS"]
 
 UNIFORM_EPS = 1e-10
 
@@ -19,7 +20,15 @@ UNIFORM_EPS = 1e-10
 def gumbel_softmax(logits: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     """Soft Gumbel-softmax sample, temperature 1, no straight-through (GUIDE section 2 "Actions"; openai/maddpg's
     SoftCategoricalPd.sample): softmax(logits - log(-log u)) over the last dim, u ~ U(0, 1) given explicitly."""
-    return torch.softmax(logits - torch.log(-torch.log(u)), dim=-1)
+    return _softmax_last(logits - torch.log(-torch.log(u)))
+
+
+def _softmax_last(z: torch.Tensor) -> torch.Tensor:
+    """softmax over the last dim. On CPU, torch's softmax over a short contiguous last dim (5 actions) is ~5x
+    slower than the same kernel over a strided dim, so it is run on a transposed view (same values)."""
+    if z.device.type == "cpu" and z.dim() >= 2 and z.shape[-1] <= 32:
+        return torch.softmax(z.transpose(-1, -2), dim=-2).transpose(-1, -2)
+    return torch.softmax(z, dim=-1)
 
 
 def sample_uniform(shape, *, device=None, dtype=None, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -38,7 +47,8 @@ def sample_gumbel_softmax(logits: torch.Tensor, generator: torch.Generator | Non
 
 def td_target(r: torch.Tensor, done: torch.Tensor, q_next: torch.Tensor, gamma: float) -> torch.Tensor:
     """MADDPG critic target (paper eq. equ:critic_maddpg; GUIDE section 2 step 1):
-    y = r + gamma * (1 - done) * Q'(x', a'). Broadcasts; the caller detaches (targets carry no gradient)."""
+    y = r + gamma * (1 - done) * Q'(x', a'). The paper's equation has no done term; openai/maddpg and the GUIDE
+    multiply by (1 - done), which only matters at terminal transitions. Broadcasts; computed without grad."""
     return r + gamma * (1.0 - done) * q_next
 
 
@@ -51,7 +61,8 @@ def critic_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
 def actor_loss(q: torch.Tensor, logits: torch.Tensor, reg: float = 1e-3) -> torch.Tensor:
     """Policy loss whose gradient is paper eq. equ:actor_maddpg (the deterministic policy gradient through the
     Gumbel-softmax action) plus openai/maddpg's logits regulariser (GUIDE section 2 step 2):
-    per agent -mean(Q_i) + reg * mean(logits_i^2). q: (n, B[, 1]), logits: (n, B, A) -> (n,)."""
+    per agent -mean(Q_i) + reg * mean(logits_i^2). q: (n, B[, 1]) or batch means (n, 1, 1); logits: (n, B, A)
+    -> (n,)."""
     return -q.flatten(1).mean(dim=1) + reg * logits.pow(2).flatten(1).mean(dim=1)
 
 
@@ -71,7 +82,8 @@ def replace_own_action(buffer_actions: torch.Tensor, new_actions: torch.Tensor) 
 
 
 def m3ddpg_shift(actions: torch.Tensor, grad: torch.Tensor, rate: torch.Tensor) -> torch.Tensor:
-    """M3DDPG's one linearised worst-case step (Li et al. 2019, "MAAC"; GUIDE section 3):
+    """M3DDPG's one linearised worst-case step (Li et al. 2019, Multi-Agent Adversarial Learning; GUIDE section 3;
+    paper appendix "MADDPG": a_-i = argmin Q_i, approximated by one normalised gradient step):
     a_j <- a_j + rate[i, j] * g_ij / max(||g_ij||_2, 1e-12), g_ij = d(-Q_i)/d a_j (per sample, norm over the
     action dim). actions, grad: (n, B, n, A); rate (n, n) with rate[i, i] = 0 (agent i's own action stays).
     The caller passes a detached ``grad`` (the shift direction is a constant, tf.stop_gradient in their code).

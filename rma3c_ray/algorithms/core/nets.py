@@ -91,14 +91,19 @@ class StackedMLP(nn.Module):
     def forward(self, x: torch.Tensor, frozen: bool = False) -> torch.Tensor:
         """x: (n, B, in) -> (n, B, out). ``frozen``: the weights are detached, so no gradient is computed for
         them (gradients still flow to x)."""
+        return self.forward_from(x, 0, frozen)
+
+    def forward_from(self, x: torch.Tensor, start: int, frozen: bool = False) -> torch.Tensor:
+        """Layers ``start``.. only: x is the input of layer ``start`` (after its ReLU). Used when a first
+        layer's input is partly constant and its product is computed once (``update._OwnActionCritic``)."""
         last = self.n_layers - 1
-        for k in range(self.n_layers):
+        for k in range(start, self.n_layers):
             w, b = self.weights[k], self.biases[k]
             if frozen:
                 w, b = w.detach(), b.detach()
             x = torch.baddbmm(b, x, w)
             if k < last:
-                x = torch.relu(x)
+                x = x.relu_()  # in place: baddbmm's backward needs its inputs, not its output
         return x
 
     # ---- one agent's slice <-> a plain nn.Sequential (tests, reference implementation, export) -------------
@@ -126,8 +131,9 @@ class StackedMLP(nn.Module):
 
     def to_sequential(self, i: int) -> nn.Sequential:
         net = make_sequential(self.in_dims[i], self.out_dims[i], self.hidden)
+        net.to(device=self.weights[0].device, dtype=self.weights[0].dtype)
         net.load_state_dict(self.agent_state(i))
-        return net.to(device=self.weights[0].device, dtype=self.weights[0].dtype)
+        return net
 
 
 class JointNets(nn.Module):

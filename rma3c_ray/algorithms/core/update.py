@@ -8,8 +8,8 @@ Reading order (GUIDE section 2, "RMA3C as the authors ran it"; paper Alg. alg:ac
 
 One mechanism serves every variant: the observation an actor sees inside the update is produced by
   * RMA3C: the learned adversary, rho_i = o_i + d tanh(chi_i(o_i)) (target adversary for the critic target);
-  * baselines: an optional ``perturber(nets, obs, target) -> obs'`` hook, e.g. "w/ N" (``noise_perturber``) or
-    "w/ chi*" (``adversary_perturber`` on nets with loaded, frozen adversaries); default: identity (plain
+  * baselines: an optional ``perturber(nets, obs, target) -> obs'`` hook, e.g. "w/ N" or "w/ chi*"
+    (``FixedPerturber`` in perturbers.py); default: identity (plain
     MADDPG/M3DDPG). Like the authors, the perturbed observation feeds the target actions and the policy-gradient
     input; the critics always see the true observations.
 
@@ -39,7 +39,7 @@ from .nets import JointNets
 
 __all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step", "actor_step",
            "adversary_step", "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse",
-           "noise_perturber", "adversary_perturber", "ALGORITHMS"]
+           "ALGORITHMS"]
 
 ALGORITHMS = ("maddpg", "m3ddpg", "rma3c")
 
@@ -62,6 +62,8 @@ class UpdateConfig:
     adv_eps: float = 1e-3             # M3DDPG step size: critic target (all other agents), actor (opponents)
     adv_eps_s: float = 1e-5           # M3DDPG step size for teammates in the actor loss
     teams: Optional[Sequence[int]] = field(default=None)  # team id per agent; None = one team
+    train_actors: bool = True         # False: actors frozen, only critics (+ adversaries) learn, i.e. RMA3C's
+    #                                   adversary update against a FIXED policy (best response, Prop 4.1)
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -91,9 +93,9 @@ class UpdateConfig:
         teams = torch.as_tensor(list(self.teams) if self.teams is not None else [0] * n, device=device)
         if teams.numel() != n:
             raise ValueError(f"teams needs one entry per agent ({n}), got {teams.numel()}")
-        same = teams.view(n, 1) == teams.view(1, n)
-        rate = torch.where(same, torch.tensor(self.adv_eps_s), torch.tensor(self.adv_eps)).to(device, dtype)
-        return rate * (1.0 - torch.eye(n, device=device, dtype=dtype))
+        same = (teams.view(n, 1) == teams.view(1, n)).to(dtype or torch.get_default_dtype())
+        rate = self.adv_eps + (self.adv_eps_s - self.adv_eps) * same
+        return rate * (1.0 - torch.eye(n, device=device, dtype=rate.dtype))
 
 
 class PreparedBatch(NamedTuple):
@@ -130,7 +132,8 @@ def prepare_batch(nets: JointNets, batch: Mapping[str, torch.Tensor] | PreparedB
         done = done.t().unsqueeze(-1)
     else:
         raise ValueError(f"dones must be (B,) or (B, {n}), got {tuple(done.shape)}")
-    obs_t, nxt_t = obs.transpose(0, 1) * nets.obs_mask, nxt.transpose(0, 1) * nets.obs_mask
+    obs_t = (obs.transpose(0, 1) * nets.obs_mask).contiguous()  # padding forced to zero
+    nxt_t = (nxt.transpose(0, 1) * nets.obs_mask).contiguous()
     return PreparedBatch(obs_t, nets.flat_obs(obs_t), act, rew.t().unsqueeze(-1), nxt_t, nets.flat_obs(nxt_t),
                          done)
 
@@ -156,6 +159,11 @@ def _noise(nets: JointNets, B: int, generator) -> torch.Tensor:
     return sample_uniform((nets.n, B, nets.act_dim), device=nets.device, dtype=nets.dtype, generator=generator)
 
 
+def _zero_grad(net) -> None:
+    for p in net.parameters():  # = opt.zero_grad(set_to_none=True) for an optimizer over net, minus overhead
+        p.grad = None
+
+
 def _clip_and_step(opt, net, cfg: UpdateConfig) -> None:
     if cfg.grad_clip is not None:
         clip_grad_norm_per_agent_(net.parameters(), cfg.grad_clip)
@@ -170,6 +178,46 @@ def _m3ddpg_adversarial(nets: JointNets, critics, flat_obs: torch.Tensor, joint:
         q = critics(nets.critic_input(flat_obs, probe), frozen=True)
         (g,) = torch.autograd.grad(-q.sum(), probe)
     return m3ddpg_shift(joint, g, rate)
+
+
+class _OwnActionCritic:
+    """Q_i(o, a_i, a_-i from the buffer) as a function of agent i's own action a_i alone, critic frozen.
+
+    The critics' first layer is affine: [o, a_1..a_n] W_0 + b_0 = ([o, a_-i, 0 in slot i] W_0 + b_0) + a_i W_0^(i),
+    W_0^(i) = the A rows of W_0 that multiply slot i. The bracket does not change while the critics are frozen
+    (the whole GDA phase), so it is computed once; every policy evaluation then multiplies only A columns and
+    never builds the (n, B, n, A) joint action. Same function as ``nets.critics(critic_input(o,
+    replace_own_action(buffer, a)), frozen=True)`` (tested); fewer FLOPs and memory passes.
+    """
+
+    def __init__(self, nets: JointNets, p: PreparedBatch):
+        n, A, S, B = nets.n, nets.act_dim, nets.obs_total, p.obs.shape[1]
+        if nets.critics.n_layers < 2:
+            raise ValueError("the critics need at least one hidden layer")
+        w0, b0 = nets.critics.weights[0].detach(), nets.critics.biases[0].detach()
+        with torch.no_grad():
+            zero_own = torch.zeros(n, B, A, device=nets.device, dtype=nets.dtype)
+            x = nets.critic_input(p.flat_obs, replace_own_action(p.actions, zero_own))
+            self.const = torch.baddbmm(b0, x, w0)  # (n, B, H)
+        ar = torch.arange(n, device=nets.device)
+        self.w_own = w0[:, S:].reshape(n, n, A, w0.shape[-1])[ar, ar]  # (n, A, H): rows of slot i, critic i
+        self.critics = nets.critics
+
+    def __call__(self, a: torch.Tensor) -> torch.Tensor:
+        """a: (n, B, A) agent i's action for critic i -> Q (n, B, 1); gradients flow to a only."""
+        h = torch.baddbmm(self.const, a, self.w_own).relu_()
+        return self.critics.forward_from(h, 1, frozen=True)
+
+    def batch_mean(self, a: torch.Tensor) -> torch.Tensor:
+        """mean_b Q_i(o_b, a_b) -> (n, 1, 1), all the policy losses need. The last critic layer is affine, so
+        the batch mean is taken before it: mean_b(h_b W + c) = (mean_b h_b) W + c (exact). Its backward is a
+        broadcast view instead of an (n, B, H) outer product."""
+        c = self.critics
+        h = torch.baddbmm(self.const, a, self.w_own).relu_()
+        for k in range(1, c.n_layers - 1):
+            h = torch.baddbmm(c.biases[k].detach(), h, c.weights[k].detach()).relu_()
+        h_mean = h.sum(dim=1, keepdim=True) / h.shape[1]  # sum: its backward is an expand (no copy)
+        return torch.baddbmm(c.biases[-1].detach(), h_mean, c.weights[-1].detach())
 
 
 # ---- 1. critic ---------------------------------------------------------------------------------------------
@@ -187,40 +235,44 @@ def _critic_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, critic_
         y = td_target(p.rewards, p.dones, q_next, cfg.gamma)  # paper eq. equ:critic_maddpg
     q = nets.critics(nets.critic_input(p.flat_obs, p.actions))
     loss = critic_loss(q, y)
-    opt.zero_grad(set_to_none=True)
+    _zero_grad(nets.critics)
     loss.sum().backward()
     _clip_and_step(opt, nets.critics, cfg)
     return {"critic_loss": loss.detach().mean(), "q_mean": q.detach().mean(), "target_mean": y.mean()}
 
 
 # ---- 2. policies -------------------------------------------------------------------------------------------
-def _actor_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, actor_rate=None):
+def _actor_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, actor_rate=None, own_critic=None,
+                o_pi=None):
     B = p.obs.shape[1]
-    o_pi = _policy_obs(nets, p.obs, cfg, perturber, target=False)  # adversary frozen (no grad at all)
+    if o_pi is None:  # RMA3C: o + d tanh(chi(o)), adversary frozen (no grad at all); baselines: perturber
+        o_pi = _policy_obs(nets, p.obs, cfg, perturber, target=False)
     logits = nets.actors(o_pi)
     a = gumbel_softmax(logits, _noise(nets, B, generator))
-    joint = replace_own_action(p.actions, a)  # a_i fresh, a_-i from the buffer (paper eq. equ:actor_maddpg)
     if cfg.algorithm == "m3ddpg":
-        # Li et al.: a_-i shifted towards the worst case; unlike the authors' code (adv_q computed, plain q used),
-        # the loss below is evaluated at the shifted actions, as M3DDPG's objective says.
+        # a_i fresh, a_-i from the buffer (paper eq. equ:actor_maddpg), then a_-i shifted towards the worst case
+        # (Li et al.). Unlike the authors' code (adv_q computed, plain q used), the loss is evaluated at the
+        # shifted actions, as M3DDPG's objective says.
         rate = actor_rate if actor_rate is not None else cfg.actor_rate(nets.n, nets.device, nets.dtype)
-        joint = _m3ddpg_adversarial(nets, nets.critics, p.flat_obs, joint, rate)
-    q = nets.critics(nets.critic_input(p.flat_obs, joint), frozen=True)
+        joint = _m3ddpg_adversarial(nets, nets.critics, p.flat_obs, replace_own_action(p.actions, a), rate)
+        q = nets.critics(nets.critic_input(p.flat_obs, joint), frozen=True)
+    else:  # Q_i(o, a_i = pi_i(rho_i), a_-i from the buffer), critic frozen
+        q = (own_critic or _OwnActionCritic(nets, p)).batch_mean(a)
     loss = actor_loss(q, logits, cfg.logits_reg)
-    opt.zero_grad(set_to_none=True)
+    _zero_grad(nets.actors)
     loss.sum().backward()
     _clip_and_step(opt, nets.actors, cfg)
     return {"actor_loss": loss.detach().mean(), "actor_q_mean": q.detach().mean()}
 
 
-def _adversary_step(nets, opt, p: PreparedBatch, cfg, generator):
+def _adversary_step(nets, opt, p: PreparedBatch, cfg, generator, own_critic=None, rho=None):
     B = p.obs.shape[1]
-    # rho = o + d tanh(chi(o)) with chi live; actor and critic frozen (GUIDE section 2 step 2)
-    rho = nets.perturb(p.obs, cfg.d, target=False, frozen=False)
+    if rho is None:  # rho = o + d tanh(chi(o)) with chi live; actor and critic frozen (GUIDE section 2 step 2)
+        rho = nets.perturb(p.obs, cfg.d, target=False, frozen=False)
     a = gumbel_softmax(nets.actors(rho, frozen=True), _noise(nets, B, generator))
-    q = nets.critics(nets.critic_input(p.flat_obs, replace_own_action(p.actions, a)), frozen=True)
+    q = (own_critic or _OwnActionCritic(nets, p)).batch_mean(a)  # Q_i(o, a_i, a_-i from buffer), critic frozen
     loss = adversary_loss(q)
-    opt.zero_grad(set_to_none=True)
+    _zero_grad(nets.adversaries)
     loss.sum().backward()
     _clip_and_step(opt, nets.adversaries, cfg)
     return {"adversary_loss": loss.detach().mean()}
@@ -242,7 +294,7 @@ def grad_reverse(x: torch.Tensor) -> torch.Tensor:
     return _GradReverse.apply(x)
 
 
-def _simultaneous_gda_step(nets, opts, p: PreparedBatch, cfg, generator):
+def _simultaneous_gda_step(nets, opts, p: PreparedBatch, cfg, generator, own_critic=None):
     """Simultaneous GDA (paper eq. def_gda_update): both players' gradients at the same (theta_t, phi_t).
 
     One objective L = -mean Q_i + reg * mean(logits_i^2) (the actor's loss). The perturbation d tanh(chi(o))
@@ -257,10 +309,10 @@ def _simultaneous_gda_step(nets, opts, p: PreparedBatch, cfg, generator):
     rho = p.obs + grad_reverse(delta)
     logits = nets.actors(rho)
     a = gumbel_softmax(logits, _noise(nets, B, generator))
-    q = nets.critics(nets.critic_input(p.flat_obs, replace_own_action(p.actions, a)), frozen=True)
+    q = (own_critic or _OwnActionCritic(nets, p)).batch_mean(a)
     loss = actor_loss(q, logits, cfg.logits_reg)
-    opts["actor"].zero_grad(set_to_none=True)
-    opts["adversary"].zero_grad(set_to_none=True)
+    _zero_grad(nets.actors)
+    _zero_grad(nets.adversaries)
     loss.sum().backward()
     _clip_and_step(opts["actor"], nets.actors, cfg)
     _clip_and_step(opts["adversary"], nets.adversaries, cfg)
@@ -314,16 +366,27 @@ def update_round(nets: JointNets, opts: Mapping, batch, cfg: UpdateConfig, pertu
     rows = [_critic_step(nets, opts["critic"], p, cfg, perturber, generator,
                          critic_rate=cfg.critic_rate(n, dev, dt) if cfg.algorithm == "m3ddpg" else None)]
     if not cfg.has_adversary:
-        rows.append(_actor_step(nets, opts["actor"], p, cfg, perturber, generator,
-                                actor_rate=cfg.actor_rate(n, dev, dt) if cfg.algorithm == "m3ddpg" else None))
+        if cfg.train_actors:
+            rows.append(_actor_step(nets, opts["actor"], p, cfg, perturber, generator,
+                                    actor_rate=cfg.actor_rate(n, dev, dt) if cfg.algorithm == "m3ddpg" else None))
     else:
+        own = _OwnActionCritic(nets, p)  # the critics stay frozen for the whole GDA phase
         for _ in range(int(cfg.gda_steps)):
-            if cfg.simultaneous_gda:
-                rows.append(_simultaneous_gda_step(nets, opts, p, cfg, generator))
+            if not cfg.train_actors:  # best response: only the adversary ascends, against the fixed actors
+                rows.append(_adversary_step(nets, opts["adversary"], p, cfg, generator, own_critic=own))
+            elif cfg.simultaneous_gda:
+                rows.append(_simultaneous_gda_step(nets, opts, p, cfg, generator, own_critic=own))
             else:
-                rows.append(_actor_step(nets, opts["actor"], p, cfg, None, generator))
-                rows.append(_adversary_step(nets, opts["adversary"], p, cfg, generator))
-    pairs = [(nets.target_actors, nets.actors), (nets.target_critics, nets.critics)]
+                # The actor step and the adversary step that follows it see the same adversary chi_t, so its
+                # forward pass is shared: the actor step gets rho detached (adversary frozen), the adversary step
+                # backpropagates through the same graph after the actor's update (identical values).
+                rho = nets.perturb(p.obs, cfg.d, target=False, frozen=False)
+                rows.append(_actor_step(nets, opts["actor"], p, cfg, None, generator, own_critic=own,
+                                        o_pi=rho.detach()))
+                rows.append(_adversary_step(nets, opts["adversary"], p, cfg, generator, own_critic=own, rho=rho))
+    pairs = [(nets.target_critics, nets.critics)]
+    if cfg.train_actors:
+        pairs.append((nets.target_actors, nets.actors))
     if cfg.has_adversary:
         pairs.append((nets.target_adversaries, nets.adversaries))
     polyak_([t for tn, _ in pairs for t in tn.parameters()], [s for _, sn in pairs for s in sn.parameters()],
@@ -339,6 +402,8 @@ def make_optimizers(nets: JointNets, lr_actor: float = 0.01, lr_critic: float = 
                     lr_adversary: float = 1e-3, **adam_kwargs) -> dict:
     """One Adam per network kind over the stacked parameters (Adam is element-wise, so this equals one Adam per
     agent). Adversary lr defaults to the paper's 0.001 (the authors' code uses 0.01; GUIDE section 2)."""
+    if nets.device.type in ("cpu", "cuda"):
+        adam_kwargs.setdefault("fused", True)  # one kernel per step; same update rule
     opts = {"actor": torch.optim.Adam(nets.actors.parameters(), lr=lr_actor, **adam_kwargs),
             "critic": torch.optim.Adam(nets.critics.parameters(), lr=lr_critic, **adam_kwargs)}
     if nets.adversaries is not None:
@@ -346,25 +411,3 @@ def make_optimizers(nets: JointNets, lr_actor: float = 0.01, lr_critic: float = 
     return opts
 
 
-# ---- perturbers for the baselines ---------------------------------------------------------------------------
-def noise_perturber(d: float = 1.0, std: float = 0.5, low: float = -1.0, high: float = 1.0,
-                    generator: torch.Generator | None = None) -> Perturber:
-    """"w/ N" inside the update (GUIDE section 3): o + d * eps, eps ~ N(0, std^2) truncated to [low, high],
-    on target-action inputs and policy-gradient inputs alike (padded dims stay zero)."""
-
-    def perturb(nets: JointNets, obs: torch.Tensor, target: bool) -> torch.Tensor:
-        eps = torch.empty_like(obs)
-        torch.nn.init.trunc_normal_(eps, 0.0, std, low, high, generator=generator)
-        return obs + d * eps * nets.obs_mask
-
-    return perturb
-
-
-def adversary_perturber(d: float = 1.0) -> Perturber:
-    """"w/ chi*": perturb with the nets' own (loaded, never trained) adversaries, frozen, for both the target
-    actions and the policy input."""
-
-    def perturb(nets: JointNets, obs: torch.Tensor, target: bool) -> torch.Tensor:
-        return nets.perturb(obs, d, target=False, frozen=True)
-
-    return perturb

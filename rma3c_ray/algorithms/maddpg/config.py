@@ -121,6 +121,9 @@ class MADDPGConfig(AlgorithmConfig):
                     logits_reg=self.logits_reg, grad_clip=self.grad_clip, teams=self.task_info()["teams"])
 
     def validate(self) -> None:
+        from ray.util import log_once
+
+        log_once(f"{self.algo_class.__name__}_on_new_api_stack")  # new-stack only: RLlib's notice is noise
         super().validate()
         from rma3c_ray.envs import TASKS, parse_perturb
 
@@ -156,6 +159,10 @@ class MADDPGConfig(AlgorithmConfig):
         spec = parse_perturb(self.train_perturb)
         need(not (self.has_adversary and spec.mode != "none"),
              f"{self.algo_name} trains its own adversary; set train_perturb to 'none' (got {self.train_perturb!r})")
+        if spec.mode == "adversary":  # fail now, not in the learner: missing file or another task's chi*
+            from rma3c_ray.algorithms.common.perturbers import load_adversaries
+
+            load_adversaries(spec.source, {"obs_dims": self.task_info()["obs_dims"]})
         if spec.mode == "noise":
             need(self.noise_std > 0 and self.noise_low < self.noise_high,
                  "noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")

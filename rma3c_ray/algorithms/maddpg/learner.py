@@ -26,8 +26,12 @@ class MADDPGTorchLearner(TorchLearner):
         for name, (attr, lr_attr) in self.OPTIMIZERS.items():
             params = list(getattr(nets, attr).parameters())
             self.register_optimizer(module_id=module_id, optimizer_name=name,
-                                    optimizer=torch.optim.Adam(params), params=params,
+                                    optimizer=torch.optim.Adam(params, **self._adam_kwargs()), params=params,
                                     lr_or_lr_schedule=getattr(self.config, lr_attr))
+
+    def _adam_kwargs(self) -> dict:
+        # fused Adam: one kernel for all stacked parameters (equal math, measured faster on CPU)
+        return {"fused": True} if self._device is None or str(self._device).startswith(("cpu", "cuda")) else {}
 
     def build(self) -> None:
         super().build()

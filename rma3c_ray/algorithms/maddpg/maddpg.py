@@ -22,6 +22,7 @@ from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
 from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
 
 from rma3c_ray.algorithms.common.buffer import JointReplayBuffer
+from rma3c_ray.algorithms.common.perturbers import POLICY_FILE, save_policy
 from rma3c_ray.algorithms.maddpg.config import MADDPGConfig
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID
 
@@ -73,6 +74,23 @@ class MADDPG(Algorithm):
                                              inference_only=True)[COMPONENT_LEARNER][COMPONENT_RL_MODULE]
         weights = state[MODULE_ID]
         self.env_runner_group.foreach_env_runner(lambda r: r.set_policy_state(weights), local_env_runner=True)
+
+    def load_actors(self, state: dict) -> None:
+        """Put a trained policy's actors (a ``policy.pt`` state dict) into the learner, targets included, and
+        onto the env runners; used to train a best-response adversary against a frozen policy."""
+        import torch
+
+        prefix = "nets.actors."
+        actors = {k[len(prefix):]: torch.as_tensor(v) for k, v in state.items() if k.startswith(prefix)}
+
+        def _load(learner):
+            nets = learner.module[MODULE_ID].nets
+            nets.actors.load_state_dict(actors)
+            nets.target_actors.load_state_dict(actors)
+            return True
+
+        self.learner_group.foreach_learner(_load)
+        self._sync_policy()
 
     def _learner_metrics(self) -> dict:
         out = self.learner_group.foreach_learner(lambda learner: learner.pop_metrics())
@@ -147,11 +165,20 @@ class MADDPG(Algorithm):
         tmp = p / (STATE_FILE + ".tmp")
         tmp.write_text(json.dumps(state))
         os.replace(tmp, p / STATE_FILE)
-        self._save_extras(p)
+        self._export_policy(p)
         return path
 
-    def _save_extras(self, path: Path) -> None:
-        """Hook for subclasses (RMA3C exports its adversaries)."""
+    def export_settings(self) -> dict:
+        """The settings that rebuild this run's networks and envs (for evaluation and w/ chi*)."""
+        c = self.config
+        return {"hidden": list(c.hidden), "d": c.d, "reward_mode": c.reward_mode, "episode_len": c.episode_len}
+
+    def _export_policy(self, path: Path) -> None:
+        state = self.learner_group.get_state(components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE,
+                                             inference_only=True)[COMPONENT_LEARNER][COMPONENT_RL_MODULE][MODULE_ID]
+        save_policy(path / POLICY_FILE, state,
+                    {"algo": self.config.algo_name, "task": self.config.task, "obs_dims": self.task_info["obs_dims"],
+                     "seed": self.config.seed, "iteration": self.iteration, "settings": self.export_settings()})
 
     def restore_from_path(self, path, *args, **kwargs):
         p = Path(path)

@@ -36,11 +36,13 @@ class JointModule(TorchRLModule, InferenceOnlyAPI):
         raise NotImplementedError("JointModule is driven by JointEnvRunner.act() and the family's learner")
 
     @torch.no_grad()
-    def act(self, obs: torch.Tensor, *, d: float, perturber=None, explore: bool = True, generator=None):
+    def act(self, obs: torch.Tensor, *, d: float, perturber=None, use_own_adversary: bool = True,
+            explore: bool = True, generator=None):
         """obs (n, E, obs_max) TRUE observations -> (soft actions (n, E, act_dim), perturbed obs).
-        The agent sees o + d*tanh(chi(o)) with its own adversary (RMA3C) or the fixed perturber (baselines)."""
+        The agent sees o + d*tanh(chi(o)) with its own adversary (RMA3C training) or the fixed perturber
+        (baselines; any policy at evaluation)."""
         nets = self.nets
-        if nets.adversaries is not None:
+        if use_own_adversary and nets.adversaries is not None:
             seen = nets.perturb(obs, d)
         elif perturber is not None:
             seen = perturber(nets, obs, target=False, generator=generator)

@@ -24,6 +24,7 @@ class RMA3CConfig(MADDPGConfig):
         self.adversary_lr = 0.001
         self.gda_steps = 20
         self.simultaneous_gda = False
+        self.train_actors = True
 
     def get_default_learner_class(self):
         from rma3c_ray.algorithms.rma3c.learner import RMA3CTorchLearner
@@ -31,7 +32,8 @@ class RMA3CConfig(MADDPGConfig):
         return RMA3CTorchLearner
 
     def update_kwargs(self) -> dict:
-        return {**super().update_kwargs(), "gda_steps": self.gda_steps, "simultaneous_gda": self.simultaneous_gda}
+        return {**super().update_kwargs(), "gda_steps": self.gda_steps, "simultaneous_gda": self.simultaneous_gda,
+                "train_actors": self.train_actors}
 
     def validate(self) -> None:
         super().validate()

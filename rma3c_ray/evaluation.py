@@ -1,0 +1,70 @@
+"""Evaluate a trained policy (any algorithm of the family) under a test perturbation, in paper reward units.
+
+The policy's actors come from the checkpoint's ``policy.pt``; the test perturbation is ``none``, ``noise``
+(w/ N, same budget d) or ``adversary:<RMA3C checkpoint>`` (w/ chi*). An RMA3C policy is tested WITHOUT its
+own adversary unless that is the test perturbation. Actions are sampled (Gumbel-softmax), as openai/maddpg
+does at test time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rma3c_ray.algorithms.common.perturbers import load_policy
+
+
+def policy_runner(checkpoint: str, perturb: str = "none", *, seed: int = 0, d: float | None = None,
+                  num_envs: int = 8):
+    """A local JointEnvRunner acting with the checkpoint's actors under ``perturb``."""
+    from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
+    from rma3c_ray.train import build_config
+
+    blob = load_policy(checkpoint)
+    meta = blob["meta"]
+    settings = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
+    settings["d"] = meta["settings"]["d"] if d is None else d
+    settings["num_envs_per_env_runner"] = num_envs
+    # the actors are the same network in every algorithm of the family: a MADDPG-shaped runner loads them
+    cfg = build_config("maddpg", meta["task"], seed, perturb, settings)
+    runner = JointEnvRunner(config=cfg, worker_index=0)
+    runner.set_policy_state(blob["state_dict"])
+    return runner
+
+
+def evaluate(checkpoint: str, perturb: str = "none", episodes: int = 100, *, seed: int = 0,
+             d: float | None = None, num_envs: int = 8) -> np.ndarray:
+    """Episode returns (sum over agents and steps) of ``episodes`` test episodes."""
+    runner = policy_runner(checkpoint, perturb, seed=seed, d=d, num_envs=num_envs)
+    returns: list[float] = []
+    ep_len = runner.config.episode_len
+    while len(returns) < episodes:
+        out = runner.sample(num_env_steps=ep_len * runner.num_envs)
+        returns += [e["return"] for e in out["episodes"]]
+    return np.array(returns[:episodes])
+
+
+def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, seed: int = 0,
+                        d: float | None = None, settings: dict | None = None, progress=None) -> str:
+    """Train a fresh RMA3C adversary against the FROZEN policy of ``checkpoint`` (the adversaries' MDP of
+    Prop 4.1, solved approximately with RMA3C's adversary update: critic steps + adversary ascent steps,
+    actors fixed). Returns a checkpoint directory whose policy.pt holds that adversary (usable as
+    ``adversary:<dir>``). Needs Ray initialised."""
+    from rma3c_ray.train import build_config
+
+    blob = load_policy(checkpoint)
+    meta = blob["meta"]
+    s = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
+    s["d"] = meta["settings"]["d"] if d is None else d
+    s.update(settings or {})
+    s["train_actors"] = False
+    cfg = build_config("rma3c", meta["task"], seed, "none", s)
+    algo = cfg.build_algo()
+    try:
+        algo.load_actors(blob["state_dict"])
+        while algo.counters["episodes"] < episodes:
+            fam = algo.train()["family"]
+            if progress:
+                progress(fam)
+        return algo.save_to_path(str(out_dir))
+    finally:
+        algo.stop()

@@ -1,0 +1,173 @@
+"""The algorithm family on a real local Ray cluster: smoke over the registry x tasks, checkpoints with the
+replay buffer, resume, determinism, training perturbation modes, env-runner restarts."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from rma3c_ray.algorithms import ALGORITHMS
+from rma3c_ray.envs import TASKS
+from rma3c_ray.errors import UserError
+from tests.conftest import tiny_config
+
+pytestmark = pytest.mark.usefixtures("ray_local")
+
+
+def _module_state(algo):
+    from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
+
+    return algo.learner_group.get_state(components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE)[
+        COMPONENT_LEARNER][COMPONENT_RL_MODULE]["joint"]
+
+
+@pytest.mark.parametrize("algo_name", list(ALGORITHMS))
+@pytest.mark.parametrize("task", list(TASKS))
+def test_smoke_every_algorithm_on_every_task(algo_name, task):
+    spec = ALGORITHMS[algo_name]
+    cfg = tiny_config(algo_name, task)
+    algo = cfg.build_algo()
+    try:
+        for _ in range(3):
+            fam = algo.train()["family"]
+        assert fam["updates_lifetime"] > 0
+        assert np.isfinite(fam["loss/critic_loss"]) and np.isfinite(fam["loss/actor_loss"])
+        assert ("loss/adversary_loss" in fam) == spec.has_adversary
+        assert np.isfinite(fam["episode_return_mean"])
+        n_agents = len(cfg.task_info()["agents"])
+        assert len([k for k in fam if k.startswith("agent_return/")]) == n_agents
+    finally:
+        algo.stop()
+
+
+def test_checkpoint_round_trip_and_resume(tmp_path):
+    cfg = tiny_config("rma3c")
+    algo = cfg.build_algo()
+    for _ in range(3):
+        algo.train()
+    path = tmp_path / "ckpt"
+    algo.save_to_path(str(path))
+    state, buf, it = _module_state(algo), {k: v[: len(algo.buffer)].copy() for k, v in algo.buffer.data.items()}, algo.iteration
+    counters = dict(algo.counters)
+    algo.stop()
+
+    algo2 = tiny_config("rma3c").build_algo()
+    try:
+        algo2.restore_from_path(str(path))
+        state2 = _module_state(algo2)
+        assert state.keys() == state2.keys()
+        for k in state:
+            np.testing.assert_array_equal(state[k], state2[k], err_msg=k)
+        assert len(algo2.buffer) == len(buf["obs"])
+        for k, v in buf.items():
+            np.testing.assert_array_equal(algo2.buffer.data[k][: len(algo2.buffer)], v, err_msg=k)
+        assert algo2.iteration == it and algo2.counters == counters
+        # the env runners act with the restored actors and adversaries
+        runner = algo2.env_runner_group.local_env_runner
+        for k, v in runner.module.get_state().items():
+            np.testing.assert_array_equal(v, state[k], err_msg=k)
+        fam = algo2.train()["family"]
+        assert algo2.iteration == it + 1
+        assert fam["env_steps_lifetime"] == counters["env_steps"] + fam["env_steps"]
+        assert fam["updates"] > 0  # the restored buffer is past warm-up: it learns right away
+    finally:
+        algo2.stop()
+
+
+def test_restore_refuses_checkpoint_from_another_task(tmp_path):
+    algo = tiny_config("maddpg", "cn").build_algo()
+    algo.train()
+    algo.save_to_path(str(tmp_path / "c"))
+    algo.stop()
+    other = tiny_config("maddpg", "ka").build_algo()
+    try:
+        with pytest.raises(UserError, match="from task 'cn'"):
+            other.restore_from_path(str(tmp_path / "c"))
+    finally:
+        other.stop()
+
+
+@pytest.mark.parametrize("algo_name", list(ALGORITHMS))
+def test_same_seed_same_first_iterations(algo_name):
+    runs = []
+    for _ in range(2):
+        algo = tiny_config(algo_name, seed=3, steps_per_iteration=400).build_algo()
+        try:
+            runs.append(algo.train()["family"])
+        finally:
+            algo.stop()
+    a, b = runs
+    assert a["updates"] > 0
+    keys = [k for k in a if k.startswith(("episode_return", "agent_return", "loss/", "q_mean"))]
+    assert keys
+    for k in keys:
+        assert a[k] == b[k], k
+
+
+def test_baseline_trained_with_noise_and_with_chi_star(tmp_path):
+    rma3c = tiny_config("rma3c").build_algo()
+    rma3c.train()
+    rma3c.train()
+    ckpt = tmp_path / "rma3c"
+    rma3c.save_to_path(str(ckpt))
+    rma3c.stop()
+    assert (ckpt / "policy.pt").is_file()
+    for perturb in ("noise", f"adversary:{ckpt}"):
+        algo = tiny_config("maddpg", perturb=perturb).build_algo()
+        try:
+            for _ in range(2):
+                fam = algo.train()["family"]
+            assert fam["updates"] > 0 and np.isfinite(fam["loss/critic_loss"])
+            runner = algo.env_runner_group.local_env_runner
+            assert runner.perturber is not None and runner.perturber.mode == perturb.split(":")[0]
+            # the env runner's agents act on perturbed observations, inside the budget
+            obs = torch.zeros(3, 5, runner.obs_max)
+            seen = runner.perturber(runner.module.nets, obs)
+            assert 0 < seen.abs().max() <= rma3c.config.d + 1e-6
+        finally:
+            algo.stop()
+    with pytest.raises(UserError, match="observation sizes"):
+        tiny_config("maddpg", "ka", perturb=f"adversary:{ckpt}").build_algo()
+
+
+def test_bad_configs_are_user_errors():
+    for settings, needle in [({"actor_lr": -1}, "actor_lr"), ({"gamma": 1.5}, "gamma"), ({"d": -0.1}, "budget d"),
+                             ({"warmup_steps": 10}, "warmup_steps"), ({"bogus": 1}, "unknown maddpg setting"),
+                             ({"gda_steps": 0}, "unknown maddpg setting")]:
+        with pytest.raises(UserError, match=needle):
+            tiny_config("maddpg", **settings)
+    with pytest.raises(UserError, match="gda_steps"):
+        tiny_config("rma3c", gda_steps=0)
+    with pytest.raises(UserError, match="trains its own adversary"):
+        tiny_config("rma3c", perturb="noise")
+    with pytest.raises(UserError, match="unknown algorithm"):
+        tiny_config("dqn")
+
+
+def test_crashed_env_runner_is_restarted(tmp_path):
+    algo = tiny_config("maddpg", num_env_runners=1).build_algo()
+    try:
+        algo.train()
+        pid = algo.env_runner_group.foreach_env_runner(lambda r: r.get_pid(), local_env_runner=False)[0]
+        os.kill(pid, signal.SIGKILL)
+        time.sleep(1.0)
+        restarts = 0
+        for _ in range(8):
+            fam = algo.train()["family"]
+            restarts = fam["env_runner_restarts"]
+            if restarts and fam["env_steps"] > 0:
+                break
+        assert restarts >= 1
+        new_pid = algo.env_runner_group.foreach_env_runner(lambda r: r.get_pid(), local_env_runner=False)[0]
+        assert new_pid != pid
+        fam = algo.train()["family"]
+        assert fam["env_steps"] > 0 and fam["updates"] > 0
+        algo.save_to_path(str(tmp_path / "after_crash"))
+        assert (tmp_path / "after_crash" / "replay_buffer.npz").is_file()
+    finally:
+        algo.stop()

@@ -1,0 +1,504 @@
+"""The pure-PyTorch learner core (rma3c_ray.algorithms.core): losses against hand computations, finite-difference
+gradient checks, padding exactness, frozen networks, and the batched update against a per-agent reference loop."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+
+from rma3c_ray.algorithms.core import (FixedPerturber, ALGORITHMS, JointNets, StackedMLP, UpdateConfig, actor_loss, actor_step,
+                                       adversary_loss, adversary_step, clip_grad_norm_per_agent_,
+                                       critic_loss, critic_step, grad_reverse, gumbel_softmax, m3ddpg_shift,
+                                       make_optimizers, make_sequential, polyak_, prepare_batch,
+                                       replace_own_action, sample_gumbel_softmax, simultaneous_gda_step, td_target,
+                                       update_round)
+from rma3c_ray.algorithms.core.update import _OwnActionCritic
+
+_BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_learner.py"
+_spec = importlib.util.spec_from_file_location("bench_learner", _BENCH)
+bench = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench)
+ReferenceLearner = bench.ReferenceLearner
+
+F64 = torch.float64
+
+
+def gen(seed):
+    return torch.Generator().manual_seed(seed)
+
+
+def small_nets(obs_dims=(3, 5, 4), act=4, adversary=True, hidden=(16, 16), seed=1, dtype=F64):
+    return JointNets(list(obs_dims), act, hidden=hidden, adversary=adversary, generator=gen(seed), dtype=dtype)
+
+
+def small_batch(nets, B=32, seed=2, done_per_agent=False):
+    g = gen(seed)
+    n, A, dt = nets.n, nets.act_dim, nets.dtype
+    obs = torch.randn(B, n, nets.obs_max, generator=g, dtype=dt)
+    nxt = torch.randn(B, n, nets.obs_max, generator=g, dtype=dt)
+    mask = nets.obs_mask.squeeze(1).cpu()  # (n, obs_max): padded columns are zero in a real batch
+    a = torch.rand(B, n, A, generator=g, dtype=dt)
+    dshape = (B, n) if done_per_agent else (B,)
+    return {"obs": obs * mask, "next_obs": nxt * mask, "actions": a / a.sum(-1, keepdim=True),
+            "rewards": torch.randn(B, n, generator=g, dtype=dt),
+            "dones": (torch.rand(dshape, generator=g) < 0.2).to(dt)}
+
+
+# =============================================================================================================
+# losses against hand computations
+# =============================================================================================================
+def test_gumbel_softmax_by_hand():
+    # u = e^-1 => -log u = 1 => log(-log u) = 0: the sample is softmax(logits) = softmax([0, ln 2]) = [1/3, 2/3]
+    u = torch.full((2,), math.exp(-1.0), dtype=F64)
+    out = gumbel_softmax(torch.tensor([0.0, math.log(2.0)], dtype=F64), u)
+    assert torch.allclose(out, torch.tensor([1 / 3, 2 / 3], dtype=F64), atol=1e-15)
+    # u = (e^-e, e^-1) => log(-log u) = (1, 0) => softmax([0 - 1, 0 - 0]) = [1, e] / (1 + e)
+    u = torch.tensor([math.exp(-math.e), math.exp(-1.0)], dtype=F64)
+    out = gumbel_softmax(torch.zeros(2, dtype=F64), u)
+    e = math.e
+    assert torch.allclose(out, torch.tensor([1 / (1 + e), e / (1 + e)], dtype=F64), atol=1e-15)
+    # batched (n, B, A) layout, CPU transposed-softmax path == torch.softmax over the last dim
+    logits, u = torch.randn(3, 7, 5, dtype=F64), torch.rand(3, 7, 5, dtype=F64)
+    ref = torch.softmax(logits - torch.log(-torch.log(u)), dim=-1)
+    assert torch.allclose(gumbel_softmax(logits, u), ref, atol=1e-15)
+
+
+def test_sample_gumbel_softmax_reproducible_and_finite():
+    logits = torch.randn(3, 64, 5)
+    a, b = sample_gumbel_softmax(logits, gen(0)), sample_gumbel_softmax(logits, gen(0))
+    assert torch.equal(a, b)
+    assert torch.allclose(a.sum(-1), torch.ones(3, 64), atol=1e-6) and (a >= 0).all()
+    assert not torch.equal(a, sample_gumbel_softmax(logits, gen(1)))
+    # the clamp makes u = 0 and u -> 1 harmless
+    for u in (torch.zeros(5), torch.full((5,), 1.0 - 1e-7)):
+        assert torch.isfinite(gumbel_softmax(torch.zeros(5), u.clamp(1e-10, 1 - torch.finfo(torch.float32).eps))).all()
+
+
+def test_td_target_by_hand():
+    # y = r + gamma (1 - done) q' : [1 + 0.9 * 1 * 10, 2 + 0.9 * 0 * 10] = [10, 2]
+    y = td_target(torch.tensor([1.0, 2.0]), torch.tensor([0.0, 1.0]), torch.tensor([10.0, 10.0]), 0.9)
+    assert torch.allclose(y, torch.tensor([10.0, 2.0]))
+
+
+def test_critic_loss_by_hand():
+    # agent 0: ((1-0)^2 + (2-0)^2) / 2 = 2.5 ; agent 1: ((0-1)^2 + (0-3)^2) / 2 = 5
+    q = torch.tensor([[1.0, 2.0], [0.0, 0.0]]).unsqueeze(-1)
+    y = torch.tensor([[0.0, 0.0], [1.0, 3.0]]).unsqueeze(-1)
+    assert torch.allclose(critic_loss(q, y), torch.tensor([2.5, 5.0]))
+
+
+def test_actor_and_adversary_loss_by_hand():
+    # -mean(q) + reg mean(logits^2) = -(1 + 3)/2 + 0.1 * (1 + 1 + 0 + 4)/4 = -2 + 0.15 = -1.85
+    q = torch.tensor([[1.0, 3.0]]).unsqueeze(-1)
+    logits = torch.tensor([[[1.0, 1.0], [0.0, 2.0]]])
+    assert torch.allclose(actor_loss(q, logits, reg=0.1), torch.tensor([-1.85]))
+    assert torch.allclose(actor_loss(q, logits, reg=0.0), torch.tensor([-2.0]))
+    # adversary: +mean(q) per agent
+    assert torch.allclose(adversary_loss(torch.tensor([[1.0, 3.0], [-2.0, 0.0]])), torch.tensor([2.0, -1.0]))
+
+
+def test_replace_own_action_layout():
+    B, n, A = 2, 3, 2
+    buf = torch.arange(B * n * A, dtype=torch.float32).view(B, n, A)  # buffer: values 0..11
+    new = -1.0 - torch.arange(n * B * A, dtype=torch.float32).view(n, B, A)  # fresh: negative
+    out = replace_own_action(buf, new)
+    assert out.shape == (n, B, n, A)
+    for i in range(n):
+        for j in range(n):
+            expect = new[i] if i == j else buf[:, j]
+            assert torch.equal(out[i, :, j], expect)
+    # gradient reaches only the own slot
+    new = new.clone().requires_grad_(True)
+    replace_own_action(buf, new).sum().backward()
+    assert torch.equal(new.grad, torch.ones_like(new))
+
+
+def test_m3ddpg_shift_by_hand():
+    n, B, A = 2, 1, 2
+    a = torch.zeros(n, B, n, A)
+    g = torch.zeros(n, B, n, A)
+    g[0, 0, 1] = torch.tensor([3.0, 4.0])   # critic 0, agent 1: normalised (0.6, 0.8)
+    g[0, 0, 0] = torch.tensor([5.0, 0.0])   # own action: must stay (rate 0 on the diagonal)
+    g[1, 0, 0] = torch.tensor([0.0, -2.0])  # critic 1, agent 0: normalised (0, -1)
+    rate = torch.tensor([[0.0, 0.1], [0.01, 0.0]])
+    out = m3ddpg_shift(a, g, rate)
+    assert torch.allclose(out[0, 0, 1], torch.tensor([0.06, 0.08]))
+    assert torch.allclose(out[1, 0, 0], torch.tensor([0.0, -0.01]))
+    assert torch.equal(out[0, 0, 0], a[0, 0, 0]) and torch.equal(out[1, 0, 1], a[1, 0, 1])  # g = 0 there too
+    assert torch.isfinite(out).all()
+
+
+def test_m3ddpg_rates_from_teams():
+    cfg = UpdateConfig(algorithm="m3ddpg", teams=[0, 1, 1], adv_eps=1e-3, adv_eps_s=1e-5)
+    r = cfg.actor_rate(3)
+    expect = torch.tensor([[0, 1e-3, 1e-3], [1e-3, 0, 1e-5], [1e-3, 1e-5, 0]])
+    assert torch.allclose(r, expect)
+    assert torch.allclose(cfg.critic_rate(3), 1e-3 * (1 - torch.eye(3)))
+    assert torch.allclose(UpdateConfig(algorithm="m3ddpg").actor_rate(2), torch.tensor([[0, 1e-5], [1e-5, 0]]))
+
+
+def test_polyak_by_hand():
+    # (1 - 0.1) * [0, 10] + 0.1 * [10, 0] = [1, 9]
+    t, s = [torch.tensor([0.0, 10.0])], [torch.tensor([10.0, 0.0])]
+    polyak_(t, s, 0.1)
+    assert torch.allclose(t[0], torch.tensor([1.0, 9.0]))
+
+
+def test_clip_grad_norm_per_agent_matches_torch():
+    n = 4
+    shapes = [(n, 3, 5), (n, 1, 5), (n, 5, 2)]
+    params = [torch.zeros(s, requires_grad=True) for s in shapes]
+    g = gen(0)
+    scale = torch.tensor([0.01, 0.2, 3.0, 50.0])  # agents below and above the threshold
+    for p in params:
+        p.grad = torch.randn(p.shape, generator=g) * scale.view(n, *([1] * (p.dim() - 1)))
+    copies = [[p.grad[i].clone() for p in params] for i in range(n)]
+    norms = clip_grad_norm_per_agent_(params, 0.5)
+    for i in range(n):
+        own = [torch.zeros_like(c, requires_grad=True) for c in copies[i]]
+        for o, c in zip(own, copies[i]):
+            o.grad = c
+        total = nn.utils.clip_grad_norm_(own, 0.5)
+        assert torch.allclose(norms[i], total, rtol=1e-6)
+        for p, o in zip(params, own):
+            assert torch.allclose(p.grad[i], o.grad, rtol=1e-6, atol=1e-9)
+    # hand check: one agent, grad (3, 4) of norm 5 clipped to 0.5 => coef 0.5 / (5 + 1e-6)
+    p = torch.zeros(1, 2, requires_grad=True)
+    p.grad = torch.tensor([[3.0, 4.0]])
+    clip_grad_norm_per_agent_([p], 0.5)
+    assert torch.allclose(p.grad, torch.tensor([[3.0, 4.0]]) * 0.5 / (5 + 1e-6))
+
+
+# =============================================================================================================
+# networks: init, layout helpers, padding exactness
+# =============================================================================================================
+def test_stacked_init_matches_nn_linear_default():
+    torch.manual_seed(123)
+    st = StackedMLP(3, 6, 2, (8, 8))
+    torch.manual_seed(123)
+    seqs = [make_sequential(6, 2, (8, 8)) for _ in range(3)]
+    for i, m in enumerate(seqs):
+        for k, v in m.state_dict().items():
+            assert torch.equal(st.agent_state(i)[k], v), k
+    x = torch.randn(3, 10, 6)
+    out = st(x)
+    for i, m in enumerate(seqs):
+        assert torch.allclose(out[i], m(x[i]), atol=1e-6)
+    # generator: reproducible, and load/agent_state round-trip
+    a, b = StackedMLP(2, 4, 3, generator=gen(5)), StackedMLP(2, 4, 3, generator=gen(5))
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))
+    c = StackedMLP(2, 4, 3, generator=gen(6))
+    c.load_agent_state(1, a.agent_state(1))
+    assert all(torch.equal(p[1], q[1]) for p, q in zip(a.parameters(), c.parameters()))
+
+
+def test_frozen_forward_gives_input_grad_only():
+    st = StackedMLP(2, 4, 3, (5,), generator=gen(0))
+    x = torch.randn(2, 7, 4, requires_grad=True)
+    st(x, frozen=True).sum().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+    assert all(p.grad is None for p in st.parameters())
+
+
+def test_padding_is_exact():
+    obs_dims = [3, 5]
+    nets = JointNets(obs_dims, 4, hidden=(8, 8), adversary=True, generator=gen(0), dtype=F64)
+    B = 6
+    obs_list = [torch.randn(B, k, dtype=F64) for k in obs_dims]
+    padded = nets.pad(obs_list)
+    assert padded.shape == (2, B, 5) and torch.equal(padded[0, :, 3:], torch.zeros(B, 2, dtype=F64))
+    assert torch.equal(nets.flat_obs(padded), torch.cat(obs_list, dim=1))
+    # actors: same outputs and same gradients as unpadded per-agent networks with the same weights
+    seqs = [nets.actors.to_sequential(i) for i in range(2)]
+    out = nets.actors(padded)
+    w = torch.randn_like(out)
+    (out * w).sum().backward()
+    for i, m in enumerate(seqs):
+        ref = m(obs_list[i])
+        assert torch.allclose(out[i], ref, atol=1e-13)
+        (ref * w[i]).sum().backward()
+        for k, (name, p) in enumerate(m.named_parameters()):
+            g_st = (nets.actors.weights if name.endswith("weight") else nets.actors.biases)[k // 2].grad[i]
+            if name.endswith("weight"):
+                assert torch.allclose(g_st[:p.shape[1], :p.shape[0]], p.grad.t(), atol=1e-13)
+            else:
+                assert torch.allclose(g_st[0, :p.shape[0]], p.grad, atol=1e-13)
+    # padded input rows of agent 0's first layer: zero weight, zero gradient
+    assert torch.equal(nets.actors.weights[0][0, 3:], torch.zeros(2, 8, dtype=F64))
+    assert torch.equal(nets.actors.weights[0].grad[0, 3:], torch.zeros(2, 8, dtype=F64))
+    # adversary: the perturbation keeps padded dims at 0, stays in the L-inf ball, matches per-agent nets
+    rho = nets.perturb(padded, 0.3, frozen=False)
+    assert torch.equal(rho[0, :, 3:], torch.zeros(B, 2, dtype=F64))
+    assert ((rho - padded).abs() <= 0.3 + 1e-12).all()
+    for i in range(2):
+        m = nets.adversaries.to_sequential(i)
+        assert torch.allclose(rho[i, :, :obs_dims[i]], obs_list[i] + 0.3 * torch.tanh(m(obs_list[i])), atol=1e-13)
+    rho.sum().backward()
+    assert torch.equal(nets.adversaries.weights[-1].grad[0, :, 3:], torch.zeros(8, 2, dtype=F64))
+    assert torch.equal(nets.adversaries.weights[0].grad[0, 3:], torch.zeros(2, 8, dtype=F64))
+
+
+def test_critic_input_layout():
+    nets = JointNets([2, 3], 2, hidden=(4,))
+    flat = torch.arange(10.0).view(2, 5)               # B=2, sum(obs)=5
+    acts = torch.arange(16.0).view(2, 2, 2, 2) + 100   # (n_critics, B, n, A)
+    x = nets.critic_input(flat, acts)
+    assert x.shape == (2, 2, 9)
+    assert torch.equal(x[1, 0], torch.cat([flat[0], acts[1, 0].reshape(-1)]))
+    x3 = nets.critic_input(flat, acts[0])               # same joint action for every critic
+    assert torch.equal(x3[0], x3[1]) and torch.equal(x3[0], x[0])
+
+
+def test_own_action_critic_equals_full_critic():
+    nets = small_nets()
+    p = prepare_batch(nets, small_batch(nets))
+    a = torch.rand(nets.n, p.obs.shape[1], nets.act_dim, dtype=F64, requires_grad=True)
+    q_full = nets.critics(nets.critic_input(p.flat_obs, replace_own_action(p.actions, a)), frozen=True)
+    (g_full,) = torch.autograd.grad(q_full.sum(), a, retain_graph=True)
+    own = _OwnActionCritic(nets, p)
+    q_own = own(a)
+    (g_own,) = torch.autograd.grad(q_own.sum(), a)
+    assert torch.allclose(q_full, q_own, atol=1e-13) and torch.allclose(g_full, g_own, atol=1e-13)
+    # batch mean taken before the affine last layer: same value, same gradient as the mean of per-sample Q
+    q_bar = own.batch_mean(a)
+    assert q_bar.shape == (nets.n, 1, 1)
+    (g_bar,) = torch.autograd.grad(q_bar.sum(), a)
+    (g_mean,) = torch.autograd.grad(q_full.mean(dim=1).sum(), a)
+    assert torch.allclose(q_bar.flatten(), q_full.mean(dim=1).flatten(), atol=1e-13)
+    assert torch.allclose(g_bar, g_mean, atol=1e-14)
+    assert all(w.grad is None for w in nets.critics.parameters())
+
+
+# =============================================================================================================
+# finite-difference gradient checks (float64)
+# =============================================================================================================
+def test_gradcheck_actor_loss_through_frozen_critic():
+    nets = small_nets(obs_dims=(3, 2), act=3, hidden=(5, 5), adversary=False)
+    p = prepare_batch(nets, small_batch(nets, B=6))
+    u = torch.rand(2, 6, 3, generator=gen(3), dtype=F64).clamp(1e-3, 1 - 1e-3)
+    L = nets.actors.n_layers
+
+    def f(*params):  # the actor written out on explicit parameters (weights..., biases...)
+        x = p.obs
+        for k in range(L):
+            x = torch.baddbmm(params[L + k], x, params[k])
+            x = x.relu() if k < L - 1 else x
+        a = gumbel_softmax(x, u)
+        q = nets.critics(nets.critic_input(p.flat_obs, replace_own_action(p.actions, a)), frozen=True)
+        return actor_loss(q, x, 0.1).sum()
+
+    ws = [w.detach().clone().requires_grad_(True) for w in nets.actors.weights]
+    bs = [b.detach().clone().requires_grad_(True) for b in nets.actors.biases]
+    # the stacked module computes the same function
+    assert torch.allclose(f(*ws, *bs), actor_loss(nets.critics(nets.critic_input(
+        p.flat_obs, replace_own_action(p.actions, gumbel_softmax(nets.actors(p.obs), u))), frozen=True),
+        nets.actors(p.obs), 0.1).sum())
+    assert torch.autograd.gradcheck(f, ws + bs, eps=1e-6, atol=1e-6)
+
+
+def test_gradcheck_critic_loss():
+    nets = small_nets(obs_dims=(2, 2), act=2, hidden=(4,), adversary=False)
+    p = prepare_batch(nets, small_batch(nets, B=5))
+    y = torch.randn(2, 5, 1, dtype=F64)
+    x = nets.critic_input(p.flat_obs, p.actions)
+
+    def f(w0, w1, b0, b1):
+        h = torch.baddbmm(b0, x, w0).relu()
+        return critic_loss(torch.baddbmm(b1, h, w1), y).sum()
+
+    args = [t.detach().clone().requires_grad_(True) for t in (*nets.critics.weights, *nets.critics.biases)]
+    assert torch.autograd.gradcheck(f, args, eps=1e-6, atol=1e-6)
+
+
+def test_gradcheck_perturbation_path_and_grad_reverse():
+    nets = small_nets(obs_dims=(3, 2), act=3, hidden=(5,), adversary=True)
+    p = prepare_batch(nets, small_batch(nets, B=4))
+    u = torch.rand(2, 4, 3, generator=gen(4), dtype=F64).clamp(1e-3, 1 - 1e-3)
+    own = _OwnActionCritic(nets, p)
+
+    def adv_obj(w0, w1, b0, b1, reverse=False):
+        h = torch.baddbmm(b0, p.obs, w0).relu()
+        delta = 0.7 * torch.tanh(torch.baddbmm(b1, h, w1)) * nets.obs_mask
+        rho = p.obs + (grad_reverse(delta) if reverse else delta)
+        a = gumbel_softmax(nets.actors(rho, frozen=True), u)
+        return adversary_loss(own(a)).sum()
+
+    args = [t.detach().clone().requires_grad_(True)
+            for t in (*nets.adversaries.weights, *nets.adversaries.biases)]
+    assert torch.autograd.gradcheck(adv_obj, args, eps=1e-6, atol=1e-6)
+    # gradient reversal: same value, negated gradient
+    g_plain = torch.autograd.grad(adv_obj(*args), args)
+    g_rev = torch.autograd.grad(adv_obj(*args, reverse=True), args)
+    for a, b in zip(g_plain, g_rev):
+        assert torch.allclose(a, -b, atol=1e-14)
+    # identity forward, negated backward: d/dx sum(2 * rev(x)) = -2 (finite differences would say +2)
+    x = torch.randn(3, dtype=F64, requires_grad=True)
+    y = grad_reverse(x)
+    assert torch.equal(y, x)
+    (2 * y).sum().backward()
+    assert torch.equal(x.grad, torch.full((3,), -2.0, dtype=F64))
+
+
+# =============================================================================================================
+# frozen networks, targets
+# =============================================================================================================
+def _grads(net):
+    return [p.grad for p in net.parameters()]
+
+
+def test_frozen_networks_get_no_gradients():
+    nets = small_nets()
+    opts = make_optimizers(nets)
+    batch = small_batch(nets)
+    cfg = UpdateConfig(algorithm="rma3c")
+    critic_step(nets, opts["critic"], batch, cfg, generator=gen(0))
+    assert all(g is None for g in _grads(nets.actors) + _grads(nets.adversaries))
+    assert all(g is not None for g in _grads(nets.critics))
+    nets.zero_grad(set_to_none=True)
+    actor_step(nets, opts["actor"], batch, cfg, generator=gen(0))
+    assert all(g is None for g in _grads(nets.critics) + _grads(nets.adversaries))
+    assert all(g is not None for g in _grads(nets.actors))
+    nets.zero_grad(set_to_none=True)
+    adversary_step(nets, opts["adversary"], batch, cfg, generator=gen(0))
+    assert all(g is None for g in _grads(nets.critics) + _grads(nets.actors))
+    assert all(g is not None for g in _grads(nets.adversaries))
+    nets.zero_grad(set_to_none=True)
+    simultaneous_gda_step(nets, opts, batch, cfg, generator=gen(0))
+    assert all(g is None for g in _grads(nets.critics))
+    for alg in ALGORITHMS:
+        n2 = small_nets(adversary=alg == "rma3c")
+        update_round(n2, make_optimizers(n2), batch, UpdateConfig(algorithm=alg, gda_steps=2), generator=gen(0))
+        for t in (n2.target_actors, n2.target_critics, n2.target_adversaries):
+            if t is not None:
+                assert all(not p.requires_grad and p.grad is None for p in t.parameters())
+
+
+def test_m3ddpg_actor_step_frozen_critic():
+    nets = small_nets(adversary=False)
+    opts = make_optimizers(nets)
+    actor_step(nets, opts["actor"], small_batch(nets), UpdateConfig(algorithm="m3ddpg"), generator=gen(0))
+    assert all(g is None for g in _grads(nets.critics))
+
+
+# =============================================================================================================
+# batched update == straightforward per-agent reference (benchmarks/bench_learner.py), same weights and noise
+# =============================================================================================================
+def _compare_params(nets, ref, cfg, atol):
+    groups = [(ref.actors, nets.actors), (ref.critics, nets.critics), (ref.t_actors, nets.target_actors),
+              (ref.t_critics, nets.target_critics)]
+    if cfg.has_adversary:
+        groups += [(ref.advs, nets.adversaries), (ref.t_advs, nets.target_adversaries)]
+    worst = 0.0
+    for mods, st in groups:
+        for i, m in enumerate(mods):
+            sd = st.agent_state(i)
+            for k, v in m.state_dict().items():
+                worst = max(worst, (v - sd[k]).abs().max().item())
+    assert worst < atol, worst
+    # padded slices stayed exactly zero through Adam and polyak
+    assert torch.equal(nets.actors.weights[0][0, 3:], torch.zeros_like(nets.actors.weights[0][0, 3:]))
+
+
+CASES = [("maddpg", False), ("m3ddpg", False), ("rma3c", False), ("rma3c", True)]
+
+
+@pytest.mark.parametrize("algorithm,simultaneous", CASES)
+def test_batched_equals_reference_float64(algorithm, simultaneous):
+    cfg = UpdateConfig(algorithm=algorithm, gda_steps=3, simultaneous_gda=simultaneous, teams=[0, 0, 1])
+    nets = small_nets(adversary=cfg.has_adversary)
+    opts = make_optimizers(nets, lr_adversary=0.01)
+    ref = ReferenceLearner.from_joint(nets, cfg, lr_adversary=0.01)
+    batch = small_batch(nets, done_per_agent=algorithm == "m3ddpg")
+    before = [p.detach().clone() for p in nets.actors.parameters()]
+    for r in range(2):  # second round: Adam state and polyak'd targets are exercised too
+        m_ours = update_round(nets, opts, batch, cfg, generator=gen(10 + r))
+        m_ref = ref.update_round(batch, generator=gen(10 + r))
+        assert m_ours.keys() == m_ref.keys()
+        for k in m_ours:
+            assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-12, rel=1e-10), k
+    _compare_params(nets, ref, cfg, atol=1e-12)
+    assert any((p - q).abs().max() > 1e-4 for p, q in zip(nets.actors.parameters(), before))  # it did learn
+
+
+def test_batched_equals_reference_float32():
+    cfg = UpdateConfig(algorithm="rma3c", gda_steps=3)
+    nets = small_nets(adversary=True, dtype=torch.float32)
+    opts = make_optimizers(nets)
+    ref = ReferenceLearner.from_joint(nets, cfg)
+    batch = small_batch(nets)
+    m_ours = update_round(nets, opts, batch, cfg, generator=gen(7))
+    m_ref = ref.update_round(batch, generator=gen(7))
+    for k in m_ours:
+        assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-5), k
+    # first Adam steps move each weight by ~lr * sign(grad): compare with a tolerance well below lr
+    _compare_params(nets, ref, cfg, atol=1e-4)
+
+
+# =============================================================================================================
+# config, perturbers, reproducibility, devices
+# =============================================================================================================
+def test_update_config_validation():
+    with pytest.raises(ValueError, match="algorithm"):
+        UpdateConfig(algorithm="ppo")
+    with pytest.raises(ValueError, match="gda_steps"):
+        UpdateConfig(gda_steps=0)
+    nets = small_nets(adversary=False)
+    with pytest.raises(ValueError, match="adversary=True"):
+        update_round(nets, make_optimizers(nets), small_batch(nets), UpdateConfig(algorithm="rma3c"))
+    nets = small_nets(adversary=True)
+    with pytest.raises(ValueError, match="perturber"):
+        update_round(nets, make_optimizers(nets), small_batch(nets), UpdateConfig(algorithm="rma3c"),
+                     perturber=FixedPerturber("noise", 1.0, nets.obs_mask))
+    with pytest.raises(ValueError, match="actions"):
+        prepare_batch(nets, {**small_batch(nets), "actions": torch.zeros(32, 3, 9)})
+
+
+def test_perturbers_for_baselines():
+    nets = small_nets(adversary=True)  # "w/ chi*": adversaries loaded, frozen, used by a baseline
+    obs = prepare_batch(nets, small_batch(nets)).obs
+    noisy = FixedPerturber("noise", 0.5, nets.obs_mask, generator=gen(0))(nets, obs, False)
+    assert ((noisy - obs).abs() <= 0.5 + 1e-12).all() and not torch.equal(noisy, obs)
+    assert torch.equal(noisy[0, :, 3:], obs[0, :, 3:])  # padding untouched
+    chi = FixedPerturber("adversary", 0.5, nets.obs_mask, adversary=nets.adversaries)(nets, obs, True)
+    assert torch.allclose(chi, nets.perturb(obs, 0.5))
+    before = [p.detach().clone() for p in nets.adversaries.parameters()]
+    for alg in ("maddpg", "m3ddpg"):
+        for pert in (FixedPerturber("noise", 1.0, nets.obs_mask, generator=gen(1)),
+                     FixedPerturber("adversary", 1.0, nets.obs_mask, adversary=nets.adversaries)):
+            m = update_round(nets, make_optimizers(nets), small_batch(nets), UpdateConfig(algorithm=alg),
+                             perturber=pert, generator=gen(2))
+            assert all(math.isfinite(v) for v in m.values())
+    assert all(torch.equal(p, q) for p, q in zip(nets.adversaries.parameters(), before))  # chi* never trained
+
+
+def test_update_round_reproducible():
+    runs = []
+    for _ in range(2):
+        nets = small_nets()
+        opts = make_optimizers(nets)
+        m = update_round(nets, opts, small_batch(nets), UpdateConfig(gda_steps=2), generator=gen(3))
+        runs.append((m, [p.detach().clone() for p in nets.parameters()]))
+    assert runs[0][0] == runs[1][0]
+    assert all(torch.equal(a, b) for a, b in zip(runs[0][1], runs[1][1]))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("algorithm,simultaneous", CASES)
+def test_cuda_batched_equals_reference(algorithm, simultaneous):
+    cfg = UpdateConfig(algorithm=algorithm, gda_steps=3, simultaneous_gda=simultaneous, teams=[0, 0, 1])
+    nets = small_nets(adversary=cfg.has_adversary).cuda()
+    assert nets.device.type == "cuda"
+    ref = ReferenceLearner.from_joint(nets, cfg)
+    opts = make_optimizers(nets)
+    batch = {k: v.cuda() for k, v in small_batch(nets).items()}
+    for r in range(2):
+        m_ours = update_round(nets, opts, batch, cfg, generator=torch.Generator(device="cuda").manual_seed(r))
+        m_ref = ref.update_round(batch, generator=torch.Generator(device="cuda").manual_seed(r))
+        for k in m_ours:
+            assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-10, rel=1e-8), k
+    _compare_params(nets, ref, cfg, atol=1e-10)

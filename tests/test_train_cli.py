@@ -1,0 +1,82 @@
+"""``rma3c-ray train`` end to end in subprocesses: MLflow read back with MLflow's client, resume, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+TINY_SETS = ["--set", "warmup_steps=256", "--set", "buffer_size=5000", "--set", "train_batch_size_per_learner=64",
+             "--set", "steps_per_iteration=200", "--set", "train_every=50", "--set", "gda_steps=2",
+             "--set", "hidden=[16, 16]"]
+
+
+def run(args, cwd, timeout=300):
+    return subprocess.run([sys.executable, "-m", "rma3c_ray.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_train_logs_to_mlflow_and_resumes(tmp_path):
+    args = ["train", "--algo", "rma3c", "--env", "cn", "--episodes", "40", "--seed", "2", "--checkpoint-every", "1",
+            "--num-cpus", "2", *TINY_SETS]
+    out = run(args, tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "iter 1 | episodes 8/40" in out.stdout  # progress lines
+    first = json.loads(out.stdout.strip().splitlines()[-1])
+    # resume with a larger budget: same MLflow run, iterations continue
+    out2 = run([*args[:6], "80", *args[7:], "--resume"], tmp_path)
+    assert out2.returncode == 0, out2.stderr[-2000:]
+    second = json.loads(out2.stdout.strip().splitlines()[-1])
+    assert second["run_id"] == first["run_id"] and second["resumed_from"]
+    assert second["iterations"] == 2 * first["iterations"]
+
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("rma3c-ray")
+    runs = client.search_runs([exp.experiment_id])
+    assert len(runs) == 1
+    r = runs[0]
+    assert r.info.status == "FINISHED"
+    assert r.data.params["algo"] == "rma3c" and r.data.params["adversary_lr"] == "0.001"
+    assert r.data.tags["task"] == "cn" and r.data.tags["train_mode"] == "none"
+    hist = client.get_metric_history(r.info.run_id, "episode_return_mean")
+    assert [m.step for m in hist] == list(range(1, second["iterations"] + 1))  # no gap, no duplicate
+    for key in ("loss/critic_loss", "loss/actor_loss", "loss/adversary_loss", "env_steps_per_s",
+                "agent_return/agent_0"):
+        assert key in r.data.metrics, key
+    arts = {a.path for a in client.list_artifacts(r.info.run_id, "checkpoint")}
+    assert "checkpoint/policy.pt" in arts and "checkpoint/learner_group" in arts
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["train", "--algo", "dqn", "--env", "cn", "--episodes", "5"], "unknown algorithm"),
+    (["train", "--algo", "maddpg", "--env", "zz", "--episodes", "5"], "unknown task"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "0"], "--episodes"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--seed", "x1"], "--seed"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--perturb", "gauss"], "unknown perturbation"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--set", "d=-1"], "budget d"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--set", "nonsense"], "key=value"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--set", "lrr=1"], "unknown maddpg setting"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config", "missing.yaml"], "cannot read"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--perturb", "adversary:/nope"], "no exported policy"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--resume"], "nothing to resume"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--tracking-uri", "bogus://x"], "tracking URI"),
+])
+def test_train_bad_input(tmp_path, args, needle):
+    out = run(args, tmp_path, timeout=120)
+    assert out.returncode == 2, out.stderr[-1500:]
+    lines = out.stderr.strip().splitlines()
+    assert "Traceback" not in out.stderr and len(lines) == 1 and needle in lines[0], out.stderr[-1500:]
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("run.json"))
+
+
+def test_train_bad_yaml_config(tmp_path):
+    (tmp_path / "c.yaml").write_text("actor_lr: [1, 2\n")
+    out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config", "c.yaml"], tmp_path)
+    assert out.returncode == 2 and "not valid YAML" in out.stderr and "Traceback" not in out.stderr
+    (tmp_path / "d.yaml").write_text("unknown_key: 3\n")
+    out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config", "d.yaml"], tmp_path)
+    assert out.returncode == 2 and "unknown maddpg setting 'unknown_key'" in out.stderr
