@@ -57,9 +57,17 @@ def _parse_overrides(items: list[str]) -> dict:
         if not sep or not key.strip():
             raise UserError(f"--set expects key=value, got {item!r}")
         try:
-            out[key.strip()] = yaml.safe_load(value)
+            parsed = yaml.safe_load(value)
         except yaml.YAMLError:
             raise UserError(f"--set {key}: cannot parse value {value!r}") from None
+        if isinstance(parsed, str):  # YAML 1.1 reads "1e30" as a string: numbers as Python reads them
+            for conv in (int, float):
+                try:
+                    parsed = conv(parsed)
+                    break
+                except ValueError:
+                    pass
+        out[key.strip()] = parsed
     return out
 
 
@@ -342,6 +350,13 @@ def _cmd_train(a) -> int:
                      config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
                      experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,
                      resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet)
-    summary = train(args)
+    from rma3c_ray.errors import NumericalFault
+
+    try:
+        summary = train(args)
+    except NumericalFault as e:
+        print(f"rma3c-ray: error: numerical fault, run stopped (marked FAILED in MLflow; last good checkpoint "
+              f"kept): {e}", file=sys.stderr)
+        return 1
     print(json.dumps(summary), file=sys.stdout)
     return 0

@@ -171,3 +171,51 @@ def test_crashed_env_runner_is_restarted(tmp_path):
         assert (tmp_path / "after_crash" / "replay_buffer.npz").is_file()
     finally:
         algo.stop()
+
+
+def test_corrupted_or_incomplete_checkpoints_are_refused_before_loading(tmp_path):
+    from rma3c_ray.errors import CheckpointError
+
+    algo = tiny_config("maddpg").build_algo()
+    try:
+        algo.train()
+        good = tmp_path / "good"
+        algo.save_to_path(str(good))
+        algo.restore_from_path(str(good))  # a valid checkpoint loads
+        import shutil
+
+        for name, damage in [
+            ("flipped", lambda p: _flip_byte(p / "learner_group" / "learner" / "state.pkl")),
+            ("truncated", lambda p: _truncate(p / "replay_buffer.npz")),
+            ("no_manifest", lambda p: (p / "MANIFEST.json").unlink()),
+            ("missing_file", lambda p: (p / "policy.pt").unlink()),
+        ]:
+            bad = tmp_path / name
+            shutil.copytree(good, bad)
+            damage(bad)
+            with pytest.raises(CheckpointError):
+                algo.restore_from_path(str(bad))
+    finally:
+        algo.stop()
+
+
+def _flip_byte(p):
+    b = bytearray(p.read_bytes())
+    b[len(b) // 2] ^= 0xFF
+    p.write_bytes(bytes(b))
+
+
+def _truncate(p):
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+
+
+def test_nan_in_a_loss_stops_training_with_a_clear_error():
+    from rma3c_ray.errors import NumericalFault
+
+    algo = tiny_config("maddpg", critic_lr=1e30, actor_lr=1e30).build_algo()
+    try:
+        with pytest.raises(NumericalFault, match="non-finite"):
+            for _ in range(20):
+                algo.train()
+    finally:
+        algo.stop()

@@ -80,3 +80,21 @@ def test_train_bad_yaml_config(tmp_path):
     (tmp_path / "d.yaml").write_text("unknown_key: 3\n")
     out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config", "d.yaml"], tmp_path)
     assert out.returncode == 2 and "unknown maddpg setting 'unknown_key'" in out.stderr
+
+
+def test_numerical_fault_marks_run_failed_and_keeps_last_checkpoint(tmp_path):
+    args = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "400", "--checkpoint-every", "1",
+            "--num-cpus", "2", *TINY_SETS[:10], "--set", "critic_lr=1e30", "--set", "actor_lr=1e30"]
+    out = run(args, tmp_path)
+    assert out.returncode == 1, out.stderr[-1500:]
+    last = out.stderr.strip().splitlines()[-1]
+    assert "numerical fault" in last and "non-finite" in last and "Traceback" not in out.stderr
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    r = client.search_runs([client.get_experiment_by_name("rma3c-ray").experiment_id])[0]
+    assert r.info.status == "FAILED" and "NumericalFault" in r.data.tags["failure_reason"]
+    from rma3c_ray.checkpoints import verify
+
+    latest = (tmp_path / "runs" / "maddpg-cn-s0-none" / "latest").read_text().strip()
+    verify(tmp_path / "runs" / "maddpg-cn-s0-none" / "checkpoints" / latest)  # the last good one is intact

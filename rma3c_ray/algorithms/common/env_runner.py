@@ -17,6 +17,7 @@ from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
 
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs
 from rma3c_ray.envs import MPETask
+from rma3c_ray.errors import NumericalFault
 
 
 class JointEnvRunner(EnvRunner, Checkpointable):
@@ -98,6 +99,9 @@ class JointEnvRunner(EnvRunner, Checkpointable):
                 rows["terminateds"][t, e] = float(all(term.values()))
                 done = done or all(trunc.values()) or all(term.values())
             nxt = self._stack(next_obs)
+            if not (np.isfinite(nxt).all() and np.isfinite(rew).all()):
+                raise NumericalFault(f"non-finite observation or reward from task {self.config.task!r} "
+                                     f"after {self.num_env_steps_sampled_lifetime + t * E} env steps")
             rows["obs"][t], rows["actions"][t], rows["rewards"][t], rows["next_obs"][t] = obs, acts, rew, nxt
             self._ep_returns += rew
             self._ep_len += 1

@@ -28,6 +28,10 @@ def save_policy(path: Path, state_dict: dict, meta: dict) -> None:
 def load_policy(source: str) -> dict:
     """The exported policy of a checkpoint directory (or the policy.pt file itself)."""
     p = Path(source)
+    if p.is_dir():
+        from rma3c_ray.checkpoints import verify
+
+        verify(p)  # refuse a corrupted or half-written checkpoint before torch.load
     f = p / POLICY_FILE if p.is_dir() else p
     if not f.is_file():
         raise UserError(f"no exported policy at {source!r} (expected a checkpoint directory with {POLICY_FILE})")

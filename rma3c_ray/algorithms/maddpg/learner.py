@@ -11,10 +11,7 @@ from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 
 from rma3c_ray.algorithms.core import UpdateConfig, update_round
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID
-
-
-class NumericalFault(RuntimeError):
-    """A loss became NaN or inf: the run stops, its last good checkpoint stays."""
+from rma3c_ray.errors import NumericalFault
 
 
 class MADDPGTorchLearner(TorchLearner):

@@ -25,6 +25,7 @@ from rma3c_ray.algorithms.common.buffer import JointReplayBuffer
 from rma3c_ray.algorithms.common.perturbers import POLICY_FILE, save_policy
 from rma3c_ray.algorithms.maddpg.config import MADDPGConfig
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID
+from rma3c_ray.checkpoints import verify, write_manifest
 
 BUFFER_FILE = "replay_buffer.npz"
 STATE_FILE = "family_state.json"
@@ -166,6 +167,7 @@ class MADDPG(Algorithm):
         tmp.write_text(json.dumps(state))
         os.replace(tmp, p / STATE_FILE)
         self._export_policy(p)
+        write_manifest(p)  # last: a checkpoint without a valid manifest is never loaded
         return path
 
     def export_settings(self) -> dict:
@@ -182,6 +184,7 @@ class MADDPG(Algorithm):
 
     def restore_from_path(self, path, *args, **kwargs):
         p = Path(path)
+        verify(p)  # before anything is unpickled
         state = json.loads((p / STATE_FILE).read_text())
         if state["obs_dims"] != self.task_info["obs_dims"] or state["act_dim"] != self.task_info["act_dim"]:
             from rma3c_ray.errors import UserError
