@@ -130,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.train import add_train_parser
 
     add_train_parser(sub)
+    from rma3c_ray.evaluate_cli import add_evaluate_parser
+
+    add_evaluate_parser(sub)
     return p
 
 

@@ -68,3 +68,27 @@ def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, 
         return algo.save_to_path(str(out_dir))
     finally:
         algo.stop()
+
+
+def _eval_run(checkpoint, perturb, episodes, seed, d):
+    return evaluate(checkpoint, perturb, episodes, seed=seed, d=d)
+
+
+def evaluate_protocol(checkpoint: str, perturb: str = "none", *, episodes: int = 2000, runs: int = 10,
+                      seed: int = 0, d: float | None = None, parallel: bool = True) -> dict:
+    """The paper's test protocol: ``runs`` independent test runs of ``episodes`` episodes each (different
+    seeds), in parallel as Ray tasks when Ray is initialised. Returns mean/std over all episodes and over
+    the runs' means, in paper reward units."""
+    import ray
+
+    seeds = [seed + 1000 * r for r in range(runs)]
+    if parallel and ray.is_initialized():
+        task = ray.remote(num_cpus=1)(_eval_run)
+        per_run = ray.get([task.remote(checkpoint, perturb, episodes, s, d) for s in seeds])
+    else:
+        per_run = [_eval_run(checkpoint, perturb, episodes, s, d) for s in seeds]
+    allr = np.concatenate(per_run)
+    means = np.array([r.mean() for r in per_run])
+    return {"perturb": perturb, "episodes": int(episodes), "runs": int(runs),
+            "mean": float(allr.mean()), "std_episodes": float(allr.std()),
+            "std_runs": float(means.std()), "run_means": means.tolist()}

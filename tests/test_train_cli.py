@@ -98,3 +98,22 @@ def test_numerical_fault_marks_run_failed_and_keeps_last_checkpoint(tmp_path):
 
     latest = (tmp_path / "runs" / "maddpg-cn-s0-none" / "latest").read_text().strip()
     verify(tmp_path / "runs" / "maddpg-cn-s0-none" / "checkpoints" / latest)  # the last good one is intact
+
+
+def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
+    out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "24", "--num-cpus", "2", *TINY_SETS[:10]],
+              tmp_path)
+    assert out.returncode == 0, out.stderr[-1500:]
+    ev = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "noise", "--episodes", "16",
+              "--runs", "2", "--json"], tmp_path)
+    assert ev.returncode == 0, ev.stderr[-1500:]
+    res = json.loads(ev.stdout[ev.stdout.index("{"):])
+    assert res["runs"] == 2 and len(res["run_means"]) == 2 and res["mean"] < 0
+    assert res["run_means"][0] != res["run_means"][1]  # independent test runs
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    r = client.search_runs([client.get_experiment_by_name("rma3c-ray").experiment_id])[0]
+    assert r.data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
+    bad = run(["evaluate", "--checkpoint", str(tmp_path / "nope")], tmp_path)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1

@@ -10,6 +10,7 @@ from rma3c_ray.envs.perturb import (
     NoisePerturbation,
     Perturbation,
     PerturbSpec,
+    check_budget,
     is_admissible,
     make_perturbation,
     parse_perturb,
@@ -20,7 +21,7 @@ from rma3c_ray.envs.wrapper import PerturbedEnv
 
 __all__ = [
     "ACTION_MODES", "REWARD_MODES", "TASKS", "AdversaryPerturbation", "MPETask", "NoisePerturbation",
-    "Perturbation", "PerturbSpec", "PerturbedEnv", "TaskSpec", "get_task", "is_admissible", "make_env",
+    "Perturbation", "PerturbSpec", "check_budget", "PerturbedEnv", "TaskSpec", "get_task", "is_admissible", "make_env",
     "make_perturbation", "parse_perturb", "project_linf",
 ]
 

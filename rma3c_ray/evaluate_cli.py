@@ -1,0 +1,102 @@
+"""``rma3c-ray evaluate``: test a trained policy under a perturbation with the paper's protocol."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from rma3c_ray.errors import UserError
+
+
+def add_evaluate_parser(sub) -> None:
+    p = sub.add_parser("evaluate", help="test a trained policy (2000 episodes x 10 runs by default)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", help="checkpoint directory (holds policy.pt)")
+    src.add_argument("--run-dir", help="run directory of rma3c-ray train (its latest checkpoint is used)")
+    p.add_argument("--perturb", default="none",
+                   help="none | noise | adversary:<RMA3C checkpoint> | best-response")
+    p.add_argument("--episodes", type=int, default=2000)
+    p.add_argument("--runs", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--d", type=float, default=None, help="budget (default: the policy's training d)")
+    p.add_argument("--br-episodes", type=int, default=2000, help="best-response adversary training episodes")
+    p.add_argument("--tracking-uri", default=None, help="log to this MLflow store (default: the run's own)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_evaluate(a) -> int:
+    import logging
+
+    from rma3c_ray.envs import check_budget, parse_perturb
+
+    if a.episodes < 1 or a.runs < 1:
+        raise UserError(f"--episodes and --runs must be positive, got {a.episodes} and {a.runs}")
+    if a.d is not None:
+        check_budget(a.d)
+    if a.perturb != "best-response":
+        parse_perturb(a.perturb)
+    meta = None
+    if a.run_dir:
+        from rma3c_ray.train import RunDir
+
+        rd = RunDir(Path(a.run_dir).resolve())
+        if not rd.meta_file.is_file():
+            raise UserError(f"{a.run_dir} is not a run directory of rma3c-ray train (no run.json)")
+        ckpt = rd.latest()
+        if ckpt is None:
+            raise UserError(f"run directory {a.run_dir} has no complete checkpoint yet")
+        meta = rd.read_meta()
+    else:
+        ckpt = Path(a.checkpoint).resolve()
+        rd_meta = ckpt.parent.parent / "run.json"
+        if rd_meta.is_file():
+            meta = json.loads(rd_meta.read_text())
+    from rma3c_ray.algorithms.common.perturbers import load_policy
+
+    load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    for name in ("ray", "ray.rllib", "ray.tune"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    from rma3c_ray.evaluation import evaluate_protocol, train_best_response
+
+    perturb = a.perturb
+    if perturb == "best-response":
+        br_dir = ckpt.parent / f"best_response_{ckpt.name}"
+        print(f"training a best-response adversary against the frozen policy ({a.br_episodes} episodes)...",
+              flush=True)
+        train_best_response(str(ckpt), str(br_dir), episodes=a.br_episodes, seed=a.seed, d=a.d,
+                            progress=lambda f: print(f"  best response: episodes {f['episodes_lifetime']}, "
+                                                     f"return {f.get('episode_return_mean', float('nan')):.1f}",
+                                                     flush=True))
+        perturb = f"adversary:{br_dir}"
+    print(f"evaluating {ckpt} under {a.perturb}: {a.runs} runs x {a.episodes} episodes ...", flush=True)
+    res = evaluate_protocol(str(ckpt), perturb, episodes=a.episodes, runs=a.runs, seed=a.seed, d=a.d)
+    res["perturb"] = a.perturb
+    res["checkpoint"] = str(ckpt)
+    if meta is not None:
+        _log_to_mlflow(meta, a, res)
+    if a.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(f"{a.perturb}: mean {res['mean']:.2f} +- {res['std_episodes']:.2f} over episodes, "
+              f"+- {res['std_runs']:.2f} over {a.runs} runs")
+    return 0
+
+
+def _log_to_mlflow(meta: dict, a, res: dict) -> None:
+    from mlflow.tracking import MlflowClient
+
+    uri = a.tracking_uri or meta.get("tracking_uri")
+    try:
+        client = MlflowClient(uri)
+        tag = a.perturb.split(":")[0]
+        run_id = meta["mlflow_run_id"]
+        for k in ("mean", "std_episodes", "std_runs"):
+            client.log_metric(run_id, f"test/{tag}/{k}", res[k])
+        client.set_tag(run_id, f"test/{tag}/protocol", f"{res['runs']}x{res['episodes']}")
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"evaluation done but not logged to MLflow ({uri}): {str(e).splitlines()[0][:200]}") from None
