@@ -9,9 +9,10 @@ import pytest
 os.environ.setdefault("RAY_DEDUP_LOGS", "0")
 os.environ.setdefault("PYTHONWARNINGS", "ignore::DeprecationWarning")
 
-# tiny budgets: every algorithm updates within its first iterations
+# tiny budgets: every algorithm updates within its first iterations (off-policy family / on-policy)
 TINY = {"warmup_steps": 256, "buffer_size": 5000, "train_batch_size_per_learner": 64, "steps_per_iteration": 200,
         "train_every": 50, "gda_steps": 2, "num_envs_per_env_runner": 2, "hidden": (16, 16)}
+TINY_ON_POLICY = {"steps_per_iteration": 200, "num_epochs": 2, "hidden": (16,)}
 
 
 @pytest.fixture(scope="module")
@@ -25,10 +26,12 @@ def ray_local():
 
 
 def tiny_config(algo: str, task: str = "cn", seed: int = 0, perturb: str = "none", **extra):
+    from rma3c_ray.algorithms import get_algorithm
     from rma3c_ray.train import build_config
 
-    settings = dict(TINY)
-    if algo != "rma3c":
-        settings.pop("gda_steps")
+    spec = get_algorithm(algo)
+    settings = dict(TINY_ON_POLICY if spec.on_policy else TINY)
+    if not spec.has_adversary:
+        settings.pop("gda_steps", None)
     settings.update(extra)
     return build_config(algo, task, seed, perturb, settings)

@@ -13,6 +13,9 @@ import torch
 
 from rma3c_ray.algorithms import ALGORITHMS
 from rma3c_ray.envs import TASKS
+
+COOPERATIVE = [t for t, spec in TASKS.items() if spec.cooperative]
+OFF_POLICY = [n for n, spec in ALGORITHMS.items() if not spec.on_policy]  # the replay-buffer family
 from rma3c_ray.errors import UserError
 from tests.conftest import tiny_config
 
@@ -30,15 +33,19 @@ def _module_state(algo):
 @pytest.mark.parametrize("task", list(TASKS))
 def test_smoke_every_algorithm_on_every_task(algo_name, task):
     spec = ALGORITHMS[algo_name]
+    if spec.cooperative_only and task not in COOPERATIVE:
+        with pytest.raises(UserError, match="cooperative tasks only"):
+            tiny_config(algo_name, task)
+        return
     cfg = tiny_config(algo_name, task)
     algo = cfg.build_algo()
     try:
         for _ in range(3):
             fam = algo.train()["family"]
-        assert fam["updates_lifetime"] > 0
-        assert np.isfinite(fam["loss/critic_loss"]) and np.isfinite(fam["loss/actor_loss"])
-        assert ("loss/adversary_loss" in fam) == spec.has_adversary
-        assert np.isfinite(fam["episode_return_mean"])
+        losses = {k: v for k, v in fam.items() if k.startswith("loss/")}
+        assert losses and all(np.isfinite(v) for v in losses.values()), fam
+        assert ("loss/adversary_loss" in losses) == spec.has_adversary
+        assert np.isfinite(fam["episode_return_mean"]) and fam["episodes_lifetime"] > 0
         n_agents = len(cfg.task_info()["agents"])
         assert len([k for k in fam if k.startswith("agent_return/")]) == n_agents
     finally:
@@ -92,7 +99,7 @@ def test_restore_refuses_checkpoint_from_another_task(tmp_path):
         other.stop()
 
 
-@pytest.mark.parametrize("algo_name", list(ALGORITHMS))
+@pytest.mark.parametrize("algo_name", OFF_POLICY)
 def test_same_seed_same_first_iterations(algo_name):
     runs = []
     for _ in range(2):

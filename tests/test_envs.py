@@ -284,3 +284,26 @@ def test_parse_perturb(text, ok):
     else:
         with pytest.raises(UserError):
             parse_perturb(text)
+
+
+def test_paper_mode_uses_the_original_integration_order():
+    """Original MPE: v <- v(1-damping) + F/m dt, then p <- p + v dt. mpe2 moves p with the OLD v first."""
+    act = np.array([0.0, 0.0, 1.0, 0.0, 0.0], np.float32)  # full force along +x: u = 5 * (a[2] - a[1])
+    for physics, moved in (("original", True), ("mpe2", False)):
+        env = make_env("ka", physics=physics)  # 2 agents far apart: no contact forces at reset (checked)
+        env.reset(seed=3)
+        world = env.unwrapped.world
+        a = world.agents[1]
+        p0, v0 = a.state.p_pos.copy(), a.state.p_vel.copy()
+        assert np.all(v0 == 0)
+        if np.linalg.norm(world.agents[0].state.p_pos - p0) < 0.5:
+            pytest.skip("agents start in contact for this seed")
+        env.step({n: (act if n == a.name else np.zeros(5, np.float32)) for n in env.possible_agents})
+        v1 = (1 - world.damping) * v0 + np.array([5.0, 0.0]) / a.mass * world.dt
+        expected = p0 + (v1 if moved else v0) * world.dt
+        np.testing.assert_allclose(a.state.p_pos, expected, atol=1e-12)
+        np.testing.assert_allclose(a.state.p_vel, v1, atol=1e-12)
+    assert make_env("cn").unwrapped.physics == "original"
+    assert make_env("cn", reward_mode="mpe2").unwrapped.physics == "mpe2"
+    with pytest.raises(UserError, match="physics"):
+        make_env("cn", physics="newton")

@@ -27,7 +27,7 @@ __all__ = [
 
 
 def make_env(name: str = "cn", *, reward_mode: str = "paper", action_mode: str = "soft", max_cycles: int = 25,
-             n_agents: int | None = None, perturb: str | Perturbation = "none", d: float = 1.0,
+             n_agents: int | None = None, physics: str | None = None, perturb: str | Perturbation = "none", d: float = 1.0,
              noise_std: float = 0.5, noise_low: float = -1.0, noise_high: float = 1.0, adversary=None,
              perturbed_agents=None, **mpe2_options: Any) -> PerturbedEnv:
     """Build task ``name`` (see ``TASKS``) as a PettingZoo ParallelEnv wrapped for state perturbation.
@@ -35,7 +35,7 @@ def make_env(name: str = "cn", *, reward_mode: str = "paper", action_mode: str =
     perturb: ``none`` | ``noise`` | ``adversary`` (with ``adversary=`` a callable) or a Perturbation object;
     d: the L-inf budget; noise_*: the truncated normal of "w/ N" (lambda, l, u)."""
     env = MPETask(name, reward_mode=reward_mode, action_mode=action_mode, max_cycles=max_cycles,
-                  n_agents=n_agents, **mpe2_options)
+                  n_agents=n_agents, physics=physics, **mpe2_options)
     if not isinstance(perturb, Perturbation):
         perturb = make_perturbation(perturb, d=d, std=noise_std, low=noise_low, high=noise_high,
                                     adversary=adversary)

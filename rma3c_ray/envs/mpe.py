@@ -8,6 +8,7 @@ which is what a parallel API means and is several times cheaper.
 from __future__ import annotations
 
 import functools
+import types
 from typing import Any
 
 import numpy as np
@@ -19,12 +20,32 @@ from rma3c_ray.errors import UserError
 
 REWARD_MODES = ("paper", "mpe2")
 ACTION_MODES = ("soft", "discrete")
+PHYSICS = ("original", "mpe2")
+
+
+def _original_integrate_state(world, p_force) -> None:
+    """The original MPE integration order (openai/multiagent-particle-envs core.py): damp and accelerate the
+    velocity FIRST, then move with the new velocity (semi-implicit Euler). mpe2 moves with the previous
+    velocity first, so there an action only shows in the position one step later."""
+    for i, entity in enumerate(world.entities):
+        if not entity.movable:
+            continue
+        entity.state.p_vel = entity.state.p_vel * (1 - world.damping)
+        if p_force[i] is not None:
+            entity.state.p_vel += (p_force[i] / entity.mass) * world.dt
+        if entity.max_speed is not None:
+            speed = np.sqrt(np.square(entity.state.p_vel[0]) + np.square(entity.state.p_vel[1]))
+            if speed > entity.max_speed:
+                entity.state.p_vel = entity.state.p_vel / speed * entity.max_speed
+        entity.state.p_pos += entity.state.p_vel * world.dt
 
 
 class MPETask(ParallelEnv):
     """One of the paper's tasks.
 
     reward_mode: ``paper`` (original MPE rewards, see ``rewards.py``) or ``mpe2`` (mpe2's rewards).
+    physics: ``original`` (the original MPE integration order, the default with paper rewards) or ``mpe2``
+    (mpe2's, the default with mpe2 rewards); see ``_original_integrate_state``.
     action_mode: ``soft`` (a probability-like 5-vector, e.g. a Gumbel-softmax sample, applied as a continuous
     force exactly as openai/maddpg does: u = accel * (a[2]-a[1], a[4]-a[3])), or ``discrete`` (an index).
     """
@@ -32,7 +53,8 @@ class MPETask(ParallelEnv):
     metadata = {"name": "rma3c_mpe", "render_modes": [], "is_parallelizable": True}
 
     def __init__(self, task: str | TaskSpec = "cn", *, reward_mode: str = "paper", action_mode: str = "soft",
-                 max_cycles: int = 25, n_agents: int | None = None, **mpe2_options: Any):
+                 max_cycles: int = 25, n_agents: int | None = None, physics: str | None = None,
+                 **mpe2_options: Any):
         self.spec = task if isinstance(task, TaskSpec) else get_task(task)
         if reward_mode not in REWARD_MODES:
             raise UserError(f"unknown reward mode {reward_mode!r}; choose one of: {', '.join(REWARD_MODES)}")
@@ -40,7 +62,11 @@ class MPETask(ParallelEnv):
             raise UserError(f"unknown action mode {action_mode!r}; choose one of: {', '.join(ACTION_MODES)}")
         if not isinstance(max_cycles, int) or isinstance(max_cycles, bool) or max_cycles < 1:
             raise UserError(f"max_cycles must be a positive integer, got {max_cycles!r}")
+        physics = physics or ("original" if reward_mode == "paper" else "mpe2")
+        if physics not in PHYSICS:
+            raise UserError(f"unknown physics {physics!r}; choose one of: {', '.join(PHYSICS)}")
         self.reward_mode = reward_mode
+        self.physics = physics
         self.action_mode = action_mode
         self.max_cycles = max_cycles
         try:
@@ -49,6 +75,8 @@ class MPETask(ParallelEnv):
         except TypeError as e:
             raise UserError(f"bad option for task '{self.spec.name}': {e}") from None
         self.world = self.raw.world
+        if physics == "original":  # the instance attribute shadows World.integrate_state
+            self.world.integrate_state = types.MethodType(_original_integrate_state, self.world)
         self.scenario = self.raw.scenario
         self.possible_agents = list(self.raw.possible_agents)
         self.agents: list[str] = []
