@@ -270,6 +270,15 @@ def train(args: TrainArgs) -> dict:
     summary = {"run_id": run_id, "run_dir": str(run_dir.root), "resumed_from": resumed_from}
     status = "FAILED"
     last = {}
+    # Metrics reach MLflow when the checkpoint that holds their iteration is safely written: a run killed
+    # between checkpoints and resumed logs each iteration exactly once (no duplicate, no gap).
+    pending: list[tuple[int, dict]] = []
+
+    def flush():
+        for step, m in pending:
+            mlflow.log_metrics(m, step=step)
+        pending.clear()
+
     try:
         t_start = time.time()
         while algo.counters["episodes"] < args.episodes:
@@ -277,7 +286,7 @@ def train(args: TrainArgs) -> dict:
             fam = result["family"]
             it = algo.iteration
             metrics = {k: float(v) for k, v in fam.items() if isinstance(v, (int, float))}
-            mlflow.log_metrics(metrics, step=it)
+            pending.append((it, metrics))
             last = fam
             if not args.quiet:
                 ret = fam.get("episode_return_mean")
@@ -287,7 +296,9 @@ def train(args: TrainArgs) -> dict:
                       f"{' | ' + losses if losses else ''}", flush=True)
             if it % args.checkpoint_every == 0:
                 run_dir.save(algo)
+                flush()
         final = run_dir.save(algo)
+        flush()
         _log_checkpoint(final)
         mlflow.set_tag("checkpoint_path", str(final.resolve()))
         status = "FINISHED"
@@ -299,6 +310,7 @@ def train(args: TrainArgs) -> dict:
         status = "KILLED"
         raise
     except Exception as e:
+        flush()  # keep the history up to the failure for diagnosis
         mlflow.set_tag("failure_reason", f"{type(e).__name__}: {str(e).strip()[:400]}")
         raise
     finally:
@@ -341,6 +353,15 @@ def add_train_parser(sub) -> None:
     p.set_defaults(func=_cmd_train)
 
 
+def _sigterm_as_interrupt() -> None:
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def _cmd_train(a) -> int:
     try:
         seed = int(a.seed)
@@ -352,6 +373,7 @@ def _cmd_train(a) -> int:
                      resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet)
     from rma3c_ray.errors import NumericalFault
 
+    _sigterm_as_interrupt()
     try:
         summary = train(args)
     except NumericalFault as e:

@@ -117,3 +117,35 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     assert r.data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
     bad = run(["evaluate", "--checkpoint", str(tmp_path / "nope")], tmp_path)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):
+    import os
+    import signal
+    import time
+
+    args = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "400", "--seed", "4", "--checkpoint-every", "3",
+            "--num-cpus", "2", *TINY_SETS[:10]]
+    proc = subprocess.Popen([sys.executable, "-m", "rma3c_ray.cli", *args], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    latest = tmp_path / "runs" / "maddpg-cn-s4-none" / "latest"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (latest.exists() and latest.read_text().strip() >= "ckpt_000006"):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver and its Ray workers, no chance to clean up
+    proc.wait(timeout=30)
+    assert latest.exists(), "no checkpoint before the kill"
+    killed_at = int(latest.read_text().strip().split("_")[1])
+    out = run([*args, "--resume"], tmp_path)
+    assert out.returncode == 0, out.stderr[-1500:]
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["resumed_from"].endswith(f"ckpt_{killed_at:06d}")
+    assert f"iter {killed_at + 1} |" in out.stdout  # the iteration counter continues
+
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = client.search_runs([client.get_experiment_by_name("rma3c-ray").experiment_id])
+    assert len(runs) == 1 and runs[0].info.status == "FINISHED"  # no duplicate run, not left RUNNING
+    steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "episode_return_mean")]
+    assert steps == list(range(1, summary["iterations"] + 1))  # each iteration once: no gap, no duplicate
