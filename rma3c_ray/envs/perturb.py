@@ -83,12 +83,14 @@ class NoisePerturbation(Perturbation):
 
     def __call__(self, obs, agents):
         sizes = [obs[a].size for a in agents]
-        eps = (self.sample(sum(sizes)) * self.d).astype(np.float32)  # one draw for all agents
+        u = self.rng.uniform(self._cdf_lo, self._cdf_hi, sum(sizes))  # one draw for all agents
+        eps = np.clip(self.std * ndtri(u), self.low, self.high)
+        eps *= self.d
         out = dict(obs)
         start = 0
         for a, n in zip(agents, sizes):
             o = obs[a]
-            rho = o + eps[start:start + n].reshape(o.shape)
+            rho = o + eps[start:start + n].astype(np.float32).reshape(o.shape)
             out[a] = rho if self._inside else project_linf(o, rho, self.d)
             start += n
         return out

@@ -25,6 +25,7 @@ class PerturbedEnv(BaseParallelWrapper):
             raise UserError(f"unknown agent(s) to perturb {unknown}; the task has {agents}")
         self.perturbed_agents = [a for a in agents if a in set(perturbed_agents)]
         self._active = self.perturbation.name != "none" and bool(self.perturbed_agents)
+        self._flagged = frozenset(self.perturbed_agents) if self._active else frozenset()
 
     # ParallelEnv declares these at class level, so __getattr__ would not forward them
     @property
@@ -49,9 +50,9 @@ class PerturbedEnv(BaseParallelWrapper):
 
     def _apply(self, obs, infos):
         perturbed = self.perturbation(obs, self.perturbed_agents) if self._active else obs
-        flagged = set(self.perturbed_agents) if self._active else set()
+        flagged = self._flagged
         for a, o in obs.items():
-            info = infos.setdefault(a, {})
+            info = infos[a] if a in infos else infos.setdefault(a, {})
             info["true_obs"] = o
             info["perturbed"] = a in flagged
         return perturbed, infos
