@@ -7,19 +7,17 @@ from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
+from rma3c_ray.algorithms.common.task_config import TaskSettings
 from rma3c_ray.errors import UserError
 
 
-class MADDPGConfig(AlgorithmConfig):
-    """Every hyperparameter has one documented home here.
+class MADDPGConfig(TaskSettings, AlgorithmConfig):
+    """Every hyperparameter has one documented home here (task and perturbation settings: TaskSettings).
 
-    task, reward_mode: the env (see ``rma3c_ray.envs``); episode_len 25.
     actor_lr / critic_lr 0.01, gamma 0.95, tau 0.01 (polyak), hidden (64, 64) ReLU, batch 1024
     (``train_batch_size_per_learner``), buffer_size 1e6, warmup_steps 1024*25 transitions before the first
     update, train_every 100 env steps per update round, grad_clip 0.5 (per agent, per network),
-    logits_reg 1e-3 (actor logits regulariser), d 1.0 (L-inf budget of every perturbation).
-    train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint>`` (baselines "w/ N", "w/ chi*");
-    noise_std / noise_low / noise_high: the truncated normal (lambda 0.5, [-1, 1]).
+    logits_reg 1e-3 (actor logits regulariser).
     steps_per_iteration: env steps sampled per ``train()`` iteration (1000 = 40 episodes).
     """
 
@@ -32,9 +30,7 @@ class MADDPGConfig(AlgorithmConfig):
 
             algo_class = MADDPG
         super().__init__(algo_class=algo_class)
-        self.task = "cn"
-        self.reward_mode = "paper"
-        self.episode_len = 25
+        self.init_task_settings()
         self.actor_lr = 0.01
         self.critic_lr = 0.01
         self.lr = 0.01  # RLlib's generic lr, unused: actor_lr / critic_lr govern
@@ -47,9 +43,6 @@ class MADDPGConfig(AlgorithmConfig):
         self.train_every = 100
         self.grad_clip = 0.5
         self.logits_reg = 1e-3
-        self.d = 1.0
-        self.train_perturb = "none"
-        self.noise_std, self.noise_low, self.noise_high = 0.5, -1.0, 1.0
         self.steps_per_iteration = 1000
         # sampling: one local env runner with 4 vectorized env copies; remote runners via env_runners()
         self.num_env_runners = 0
@@ -73,28 +66,6 @@ class MADDPGConfig(AlgorithmConfig):
                 raise UserError(f"unknown {self.algo_name} setting {k!r}")
             setattr(self, k, v)
         return self
-
-    @property
-    def env_config_for_task(self) -> dict:
-        return {"task": self.task, "reward_mode": self.reward_mode, "max_cycles": self.episode_len}
-
-    def task_info(self) -> dict:
-        """obs_dims, act_dim, agent ids and teams of the configured task (built once, cached)."""
-        key = (self.task, self.reward_mode, self.episode_len)
-        cache = getattr(self, "_task_info_cache", None)
-        if cache is None or cache[0] != key:
-            from rma3c_ray.envs import MPETask
-
-            env = MPETask(self.task, reward_mode=self.reward_mode, max_cycles=self.episode_len)
-            agents = list(env.possible_agents)
-            info = {"agents": agents,
-                    "obs_dims": [int(env.observation_space(a).shape[0]) for a in agents],
-                    "act_dim": int(env.action_space(agents[0]).shape[0]),
-                    "teams": [1 if a.startswith("adversary") else 0 for a in agents],
-                    "cooperative": env.spec.cooperative}
-            object.__setattr__(self, "_task_info_cache", (key, info))
-            cache = (key, info)
-        return cache[1]
 
     def get_default_rl_module_spec(self):
         from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs
@@ -125,19 +96,17 @@ class MADDPGConfig(AlgorithmConfig):
 
         log_once(f"{self.algo_class.__name__}_on_new_api_stack")  # new-stack only: RLlib's notice is noise
         super().validate()
-        from rma3c_ray.envs import TASKS, parse_perturb
+        self.validate_task_settings()
 
         def need(cond, msg):
             if not cond:
                 raise UserError(msg)
 
-        need(self.task in TASKS, f"unknown task {self.task!r}; set task to one of {', '.join(TASKS)}")
         for name in ("actor_lr", "critic_lr"):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and v > 0, f"{name} must be > 0 (paper: 0.01), got {v!r}")
         need(0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma}")
         need(0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau}")
-        need(isinstance(self.d, (int, float)) and self.d >= 0, f"budget d must be >= 0 (paper: 1.0), got {self.d}")
         need(self.grad_clip > 0, f"grad_clip must be > 0 (paper: 0.5), got {self.grad_clip}")
         need(self.logits_reg >= 0, f"logits_reg must be >= 0 (paper: 1e-3), got {self.logits_reg}")
         b = self.train_batch_size_per_learner
@@ -151,18 +120,6 @@ class MADDPGConfig(AlgorithmConfig):
              f"train_every must be a positive integer of env steps (paper: 100), got {self.train_every}")
         need(isinstance(self.steps_per_iteration, int) and self.steps_per_iteration >= 1,
              f"steps_per_iteration must be a positive integer, got {self.steps_per_iteration}")
-        need(isinstance(self.episode_len, int) and self.episode_len >= 1,
-             f"episode_len must be a positive integer (paper: 25), got {self.episode_len}")
         need(len(self.hidden) >= 1 and all(isinstance(h, int) and h > 0 for h in self.hidden),
              f"hidden must be a list of positive layer sizes (paper: [64, 64]), got {self.hidden}")
         need(self.num_envs_per_env_runner >= 1, "num_envs_per_env_runner must be >= 1")
-        spec = parse_perturb(self.train_perturb)
-        need(not (self.has_adversary and spec.mode != "none"),
-             f"{self.algo_name} trains its own adversary; set train_perturb to 'none' (got {self.train_perturb!r})")
-        if spec.mode == "adversary":  # fail now, not in the learner: missing file or another task's chi*
-            from rma3c_ray.algorithms.common.perturbers import load_adversaries
-
-            load_adversaries(spec.source, {"obs_dims": self.task_info()["obs_dims"]})
-        if spec.mode == "noise":
-            need(self.noise_std > 0 and self.noise_low < self.noise_high,
-                 "noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")
