@@ -33,7 +33,11 @@ def policy_runner(checkpoint: str, perturb: str = "none", *, seed: int = 0, d: f
 
 def evaluate(checkpoint: str, perturb: str = "none", episodes: int = 100, *, seed: int = 0,
              d: float | None = None, num_envs: int = 8) -> np.ndarray:
-    """Episode returns (sum over agents and steps) of ``episodes`` test episodes."""
+    """Episode returns (sum over agents and steps) of ``episodes`` test episodes (any registered algorithm)."""
+    if load_policy(checkpoint)["meta"].get("algo") == "mappo":  # a different actor: MAPPO's own runner
+        from rma3c_ray.algorithms.mappo.evaluate import evaluate as mappo_evaluate
+
+        return mappo_evaluate(checkpoint, perturb, episodes, seed=seed, d=d, num_envs=num_envs)
     runner = policy_runner(checkpoint, perturb, seed=seed, d=d, num_envs=num_envs)
     returns: list[float] = []
     ep_len = runner.config.episode_len

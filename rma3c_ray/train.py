@@ -132,7 +132,10 @@ def config_params(cfg) -> dict:
             "train_batch_size_per_learner", "buffer_size", "warmup_steps", "train_every", "grad_clip",
             "logits_reg", "d", "train_perturb", "noise_std", "noise_low", "noise_high", "steps_per_iteration",
             "num_env_runners", "num_envs_per_env_runner", "seed", "adversary_lr", "gda_steps",
-            "simultaneous_gda", "adv_eps", "adv_eps_s", "num_gpus_per_learner"]
+            "simultaneous_gda", "adv_eps", "adv_eps_s", "num_gpus_per_learner", "train_actors",
+            # MAPPO (marlbenchmark settings)
+            "lambda_", "clip_param", "num_epochs", "num_mini_batch", "entropy_coeff", "vf_clip_param",
+            "huber_delta", "use_valuenorm", "value_norm_beta", "opti_eps", "layer_norm", "vf_loss_coeff"]
     out = {"algo": cfg.algo_name}
     for k in keys:
         if hasattr(cfg, k):

@@ -30,6 +30,8 @@ ALGORITHMS: dict[str, AlgoSpec] = {
     "maddpg": AlgoSpec("maddpg", "rma3c_ray.algorithms.maddpg.config:MADDPGConfig"),
     "m3ddpg": AlgoSpec("m3ddpg", "rma3c_ray.algorithms.m3ddpg.m3ddpg:M3DDPGConfig"),
     "rma3c": AlgoSpec("rma3c", "rma3c_ray.algorithms.rma3c.config:RMA3CConfig", has_adversary=True),
+    "mappo": AlgoSpec("mappo", "rma3c_ray.algorithms.mappo.config:MAPPOConfig", on_policy=True,
+                      cooperative_only=True),
 }
 
 

@@ -12,9 +12,17 @@ Deliberate differences (each documented where it is implemented):
 - MLP policy (marlbenchmark's "mappo", ``use_recurrent_policy`` off), not its recurrent "rmappo".
 - ``hidden`` (64,) is one hidden layer, per the paper table and this project's config; marlbenchmark's MLPBase
   with ``layer_N`` 1 has two (fc1 + one fc2): set ``hidden=[64, 64]`` for that.
-- The 25-step limit is a truncation: GAE bootstraps from V(s_25), as RLlib does (marlbenchmark's MPE env reports
-  done=True at the limit and does not bootstrap).
 - Textbook Huber loss (marlbenchmark's ``huber_loss`` is 0 for errors below -delta, see ``losses.huber``).
+- The value input is the agents' TRUE observations even when the actor's are perturbed (the paper's baselines
+  keep a critic on the true state; marlbenchmark has no perturbation).
+Episode ends: the 25-step limit ends an episode WITHOUT bootstrap, as marlbenchmark's MPE env does (done=True at
+the limit, mask 0). This is also what RLlib hands the learner: a MultiAgentEpisode whose agents are all done is
+marked ``is_terminated`` (multi_agent_episode.py, "Case 2"), even when they were all truncated. A chunk cut at an
+iteration boundary mid-episode bootstraps from V(s_cut) (marlbenchmark's 25-step buffers never cut an episode).
+Perturbations are applied inside the env (``PerturbedEnv``, see ``perturb.py``): "w/ N" draws its truncated noise
+per step there, "w/ chi*" runs the frozen RMA3C adversaries there; the env runner only ever gets the perturbed
+observation, the true one travels in ``info["true_obs"]`` to the learner. The policy-gradient input is the
+perturbed observation the actor acted on (as recorded in the episode); no fresh noise is drawn in the update.
 """
 
 from __future__ import annotations
@@ -23,9 +31,11 @@ from ray.rllib.algorithms.algorithm_config import NotProvided
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 
+from rma3c_ray.algorithms.common.task_config import TaskSettings
+from rma3c_ray.envs import TASKS
 from rma3c_ray.errors import UserError
 
-COOPERATIVE_TASKS = ("cn", "cn4", "cn6", "et")
+COOPERATIVE_TASKS = tuple(t for t, spec in TASKS.items() if spec.cooperative)
 
 
 def _mapping_fn(agent_id, episode=None, **kwargs):
@@ -34,14 +44,15 @@ def _mapping_fn(agent_id, episode=None, **kwargs):
     return POLICY_ID
 
 
-class MAPPOConfig(PPOConfig):
+class MAPPOConfig(TaskSettings, PPOConfig):
     """Every hyperparameter has one documented home here (RLlib's PPO names where the meaning is the same).
 
     Env: task (cooperative only: cn, cn4, cn6, et), reward_mode "paper" (shared team reward, required: the
     centralized V is shared by all agents), episode_len 25, discrete actions.
     steps_per_iteration 3200 env steps per ``train()`` (marlbenchmark: 128 rollout threads x 25 steps); it is
     the on-policy batch (RLlib's ``train_batch_size_per_learner`` is derived from it: any value set there is
-    replaced). num_env_runners 0 (sample in the driver) with num_envs_per_env_runner 8 vectorized envs.
+    replaced). num_env_runners 0 (sample in the driver) with num_envs_per_env_runner 8 vectorized envs, RLlib's
+    MultiAgentEnvRunner on one torch thread (``env_runner.py``).
     actor_lr 7e-4, critic_lr 7e-4 (RLlib's ``lr`` is unused), opti_eps 1e-5 (Adam eps).
     gamma 0.99, lambda_ 0.95 (GAE), clip_param 0.2 (PPO ratio clip), num_epochs 10 (ppo_epoch),
     num_mini_batch 1 (minibatches per epoch; RLlib's ``minibatch_size`` is derived: rows / num_mini_batch),
@@ -64,19 +75,16 @@ class MAPPOConfig(PPOConfig):
 
             algo_class = MAPPO
         super().__init__(algo_class=algo_class)
-        # env
-        self.task = "cn"
-        self.reward_mode = "paper"
-        self.episode_len = 25
-        self.train_perturb = "none"
-        self.d = 1.0
-        self.noise_std, self.noise_low, self.noise_high = 0.5, -1.0, 1.0
+        self.init_task_settings()  # task, reward_mode, episode_len, train_perturb, d, noise_* (TaskSettings)
         # sampling
         self.steps_per_iteration = 3200
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 8
         self.rollout_fragment_length = "auto"
         self.batch_mode = "truncate_episodes"
+        from rma3c_ray.algorithms.mappo.env_runner import MAPPOEnvRunner
+
+        self.env_runner_cls = MAPPOEnvRunner  # RLlib's MultiAgentEnvRunner on one torch thread
         # optimisation (marlbenchmark MPE)
         self.actor_lr = 7e-4
         self.critic_lr = 7e-4
@@ -116,7 +124,8 @@ class MAPPOConfig(PPOConfig):
         return self
 
     def task_info(self) -> dict:
-        """Agent ids, observation sizes, discrete action count and teams of the task (built once, cached)."""
+        """Agent ids, observation sizes, DISCRETE action count and teams of the task (built once, cached);
+        overrides TaskSettings.task_info, which reports the soft action size."""
         key = (self.task, self.reward_mode, self.episode_len)
         cache = getattr(self, "_task_info_cache", None)
         if cache is None or cache[0] != key:
@@ -149,13 +158,21 @@ class MAPPOConfig(PPOConfig):
             cfg.update(perturb="adversary", adversary=FrozenChiStar.from_checkpoint(spec.source, self.task_info(), self.d))
         return cfg
 
-    def get_default_rl_module_spec(self):
+    def mappo_module_spec(self) -> MultiRLModuleSpec:
+        """Both modules: the shared actor and the learner-only centralized value (see ``module.py``)."""
         from rma3c_ray.algorithms.mappo.module import module_specs
 
         info = self.task_info()
         return MultiRLModuleSpec(rl_module_specs=module_specs(info["obs_dims"], info["act_dim"], self.hidden,
                                                               layer_norm=self.layer_norm,
                                                               value_norm_beta=self.value_norm_beta))
+
+    def get_default_rl_module_spec(self):
+        """The shared actor's spec; ``validate()`` installs the full two-module spec as the config's
+        ``rl_module_spec``, from which RLlib drops the learner-only critic for every env runner."""
+        from rma3c_ray.algorithms.mappo.module import POLICY_ID
+
+        return self.mappo_module_spec().rl_module_specs[POLICY_ID]
 
     def get_default_learner_class(self):
         from rma3c_ray.algorithms.mappo.learner import MAPPOTorchLearner
@@ -172,12 +189,13 @@ class MAPPOConfig(PPOConfig):
         self.env_config = self.env_config_for_task()
         self.train_batch_size_per_learner = self.steps_per_iteration
         self.train_batch_size = self.steps_per_iteration
+        self._rl_module_spec = self.mappo_module_spec()
 
     def validate(self) -> None:
         from ray.util import log_once
 
         log_once(f"{self.algo_class.__name__}_on_new_api_stack")  # new-stack only: RLlib's notice is noise
-        from rma3c_ray.envs import TASKS, parse_perturb
+        self.validate_task_settings()  # task, d, episode_len, perturbation (TaskSettings)
 
         def need(cond, msg):
             if not cond:
@@ -186,7 +204,6 @@ class MAPPOConfig(PPOConfig):
         def number(v):
             return isinstance(v, (int, float)) and not isinstance(v, bool)
 
-        need(self.task in TASKS, f"unknown task {self.task!r}; set task to one of {', '.join(TASKS)}")
         need(self.task in COOPERATIVE_TASKS,
              f"mappo supports cooperative tasks only ({', '.join(COOPERATIVE_TASKS)}), as in the paper; got {self.task!r}")
         need(self.reward_mode == "paper",
@@ -215,12 +232,9 @@ class MAPPOConfig(PPOConfig):
         need(number(self.huber_delta) and self.huber_delta > 0, f"huber_delta must be > 0 (marlbenchmark: 10), got {self.huber_delta!r}")
         need(number(self.value_norm_beta) and 0 < self.value_norm_beta < 1,
              f"value_norm_beta must be in (0, 1) (marlbenchmark: 0.99999), got {self.value_norm_beta!r}")
-        need(number(self.d) and self.d >= 0, f"budget d must be >= 0 (paper: 1.0), got {self.d!r}")
         need(isinstance(self.steps_per_iteration, int) and self.steps_per_iteration >= 1,
              f"steps_per_iteration must be a positive integer of env steps (marlbenchmark: 128 x 25 = 3200), "
              f"got {self.steps_per_iteration!r}")
-        need(isinstance(self.episode_len, int) and self.episode_len >= 1,
-             f"episode_len must be a positive integer (paper: 25), got {self.episode_len!r}")
         hidden = self.hidden
         need(isinstance(hidden, (list, tuple)) and len(hidden) >= 1 and all(isinstance(h, int) and h > 0 for h in hidden),
              f"hidden must be a list of positive layer sizes (paper: [64]), got {hidden!r}")
@@ -230,19 +244,10 @@ class MAPPOConfig(PPOConfig):
              f"mappo trains on one learner (the whole on-policy batch at once); set num_learners to 0 or 1, "
              f"got {self.num_learners}")
         need(self.use_kl_loss is False, "mappo has no KL penalty (marlbenchmark); set use_kl_loss to False")
-        spec = parse_perturb(self.train_perturb)
         info = self.task_info()
         need(len(set(info["obs_dims"])) == 1 and len(set(info["act_dims"])) == 1,
              f"mappo's shared actor needs equal observation and action sizes; task {self.task!r} has "
              f"{info['obs_dims']} / {info['act_dims']}")
-        if spec.mode == "adversary":  # fail now: missing file or another task's chi*
-            from rma3c_ray.algorithms.common.perturbers import load_adversaries
-
-            load_adversaries(spec.source, {"obs_dims": info["obs_dims"]})
-        if spec.mode == "noise":
-            need(number(self.noise_std) and number(self.noise_low) and number(self.noise_high)
-                 and self.noise_std > 0 and self.noise_low < self.noise_high,
-                 "noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")
         self._derive_rllib_settings()
         try:
             super().validate()

@@ -8,7 +8,8 @@ scheduler, optimizer/grad-clip/update loop) with three MAPPO changes:
    (``grad_clip``), as marlbenchmark clips actor and critic separately (max_grad_norm);
 3. the losses (``losses.py``): the actor's clipped surrogate + entropy bonus, and the critic's clipped Huber loss
    on value-normalised targets. The value normaliser is updated with each minibatch's returns right before
-   they are normalised, as marlbenchmark's ``cal_value_loss`` does.
+   they are normalised, as marlbenchmark's ``cal_value_loss`` does. A non-finite loss stops training with
+   ``NumericalFault`` (the CLI marks the run FAILED and keeps the last good checkpoint), before any step.
 """
 
 from __future__ import annotations
@@ -26,11 +27,13 @@ from ray.rllib.utils.torch_utils import explained_variance
 from rma3c_ray.algorithms.mappo.connectors import AddCentralObs, CentralizedGAE
 from rma3c_ray.algorithms.mappo.losses import clipped_value_loss, masked_mean, ppo_clip_loss
 from rma3c_ray.algorithms.mappo.module import CRITIC_ID, POLICY_ID
+from rma3c_ray.errors import NumericalFault
 
 
 class MAPPOTorchLearner(PPOTorchLearner):
     def build(self) -> None:
         super().build()
+        self._num_minibatch_updates = 0
         pipe = self._learner_connector
         if pipe is not None and self.config.add_default_connectors_to_learner_pipeline:
             pipe.insert_after(AddOneTsToEpisodesAndTruncate, AddCentralObs(agents=self.config.task_info()["agents"]))
@@ -74,6 +77,10 @@ class MAPPOTorchLearner(PPOTorchLearner):
             targets = returns
         value_loss = clipped_value_loss(values, b[Columns.VF_PREDS], targets, clip=cfg.vf_clip_param,
                                         delta=cfg.huber_delta, mask=mask)
+        if not (torch.isfinite(actor_loss) and torch.isfinite(value_loss)):
+            bad = [n for n, v in (("actor_loss", actor_loss), ("value_loss", value_loss)) if not torch.isfinite(v)]
+            raise NumericalFault(f"non-finite {', '.join(bad)} in mappo update {self._num_minibatch_updates + 1}")
+        self._num_minibatch_updates += 1
         with torch.no_grad():
             m = mask if mask is not None else torch.ones_like(logp, dtype=torch.bool)
             approx_kl = masked_mean(b[Columns.ACTION_LOGP] - logp, m)

@@ -48,7 +48,8 @@ def gae(rewards, values, terminateds, truncateds, gamma: float, lambda_: float) 
     """(advantages, value targets) over concatenated episode chunks, each extended by one bootstrap row whose
     value is V(s_T) and whose reward is 0 (RLlib's ``AddOneTsToEpisodesAndTruncate`` layout: the last real row
     of a chunk carries ``terminated`` or ``truncated``; the bootstrap row carries neither). A terminated chunk
-    does not bootstrap; a truncated one (time limit or a cut mid-episode) bootstraps from V(s_T)."""
+    does not bootstrap; a truncated one (cut mid-episode) bootstraps from V(s_T). (A finished MPE episode arrives
+    terminated: see config.py, "Episode ends".)"""
     values = np.asarray(values, np.float32)
     targets = compute_value_targets(values=values, rewards=np.asarray(rewards, np.float32),
                                     terminateds=np.asarray(terminateds, np.float32),

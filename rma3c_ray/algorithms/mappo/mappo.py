@@ -25,16 +25,17 @@ from ray.rllib.algorithms.ppo import PPO
 from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
 from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
 from ray.rllib.utils.metrics import (
+    ALL_MODULES,
     ENV_RUNNER_RESULTS,
     LEARNER_RESULTS,
     NUM_ENV_STEPS_SAMPLED_LIFETIME,
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
-    ALL_MODULES,
 )
 
 from rma3c_ray.algorithms.common.perturbers import POLICY_FILE, save_policy
 from rma3c_ray.algorithms.mappo.config import MAPPOConfig
 from rma3c_ray.algorithms.mappo.module import CRITIC_ID, POLICY_ID
+from rma3c_ray.checkpoints import verify, write_manifest
 
 STATE_FILE = "family_state.json"
 
@@ -47,7 +48,7 @@ class MAPPO(PPO):
     def setup(self, config):
         super().setup(config)
         self.task_info = self.config.task_info()
-        self.counters = {"env_steps": 0, "episodes": 0, "updates": 0}
+        self.counters = {"env_steps": 0, "episodes": 0, "updates": 0, "env_runner_restarts": 0}
         self._partial: dict[str, np.ndarray] = {}  # episode id -> per-agent return so far (episode not done yet)
         self._family_metrics: dict = {}
 
@@ -97,18 +98,20 @@ class MAPPO(PPO):
             shuffle_batch_per_epoch=cfg.num_mini_batch > 1)
 
     def _sync_policy(self, env_runner_group=None, remote_worker_ids=None) -> None:
-        """The actor's weights to the env runners (inference-only state of the shared actor, nothing else)."""
-        group = env_runner_group or self.env_runner_group
-        state = self.learner_group.get_state(components=f"{COMPONENT_LEARNER}/{COMPONENT_RL_MODULE}/{POLICY_ID}",
-                                             inference_only=True)[COMPONENT_LEARNER][COMPONENT_RL_MODULE]
-        weights = {POLICY_ID: state[POLICY_ID]}
-        group.foreach_env_runner(lambda r: r.module.set_state(weights), remote_worker_ids=remote_worker_ids,
-                                 local_env_runner=True)
+        """The actor's weights to the env runners: RLlib's own weight sync (PPO's), restricted to the shared actor's
+        inference-only state; the learner-only critic is never sent."""
+        (env_runner_group or self.env_runner_group).sync_weights(
+            policies=[POLICY_ID], from_worker_or_learner_group=self.learner_group,
+            to_worker_indices=remote_worker_ids, inference_only=True)
 
     def training_step(self) -> None:
         t0 = time.perf_counter()
         episodes, runner_metrics = self._sample()
-        if not episodes:
+        c = self.counters
+        if not episodes:  # every env runner failed this round (RLlib restarts them): nothing to learn from
+            self._family_metrics = {"env_steps": 0, "env_steps_lifetime": c["env_steps"], "updates": 0,
+                                    "episodes_lifetime": c["episodes"], "updates_lifetime": c["updates"],
+                                    "env_steps_per_s": 0.0, "env_runner_restarts": c["env_runner_restarts"]}
             return
         self.metrics.aggregate(runner_metrics, key=ENV_RUNNER_RESULTS)
         steps, finished = self._episode_stats(episodes)
@@ -118,7 +121,6 @@ class MAPPO(PPO):
         self._sync_policy()
         dt = time.perf_counter() - t0
 
-        c = self.counters
         n_updates = self.config.num_epochs * self.config.num_mini_batch
         c["env_steps"] += steps
         c["episodes"] += len(finished)
@@ -127,7 +129,7 @@ class MAPPO(PPO):
              "updates": n_updates, "updates_lifetime": c["updates"],
              "env_steps_per_s": steps / dt if dt > 0 else 0.0,
              "sample_steps_per_s": steps / t_sample if t_sample > 0 else 0.0,
-             "learn_s": dt - t_sample}
+             "learn_s": dt - t_sample, "env_runner_restarts": c["env_runner_restarts"]}
         if finished:
             arr = np.array(finished)
             rets = arr.sum(axis=1)
@@ -169,6 +171,7 @@ class MAPPO(PPO):
             return []
         restored = env_runner_group.probe_unhealthy_env_runners()
         if restored:
+            self.counters["env_runner_restarts"] += len(restored)
             self._sync_policy(env_runner_group, remote_worker_ids=restored)
         return restored
 
@@ -180,8 +183,8 @@ class MAPPO(PPO):
                 "episode_len": c.episode_len, "action_mode": "discrete"}
 
     def save_to_path(self, path=None, *args, **kwargs):
-        """RLlib's checkpoint (learner: both modules, value normaliser, optimizers) plus the family's counters and
-        the exported actor (``policy.pt``)."""
+        """RLlib's checkpoint (learner: both modules, value normaliser, optimizers) plus the family's counters, the
+        exported actor (``policy.pt``) and the integrity manifest (``rma3c_ray.checkpoints``)."""
         path = super().save_to_path(path, *args, **kwargs)
         p = Path(path)
         state = {"counters": self.counters, "iteration": self.iteration, "task": self.config.task, "algo": self.config.algo_name,
@@ -195,10 +198,12 @@ class MAPPO(PPO):
                     {"algo": self.config.algo_name, "task": self.config.task, "obs_dims": self.task_info["obs_dims"],
                      "act_dim": self.task_info["act_dim"], "seed": self.config.seed, "iteration": self.iteration,
                      "settings": self.export_settings()})
+        write_manifest(p)  # last: a checkpoint without a valid manifest is never loaded
         return path
 
     def restore_from_path(self, path, *args, **kwargs):
         p = Path(path)
+        verify(p)  # before anything is unpickled
         f = p / STATE_FILE
         if not f.is_file():
             from rma3c_ray.errors import UserError
