@@ -20,6 +20,14 @@ class TaskSettings:
         self.d = 1.0
         self.noise_std, self.noise_low, self.noise_high = 0.5, -1.0, 1.0
 
+    def settings(self, **kwargs):
+        """Set the algorithm's own settings by name (RLlib's training()/env_runners() keep theirs)."""
+        for k, v in kwargs.items():
+            if not hasattr(self, k):
+                raise UserError(f"unknown {self.algo_name} setting {k!r}")
+            setattr(self, k, v)
+        return self
+
     def task_info(self) -> dict:
         """agents, obs_dims, act_dim, teams and cooperative flag of the configured task (built once, cached)."""
         key = (self.task, self.reward_mode, self.episode_len)

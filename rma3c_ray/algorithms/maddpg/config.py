@@ -3,7 +3,7 @@ M3DDPG and RMA3C configs subclass this one and add only what they need."""
 
 from __future__ import annotations
 
-from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
@@ -56,16 +56,6 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         self.env_runner_cls = JointEnvRunner
         self.merge_env_runner_states = False
         self.broadcast_env_runner_states = False
-
-    # one setter for the family's own settings (RLlib's training() keeps lr, gamma, train_batch_size...)
-    def maddpg(self, **kwargs) -> "MADDPGConfig":
-        for k, v in kwargs.items():
-            if v is NotProvided:
-                continue
-            if not hasattr(self, k):
-                raise UserError(f"unknown {self.algo_name} setting {k!r}")
-            setattr(self, k, v)
-        return self
 
     def get_default_rl_module_spec(self):
         from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs

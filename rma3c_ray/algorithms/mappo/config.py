@@ -27,7 +27,6 @@ perturbed observation the actor acted on (as recorded in the episode); no fresh 
 
 from __future__ import annotations
 
-from ray.rllib.algorithms.algorithm_config import NotProvided
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 
@@ -112,16 +111,6 @@ class MAPPOConfig(TaskSettings, PPOConfig):
         self.hidden = (64,)
         self.layer_norm = True
         self.multi_agent(policies={"shared_policy"}, policy_mapping_fn=_mapping_fn)
-
-    # one setter for the family's own settings (RLlib's training() keeps its own)
-    def mappo(self, **kwargs) -> "MAPPOConfig":
-        for k, v in kwargs.items():
-            if v is NotProvided:
-                continue
-            if not hasattr(self, k):
-                raise UserError(f"unknown {self.algo_name} setting {k!r}")
-            setattr(self, k, v)
-        return self
 
     def task_info(self) -> dict:
         """Agent ids, observation sizes, DISCRETE action count and teams of the task (built once, cached);
