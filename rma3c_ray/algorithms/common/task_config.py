@@ -47,19 +47,23 @@ class TaskSettings:
         return cache[1]
 
     def validate_task_settings(self) -> None:
-        from rma3c_ray.envs import TASKS, parse_perturb
+        from rma3c_ray.envs import TASKS, check_budget, parse_perturb
 
         if self.task not in TASKS:
             raise UserError(f"unknown task {self.task!r}; set task to one of {', '.join(TASKS)}")
-        if not (isinstance(self.d, (int, float)) and self.d >= 0):
-            raise UserError(f"budget d must be >= 0 (paper: 1.0), got {self.d}")
-        if not (isinstance(self.episode_len, int) and self.episode_len >= 1):
+        if isinstance(self.d, bool):
+            raise UserError(f"budget d must be a number, got {self.d!r}")
+        check_budget(self.d)
+        if not (isinstance(self.episode_len, int) and not isinstance(self.episode_len, bool) and self.episode_len >= 1):
             raise UserError(f"episode_len must be a positive integer (paper: 25), got {self.episode_len}")
         spec = parse_perturb(self.train_perturb)
         if getattr(self, "has_adversary", False) and spec.mode != "none":
             raise UserError(f"{self.algo_name} trains its own adversary; set train_perturb to 'none' "
                             f"(got {self.train_perturb!r})")
-        if spec.mode == "noise" and not (self.noise_std > 0 and self.noise_low < self.noise_high):
+        num = (int, float)
+        if spec.mode == "noise" and not (isinstance(self.noise_std, num) and isinstance(self.noise_low, num)
+                                         and isinstance(self.noise_high, num) and self.noise_std > 0
+                                         and self.noise_low < self.noise_high):
             raise UserError("noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")
         if spec.mode == "adversary":  # fail now, not in a worker: missing file or another task's chi*
             from rma3c_ray.algorithms.common.perturbers import load_adversaries

@@ -92,15 +92,19 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
             if not cond:
                 raise UserError(msg)
 
+        def number(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool)
+
         for name in ("actor_lr", "critic_lr"):
             v = getattr(self, name)
-            need(isinstance(v, (int, float)) and v > 0, f"{name} must be > 0 (paper: 0.01), got {v!r}")
-        need(0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma}")
-        need(0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau}")
-        need(self.grad_clip > 0, f"grad_clip must be > 0 (paper: 0.5), got {self.grad_clip}")
-        need(self.logits_reg >= 0, f"logits_reg must be >= 0 (paper: 1e-3), got {self.logits_reg}")
+            need(number(v) and v > 0, f"{name} must be > 0 (paper: 0.01), got {v!r}")
+        need(number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma!r}")
+        need(number(self.tau) and 0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau!r}")
+        need(number(self.grad_clip) and self.grad_clip > 0, f"grad_clip must be > 0 (paper: 0.5), got {self.grad_clip!r}")
+        need(number(self.logits_reg) and self.logits_reg >= 0,
+             f"logits_reg must be >= 0 (paper: 1e-3), got {self.logits_reg!r}")
         b = self.train_batch_size_per_learner
-        need(isinstance(b, int) and b >= 1, f"train_batch_size_per_learner must be a positive int (paper: 1024), got {b}")
+        need(isinstance(b, int) and not isinstance(b, bool) and b >= 1, f"train_batch_size_per_learner must be a positive int (paper: 1024), got {b}")
         need(isinstance(self.buffer_size, int) and self.buffer_size >= b,
              f"buffer_size ({self.buffer_size}) must be an integer >= the batch size ({b})")
         need(isinstance(self.warmup_steps, int) and b <= self.warmup_steps <= self.buffer_size,
@@ -110,6 +114,8 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
              f"train_every must be a positive integer of env steps (paper: 100), got {self.train_every}")
         need(isinstance(self.steps_per_iteration, int) and self.steps_per_iteration >= 1,
              f"steps_per_iteration must be a positive integer, got {self.steps_per_iteration}")
-        need(len(self.hidden) >= 1 and all(isinstance(h, int) and h > 0 for h in self.hidden),
+        need(isinstance(self.hidden, (list, tuple)) and len(self.hidden) >= 1
+             and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in self.hidden),
              f"hidden must be a list of positive layer sizes (paper: [64, 64]), got {self.hidden}")
-        need(self.num_envs_per_env_runner >= 1, "num_envs_per_env_runner must be >= 1")
+        need(isinstance(self.num_envs_per_env_runner, int) and self.num_envs_per_env_runner >= 1,
+             f"num_envs_per_env_runner must be a positive integer, got {self.num_envs_per_env_runner!r}")
