@@ -64,6 +64,7 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--perturb", "adversary:/nope"], "no exported policy"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--resume"], "nothing to resume"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--tracking-uri", "bogus://x"], "tracking URI"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--out", "/dev/null/x"], "cannot write"),
 ])
 def test_train_bad_input(tmp_path, args, needle):
     out = run(args, tmp_path, timeout=120)
