@@ -41,7 +41,7 @@ def test_parallel_api(task, mode):
 
 
 @pytest.mark.parametrize("task", ALL_TASKS)
-@pytest.mark.parametrize("mode", ["none", "noise"])
+@pytest.mark.parametrize("mode", list(PERTURBATIONS))
 def test_rllib_env_check(task, mode):
     from ray.rllib.utils.pre_checks.env import check_multiagent_environments
 
