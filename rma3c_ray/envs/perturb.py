@@ -51,9 +51,6 @@ class Perturbation:
         return obs
 
 
-NoPerturbation = Perturbation
-
-
 class NoisePerturbation(Perturbation):
     """Random state noise "w/ N": rho = o + d * eps, eps ~ N(0, std^2) truncated to [low, high] per coordinate
     (defaults std 0.5, bounds [-1, 1], d 1.0: the paper's lambda, l, u). Sampled by inverse CDF, exactly."""
