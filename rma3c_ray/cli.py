@@ -133,6 +133,18 @@ def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.evaluate_cli import add_evaluate_parser
 
     add_evaluate_parser(sub)
+    from rma3c_ray.sweep.run import add_sweep_parser
+
+    add_sweep_parser(sub)
+    from rma3c_ray.search import add_tune_parser
+
+    add_tune_parser(sub)
+    from rma3c_ray.report import add_report_parser
+
+    add_report_parser(sub)
+    from rma3c_ray.demo import add_demo_parser
+
+    add_demo_parser(sub)
     return p
 
 

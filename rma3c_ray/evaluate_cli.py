@@ -26,8 +26,6 @@ def add_evaluate_parser(sub) -> None:
 
 
 def _cmd_evaluate(a) -> int:
-    import logging
-
     from rma3c_ray.envs import check_budget, parse_perturb
 
     if a.episodes < 1 or a.runs < 1:
@@ -55,12 +53,9 @@ def _cmd_evaluate(a) -> int:
     from rma3c_ray.algorithms.common.perturbers import load_policy
 
     load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
-    import ray
+    from rma3c_ray.ray_utils import init_ray
 
-    if not ray.is_initialized():
-        ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False)
-    for name in ("ray", "ray.rllib", "ray.tune"):
-        logging.getLogger(name).setLevel(logging.ERROR)
+    init_ray()
     from rma3c_ray.evaluation import evaluate_protocol, train_best_response
 
     perturb = a.perturb

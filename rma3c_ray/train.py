@@ -12,6 +12,7 @@ import os
 import shutil
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +22,8 @@ from rma3c_ray.errors import UserError
 
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
 DEFAULT_EXPERIMENT = "rma3c-ray"
+WINDOW = 1000  # the paper's training figure: mean return of the last 1000 episodes
+WINDOW_FILE = "train_window.json"
 
 
 @dataclass
@@ -32,6 +35,7 @@ class TrainArgs:
     perturb: str = "none"
     config_file: str | None = None
     overrides: list[str] = field(default_factory=list)
+    settings: dict = field(default_factory=dict)  # programmatic settings (sweeps), below --set overrides
     tracking_uri: str = DEFAULT_TRACKING_URI
     experiment: str = DEFAULT_EXPERIMENT
     out: str = "runs"
@@ -43,10 +47,19 @@ class TrainArgs:
     quiet: bool = False
     tags: dict = field(default_factory=dict)
     parent_run_id: str | None = None
+    on_iteration: object = None  # callable(family_metrics) after every iteration (sweeps report progress)
 
     def run_name(self) -> str:
         tag = self.perturb.split(":")[0]
         return self.name or f"{self.algo}-{self.env}-s{self.seed}-{tag}"
+
+
+def absolute_uri(uri: str) -> str:
+    """``sqlite:///rel.db`` -> ``sqlite:////abs/rel.db``: runs and their evaluations may use other working dirs."""
+    prefix = "sqlite:///"
+    if uri.startswith(prefix) and not uri[len(prefix):].startswith("/"):
+        return prefix + str(Path(uri[len(prefix):]).resolve())
+    return uri
 
 
 # ------------------------------------------------------------------------------------------ config
@@ -168,7 +181,7 @@ class RunDir:
         p = self.ckpts / f.read_text().strip()
         return p if p.is_dir() else None
 
-    def save(self, algo, keep: int = 2) -> Path:
+    def save(self, algo, keep: int = 2, extra: dict | None = None) -> Path:
         """Checkpoint into a temp dir, rename it into place, then point ``latest`` at it (atomic)."""
         self.ckpts.mkdir(parents=True, exist_ok=True)
         name = f"ckpt_{algo.iteration:06d}"
@@ -176,6 +189,8 @@ class RunDir:
         tmp = self.ckpts / (name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
         algo.save_to_path(str(tmp))
+        for fname, obj in (extra or {}).items():  # driver-side state (e.g. the training-return window)
+            (tmp / fname).write_text(json.dumps(obj))
         if final.exists():
             shutil.rmtree(final)
         os.replace(tmp, final)
@@ -202,6 +217,7 @@ def train(args: TrainArgs) -> dict:
         raise UserError(f"--episodes must be a positive integer, got {args.episodes!r}")
     if args.checkpoint_every < 1:
         raise UserError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    args.tracking_uri = absolute_uri(args.tracking_uri)
     run_dir = RunDir(Path(args.out).resolve() / args.run_name())
     meta = None
     if args.resume:
@@ -214,7 +230,7 @@ def train(args: TrainArgs) -> dict:
     else:
         if run_dir.meta_file.exists():
             raise UserError(f"run directory {run_dir.root} already holds a run; use --resume or another --name")
-        settings = {**_load_config_file(args.config_file), **_parse_overrides(args.overrides)}
+        settings = {**_load_config_file(args.config_file), **args.settings, **_parse_overrides(args.overrides)}
     cfg = build_config(args.algo, args.env, args.seed, args.perturb, settings)
 
     try:
@@ -234,26 +250,20 @@ def train(args: TrainArgs) -> dict:
         raise UserError(f"MLflow tracking URI {args.tracking_uri!r} is not usable: "
                         f"{str(e).strip().splitlines()[0][:200]}") from None
 
-    import logging
+    from rma3c_ray.ray_utils import init_ray
 
-    import ray
-
-    for name in ("ray", "ray.rllib", "ray.tune"):  # after import: ray configures its loggers on import
-        logging.getLogger(name).setLevel(logging.ERROR)
-    if not ray.is_initialized():
-        try:
-            ray.init(address=args.address, num_cpus=args.num_cpus, include_dashboard=False,
-                     log_to_driver=False, configure_logging=False)
-        except (ConnectionError, ValueError, RuntimeError) as e:
-            raise UserError(f"cannot reach Ray at {args.address!r}: {str(e).strip().splitlines()[0][:200]}") from None
+    init_ray(args.address, args.num_cpus)
 
     algo = cfg.build_algo()
     resumed_from = None
+    window: deque = deque(maxlen=WINDOW)  # returns of the last WINDOW training episodes
     if meta is not None:
         ckpt = run_dir.latest()
         if ckpt is not None:
             algo.restore_from_path(str(ckpt))
             resumed_from = str(ckpt)
+            if (ckpt / WINDOW_FILE).is_file():
+                window.extend(json.loads((ckpt / WINDOW_FILE).read_text()))
         run_id = meta["mlflow_run_id"]
         run = client.get_run(run_id)
         mlflow.start_run(run_id=run_id)
@@ -290,7 +300,10 @@ def train(args: TrainArgs) -> dict:
             it = algo.iteration
             metrics = {k: float(v) for k, v in fam.items() if isinstance(v, (int, float))}
             pending.append((it, metrics))
+            window.extend(fam.get("episode_returns", ()))
             last = fam
+            if args.on_iteration is not None:
+                args.on_iteration(fam)
             if not args.quiet:
                 ret = fam.get("episode_return_mean")
                 losses = " ".join(f"{k.split('/')[-1]} {_fmt(v)}" for k, v in fam.items() if k.startswith("loss/"))
@@ -298,11 +311,15 @@ def train(args: TrainArgs) -> dict:
                       f"return {_fmt(ret) if ret is not None else '-'} | {fam['env_steps_per_s']:.0f} steps/s"
                       f"{' | ' + losses if losses else ''}", flush=True)
             if it % args.checkpoint_every == 0:
-                run_dir.save(algo)
+                run_dir.save(algo, extra={WINDOW_FILE: list(window)})
                 flush()
-        final = run_dir.save(algo)
+        final = run_dir.save(algo, extra={WINDOW_FILE: list(window)})
         flush()
+        if window:
+            mlflow.log_metrics({f"train/return_last{WINDOW}": float(sum(window) / len(window)),
+                                f"train/episodes_last{WINDOW}": float(len(window))}, step=algo.iteration)
         _log_checkpoint(final)
+        _log_curve(client, run_id, args.run_name())
         mlflow.set_tag("checkpoint_path", str(final.resolve()))
         status = "FINISHED"
         summary.update({"iterations": algo.iteration, "episodes": algo.counters["episodes"],
@@ -314,6 +331,10 @@ def train(args: TrainArgs) -> dict:
         raise
     except Exception as e:
         flush()  # keep the history up to the failure for diagnosis
+        if type(e).__name__ == "TrialPruned":  # stopped by Optuna's pruner: not a failure
+            mlflow.set_tag("optuna_pruned", str(e)[:200] or "true")
+            status = "KILLED"
+            raise
         mlflow.set_tag("failure_reason", f"{type(e).__name__}: {str(e).strip()[:400]}")
         raise
     finally:
@@ -329,6 +350,33 @@ def _log_checkpoint(path: Path) -> None:
         if f.is_file() and f.name != "replay_buffer.npz":
             rel = f.parent.relative_to(path)
             mlflow.log_artifact(str(f), artifact_path=str(Path("checkpoint") / rel) if str(rel) != "." else "checkpoint")
+
+
+def _log_curve(client, run_id: str, title: str) -> None:
+    """Training curve (return vs episodes, read back from the run's metric history) as a PNG artifact."""
+    import tempfile
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import mlflow
+
+    ret = {m.step: m.value for m in client.get_metric_history(run_id, "episode_return_mean")}
+    eps = {m.step: m.value for m in client.get_metric_history(run_id, "episodes_lifetime")}
+    steps = sorted(set(ret) & set(eps))
+    if not steps:
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([eps[s] for s in steps], [ret[s] for s in steps], lw=1)
+    ax.set(xlabel="training episodes", ylabel="episode return (sum over agents)", title=title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "training_curve.png"
+        fig.savefig(path, dpi=90)
+        mlflow.log_artifact(str(path), artifact_path="plots")
+    plt.close(fig)
 
 
 def add_train_parser(sub) -> None:

@@ -124,6 +124,7 @@ class MADDPG(Algorithm):
             rets = np.array([e["return"] for e in eps])
             m["episode_return_mean"] = float(rets.mean())
             m["episode_return_std"] = float(rets.std())
+            m["episode_returns"] = rets.tolist()  # per episode, for exact windows (not an MLflow metric)
             m["episodes"] = len(eps)
             per_agent = np.array([e["agent_returns"] for e in eps]).mean(axis=0)
             for a, v in zip(self.task_info["agents"], per_agent):

@@ -136,6 +136,7 @@ class MAPPO(PPO):
             m["episodes"] = len(finished)
             m["episode_return_mean"] = float(rets.mean())
             m["episode_return_std"] = float(rets.std())
+            m["episode_returns"] = rets.tolist()  # per episode, for exact windows (not an MLflow metric)
             for a, v in zip(self.task_info["agents"], arr.mean(axis=0)):
                 m[f"agent_return/{a}"] = float(v)
         res = learner_results[0] if learner_results else {}

@@ -1,0 +1,54 @@
+"""``rma3c-ray demo``: the README's main job on embedded defaults (local Ray, sqlite MLflow).
+
+Runs the demo sweep (``rma3c_ray/sweep/demo.yaml``: RMA3C and MADDPG on cn, 3 seeds, MADDPG trained w/ N and
+w/ chi*, everything tested clean / under N / under chi*), writes the report, and prints the command that opens
+the MLflow UI on the runs. Rerunning it continues (or just re-reports) the same sweep.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+DEMO_SPEC = Path(__file__).parent / "sweep" / "demo.yaml"
+
+
+def add_demo_parser(sub) -> None:
+    p = sub.add_parser("demo", help="small RMA3C vs MADDPG sweep on cn + report (a few minutes on 2 cores)")
+    p.add_argument("--out", default="sweeps_out", help="parent of the sweep's output directory")
+    p.add_argument("--tracking-uri", default="sqlite:///mlflow.db")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray cluster (default: all)")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(a) -> int:
+    from rma3c_ray.report import build_report, resolve_sweep
+    from rma3c_ray.sweep.run import SWEEP_FILE, run_sweep
+    from rma3c_ray.sweep.spec import load_spec
+    from rma3c_ray.train import _sigterm_as_interrupt
+
+    _sigterm_as_interrupt()
+    t0 = time.time()
+    name = load_spec(DEMO_SPEC).name
+    sweep_dir = Path(a.out).resolve() / name
+    resume = (sweep_dir / SWEEP_FILE).is_file()
+    print(f"== rma3c-ray demo: sweep {DEMO_SPEC} {'(continuing)' if resume else ''}", flush=True)
+    summary = run_sweep(str(DEMO_SPEC), out=a.out, resume=resume, tracking_uri=a.tracking_uri, num_cpus=a.num_cpus)
+    print(f"== sweep {summary['status']} in {summary['seconds']:.0f} s "
+          f"({summary['trainings_done']}/{summary['trials']} trainings, "
+          f"up to {summary['max_concurrent_trainings']} at once)", flush=True)
+    print("== report", flush=True)
+    sweep = resolve_sweep(str(sweep_dir))
+    rep = build_report(sweep, sweep_dir / "report")
+    for table in ("table1_train", "table3_test_chistar"):
+        md = sweep_dir / "report" / f"{table}.md"
+        if md.is_file():
+            print(md.read_text(), flush=True)
+    total = time.time() - t0
+    print(f"== demo done in {total:.0f} s. Report: {sweep_dir / 'report' / 'report.md'} "
+          f"({len(rep['files'])} files, also logged to the sweep's parent MLflow run)", flush=True)
+    print(f"== open the MLflow UI on these runs:  rma3c-ray ui --tracking-uri {summary['tracking_uri']}", flush=True)
+    print(json.dumps({"status": summary["status"], "seconds": total, "sweep_seconds": summary["seconds"],
+                      "dir": str(sweep_dir)}), flush=True)
+    return 0 if summary["status"] == "FINISHED" else 1

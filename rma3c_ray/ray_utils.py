@@ -1,0 +1,43 @@
+"""Connecting to Ray: a local cluster by default, or an existing one, with a one-line error when unreachable."""
+
+from __future__ import annotations
+
+import logging
+import socket
+
+from rma3c_ray.errors import UserError
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    addr = address.removeprefix("ray://")
+    host, sep, port = addr.rpartition(":")
+    if not sep or not host:
+        raise UserError(f"Ray address must be auto, host:port or ray://host:port, got {address!r}")
+    try:
+        return host.strip("[]"), int(port)
+    except ValueError:
+        raise UserError(f"Ray address {address!r}: port {port!r} is not a number") from None
+
+
+def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
+    """``ray.init`` unless already connected. A host:port that does not accept connections is refused within
+    seconds (Ray itself would retry for minutes)."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int) or num_cpus < 1):
+        raise UserError(f"--num-cpus must be a positive integer, got {num_cpus!r}")
+    if address and address != "auto":
+        host, port = _host_port(address)
+        try:
+            socket.create_connection((host, port), timeout=5).close()
+        except OSError as e:
+            raise UserError(f"cannot reach Ray at {address!r}: {e.strerror or e}") from None
+    try:
+        ray.init(address=address, num_cpus=num_cpus if not address else None, include_dashboard=False,
+                 log_to_driver=False, configure_logging=False)
+    except (ConnectionError, ValueError, RuntimeError) as e:
+        raise UserError(f"cannot reach Ray at {address!r}: {str(e).strip().splitlines()[0][:200]}") from None
+    for name in ("ray", "ray.rllib", "ray.tune", "ray.train"):  # after init: Ray configures its loggers
+        logging.getLogger(name).setLevel(logging.ERROR)

@@ -1,0 +1,184 @@
+"""``build_report``: read a sweep's trial runs from MLflow, write tables / statistics / plots, log them."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from pathlib import Path
+
+from rma3c_ray.errors import UserError
+from rma3c_ray.report import plots, tables
+from rma3c_ray.report.data import _one_line, open_client, read_curves, read_trials
+from rma3c_ray.report.stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES
+
+ARTIFACT_PATH = "report"
+MAX_MISSING_LISTED = 50
+
+
+def _jsonable(x):
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if hasattr(x, "item"):  # numpy scalar
+        return _jsonable(x.item())
+    return x
+
+
+def _write(path: Path, text: str, files: list, log) -> None:
+    path.write_text(text)
+    files.append(path)
+    log(f"wrote {path}")
+
+
+def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = None, log=print) -> dict:
+    """Write the report of ``sweep`` (a ``resolve_sweep`` record) into ``out_dir`` and log every file to the
+    sweep's parent MLflow run under ``report/``. Returns {"files": [paths], "tables": {name: {...}}, ...}."""
+    uri = tracking_uri or sweep.get("tracking_uri")
+    if not uri:
+        raise UserError(f"sweep {sweep.get('name')!r} names no tracking_uri; pass --tracking-uri")
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise UserError(f"cannot write the report to {out}: {e.strerror}") from None
+
+    client = open_client(uri)
+    data = read_trials(client, sweep, log=log)
+    trials = data["trials"]
+    c = data["counts"]
+    log(f"using {c['finished_used']} FINISHED trial runs; {c['missing_or_unfinished']} of the trials missing or "
+        f"unfinished")
+    n_curves = read_curves(client, trials)
+    log(f"read training curves of {n_curves} runs")
+
+    grid = tables.Grid.build(trials)
+    files: list[Path] = []
+    table_info = {}
+    table_list = tables.build_tables(grid)
+    for t in table_list:
+        paths = []
+        for ext, text in (("md", tables.table_md(t, grid)), ("csv", tables.table_csv(t)),
+                          ("tex", tables.table_tex(t, grid))):
+            p = out / f"{t.name}.{ext}"
+            _write(p, text, files, log)
+            paths.append(str(p))
+        table_info[t.name] = {"title": t.title, "files": paths, "columns": tables.csv_header(t),
+                              "rows": tables.table_rows_dicts(t)}
+
+    stat_rows = tables.build_stats(grid)
+    stat_files = []
+    if stat_rows:
+        for ext, text in (("md", tables.stats_md(stat_rows, grid)), ("csv", tables.stats_csv(stat_rows)),
+                          ("tex", tables.stats_tex(stat_rows, grid))):
+            p = out / f"stats.{ext}"
+            _write(p, text, files, log)
+            stat_files.append(p)
+    if grid.cells:
+        _write(out / "results.csv", tables.results_csv(grid), files, log)
+
+    plot_files = []
+    for _, fn in (("training curves", plots.training_curves), ("robustness bars", plots.robustness_bars),
+                     ("budget plots", plots.budget_plots)):
+        made = fn(grid, out)
+        for p in made:
+            log(f"wrote {p}")
+        plot_files += made
+    files += plot_files
+
+    summary = {
+        "sweep": sweep.get("name"), "experiment": sweep.get("experiment"), "experiment_id": data["experiment_id"],
+        "parent_run_id": sweep.get("parent_run_id"), "tracking_uri": uri,
+        "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "counts": c, "missing": data["missing"],
+        "conventions": {
+            "cell": "mean over seeds; std_seeds = sample std (ddof=1) of the per-seed values",
+            "std_episodes": "std over all test episodes of all seeds, pooled from per-seed means and "
+                            "population stds (ddof=0) weighted by episodes x runs",
+            "ci95": f"percentile bootstrap of the mean over seeds, {N_RESAMPLES} resamples, seed "
+                    f"{BOOTSTRAP_SEED}, confidence {CONFIDENCE}; null with fewer than 2 seeds",
+            "improvement_pct": "(R_RMA3C - R_baseline) / |R_baseline| * 100",
+            "p_improvement": "P(X_RMA3C > X_baseline) over all seed pairs, ties 1/2; bootstrap CI resampling "
+                             "both sides",
+            "training_curve_band": "Student-t 95% interval of the mean over seeds on a common episode grid",
+            "small_n": tables.SMALL_N_NOTE,
+        },
+        "methods": grid.methods,
+        "cells": [dict(c.as_dict(), group=rk[0], task=rk[1], d=rk[2]) for (rk, _, _), c in grid.cells.items()],
+        "stats": [dict(s, rma3c_ci95=list(s["rma3c_ci95"]) if s["rma3c_ci95"] else None,
+                       baseline_ci95=list(s["baseline_ci95"]) if s["baseline_ci95"] else None,
+                       p_improvement_ci95=list(s["p_improvement_ci95"]) if s["p_improvement_ci95"] else None)
+                  for s in stat_rows],
+        "tables": {k: {"title": v["title"], "files": v["files"], "columns": v["columns"]}
+                   for k, v in table_info.items()},
+        "plots": [str(p) for p in plot_files],
+    }
+    report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out)
+    _write(out / "report.md", report_md, files, log)
+    summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
+    _write(out / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n", files, log)
+
+    parent_id = sweep["parent_run_id"]
+    try:
+        for p in files:
+            client.log_artifact(parent_id, str(p), ARTIFACT_PATH)
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"report written to {out} but not logged to MLflow run {parent_id}: {_one_line(e)}") from None
+    log(f"logged {len(files)} files to MLflow run {parent_id} under {ARTIFACT_PATH}/")
+    return {"files": [str(p) for p in files], "tables": table_info, "stats": summary["stats"],
+            "counts": c, "missing": data["missing"], "out_dir": str(out)}
+
+
+def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out: Path) -> str:
+    c = data["counts"]
+    L = [f"# Sweep report: {sweep.get('name')}", "",
+         f"- MLflow experiment: `{sweep.get('experiment')}` (id {data['experiment_id']}), parent run "
+         f"`{sweep.get('parent_run_id')}`", f"- tracking URI: `{uri}`",
+         f"- generated: {_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}", "",
+         "## Trials", "",
+         f"- trials in sweep.json: {c['expected']}; trial runs found in MLflow: {c['runs_found']}",
+         f"- used (FINISHED): **{c['finished_used']}**; missing or unfinished (not used): "
+         f"**{c['missing_or_unfinished']}**"]
+    if c["extra_not_in_sweep_json"]:
+        L.append(f"- trial runs not listed in sweep.json (used if FINISHED): {c['extra_not_in_sweep_json']}")
+    if c["duplicate_finished"]:
+        L.append(f"- trials with several FINISHED runs (the latest is used): {c['duplicate_finished']}")
+    if data["missing"]:
+        L += ["", "| trial | status |", "|---|---|"]
+        for m in data["missing"][:MAX_MISSING_LISTED]:
+            L.append(f"| {tables._md_escape(m['key'])} | {m['status']} |")
+        if len(data["missing"]) > MAX_MISSING_LISTED:
+            L.append(f"| ... {len(data['missing']) - MAX_MISSING_LISTED} more (see summary.json) | |")
+    L += ["", "## Statistics conventions", "",
+          "- a seed value is one trial run's number: `train/return_last1000` (mean return of its last "
+          "min(1000, all) training episodes) or `test/<mode>/mean` (mean over all its test episodes); returns are "
+          "summed over agents and the 25 steps of an episode (paper units)",
+          "- table cell: mean over seeds ± std across seeds (sample std, ddof=1; n/a with one seed), n = seeds; "
+          "test cells also give `ep. ±`, the std over all test episodes of all seeds, pooled from each seed's "
+          "mean and episode std (the paper's ± is over episodes)",
+          "- 95% CIs: percentile bootstrap over seeds (`scipy.stats.bootstrap`, "
+          f"{N_RESAMPLES} resamples, fixed seed {BOOTSTRAP_SEED}); n/a with fewer than 2 seeds",
+          f"- {tables.SMALL_N_NOTE}",
+          "- empty cells (`-`): that evaluation was not run or no trial of that method finished", ""]
+    if not grid.cells:
+        L += ["No finished trial run has results yet.", ""]
+    if table_list:
+        L += ["## Tables", ""]
+        for t in table_list:
+            L.append(tables.table_md(t, grid))
+            L += [f"Files: [{t.name}.csv]({t.name}.csv), [{t.name}.tex]({t.name}.tex), "
+                  f"all cells with CIs in [results.csv](results.csv)", ""]
+    if stat_rows:
+        L += [tables.stats_md(stat_rows, grid).replace("### ", "## ", 1),
+              "Files: " + ", ".join(f"[{p.name}]({p.name})" for p in stat_files), ""]
+    if plot_files:
+        L += ["## Plots", ""]
+        for p in plot_files:
+            L += [f"![{p.stem}]({p.relative_to(out).as_posix()})", ""]
+    return "\n".join(L)

@@ -1,0 +1,287 @@
+"""Finding a sweep (its ``sweep.json``) and reading its trial runs back from MLflow."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rma3c_ray.errors import UserError
+
+TEST_MODES = ("none", "noise", "chistar", "best_response")
+TEST_FIELDS = ("mean", "std_episodes", "std_runs", "episodes", "runs")
+TRAIN_METRIC = "train/return_last1000"
+TRAIN_EPISODES_METRIC = "train/episodes_last1000"
+CURVE_Y = "episode_return_mean"
+CURVE_X = "episodes_lifetime"
+ALGO_LABELS = {"rma3c": "RMA3C", "maddpg": "MADDPG", "m3ddpg": "M3DDPG", "mappo": "MAPPO"}
+ALGO_ORDER = ("rma3c", "maddpg", "m3ddpg", "mappo")
+MODE_ORDER = ("none", "noise", "chi*")
+RMA3C = "RMA3C"
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return (text[0] if text else type(e).__name__)[:200]
+
+
+# ---------------------------------------------------------------------------------------------- sweep.json
+
+def _read_sweep_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except OSError as e:
+        raise UserError(f"cannot read {path}: {e.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UserError(f"{path} is not valid JSON: {_one_line(e)}") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path} must hold a JSON object (the sweep record), got {type(data).__name__}")
+    for key, kind in (("name", str), ("experiment", str), ("parent_run_id", str), ("trials", list)):
+        if not isinstance(data.get(key), kind) or (kind is str and not data[key]):
+            raise UserError(f"{path} lacks a valid {key!r} ({kind.__name__}); is it a sweep record of rma3c-ray?")
+    if "tracking_uri" in data and not isinstance(data["tracking_uri"], str):
+        raise UserError(f"{path}: 'tracking_uri' must be a string")
+    for i, t in enumerate(data["trials"]):
+        if not isinstance(t, dict) or not isinstance(t.get("key"), str):
+            raise UserError(f"{path}: trial #{i} must be an object with a string 'key'")
+    return data
+
+
+def resolve_sweep(arg: str, sweeps_out: str = "sweeps_out") -> dict:
+    """The sweep record (``sweep.json``) named by ``arg``, with ``"dir"`` (its directory) added.
+
+    ``arg`` is a sweep output directory, a ``sweep.json`` file, or the sweep YAML file (then only its
+    top-level ``name:`` is read and the record is ``<sweeps_out>/<name>/sweep.json``)."""
+    if not isinstance(arg, str) or not arg.strip():
+        raise UserError("SWEEP must be a sweep output directory or a sweep YAML file")
+    p = Path(arg).expanduser()
+    if p.is_dir():
+        record = p / "sweep.json"
+        if not record.is_file():
+            raise UserError(f"{arg} is not a sweep output directory (no sweep.json); has the sweep been started?")
+    elif p.is_file():
+        if p.suffix.lower() == ".json":
+            record = p
+        else:
+            import yaml
+
+            try:
+                spec = yaml.safe_load(p.read_text())
+            except OSError as e:
+                raise UserError(f"cannot read sweep file {arg}: {e.strerror}") from None
+            except (yaml.YAMLError, UnicodeDecodeError) as e:
+                raise UserError(f"sweep file {arg} is not valid YAML: {_one_line(e)}") from None
+            name = spec.get("name") if isinstance(spec, dict) else None
+            if not isinstance(name, str) or not name.strip() or "/" in name or name in (".", ".."):
+                raise UserError(f"sweep file {arg} has no valid top-level 'name:'")
+            record = Path(sweeps_out).expanduser() / name / "sweep.json"
+            if not record.is_file():
+                raise UserError(f"sweep {name!r} has no record at {record}; run the sweep first "
+                                f"(or pass --sweeps-out)")
+    else:
+        raise UserError(f"no such sweep directory or file: {arg}")
+    data = _read_sweep_json(record)
+    data["dir"] = str(record.resolve().parent)
+    return data
+
+
+# ---------------------------------------------------------------------------------------------- MLflow
+
+@dataclass
+class Trial:
+    """One FINISHED trial run, with the numbers the report uses."""
+    key: str
+    run_id: str
+    group: str
+    algo: str
+    task: str
+    seed: int
+    train_mode: str
+    d: float
+    metrics: dict = field(default_factory=dict)
+    curve: tuple | None = None  # (episodes_lifetime array, episode_return_mean array)
+
+    @property
+    def method(self) -> str:
+        return method_label(self.algo, self.train_mode)
+
+    def test(self, mode: str) -> dict | None:
+        """The test results under ``mode`` (None if that evaluation was not done)."""
+        mean = self.metrics.get(f"test/{mode}/mean")
+        if mean is None or not math.isfinite(mean):
+            return None
+        return {f: self.metrics.get(f"test/{mode}/{f}") for f in TEST_FIELDS}
+
+
+def mode_kind(train_mode: str) -> str:
+    m = (train_mode or "none").lower()
+    if m.startswith("chi") or m.startswith("adversary"):  # the sweep tags "chi*"; plain train runs "adversary:..."
+        return "chi*"
+    if m.startswith("noise"):
+        return "noise"
+    return "none" if m in ("none", "") else m
+
+
+def method_label(algo: str, train_mode: str, style: str = "ascii") -> str:
+    """Method name: algo + training perturbation ('MADDPG w/ N', 'MADDPG w/ chi*'; LaTeX with style='tex')."""
+    name = ALGO_LABELS.get(algo, algo.upper())
+    kind = mode_kind(train_mode)
+    if kind == "none":
+        return name
+    if style == "tex":
+        suffix = {"noise": r"$\mathcal{N}$", "chi*": r"$\chi^*$"}.get(kind, kind)
+    else:
+        suffix = {"noise": "N", "chi*": "chi*"}.get(kind, kind)
+    return f"{name} w/ {suffix}"
+
+
+def method_sort_key(algo: str, train_mode: str) -> tuple:
+    kind = mode_kind(train_mode)
+    a = ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER)
+    k = MODE_ORDER.index(kind) if kind in MODE_ORDER else len(MODE_ORDER)
+    # RMA3C first, then the clean baselines, then w/ N, then w/ chi*
+    return (0 if algo == "rma3c" and kind == "none" else 1, k, a, algo, train_mode)
+
+
+def _check_store(uri: str) -> None:
+    if uri.startswith("sqlite:///"):
+        path = uri[len("sqlite:///"):]
+        if path and path != ":memory:" and not Path(path).is_file():
+            raise UserError(f"MLflow store {uri} does not exist (wrong --tracking-uri?)")
+
+
+def open_client(uri: str):
+    from mlflow.tracking import MlflowClient
+
+    _check_store(uri)
+    try:
+        return MlflowClient(tracking_uri=uri)
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"MLflow tracking URI {uri!r} is not usable: {_one_line(e)}") from None
+
+
+def _search_all(client, experiment_ids: list[str], filter_string: str) -> list:
+    from mlflow.entities import ViewType
+
+    runs, token = [], None
+    while True:
+        page = client.search_runs(experiment_ids, filter_string=filter_string, run_view_type=ViewType.ACTIVE_ONLY,
+                                  max_results=1000, page_token=token)
+        runs.extend(page)
+        token = page.token
+        if not token:
+            return runs
+
+
+def read_trials(client, sweep: dict, log=print) -> dict:
+    """Trial runs of the sweep: {"trials": [Trial] (FINISHED, one per key), "parent": Run, "counts": {...},
+    "missing": [{"key", "status"}], "experiment_id"}."""
+    name = sweep["experiment"]
+    try:
+        exp = None
+        if sweep.get("experiment_id"):
+            try:
+                exp = client.get_experiment(str(sweep["experiment_id"]))
+            except Exception:  # noqa: BLE001 - fall back to the name
+                exp = None
+        if exp is None or exp.name != name:
+            exp = client.get_experiment_by_name(name)
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"cannot read MLflow experiment {name!r}: {_one_line(e)}") from None
+    if exp is None:
+        raise UserError(f"MLflow experiment {name!r} not found in the tracking store")
+    parent_id = sweep["parent_run_id"]
+    try:
+        parent = client.get_run(parent_id)
+    except Exception:  # noqa: BLE001
+        raise UserError(f"parent run {parent_id} of sweep {sweep['name']!r} not found in MLflow") from None
+    if parent.data.tags.get("rma3c.role") not in (None, "sweep"):
+        raise UserError(f"run {parent_id} is not a sweep's parent run (rma3c.role="
+                        f"{parent.data.tags.get('rma3c.role')!r})")
+    flt = f"tags.`mlflow.parentRunId` = '{parent_id}' and tags.`rma3c.role` = 'trial'"
+    try:
+        runs = _search_all(client, [exp.experiment_id], flt)
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"cannot search the runs of sweep {sweep['name']!r}: {_one_line(e)}") from None
+    log(f"reading {len(runs)} trial runs of sweep {sweep['name']!r} (experiment {name!r}) ...")
+
+    spec_trials = {t["key"]: t for t in sweep["trials"]}
+    by_key: dict[str, list] = {}
+    for r in runs:
+        key = r.data.tags.get("trial") or r.info.run_name or r.info.run_id
+        by_key.setdefault(key, []).append(r)
+
+    trials, missing, skipped, duplicates = [], [], [], 0
+    for key in list(spec_trials) + sorted(k for k in by_key if k not in spec_trials):
+        cands = by_key.get(key, [])
+        finished = [r for r in cands if r.info.status == "FINISHED"]
+        if not finished:
+            status = ",".join(sorted({r.info.status for r in cands})) if cands else "NOT STARTED"
+            missing.append({"key": key, "status": status})
+            continue
+        if len(finished) > 1:
+            duplicates += 1
+        run = max(finished, key=lambda r: (r.info.end_time or 0, r.info.start_time or 0))
+        t = _trial_from_run(run, key, spec_trials.get(key, {}))
+        if t is None:
+            skipped.append(key)
+            missing.append({"key": key, "status": "FINISHED (bad tags)"})
+            continue
+        trials.append(t)
+    counts = {"expected": len(spec_trials), "runs_found": len(runs), "finished_used": len(trials),
+              "missing_or_unfinished": len(missing), "extra_not_in_sweep_json": sum(1 for k in by_key
+                                                                                     if k not in spec_trials),
+              "duplicate_finished": duplicates}
+    return {"trials": trials, "parent": parent, "counts": counts, "missing": missing,
+            "experiment_id": exp.experiment_id}
+
+
+def _trial_from_run(run, key: str, spec: dict) -> Trial | None:
+    tags = run.data.tags
+
+    def get(name):
+        v = tags.get(name)
+        return v if v not in (None, "") else spec.get(name)
+
+    try:
+        algo = str(get("algo")).lower()
+        task = str(get("task")).lower()
+        seed = int(get("seed"))
+        d = float(get("d")) if get("d") is not None else math.nan
+        d = d if math.isfinite(d) else math.nan  # one NaN object: trials without a budget share a row
+        train_mode = str(get("train_mode") or "none")
+        group = str(get("group") or "default")
+    except (TypeError, ValueError):
+        return None
+    if algo in ("none", "") or task in ("none", ""):
+        return None
+    return Trial(key=key, run_id=run.info.run_id, group=group, algo=algo, task=task, seed=seed,
+                 train_mode=train_mode, d=d, metrics={k: float(v) for k, v in run.data.metrics.items()})
+
+
+def read_curves(client, trials: list[Trial]) -> int:
+    """Fill each trial's training curve from the metric histories; returns how many have one."""
+    import numpy as np
+
+    n = 0
+    for t in trials:
+        try:
+            ys = {m.step: m.value for m in client.get_metric_history(t.run_id, CURVE_Y)}
+            xs = {m.step: m.value for m in client.get_metric_history(t.run_id, CURVE_X)}
+        except Exception:  # noqa: BLE001 - no curve for this run
+            continue
+        steps = sorted(s for s in ys if s in xs and math.isfinite(ys[s]) and math.isfinite(xs[s]))
+        if len(steps) < 2:
+            continue
+        x = np.array([xs[s] for s in steps], dtype=float)
+        y = np.array([ys[s] for s in steps], dtype=float)
+        order = np.argsort(x, kind="stable")
+        x, y = x[order], y[order]
+        # one point per episode count (the last iteration that reached it)
+        keep = np.r_[x[1:] != x[:-1], True]
+        x, y = x[keep], y[keep]
+        if x.size >= 2:
+            t.curve = (x, y)
+            n += 1
+    return n

@@ -1,0 +1,175 @@
+"""PNG plots of a sweep report (matplotlib, Agg canvas; no pyplot state is touched)."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from rma3c_ray.report import stats
+from rma3c_ray.report.data import TEST_MODES
+from rma3c_ray.report.tables import EVAL_LABELS, TASK_LABELS, Grid, _fmt_d, task_sort_key
+
+GRID_POINTS = 200
+
+
+def _figure(w=6.4, h=4.2):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w, h), dpi=110)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, format="png")
+    return path
+
+
+def slug(*parts) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", "_".join(str(p) for p in parts if p != "")).strip("_")
+
+
+def _color(grid: Grid, method: str) -> str:
+    """One colour per method in every plot of the report."""
+    return f"C{grid.methods.index(method) % 10}" if method in grid.methods else "gray"
+
+
+def _label(m: str) -> str:
+    return m.replace("chi*", "χ*")
+
+
+def _row_title(grid: Grid, rk) -> str:
+    group, task, d = rk
+    t = TASK_LABELS.get(task, task)
+    if math.isfinite(d):
+        t += f", d = {_fmt_d(d)}"
+    if len(grid.groups) > 1:
+        t += f" [{group}]"
+    return t
+
+
+def _row_slug(grid: Grid, rk) -> str:
+    group, task, d = rk
+    return slug(group if len(grid.groups) > 1 else "", task, f"d{_fmt_d(d)}" if len(grid.d_values) > 1 else "")
+
+
+def common_grid_curves(curves: list[tuple], points: int = GRID_POINTS):
+    """Interpolate each seed's (episodes, return) curve onto one episode grid spanning the range every seed
+    covers; returns (grid, values [seeds x points]) or None when the seeds share no range."""
+    lo = max(float(x[0]) for x, _ in curves)
+    hi = min(float(x[-1]) for x, _ in curves)
+    if not hi > lo:
+        return None
+    g = np.linspace(lo, hi, points)
+    return g, np.vstack([np.interp(g, x, y) for x, y in curves])
+
+
+def training_curves(grid: Grid, out: Path, log=print) -> list[Path]:
+    files = []
+    for rk in grid.rows:
+        per_method = {}
+        for t in grid.trials:
+            if (t.group, t.task, t.d) == rk and t.curve is not None:
+                per_method.setdefault(t.method, []).append(t.curve)
+        if not per_method:
+            continue
+        fig = _figure()
+        ax = fig.add_subplot(111)
+        drawn = 0
+        for m in grid.methods:
+            curves = per_method.get(m)
+            if not curves:
+                continue
+            cg = common_grid_curves(curves)
+            if cg is None:
+                continue
+            g, v = cg
+            mean, lo, hi = stats.t_band(v)
+            color = _color(grid, m)
+            ax.plot(g, mean, label=f"{_label(m)} (n={v.shape[0]})", lw=1.6, color=color)
+            if v.shape[0] >= 2:
+                ax.fill_between(g, lo, hi, color=color, alpha=0.2, lw=0)
+            drawn += 1
+        if not drawn:
+            continue
+        ax.set_xlabel("training episodes")
+        ax.set_ylabel("mean episode return")
+        ax.set_title(f"Training: {_row_title(grid, rk)} (mean over seeds, 95% t-interval)", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        files.append(_save(fig, out / f"curve_{_row_slug(grid, rk)}.png"))
+    return files
+
+
+def robustness_bars(grid: Grid, out: Path) -> list[Path]:
+    files = []
+    for rk in grid.rows:
+        modes = [e for e in TEST_MODES if any(grid.get(rk, m, e) for m in grid.methods)]
+        methods = [m for m in grid.methods if any(grid.get(rk, m, e) for e in modes)]
+        if not modes:
+            continue
+        fig = _figure(max(6.4, 1.6 * len(modes) + 2), 4.2)
+        ax = fig.add_subplot(111)
+        width = 0.8 / max(len(methods), 1)
+        x = np.arange(len(modes))
+        for i, m in enumerate(methods):
+            means = [grid.get(rk, m, e).mean if grid.get(rk, m, e) else np.nan for e in modes]
+            errs = [(grid.get(rk, m, e).std_seeds if grid.get(rk, m, e) and grid.get(rk, m, e).n >= 2 else 0.0)
+                    for e in modes]
+            ax.bar(x - 0.4 + width * (i + 0.5), means, width, yerr=errs, capsize=3, label=_label(m),
+                   color=_color(grid, m))
+        ax.set_xticks(x)
+        ax.set_xticklabels([_label(EVAL_LABELS[e]) for e in modes])
+        ax.set_xlabel("test perturbation")
+        ax.set_ylabel("mean test episode return")
+        ax.set_title(f"Robustness: {_row_title(grid, rk)} (error bar: std across seeds)", fontsize=9)
+        ax.axhline(0, color="black", lw=0.6)
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=min(len(methods), 4),
+                  frameon=False)
+        files.append(_save(fig, out / f"robustness_{_row_slug(grid, rk)}.png"))
+    return files
+
+
+def budget_plots(grid: Grid, out: Path) -> list[Path]:
+    """Test return against the budget d, per task, where some method was run with more than one d."""
+    files = []
+    for task in sorted({rk[1] for rk in grid.rows}, key=task_sort_key):
+        rows = [rk for rk in grid.rows if rk[1] == task and math.isfinite(rk[2])]
+        modes = [e for e in ("chistar", "noise") if any(grid.get(rk, m, e) for rk in rows for m in grid.methods)]
+        series = {}
+        for m in grid.methods:
+            for e in modes:
+                pts = [(rk[2], rk[0], grid.get(rk, m, e)) for rk in rows if grid.get(rk, m, e)]
+                if len({d for d, _, _ in pts}) < 2:
+                    continue
+                multi = len({d for d, _, _ in pts}) < len(pts)  # a d in several groups: one series per group
+                for d, g, c in pts:
+                    series.setdefault((e, m, g if multi else None), []).append((d, c))
+        if not series:
+            continue
+        used = [e for e in modes if any(k[0] == e for k in series)]
+        fig = _figure(5.2 * len(used), 4.2)
+        for j, e in enumerate(used):
+            ax = fig.add_subplot(1, len(used), j + 1)
+            for (ee, m, grp), pts in series.items():
+                if ee != e:
+                    continue
+                label = m if grp is None else f"{m} [{grp}]"
+                style = ("-", "--", ":", "-.")[grid.groups.index(grp) % 4 if grp is not None else 0]
+                pts.sort(key=lambda p: p[0])
+                ax.errorbar([p[0] for p in pts], [p[1].mean for p in pts],
+                            yerr=[p[1].std_seeds if p[1].n >= 2 else 0.0 for p in pts], marker="o", capsize=3,
+                            label=_label(label), color=_color(grid, m), ls=style)
+            ax.set_xlabel("perturbation budget d")
+            ax.set_ylabel("mean test episode return")
+            ax.set_title(f"{TASK_LABELS.get(task, task)}: test under {_label(EVAL_LABELS[e])}", fontsize=9)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        files.append(_save(fig, out / f"budget_{slug(task)}.png"))
+    return files

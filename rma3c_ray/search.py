@@ -1,0 +1,270 @@
+"""``rma3c-ray tune``: Optuna hyperparameter search, trials run as Ray tasks, every trial an MLflow child run.
+
+- Storage: any Optuna RDB URL (``sqlite:///optuna.db`` by default, PostgreSQL/MySQL for a cluster). Rerunning
+  the same ``--study`` continues it (trials are added, never rerun); trials left RUNNING by a killed driver are
+  marked FAIL on restart.
+- Fairness: a study records its algorithm, task and budget (episodes) and refuses another; the default budget is
+  the same for every algorithm. The search space of each algorithm is declared once, in the registry.
+- Objective: the mean training return of the last fifth of the trial's episodes (paper units), maximised.
+  Pruning: each trial reports the mean of its latest episodes after every iteration (step = episodes so far);
+  Optuna's MedianPruner stops trials that fall below the median of earlier trials at the same step.
+- ``--export FILE`` writes the best configuration as a sweep file (validated like any sweep file).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+from rma3c_ray.errors import UserError
+
+DEFAULT_STORAGE = "sqlite:///optuna.db"
+DEFAULT_EPISODES = 2000
+
+
+def suggest(trial, space) -> dict:
+    """Optuna suggestions for a registry search space."""
+    out = {}
+    for name, kind, lo, hi in space:
+        if kind == "log":
+            out[name] = trial.suggest_float(name, lo, hi, log=True)
+        elif kind == "float":
+            out[name] = trial.suggest_float(name, lo, hi)
+        elif kind == "int":
+            out[name] = trial.suggest_int(name, lo, hi)
+        elif kind == "choice":
+            out[name] = trial.suggest_categorical(name, list(lo))
+        else:
+            raise ValueError(f"unknown search-space kind {kind!r} for {name}")
+    return out
+
+
+def _objective(ctx: dict, trial_id: int, number: int, params: dict) -> dict:
+    """One trial (a Ray task): train with ``params``, report intermediate returns, obey the pruner."""
+    import optuna
+
+    from rma3c_ray.train import TrainArgs, train
+
+    storage = optuna.storages.RDBStorage(ctx["storage"])
+    study = optuna.load_study(study_name=ctx["study"], storage=storage)
+    trial = optuna.Trial(study, trial_id)
+    tail: deque = deque(maxlen=max(1, ctx["episodes"] // 5))
+
+    def report(fam):
+        tail.extend(fam.get("episode_returns", ()))
+        if tail:
+            trial.report(sum(tail) / len(tail), step=int(fam["episodes_lifetime"]))
+            if trial.should_prune():
+                raise optuna.TrialPruned(f"pruned at {fam['episodes_lifetime']} episodes")
+
+    args = TrainArgs(algo=ctx["algo"], env=ctx["env"], episodes=ctx["episodes"], seed=ctx["seed"],
+                     settings={**ctx["settings"], **params}, tracking_uri=ctx["tracking_uri"],
+                     experiment=ctx["experiment"], out=ctx["out"], name=f"trial{number:04d}",
+                     checkpoint_every=10_000, quiet=True, parent_run_id=ctx["parent_run_id"],
+                     tags={"rma3c.role": "optuna-trial", "optuna_study": ctx["study"], "optuna_trial": str(number)},
+                     on_iteration=report)
+    try:
+        train(args)
+    except optuna.TrialPruned as e:
+        return {"state": "pruned", "message": str(e)}
+    return {"state": "complete", "value": sum(tail) / len(tail)}
+
+
+def _storage(url: str):
+    import optuna
+
+    from rma3c_ray.train import absolute_uri
+
+    url = absolute_uri(url)
+    try:
+        return url, optuna.storages.RDBStorage(url)
+    except Exception as e:  # noqa: BLE001 - bad URL, unreachable server, unwritable path
+        raise UserError(f"Optuna storage {url!r} is not usable: {str(e).strip().splitlines()[0][:200]}") from None
+
+
+def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPISODES, storage: str = DEFAULT_STORAGE,
+               study: str | None = None, seed: int = 0, parallel: int | None = None, settings: dict | None = None,
+               tracking_uri: str = "sqlite:///mlflow.db", out: str = "tune_out", address: str | None = None,
+               num_cpus: int | None = None, export: str | None = None, quiet: bool = False) -> dict:
+    import optuna
+
+    from rma3c_ray.algorithms import get_algorithm
+    from rma3c_ray.envs import get_task
+    from rma3c_ray.train import absolute_uri, build_config
+
+    spec = get_algorithm(algo)
+    env = get_task(env).name
+    if not isinstance(trials, int) or trials < 0:
+        raise UserError(f"--trials must be a non-negative integer, got {trials!r}")
+    if not isinstance(episodes, int) or episodes < 1:
+        raise UserError(f"--episodes must be a positive integer, got {episodes!r}")
+    if parallel is not None and parallel < 1:
+        raise UserError(f"--parallel must be >= 1, got {parallel}")
+    settings = dict(settings or {})
+    clash = sorted(set(settings) & {n for n, *_ in spec.search_space})
+    if clash:
+        raise UserError(f"--set {clash[0]} is searched by tune; fix it only outside the search")
+    build_config(algo, env, seed, "none", settings)  # validates the fixed settings
+    study_name = study or f"{algo}-{env}"
+    url, rdb = _storage(storage)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    st = optuna.create_study(study_name=study_name, storage=rdb, direction="maximize", load_if_exists=True,
+                             sampler=optuna.samplers.TPESampler(seed=seed),
+                             pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=episodes // 4))
+    want = {"algo": algo, "env": env, "episodes": episodes, "seed": seed, "settings": json.dumps(settings, sort_keys=True)}
+    attrs = st.user_attrs
+    if attrs:
+        for k, v in want.items():
+            if attrs.get(k) != v:
+                raise UserError(f"study {study_name!r} was made with {k}={attrs.get(k)!r}, not {v!r}: the same "
+                                "budget and settings keep its trials comparable; use another --study")
+    else:
+        for k, v in want.items():
+            st.set_user_attr(k, v)
+    stale = [t for t in st.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.RUNNING]
+    for t in stale:  # a killed driver's trials: their workers are gone
+        rdb.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+    if stale and not quiet:
+        print(f"marked {len(stale)} trial(s) left running by an interrupted search as FAIL", flush=True)
+
+    tracking_uri = absolute_uri(tracking_uri)
+    from mlflow.tracking import MlflowClient
+
+    try:
+        client = MlflowClient(tracking_uri)
+        experiment = f"tune-{study_name}"
+        exp = client.get_experiment_by_name(experiment)
+        exp_id = exp.experiment_id if exp else client.create_experiment(experiment)
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"MLflow tracking URI {tracking_uri!r} is not usable: {str(e).splitlines()[0][:200]}") from None
+    parent_id = attrs.get("mlflow_parent_run_id")
+    if parent_id is None:
+        parent_id = client.create_run(exp_id, run_name=f"study-{study_name}",
+                                      tags={"rma3c.role": "optuna-study", "optuna_study": study_name,
+                                            "optuna_storage": url}).info.run_id
+        st.set_user_attr("mlflow_parent_run_id", parent_id)
+    else:
+        client.update_run(parent_id, status="RUNNING")
+
+    import ray
+
+    from rma3c_ray.ray_utils import init_ray
+
+    if trials:
+        init_ray(address, num_cpus)
+    ctx = {"storage": url, "study": study_name, "algo": algo, "env": env, "episodes": episodes, "seed": seed,
+           "settings": settings, "tracking_uri": tracking_uri, "experiment": experiment,
+           "out": str(Path(out).resolve() / study_name), "parent_run_id": parent_id}
+    width = parallel or max(1, int(ray.cluster_resources().get("CPU", 1))) if trials else 1
+    task = ray.remote(num_cpus=1, max_retries=0)(_objective) if trials else None
+    running: dict = {}
+    asked = 0
+    t0 = time.time()
+    status = "FAILED"
+    try:
+        while asked < trials or running:
+            while asked < trials and len(running) < width:
+                tr = st.ask()
+                params = suggest(tr, spec.search_space)
+                running[task.remote(ctx, tr._trial_id, tr.number, params)] = tr
+                asked += 1
+                if not quiet:
+                    print(f"[tune {study_name}] trial {tr.number} started: "
+                          + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()),
+                          flush=True)
+            ready, _ = ray.wait(list(running), num_returns=1)
+            tr = running.pop(ready[0])
+            try:
+                res = ray.get(ready[0])
+            except Exception as e:  # noqa: BLE001 - a crashed trial is recorded, the search goes on
+                st.tell(tr, state=optuna.trial.TrialState.FAIL)
+                print(f"[tune {study_name}] trial {tr.number} FAILED: {str(e).strip().splitlines()[-1][:200]}",
+                      flush=True)
+                continue
+            if res["state"] == "pruned":
+                st.tell(tr, state=optuna.trial.TrialState.PRUNED)
+                msg = res["message"]
+            else:
+                st.tell(tr, res["value"])
+                msg = f"value {res['value']:.2f}"
+            if not quiet:
+                print(f"[tune {study_name}] trial {tr.number} {res['state']}: {msg}", flush=True)
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        client.set_terminated(parent_id, status)
+    done = [t for t in st.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
+    summary = {"study": study_name, "storage": url, "trials": len(st.trials), "complete": len(done),
+               "pruned": sum(t.state == optuna.trial.TrialState.PRUNED for t in st.trials),
+               "failed": sum(t.state == optuna.trial.TrialState.FAIL for t in st.trials),
+               "seconds": time.time() - t0, "parent_run_id": parent_id}
+    if done:
+        best = st.best_trial
+        summary.update({"best_value": best.value, "best_params": best.params, "best_trial": best.number})
+        client.set_tag(parent_id, "best_params", json.dumps(best.params))
+        client.log_metric(parent_id, "best_value", best.value)
+    if export:
+        if not done:
+            raise UserError(f"study {study_name!r} has no complete trial to export yet")
+        summary["exported"] = export_sweep(export, algo, env, episodes, {**settings, **st.best_params}, study_name)
+    return summary
+
+
+def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, study: str) -> str:
+    """Write the best configuration as a sweep file (10 seeds, the paper's evaluation), validated on the way."""
+    import yaml
+
+    from rma3c_ray.sweep.spec import parse_spec
+
+    name = f"best-{study}".replace(".", "-")[:64]
+    clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
+    data = {"name": name, "description": f"best configuration of Optuna study {study}",
+            "algorithms": [algo], "tasks": [env], "seeds": 10, "train_modes": ["none", "noise"],
+            "episodes": episodes, "algo_settings": {algo: clean}}
+    parse_spec(data, path)
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    try:
+        tmp.write_text(f"# exported by rma3c-ray tune from study {study}\n" + yaml.safe_dump(data, sort_keys=False))
+        tmp.replace(p)
+    except OSError as e:
+        raise UserError(f"cannot write {path}: {e.strerror}") from None
+    return str(p)
+
+
+def add_tune_parser(sub) -> None:
+    p = sub.add_parser("tune", help="Optuna hyperparameter search (trials on Ray, tracked in MLflow)")
+    p.add_argument("--algo", required=True)
+    p.add_argument("--env", required=True)
+    p.add_argument("--trials", type=int, required=True, help="new trials to run (0: only report / export)")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES,
+                   help=f"training budget of every trial, the same for every algorithm (default {DEFAULT_EPISODES})")
+    p.add_argument("--storage", default=DEFAULT_STORAGE, help="Optuna storage URL (sqlite for one machine, an RDB for a cluster)")
+    p.add_argument("--study", default=None, help="study name (default ALGO-ENV); an existing study continues")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--parallel", type=int, default=None, help="trials at once (default: the cluster's CPUs)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="fixed setting for every trial (repeatable)")
+    p.add_argument("--tracking-uri", default="sqlite:///mlflow.db")
+    p.add_argument("--out", default="tune_out", help="parent of the trials' run directories")
+    p.add_argument("--address", default=None)
+    p.add_argument("--num-cpus", type=int, default=None)
+    p.add_argument("--export", default=None, metavar="SWEEP.yaml", help="write the best configuration as a sweep file")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_tune)
+
+
+def _cmd_tune(a) -> int:
+    from rma3c_ray.train import _parse_overrides, _sigterm_as_interrupt
+
+    _sigterm_as_interrupt()
+    summary = run_search(a.algo, a.env, a.trials, episodes=a.episodes, storage=a.storage, study=a.study, seed=a.seed,
+                         parallel=a.parallel, settings=_parse_overrides(a.overrides), tracking_uri=a.tracking_uri,
+                         out=a.out, address=a.address, num_cpus=a.num_cpus, export=a.export, quiet=a.quiet)
+    print(json.dumps(summary, default=str), file=sys.stdout)
+    return 0

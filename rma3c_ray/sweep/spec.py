@@ -1,0 +1,339 @@
+"""Declarative sweep files (YAML): validation with one-line errors naming the field, and expansion into trials.
+
+A sweep file is a mapping; its top-level keys are the defaults of every group, ``groups`` (optional) lists
+groups that override them (e.g. the paper's main comparison, the CN scaling study, the budget-d study)::
+
+    name: smoke                      # [A-Za-z0-9_-]+, names the output directory and the MLflow experiment
+    algorithms: [rma3c, maddpg]
+    tasks: [cn]
+    seeds: 3                         # 3 -> [0, 1, 2]; or a list of integers
+    train_modes: [none, noise, chi*] # for the baselines; RMA3C always trains against its own adversary
+    episodes: 300                    # or {rma3c: 300, maddpg: 200}
+    d: 0.25                          # one budget or a list (budget study)
+    settings: {warmup_steps: 1000}   # for every algorithm (validated against each algorithm's config)
+    algo_settings: {rma3c: {gda_steps: 5}}
+    eval: {modes: [none, noise, chi*, best-response], episodes: 2000, runs: 10, br_episodes: 2000}
+    resources: {cpus_per_trial: 1, max_concurrent: null}
+    checkpoint_every: 10
+    groups: [{name: main}, {name: budget, d: [0.5, 1.0], train_modes: [none]}]
+
+``chi*`` (train or test) is the RMA3C adversary of the same group, task, seed and d: it needs rma3c among the
+group's algorithms. MAPPO is skipped on competitive tasks (ka, pd), as in the paper.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import yaml
+
+from rma3c_ray.errors import UserError
+
+GROUP_KEYS = ("name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
+              "eval")
+TOP_KEYS = GROUP_KEYS + ("description", "experiment", "groups", "resources", "checkpoint_every")
+EVAL_KEYS = ("modes", "episodes", "runs", "br_episodes")
+RESOURCE_KEYS = ("cpus_per_trial", "max_concurrent")
+TRAIN_MODES = ("none", "noise", "chi*")
+EVAL_MODES = ("none", "noise", "chi*", "best-response")
+# MLflow metric names allow no '*': test/<metric key>/...
+EVAL_METRIC_KEY = {"none": "none", "noise": "noise", "chi*": "chistar", "best-response": "best_response"}
+MODE_TAG = {"none": "none", "noise": "noise", "chi*": "chistar"}
+NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+PAPER_EVAL = {"modes": ["none", "noise", "chi*"], "episodes": 2000, "runs": 10, "br_episodes": 2000}
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One training run of a sweep: (group, algorithm, task, seed, training mode, budget d)."""
+
+    key: str
+    group: str
+    algo: str
+    task: str
+    seed: int
+    train_mode: str
+    d: float
+    episodes: int
+    settings: dict
+    eval_modes: tuple
+    eval_episodes: int
+    eval_runs: int
+    br_episodes: int
+
+    @property
+    def depends_on(self) -> str | None:
+        """Key of the RMA3C trial whose adversary this trial trains against (chi*), if any."""
+        return rma3c_key(self.group, self.task, self.seed, self.d) if self.train_mode == "chi*" else None
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["eval_modes"] = list(self.eval_modes)
+        return d
+
+
+def rma3c_key(group: str, task: str, seed: int, d: float) -> str:
+    return trial_key(group, "rma3c", task, seed, "none", d)
+
+
+def trial_key(group: str, algo: str, task: str, seed: int, mode: str, d: float) -> str:
+    return f"{group}.{algo}-{task}-s{seed}-{MODE_TAG[mode]}-d{d:g}"
+
+
+@dataclass
+class SweepSpec:
+    name: str
+    experiment: str
+    description: str
+    cpus_per_trial: float
+    max_concurrent: int | None
+    checkpoint_every: int
+    trials: list
+    skipped: list  # (what, why) pairs: combinations left out on purpose (MAPPO on competitive tasks)
+    raw: dict  # the file's content (what is stored with the sweep and compared on --resume)
+
+    def trial(self, key: str) -> Trial:
+        for t in self.trials:
+            if t.key == key:
+                return t
+        raise KeyError(key)
+
+
+class _Where:
+    def __init__(self, path: str):
+        self.path = path
+
+    def fail(self, field: str, msg: str):
+        raise UserError(f"{self.path}: {field}: {msg}")
+
+
+def _suggest(key: str, allowed) -> str:
+    close = difflib.get_close_matches(key, allowed, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else f" (allowed: {', '.join(allowed)})"
+
+
+def _check_keys(w: _Where, field: str, data: dict, allowed) -> None:
+    for k in data:
+        if not isinstance(k, str) or k not in allowed:
+            w.fail(field or "top level", f"unknown key {k!r}{_suggest(str(k), allowed)}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _pos_int(w, field, v, minimum=1) -> int:
+    if not _is_int(v) or v < minimum:
+        w.fail(field, f"must be an integer >= {minimum}, got {v!r}")
+    return v
+
+
+def _names(w, field, v, known, what) -> list:
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, list) or not v:
+        w.fail(field, f"must be a non-empty list of {what}, got {v!r}")
+    out = []
+    for i, item in enumerate(v):
+        if not isinstance(item, str) or item not in known:
+            w.fail(f"{field}[{i}]", f"unknown {what[:-1]} {item!r}{_suggest(str(item), list(known))}")
+        if item in out:
+            w.fail(f"{field}[{i}]", f"{item!r} is listed twice")
+        out.append(item)
+    return out
+
+
+def _seeds(w, field, v) -> list:
+    if _is_int(v):
+        if v < 1:
+            w.fail(field, f"a seed count must be >= 1, got {v}")
+        return list(range(v))
+    if not isinstance(v, list) or not v:
+        w.fail(field, f"must be a seed count or a non-empty list of integers, got {v!r}")
+    for i, s in enumerate(v):
+        if not _is_int(s) or s < 0:
+            w.fail(f"{field}[{i}]", f"seeds must be non-negative integers, got {s!r}")
+    if len(set(v)) != len(v):
+        w.fail(field, "a seed is listed twice")
+    return list(v)
+
+
+def _budgets(w, field, v) -> list:
+    from rma3c_ray.envs import check_budget
+
+    vals = v if isinstance(v, list) else [v]
+    if not vals:
+        w.fail(field, "must be a budget or a non-empty list of budgets")
+    out = []
+    for i, x in enumerate(vals):
+        f = field if not isinstance(v, list) else f"{field}[{i}]"
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            w.fail(f, f"budget d must be a number, got {x!r}")
+        try:
+            check_budget(float(x))
+        except UserError as e:
+            w.fail(f, str(e))
+        out.append(float(x))
+    if len(set(out)) != len(out):
+        w.fail(field, "a budget is listed twice")
+    return out
+
+
+def _mapping(w, field, v) -> dict:
+    if v is None:
+        return {}
+    if not isinstance(v, dict):
+        w.fail(field, f"must be a mapping, got {type(v).__name__}")
+    for k in v:
+        if not isinstance(k, str):
+            w.fail(field, f"keys must be strings, got {k!r}")
+    return v
+
+
+def _episodes(w, field, v, algos) -> dict:
+    if isinstance(v, dict):
+        _check_keys(w, field, v, list(algos))
+        for a in algos:
+            if a not in v:
+                w.fail(field, f"no budget for {a!r}")
+        return {a: _pos_int(w, f"{field}.{a}", v[a]) for a in algos}
+    return {a: _pos_int(w, field, v) for a in algos}
+
+
+def _eval(w, field, v, has_rma3c) -> dict:
+    v = _mapping(w, field, v)
+    _check_keys(w, field, v, EVAL_KEYS)
+    out = dict(PAPER_EVAL)
+    if not has_rma3c:
+        out["modes"] = ["none", "noise"]
+    out.update(v)
+    out["modes"] = _names(w, f"{field}.modes", out["modes"], EVAL_MODES, "evaluation modes")
+    for k in ("episodes", "runs", "br_episodes"):
+        _pos_int(w, f"{field}.{k}", out[k])
+    if "chi*" in out["modes"] and not has_rma3c:
+        w.fail(f"{field}.modes", "chi* tests against RMA3C's adversary: add rma3c to algorithms")
+    return out
+
+
+def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
+    """Validate a sweep mapping and expand it into trials; UserError names the first bad field."""
+    from rma3c_ray.algorithms import ALGORITHMS
+    from rma3c_ray.envs import TASKS, get_task
+    from rma3c_ray.train import build_config
+
+    w = _Where(path)
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: a sweep file must be a mapping of key: value")
+    _check_keys(w, "", data, TOP_KEYS)
+    name = data.get("name")
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        w.fail("name", f"required, letters/digits/_/- only (1-64), got {name!r}")
+    experiment = data.get("experiment", f"sweep-{name}")
+    if not isinstance(experiment, str) or not experiment.strip():
+        w.fail("experiment", f"must be a non-empty string, got {experiment!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        w.fail("description", "must be a string")
+    res = _mapping(w, "resources", data.get("resources"))
+    _check_keys(w, "resources", res, RESOURCE_KEYS)
+    cpus = res.get("cpus_per_trial", 1)
+    if isinstance(cpus, bool) or not isinstance(cpus, (int, float)) or not 0 < cpus <= 1024:
+        w.fail("resources.cpus_per_trial", f"must be a number in (0, 1024], got {cpus!r}")
+    max_conc = res.get("max_concurrent")
+    if max_conc is not None:
+        _pos_int(w, "resources.max_concurrent", max_conc)
+    ckpt_every = _pos_int(w, "checkpoint_every", data.get("checkpoint_every", 10))
+
+    defaults = {k: data[k] for k in GROUP_KEYS if k in data and k != "name"}
+    groups = data.get("groups")
+    if groups is None:
+        groups = [{"name": "main"}]
+    if not isinstance(groups, list) or not groups:
+        w.fail("groups", "must be a non-empty list of group mappings")
+
+    trials: list[Trial] = []
+    skipped: list = []
+    seen_groups: set = set()
+    for gi, g in enumerate(groups):
+        gf = f"groups[{gi}]"
+        if not isinstance(g, dict):
+            w.fail(gf, f"must be a mapping, got {type(g).__name__}")
+        _check_keys(w, gf, g, GROUP_KEYS)
+        gname = g.get("name", "main" if len(groups) == 1 else None)
+        if not isinstance(gname, str) or not NAME_RE.match(gname):
+            w.fail(f"{gf}.name", f"required, letters/digits/_/- only, got {gname!r}")
+        if gname in seen_groups:
+            w.fail(f"{gf}.name", f"group {gname!r} is defined twice")
+        seen_groups.add(gname)
+        merged = {**defaults, **g}
+
+        def field(k, gi=gi, g=g):
+            return f"groups[{gi}].{k}" if k in g else k
+
+        for req in ("algorithms", "tasks", "episodes"):
+            if req not in merged:
+                w.fail(field(req), "required")
+        algos = _names(w, field("algorithms"), merged["algorithms"], ALGORITHMS, "algorithms")
+        tasks = [get_task(t).name for t in _names(w, field("tasks"), merged["tasks"], TASKS, "tasks")]
+        seeds = _seeds(w, field("seeds"), merged.get("seeds", [0]))
+        modes = _names(w, field("train_modes"), merged.get("train_modes", ["none"]), TRAIN_MODES, "train modes")
+        budgets = _episodes(w, field("episodes"), merged["episodes"], algos)
+        ds = _budgets(w, field("d"), merged.get("d", 1.0))
+        common = _mapping(w, field("settings"), merged.get("settings"))
+        per_algo = _mapping(w, field("algo_settings"), merged.get("algo_settings"))
+        _check_keys(w, field("algo_settings"), per_algo, list(ALGORITHMS))
+        for a, s in per_algo.items():
+            _mapping(w, f"{field('algo_settings')}.{a}", s)
+        has_rma3c = "rma3c" in algos
+        if "chi*" in modes and not has_rma3c and any(a != "rma3c" for a in algos):
+            w.fail(field("train_modes"), "chi* trains against RMA3C's adversary: add rma3c to algorithms")
+        ev = _eval(w, field("eval"), merged.get("eval"), has_rma3c)
+        for a in algos:
+            for key in ("d", "seed", "task", "train_perturb"):
+                if key in common or key in per_algo.get(a, {}):
+                    w.fail(field("settings") if key in common else f"{field('algo_settings')}.{a}",
+                           f"{key!r} is set by the sweep itself (use the sweep's own field)")
+        for d in ds:
+            for task in tasks:
+                for a in algos:
+                    settings = {**common, **per_algo.get(a, {}), "d": d}
+                    try:  # every (algorithm, task) pair is validated before anything runs
+                        build_config(a, task, 0, "none", settings)
+                    except UserError as e:
+                        if "cooperative tasks only" in str(e):
+                            skipped.append((f"{gname}: {a} on {task}", "cooperative tasks only (as in the paper)"))
+                            continue
+                        w.fail(field("algo_settings") if a in per_algo else field("settings"), f"{a} on {task}: {e}")
+                    a_modes = ["none"] if a == "rma3c" else modes
+                    for seed in seeds:
+                        for m in a_modes:
+                            trials.append(Trial(
+                                key=trial_key(gname, a, task, seed, m, d), group=gname, algo=a, task=task,
+                                seed=seed, train_mode=m, d=d, episodes=budgets[a], settings=settings,
+                                eval_modes=tuple(x for x in ev["modes"] if not (a == "mappo" and x == "best-response")),
+                                eval_episodes=ev["episodes"], eval_runs=ev["runs"], br_episodes=ev["br_episodes"]))
+                    if a == "mappo" and "best-response" in ev["modes"]:
+                        skipped.append((f"{gname}: best-response test of mappo on {task}",
+                                        "not implemented for MAPPO's shared actor"))
+    if not trials:
+        w.fail("groups", "the sweep expands to no trials")
+    return SweepSpec(name=name, experiment=experiment, description=description, cpus_per_trial=float(cpus),
+                     max_concurrent=max_conc, checkpoint_every=ckpt_every, trials=trials, skipped=skipped, raw=data)
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise UserError(f"cannot read sweep file {path}: {e.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise UserError(f"sweep file {path} is not valid YAML{where}: {getattr(e, 'problem', None) or e}") from None
+    return parse_spec(data, str(path))

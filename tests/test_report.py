@@ -1,0 +1,383 @@
+"""``rma3c-ray report``: statistics against hand-worked values, and a report of a real (sqlite) MLflow store."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rma3c_ray.errors import UserError
+from rma3c_ray.report import stats
+
+# ---------------------------------------------------------------------------------------------- statistics
+
+
+def test_prob_improvement_hand_values():
+    # pairs (x_i, y_j): 1v2 1v2 -> 0, 0; 2v2 2v2 -> 1/2, 1/2; 3v2 3v2 -> 1, 1: 3 / 6
+    assert stats.prob_improvement([1, 2, 3], [2, 2]) == pytest.approx(0.5)
+    assert stats.prob_improvement([3, 4], [1, 2]) == 1.0
+    assert stats.prob_improvement([1, 2], [3, 4]) == 0.0
+    # 1v2 0, 1v3 0, 2v2 1/2, 2v3 0 -> 0.5 / 4
+    assert stats.prob_improvement([1, 2], [2, 3]) == pytest.approx(0.125)
+    assert stats.prob_improvement([7], [7]) == 0.5
+    assert math.isnan(stats.prob_improvement([], [1]))
+
+
+def test_relative_improvement_hand_values():
+    assert stats.relative_improvement(-400.0, -500.0) == pytest.approx(20.0)  # less negative = better
+    assert stats.relative_improvement(-600.0, -500.0) == pytest.approx(-20.0)
+    assert stats.relative_improvement(3.0, 2.0) == pytest.approx(50.0)
+    assert math.isnan(stats.relative_improvement(1.0, 0.0))
+    assert math.isnan(stats.relative_improvement(float("nan"), 1.0))
+
+
+def test_pooled_std_hand_values():
+    # seeds {-1, 1} and {1, 3}: means 0, 2; population stds 1, 1; all four: mean 1, variance (4+0+0+4)/4 = 2
+    assert stats.pooled_std([0, 2], [1, 1]) == pytest.approx(math.sqrt(2))
+    assert stats.pooled_std([0, 2], [1, 1], [2, 2]) == pytest.approx(math.sqrt(2))
+    # unequal sizes {0, 2} and {4}: all three have mean 2, variance (4 + 0 + 4) / 3
+    assert stats.pooled_std([1, 4], [1, 0], [2, 1]) == pytest.approx(math.sqrt(8 / 3))
+    # sample stds (ddof=1): {0, 2} (s^2 = 2) and {4, 4}: all four mean 2.5, SS = 11, variance 11 / 3
+    assert stats.pooled_std([1, 4], [math.sqrt(2), 0], [2, 2], ddof=1) == pytest.approx(math.sqrt(11 / 3))
+    rng = np.random.default_rng(0)
+    parts = [rng.normal(loc, sc, 50) for loc, sc in ((-10, 2), (-12, 3), (-9, 1))]
+    assert stats.pooled_std([p.mean() for p in parts], [p.std() for p in parts], [50] * 3) == pytest.approx(
+        np.concatenate(parts).std())
+    assert math.isnan(stats.pooled_std([], []))
+
+
+def test_seed_summary_and_bootstrap_ci():
+    s = stats.seed_summary([1, 2, 3])
+    assert (s["mean"], s["std"], s["n"]) == (2.0, 1.0, 3)
+    one = stats.seed_summary([5.0])
+    assert one["n"] == 1 and math.isnan(one["std"])
+    assert stats.bootstrap_mean_ci([5.0]) is None  # < 2 seeds: n/a
+    assert stats.bootstrap_mean_ci([2.0, 2.0, 2.0]) == (2.0, 2.0)
+    # {0, 1}: resampled means are 0, 1/2, 1 with probability 1/4, 1/2, 1/4 -> 2.5% / 97.5% quantiles 0 and 1
+    lo, hi = stats.bootstrap_mean_ci([0.0, 1.0])
+    assert (lo, hi) == pytest.approx((0.0, 1.0))
+    ci = stats.bootstrap_mean_ci([1.0, 2.0, 3.0, 4.0])
+    assert 1.0 <= ci[0] < 2.5 < ci[1] <= 4.0
+    assert ci == stats.bootstrap_mean_ci([1.0, 2.0, 3.0, 4.0])  # fixed seed
+    # every resample of x is above every resample of y
+    assert stats.bootstrap_prob_improvement_ci([3, 4], [1, 2]) == pytest.approx((1.0, 1.0))
+    assert stats.bootstrap_prob_improvement_ci([3], [1, 2]) is None
+    pci = stats.bootstrap_prob_improvement_ci([1, 3, 5], [2, 4])
+    assert 0.0 <= pci[0] <= stats.prob_improvement([1, 3, 5], [2, 4]) <= pci[1] <= 1.0
+
+
+def test_t_band_hand_values():
+    mean, lo, hi = stats.t_band(np.array([[0.0, 1.0], [2.0, 1.0]]))
+    # column 0: mean 1, sd sqrt(2), half width t_{0.975, 1} * sqrt(2) / sqrt(2) = 12.7062
+    assert mean.tolist() == [1.0, 1.0]
+    assert hi[0] - mean[0] == pytest.approx(12.7062047, rel=1e-6)
+    assert lo[1] == hi[1] == 1.0
+
+
+def test_method_labels():
+    from rma3c_ray.report.data import method_label
+
+    assert method_label("rma3c", "none") == "RMA3C"
+    assert method_label("maddpg", "none") == "MADDPG"
+    assert method_label("maddpg", "noise") == "MADDPG w/ N"
+    assert method_label("m3ddpg", "chi*") == "M3DDPG w/ chi*"
+    assert method_label("mappo", "chistar") == "MAPPO w/ chi*"
+    assert method_label("mappo", "chi*", "tex") == r"MAPPO w/ $\chi^*$"
+    assert method_label("maddpg", "noise", "tex") == r"MADDPG w/ $\mathcal{N}$"
+
+
+# ---------------------------------------------------------------------------------------------- a real store
+
+# (algo, train_mode, task, seeds, test modes logged); seeds' numbers are drawn below
+PLAN = [
+    ("rma3c", "none", "cn", (0, 1, 2), ("none", "noise", "chistar", "best_response")),
+    ("maddpg", "noise", "cn", (0, 1, 2), ("none", "noise", "chistar")),
+    ("m3ddpg", "chi*", "cn", (0, 1, 2), ("noise", "chistar")),
+    ("rma3c", "none", "et", (0,), ()),
+    ("maddpg", "noise", "et", (0,), ()),
+    ("rma3c", "none", "cn6", (0, 1), ("chistar",)),
+    ("maddpg", "noise", "cn6", (0, 1), ("chistar",)),
+]
+EPISODES, RUNS = 20, 3
+D = 0.25
+
+
+def _key(algo, mode, task, seed):
+    return f"{algo}-{mode.replace('*', 'star')}-{task}-s{seed}"
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A sweep record and an MLflow sqlite store filled as the sweep driver does, plus the raw episodes."""
+    from mlflow.entities import Metric, RunTag
+    from mlflow.tracking import MlflowClient
+
+    root = tmp_path_factory.mktemp("report")
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    exp_id = client.create_experiment("sweep-demo", artifact_location=(root / "artifacts").as_uri())
+    parent = client.create_run(exp_id, run_name="sweep-demo", tags={"rma3c.role": "sweep"}).info.run_id
+    rng = np.random.default_rng(7)
+    trials, raw = [], {}
+    base = {"rma3c": -400.0, "maddpg": -480.0, "m3ddpg": -470.0}
+    for algo, mode, task, seeds, tests in PLAN:
+        for seed in seeds:
+            key = _key(algo, mode, task, seed)
+            trials.append({"key": key, "group": "main", "algo": algo, "task": task, "seed": seed,
+                           "train_mode": mode, "d": D, "episodes": 1000})
+            tags = {"mlflow.parentRunId": parent, "rma3c.role": "trial", "algo": algo, "task": task,
+                    "seed": str(seed), "train_mode": mode, "d": str(D), "group": "main", "trial": key}
+            run = client.create_run(exp_id, run_name=key, tags=tags).info.run_id
+            ms, now = [], 0
+            lifetime = np.cumsum(rng.integers(8, 12, size=10)) * (seed + 1)  # seeds cover different ranges
+            for it in range(10):
+                ms.append(Metric("episode_return_mean", float(base[algo] + 10 * it + rng.normal()), now, it))
+                ms.append(Metric("episodes_lifetime", float(lifetime[it]), now, it))
+            ms.append(Metric("train/return_last1000", float(base[algo] + 50 + rng.normal(0, 5)), now, 0))
+            ms.append(Metric("train/episodes_last1000", 1000.0, now, 0))
+            for m in tests:
+                shift = {"none": 0, "noise": -30, "chistar": -60, "best_response": -80}[m]
+                per_run = [rng.normal(base[algo] + shift + seed, 40 + 5 * seed, EPISODES) for _ in range(RUNS)]
+                allr = np.concatenate(per_run)
+                raw[(algo, mode, task, seed, m)] = allr
+                run_means = np.array([r.mean() for r in per_run])
+                for f, v in (("mean", allr.mean()), ("std_episodes", allr.std()), ("std_runs", run_means.std()),
+                             ("episodes", EPISODES), ("runs", RUNS)):
+                    ms.append(Metric(f"test/{m}/{f}", float(v), now, 0))
+                ms += [Metric(f"test/{m}/run_mean", float(v), now, i) for i, v in enumerate(run_means)]
+            client.log_batch(run, metrics=ms)
+            client.set_terminated(run, "FINISHED")
+    # a FAILED trial with absurd numbers and a trial still RUNNING: neither may count
+    for seed, status in ((3, "FAILED"), (4, "RUNNING")):
+        key = _key("maddpg", "noise", "cn", seed)
+        trials.append({"key": key, "group": "main", "algo": "maddpg", "task": "cn", "seed": seed,
+                       "train_mode": "noise", "d": D, "episodes": 1000})
+        run = client.create_run(exp_id, run_name=key, tags={
+            "mlflow.parentRunId": parent, "rma3c.role": "trial", "algo": "maddpg", "task": "cn", "seed": str(seed),
+            "train_mode": "noise", "d": str(D), "group": "main", "trial": key}).info.run_id
+        client.log_batch(run, metrics=[Metric("train/return_last1000", 1e6, 0, 0),
+                                       Metric("test/noise/mean", 1e6, 0, 0)], tags=[RunTag("note", "bad")])
+        if status == "FAILED":
+            client.set_terminated(run, "FAILED")
+    trials.append({"key": "mappo-none-cn-s0", "group": "main", "algo": "mappo", "task": "cn", "seed": 0,
+                   "train_mode": "none", "d": D, "episodes": 1000})  # never started
+    sweep_dir = root / "sweeps_out" / "sweep-demo"
+    sweep_dir.mkdir(parents=True)
+    record = {"name": "sweep-demo", "experiment": "sweep-demo", "experiment_id": exp_id, "tracking_uri": uri,
+              "parent_run_id": parent, "spec": {"name": "sweep-demo"}, "trials": trials}
+    (sweep_dir / "sweep.json").write_text(json.dumps(record))
+    return {"root": root, "uri": uri, "exp_id": exp_id, "parent": parent, "dir": sweep_dir, "raw": raw,
+            "client": client}
+
+
+def _cli_has_report() -> bool:
+    from rma3c_ray.cli import build_parser
+
+    p = build_parser()
+    subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    return bool(subs) and "report" in subs[0].choices
+
+
+def _run_report(argv: list[str]) -> int:
+    if _cli_has_report():
+        from rma3c_ray.cli import main
+
+        return main(argv)
+    from rma3c_ray.report import add_report_parser
+
+    p = argparse.ArgumentParser(prog="rma3c-ray")
+    add_report_parser(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(argv)
+    return args.func(args)
+
+
+@pytest.fixture(scope="module")
+def report(store):
+    import io
+    from contextlib import redirect_stdout
+
+    buf = io.StringIO()
+    with redirect_stdout(buf):
+        rc = _run_report(["report", str(store["dir"])])
+    assert rc == 0
+    return {"out": store["dir"] / "report", "stdout": buf.getvalue()}
+
+
+def _read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _independent(store):
+    """Per (task, method, evaluation): the seed values straight from mlflow.search_runs (FINISHED only)."""
+    import mlflow
+
+    old = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(store["uri"])
+    try:
+        df = mlflow.search_runs(experiment_ids=[store["exp_id"]],
+                                filter_string="attributes.status = 'FINISHED' and tags.`rma3c.role` = 'trial'")
+    finally:
+        mlflow.set_tracking_uri(old)
+    label = {("rma3c", "none"): "RMA3C", ("maddpg", "noise"): "MADDPG w/ N", ("m3ddpg", "chi*"): "M3DDPG w/ chi*"}
+    df["method"] = [label[(a, m)] for a, m in zip(df["tags.algo"], df["tags.train_mode"])]
+    return df
+
+
+def test_report_files_and_progress(report):
+    out = report["out"]
+    names = {p.name for p in out.iterdir()}
+    for stem in ("table1_train", "table2_test_noise", "table3_test_chistar", "table4_test_clean", "table5_cn6",
+                 "table6_best_response", "stats"):
+        assert {f"{stem}.md", f"{stem}.csv", f"{stem}.tex"} <= names, stem
+    assert {"report.md", "summary.json", "results.csv"} <= names
+    assert "reading 17 trial runs" in report["stdout"] and "wrote " in report["stdout"]
+    md = (out / "report.md").read_text()
+    assert "missing or unfinished (not used): **3**" in md
+    assert "FAILED" in md and "RUNNING" in md and "NOT STARTED" in md
+    for png in sorted(out.glob("*.png")):
+        assert f"]({png.name})" in md
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["counts"]["finished_used"] == 15 and summary["counts"]["expected"] == 18
+
+
+def test_table_numbers_match_mlflow(store, report):
+    df = _independent(store)
+    assert len(df) == 15 and (df["tags.seed"].astype(int) < 3).all()  # the FAILED / RUNNING seeds are out
+    out = report["out"]
+    checks = [("table1_train.csv", "train/return_last1000", None),
+              ("table2_test_noise.csv", "test/noise/mean", "noise"),
+              ("table3_test_chistar.csv", "test/chistar/mean", "chistar"),
+              ("table4_test_clean.csv", "test/none/mean", "none")]
+    for fname, metric, mode in checks:
+        rows = {r["task"]: r for r in _read_csv(out / fname)}
+        assert "cn6" not in rows  # cn6 has its own table
+        sub = df[df["tags.task"] != "cn6"]
+        for (task, method), g in sub.groupby(["tags.task", "method"]):
+            vals = g[f"metrics.{metric}"].dropna()
+            if vals.empty:
+                if task in rows and f"{method} mean" in rows[task]:
+                    assert rows[task][f"{method} mean"] == ""
+                continue
+            r = rows[task]
+            assert float(r[f"{method} mean"]) == pytest.approx(vals.mean(), rel=1e-12), (fname, task, method)
+            assert int(r[f"{method} n"]) == len(vals)
+            if len(vals) >= 2:
+                assert float(r[f"{method} std_seeds"]) == pytest.approx(vals.std(ddof=1), rel=1e-9)
+            else:
+                assert r[f"{method} std_seeds"] == ""
+            if mode is not None:
+                pooled = np.concatenate([store["raw"][(a, m, task, int(s), mode)] for a, m, s in
+                                         zip(g["tags.algo"], g["tags.train_mode"], g["tags.seed"])])
+                assert float(r[f"{method} std_episodes"]) == pytest.approx(pooled.std(), rel=1e-9)
+                assert float(r[f"{method} mean"]) == pytest.approx(pooled.mean(), rel=1e-9)
+    clean = {r["task"]: r for r in _read_csv(out / "table4_test_clean.csv")}
+    assert "M3DDPG w/ chi* mean" not in clean["cn"]  # never tested clean: no column at all
+    six = _read_csv(out / "table5_cn6.csv")
+    assert {r["evaluation"] for r in six} == {"train", "chistar"}
+    g = df[(df["tags.task"] == "cn6") & (df["method"] == "RMA3C")]
+    row = next(r for r in six if r["evaluation"] == "chistar")
+    assert float(row["RMA3C mean"]) == pytest.approx(g["metrics.test/chistar/mean"].mean(), rel=1e-12)
+    br = _read_csv(out / "table6_best_response.csv")
+    assert [(r["task"], r["evaluation"]) for r in br][:2] == [("cn", "chistar"), ("cn", "best_response")]
+
+
+def test_stats_table(store, report):
+    df = _independent(store)
+    rows = _read_csv(report["out"] / "stats.csv")
+    cn = {(r["evaluation"], r["baseline"]): r for r in rows if r["task"] == "cn"}
+    r = cn[("noise", "MADDPG w/ N")]
+    x = df[(df["tags.task"] == "cn") & (df["method"] == "RMA3C")]["metrics.test/noise/mean"].to_numpy()
+    y = df[(df["tags.task"] == "cn") & (df["method"] == "MADDPG w/ N")]["metrics.test/noise/mean"].to_numpy()
+    assert float(r["improvement_pct"]) == pytest.approx((x.mean() - y.mean()) / abs(y.mean()) * 100, rel=1e-9)
+    wins = np.mean([(a > b) + 0.5 * (a == b) for a in x for b in y])
+    assert float(r["p_improvement"]) == pytest.approx(wins)
+    assert float(r["rma3c_ci95_low"]) <= x.mean() <= float(r["rma3c_ci95_high"])
+    assert float(r["p_improvement_ci95_low"]) <= wins <= float(r["p_improvement_ci95_high"])
+    et = next(r for r in rows if r["task"] == "et")  # one seed each: no interval
+    assert et["rma3c_ci95_low"] == "n/a" and et["p_improvement_ci95_high"] == "n/a"
+
+
+def test_plots_are_valid_pngs(report):
+    from matplotlib.image import imread
+
+    out = report["out"]
+    pngs = sorted(out.glob("*.png"))
+    names = {p.name for p in pngs}
+    assert {"curve_cn.png", "robustness_cn.png"} <= names
+    assert not any(n.startswith("budget_") for n in names)  # a single d
+    for p in pngs:
+        data = p.read_bytes()
+        assert len(data) > 1000 and data[:8] == b"\x89PNG\r\n\x1a\n", p
+        img = imread(p)
+        assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+
+
+def test_artifacts_logged_to_parent(store, report):
+    client = store["client"]
+    logged = {a.path for a in client.list_artifacts(store["parent"], "report")}
+    written = {f"report/{p.name}" for p in report["out"].iterdir() if p.is_file()}
+    assert written and written <= logged
+
+
+def test_budget_study_gets_d_column_and_plot(tmp_path):
+    from rma3c_ray.report import tables
+    from rma3c_ray.report.data import Trial
+    from rma3c_ray.report.plots import budget_plots
+
+    trials = []
+    for d in (0.1, 0.25, 0.5):
+        for algo, mode in (("rma3c", "none"), ("maddpg", "noise")):
+            for seed in (0, 1):
+                trials.append(Trial(key=f"{algo}{d}{seed}", run_id="r", group="budget", algo=algo, task="cn",
+                                    seed=seed, train_mode=mode, d=d, metrics={
+                                        "train/return_last1000": -400 - 100 * d - seed,
+                                        "test/chistar/mean": -450 - 200 * d - seed,
+                                        "test/chistar/std_episodes": 10.0}))
+    grid = tables.Grid.build(trials)
+    t = next(t for t in tables.build_tables(grid) if t.name == "table3_test_chistar")
+    assert t.show_d and [r[0][2] for r in t.rows] == [0.1, 0.25, 0.5]
+    assert "| task | d | RMA3C | MADDPG w/ N |" in tables.table_md(t, grid)
+    files = budget_plots(grid, tmp_path)
+    assert [f.name for f in files] == ["budget_cn.png"] and files[0].stat().st_size > 1000
+
+
+def test_bad_sweep_argument_is_one_line_user_error(store, tmp_path, capsys):
+    from rma3c_ray.report import resolve_sweep
+
+    bad_json = tmp_path / "broken"
+    bad_json.mkdir()
+    (bad_json / "sweep.json").write_text("{not json")
+    yml = tmp_path / "s.yaml"
+    yml.write_text("name: no-such-sweep\ngrid: {}\n")
+    noname = tmp_path / "n.yaml"
+    noname.write_text("- just a list\n")
+    cases = [str(tmp_path / "nope"), str(tmp_path), str(bad_json), str(yml), str(noname)]
+    for arg in cases:
+        with pytest.raises(UserError) as e:
+            resolve_sweep(arg, sweeps_out=str(tmp_path / "sweeps_out"))
+        assert str(e.value) and "\n" not in str(e.value), arg
+    # the YAML route finds the recorded sweep
+    good = tmp_path / "demo.yaml"
+    good.write_text("name: sweep-demo\n")
+    rec = resolve_sweep(str(good), sweeps_out=str(store["dir"].parent))
+    assert rec["parent_run_id"] == store["parent"] and rec["dir"] == str(store["dir"].resolve())
+    # a store that does not exist is refused without creating one
+    with pytest.raises(UserError, match="does not exist"):
+        from rma3c_ray.report import build_report
+
+        build_report(rec, tmp_path / "out", tracking_uri=f"sqlite:///{tmp_path / 'absent.db'}", log=lambda m: None)
+    assert not (tmp_path / "absent.db").exists()
+    if _cli_has_report():
+        from rma3c_ray.cli import main
+
+        assert main(["report", str(tmp_path / "nope")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("rma3c-ray: error: ") and "\n" not in err
+    else:
+        with pytest.raises(UserError):
+            _run_report(["report", str(tmp_path / "nope")])

@@ -1,0 +1,245 @@
+"""Sweeps: spec validation (no Ray), and real sweeps on real local Ray clusters read back from a real MLflow store.
+
+The Ray tests run ``rma3c-ray sweep`` as its own process (it starts and stops its own local cluster), one at a
+time; the two-node test starts a ``ray.cluster_utils.Cluster`` and points the sweep at it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from rma3c_ray.errors import UserError
+from rma3c_ray.sweep.spec import load_spec, parse_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "rma3c_ray.cli"]
+TINY = {"warmup_steps": 256, "buffer_size": 5000, "train_batch_size_per_learner": 64, "steps_per_iteration": 100,
+        "hidden": [16, 16], "num_envs_per_env_runner": 2}
+
+
+def base(**over) -> dict:
+    d = {"name": "t", "algorithms": ["rma3c", "maddpg"], "tasks": ["cn"], "seeds": 2,
+         "train_modes": ["none", "chi*"], "episodes": 20}
+    d.update(over)
+    return d
+
+
+# ------------------------------------------------------------------------------------------ spec
+@pytest.mark.parametrize("over, field", [
+    ({"algos": ["rma3c"]}, "unknown key 'algos' (did you mean 'algorithms'?)"),
+    ({"tasks": ["cn", "cn9"]}, "tasks[1]: unknown task 'cn9'"),
+    ({"algorithms": ["rma3c", "ppo"]}, "algorithms[1]: unknown algorithm 'ppo'"),
+    ({"seeds": [0, 1.5]}, "seeds[1]: seeds must be non-negative integers"),
+    ({"seeds": "ten"}, "seeds: must be a seed count or a non-empty list"),
+    ({"seeds": 0}, "seeds: a seed count must be >= 1"),
+    ({"episodes": 0}, "episodes: must be an integer >= 1"),
+    ({"episodes": {"rma3c": 10}}, "episodes: no budget for 'maddpg'"),
+    ({"d": -0.5}, "d: "),
+    ({"d": [0.5, "big"]}, "d[1]: budget d must be a number"),
+    ({"train_modes": ["none", "adversarial"]}, "train_modes[1]: unknown train mode 'adversarial'"),
+    ({"algorithms": ["maddpg"]}, "train_modes: chi* trains against RMA3C's adversary"),
+    ({"settings": {"warmup_step": 10}}, "settings: "),
+    ({"algo_settings": {"maddpg": {"gda_steps": 3}}}, "algo_settings: maddpg on cn: unknown maddpg setting 'gda_steps'"),
+    ({"settings": {"d": 0.3}}, "settings: 'd' is set by the sweep itself"),
+    ({"eval": {"modes": ["none", "worst"]}}, "eval.modes[1]: unknown evaluation mode 'worst'"),
+    ({"eval": {"runs": 0}}, "eval.runs: must be an integer >= 1"),
+    ({"eval": {"episode": 5}}, "eval: unknown key 'episode' (did you mean 'episodes'?)"),
+    ({"resources": {"cpus_per_trial": 0}}, "resources.cpus_per_trial: must be a number in (0, 1024]"),
+    ({"name": "a b"}, "name: required, letters/digits"),
+    ({"groups": [{"name": "g", "tasks": ["xx"]}]}, "groups[0].tasks[0]: unknown task 'xx'"),
+    ({"groups": [{"name": "g"}, {"name": "g"}]}, "groups[1].name: group 'g' is defined twice"),
+])
+def test_bad_sweep_fields_name_the_field(over, field):
+    with pytest.raises(UserError) as e:
+        parse_spec(base(**over), "s.yaml")
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith("s.yaml: ")
+    assert field in msg, msg
+
+
+def test_bad_sweep_file_cli_one_line(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text("name: x\nalgorithms: [rma3c]\ntasks: [cn]\nepisodes: 10\nseeds: [0, -1]\n")
+    r = subprocess.run(CLI + ["sweep", str(f)], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "seeds[1]" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "sweeps_out").exists() and not (tmp_path / "mlflow.db").exists()
+    f.write_text("name: x\nalgorithms: [rma3c\n")
+    r = subprocess.run(CLI + ["sweep", str(f), "--check"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "not valid YAML (line" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_expansion_and_dependencies():
+    spec = parse_spec(base(seeds=[3, 5], d=[0.5, 1.0]))
+    keys = [t.key for t in spec.trials]
+    assert len(keys) == len(set(keys)) == 2 * 2 * (1 + 2)  # d x seeds x (rma3c + maddpg none/chi*)
+    for t in spec.trials:
+        if t.train_mode == "chi*":
+            dep = spec.trial(t.depends_on)
+            assert (dep.algo, dep.task, dep.seed, dep.d) == ("rma3c", t.task, t.seed, t.d)
+    assert {t.train_mode for t in spec.trials if t.algo == "rma3c"} == {"none"}
+
+
+def test_mappo_is_skipped_on_competitive_tasks():
+    spec = parse_spec(base(algorithms=["rma3c", "mappo"], tasks=["cn", "ka"], seeds=1))
+    assert {(t.algo, t.task) for t in spec.trials} == {("rma3c", "cn"), ("rma3c", "ka"), ("mappo", "cn")}
+    assert any("mappo on ka" in what for what, _ in spec.skipped)
+
+
+def test_shipped_sweep_files():
+    paper = load_spec(ROOT / "sweeps" / "paper.yaml")
+    # independently: main 4 tasks (MAPPO on cn, et), cnscale 2 tasks, budget 3 d on cn; 10 seeds
+    main = 4 * 10 + 2 * 4 * 10 * 3 + 2 * 10 * 3
+    cnscale = 2 * 10 + 2 * 2 * 10 * 3 + 2 * 10 * 3
+    budget = 3 * (10 + 3 * 10 * 2)
+    assert len(paper.trials) == main + cnscale + budget
+    assert {t.task for t in paper.trials} == {"cn", "et", "ka", "pd", "cn4", "cn6"}
+    assert {t.seed for t in paper.trials} == set(range(10))
+    main_eval = [t for t in paper.trials if t.group == "main" and t.algo != "mappo"]
+    assert all(set(t.eval_modes) == {"none", "noise", "chi*", "best-response"} for t in main_eval)
+    assert all(t.eval_episodes == 2000 and t.eval_runs == 10 for t in paper.trials)
+    for f in ("smoke.yaml",):
+        assert load_spec(ROOT / "sweeps" / f).trials
+    from rma3c_ray.demo import DEMO_SPEC
+
+    assert len(load_spec(DEMO_SPEC).trials) == 9
+
+
+# ------------------------------------------------------------------------------------------ real sweeps
+def _write_sweep(tmp_path: Path, **over) -> Path:
+    data = {"name": "kt", "algorithms": ["rma3c", "maddpg"], "tasks": ["cn"], "seeds": 2, "train_modes": ["chi*"],
+            "episodes": 40, "d": 0.5, "settings": TINY, "algo_settings": {"rma3c": {"gda_steps": 1}},
+            "eval": {"modes": ["none", "chi*"], "episodes": 8, "runs": 2}, "checkpoint_every": 1}
+    data.update(over)
+    f = tmp_path / "sweep.yaml"
+    f.write_text(yaml.safe_dump(data))
+    return f
+
+
+def _runs(db: Path, experiment: str):
+    import mlflow
+
+    mlflow.set_tracking_uri(f"sqlite:///{db}")
+    return mlflow.search_runs(experiment_names=[experiment])
+
+
+def _trial_runs(df):
+    return df[df["tags.rma3c.role"] == "trial"]
+
+
+@pytest.mark.slow
+def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
+    """SIGKILL the sweep driver while trainings run; --resume finishes every trial with exactly one FINISHED
+    MLflow run, keeps the finished ones, continues the interrupted ones from their checkpoints, and never
+    oversubscribes the cluster (4 trainings queue on 1 CPU)."""
+    f = _write_sweep(tmp_path, episodes=120)  # long enough to be caught mid-way
+    out = tmp_path / "out"
+    cmd = CLI + ["sweep", str(f), "--out", str(out), "--num-cpus", "1"]
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         start_new_session=True)
+    trials = out / "kt" / "trials"
+    deadline = time.time() + 300
+    # wait until one training finished and the next one has written a checkpoint
+    while time.time() < deadline and p.poll() is None:
+        done = list(trials.glob("*/done.json"))
+        started = [d for d in trials.glob("*") if (d / "latest").exists() and not (d / "done.json").exists()]
+        if done and started:
+            break
+        time.sleep(0.5)
+    assert p.poll() is None, p.stdout.read()
+    os.kill(p.pid, signal.SIGKILL)  # the driver only: its Ray processes die with it (fate sharing)
+    p.wait()
+    time.sleep(3)
+    before = {d.parent.name: json.loads(d.read_text()) for d in trials.glob("*/done.json")}
+    interrupted = [d.name for d in trials.glob("*") if (d / "run.json").exists() and not (d / "done.json").exists()]
+    assert before and interrupted
+    db = tmp_path / "mlflow.db"
+    df = _trial_runs(_runs(db, "sweep-kt"))
+    assert "RUNNING" in set(df["status"])  # a SIGKILLed driver cannot close its runs: --resume does
+
+    # an orphan: a RUNNING child run no trial owns (a driver killed between create and record)
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{db}")
+    meta = json.loads((out / "kt" / "sweep.json").read_text())
+    orphan = client.create_run(meta["experiment_id"], tags={"mlflow.parentRunId": meta["parent_run_id"]}).info.run_id
+
+    r = subprocess.run(cmd + ["--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["status"] == "FINISHED" and summary["trainings_done"] == 4 and summary["evaluations_done"] == 4
+    assert summary["max_concurrent_trainings"] == 1 and summary["max_concurrent_evaluations"] == 1
+
+    df = _runs(db, "sweep-kt")
+    trial_df = _trial_runs(df)
+    keys = [t.key for t in load_spec(f).trials]
+    assert sorted(trial_df["tags.trial"]) == sorted(keys)  # exactly one run per trial, no duplicates
+    assert set(trial_df["status"]) == {"FINISHED"}
+    assert client.get_run(orphan).info.status == "FAILED"
+    assert "orphaned" in client.get_run(orphan).data.tags["failure_reason"]
+    parent = df[df["tags.rma3c.role"] == "sweep"]
+    assert len(parent) == 1 and parent["status"].iloc[0] == "FINISHED"
+    assert set(trial_df["tags.mlflow.parentRunId"]) == {parent["run_id"].iloc[0]}
+    for k, d in before.items():  # finished trials were not rerun
+        assert json.loads((trials / k / "done.json").read_text())["started"] == d["started"]
+    for k in interrupted:  # interrupted ones continued from a checkpoint, in the same run, without gaps
+        run = trial_df[trial_df["tags.trial"] == k].iloc[0]
+        assert run["tags.resumed_from"].startswith(str(trials / k / "checkpoints"))
+        steps = [m.step for m in client.get_metric_history(run["run_id"], "episodes_lifetime")]
+        assert steps == list(range(1, len(steps) + 1))
+    for m in ("none", "chistar"):
+        assert trial_df[f"metrics.test/{m}/mean"].notna().all()
+    # a finished sweep resumed again runs nothing and stays consistent
+    r = subprocess.run(cmd + ["--resume", "--quiet"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and len(_trial_runs(_runs(db, "sweep-kt"))) == 4
+
+
+@pytest.mark.slow
+def test_sweep_on_two_node_cluster(tmp_path):
+    """A two-node ray.cluster_utils.Cluster (1 CPU each): trials are spread over both nodes, two at a time."""
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    try:
+        cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        f = _write_sweep(tmp_path, name="two", seeds=[0], train_modes=["none"], algorithms=["rma3c", "maddpg", "m3ddpg"],
+                         eval={"modes": ["none"], "episodes": 4, "runs": 1})
+        r = subprocess.run(CLI + ["sweep", str(f), "--out", str(tmp_path / "out"), "--address", cluster.address],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+        summary = json.loads(r.stdout.strip().splitlines()[-1])
+        assert summary["status"] == "FINISHED" and summary["trainings_done"] == 3
+        assert summary["max_concurrent_trainings"] == 2  # capacity 2 CPUs, 3 trainings: two at once, one queued
+        df = _trial_runs(_runs(tmp_path / "mlflow.db", "sweep-two"))
+        assert len(df) == 3 and set(df["status"]) == {"FINISHED"}
+        nodes = {n.node_id for n in cluster.list_all_nodes()}
+        assert set(df["tags.node_id"]) <= nodes and len(set(df["tags.node_id"])) == 2
+    finally:
+        cluster.shutdown()
+
+
+def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
+    f = _write_sweep(tmp_path, name="unreach")
+    t0 = time.time()
+    r = subprocess.run(CLI + ["sweep", str(f), "--address", "127.0.0.1:9"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and time.time() - t0 < 60
+    assert "cannot reach Ray at '127.0.0.1:9'" in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.strip().count("\n") == 0
+    assert not (tmp_path / "sweeps_out").exists() and not (tmp_path / "mlflow.db").exists()
+
+
+def test_resume_needs_the_same_file_and_a_sweep(tmp_path):
+    f = _write_sweep(tmp_path, name="rs")
+    r = subprocess.run(CLI + ["sweep", str(f), "--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "nothing to resume" in r.stderr
