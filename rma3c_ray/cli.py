@@ -155,6 +155,7 @@ def _quiet_libraries() -> None:
     import warnings
 
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")  # also for Ray workers (they inherit the env)
     warnings.filterwarnings("ignore", category=DeprecationWarning)
     for name in ("ray", "ray.rllib", "ray.tune", "mlflow", "alembic", "urllib3"):
         logging.getLogger(name).setLevel(logging.ERROR)
