@@ -79,3 +79,47 @@ def test_settings_on_valid_runs(algo, perturb, overrides):
         build_config(algo, "cn", 0, perturb if algo != "rma3c" else "none", overrides)
     except UserError as e:
         assert _one_line(e), str(e)
+
+
+# ------------------------------------------------------------------------------------------ sweep files / CLI
+SWEEP_KEYS = ["name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
+              "eval", "resources", "checkpoint_every", "groups", "experiment", "algos", "bogus"]
+LEAF = st.one_of(st.integers(-3, 50), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=6),
+                 st.booleans(), st.none(),
+                 st.sampled_from(["rma3c", "maddpg", "mappo", "cn", "ka", "chi*", "noise", "best-response"]))
+NODE = st.recursive(LEAF, lambda inner: st.one_of(st.lists(inner, max_size=3),
+                                                  st.dictionaries(st.sampled_from(SWEEP_KEYS + KEYS + ["modes", "runs"]),
+                                                                  inner, max_size=3)), max_leaves=8)
+GOOD = {"name": "f", "algorithms": ["rma3c", "maddpg"], "tasks": ["cn"], "episodes": 10, "seeds": 2,
+        "train_modes": ["none", "chi*"]}
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(changes=st.dictionaries(st.sampled_from(SWEEP_KEYS), NODE, max_size=4),
+       drop=st.lists(st.sampled_from(list(GOOD)), max_size=2))
+def test_random_sweep_files_pass_or_name_the_field(changes, drop):
+    from rma3c_ray.sweep.spec import parse_spec
+
+    data = {k: v for k, v in {**GOOD, **changes}.items() if k not in drop}
+    try:
+        spec = parse_spec(data, "fuzz.yaml")
+        assert spec.trials and len({t.key for t in spec.trials}) == len(spec.trials)
+    except UserError as e:
+        assert _one_line(e) and str(e).startswith("fuzz.yaml"), str(e)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(argv=st.lists(st.one_of(st.sampled_from(["sweep", "tune", "report", "--resume", "--check", "--num-cpus",
+                                                "--trials", "--algo", "--env", "maddpg", "cn", "-1", "0", "x.yaml",
+                                                "--address", "--episodes", "--storage", "demo", "ui", "--port"]),
+                               st.text(max_size=5)), min_size=1, max_size=6))
+def test_random_cli_arguments_fail_cleanly(argv):
+    """Parsing never raises anything but UserError; commands that need a file or a cluster are not run."""
+    from rma3c_ray.cli import build_parser
+
+    try:
+        build_parser().parse_args(argv)
+    except UserError as e:
+        assert _one_line(e), str(e)
+    except SystemExit as e:  # --help
+        assert e.code == 0
