@@ -172,6 +172,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rma3c-ray: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # a file system problem we did not anticipate: still one line, no traceback
+        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+        print(f"rma3c-ray: error: {e.strerror or e}{where}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

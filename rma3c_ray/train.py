@@ -20,6 +20,10 @@ import yaml
 
 from rma3c_ray.errors import UserError
 
+
+class CheckpointWriteError(UserError):
+    """A checkpoint could not be written (disk full, read-only); the previous one is untouched."""
+
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
 DEFAULT_EXPERIMENT = "rma3c-ray"
 WINDOW = 1000  # the paper's training figure: mean return of the last 1000 episodes
@@ -188,15 +192,23 @@ class RunDir:
         final = self.ckpts / name
         tmp = self.ckpts / (name + ".tmp")
         shutil.rmtree(tmp, ignore_errors=True)
-        algo.save_to_path(str(tmp))
-        for fname, obj in (extra or {}).items():  # driver-side state (e.g. the training-return window)
-            (tmp / fname).write_text(json.dumps(obj))
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
-        ptr = self.root / "latest.tmp"
-        ptr.write_text(name)
-        os.replace(ptr, self.root / "latest")
+        try:
+            algo.save_to_path(str(tmp))
+            for fname, obj in (extra or {}).items():  # driver-side state (e.g. the training-return window)
+                (tmp / fname).write_text(json.dumps(obj))
+            if final.exists():
+                shutil.rmtree(final)
+            os.replace(tmp, final)
+            ptr = self.root / "latest.tmp"
+            ptr.write_text(name)
+            os.replace(ptr, self.root / "latest")
+        except OSError as e:  # disk full, read-only, quota: the previous complete checkpoint stays in place
+            shutil.rmtree(tmp, ignore_errors=True)
+            (self.root / "latest.tmp").unlink(missing_ok=True)
+            prev = self.latest()
+            raise CheckpointWriteError(f"cannot write checkpoint {final}: {e.strerror or e}; "
+                                       f"{'the last complete checkpoint ' + prev.name + ' stays' if prev else 'no checkpoint yet'}"
+                                       ) from None
         done = sorted(p for p in self.ckpts.iterdir() if p.is_dir() and not p.name.endswith(".tmp"))
         for old in done[:-keep]:
             shutil.rmtree(old, ignore_errors=True)

@@ -150,3 +150,37 @@ def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):
     assert len(runs) == 1 and runs[0].info.status == "FINISHED"  # no duplicate run, not left RUNNING
     steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "episode_return_mean")]
     assert steps == list(range(1, summary["iterations"] + 1))  # each iteration once: no gap, no duplicate
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real 3 MiB file system (tmpfs, needs root as in CI): fills up after a few checkpoints."""
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("cannot mount a tmpfs here (not root)")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)])
+
+
+def test_full_disk_stops_with_one_line_and_keeps_the_last_checkpoint(tmp_path, small_disk):
+    from mlflow.tracking import MlflowClient
+
+    from rma3c_ray.checkpoints import verify
+
+    sets = [a.replace("buffer_size=5000", "buffer_size=50000") for a in TINY_SETS]
+    i = sets.index("gda_steps=2")
+    del sets[i - 1:i + 1]  # maddpg has no GDA
+    out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "400", "--checkpoint-every", "1",
+               "--out", str(small_disk), "--num-cpus", "1", "--quiet", *sets], tmp_path, timeout=300)
+    assert out.returncode == 2, out.stderr[-2000:]
+    lines = out.stderr.strip().splitlines()
+    assert "Traceback" not in out.stderr and "No space left on device" in lines[-1], out.stderr[-2000:]
+    assert "the last complete checkpoint ckpt_" in lines[-1]
+    run_dir = small_disk / "maddpg-cn-s0-none"
+    latest = run_dir / "checkpoints" / (run_dir / "latest").read_text()
+    verify(latest)  # the previous checkpoint is complete and matches its manifest
+    assert not list((run_dir / "checkpoints").glob("*.tmp"))  # the half-written one was removed
+    run_id = json.loads((run_dir / "run.json").read_text())["mlflow_run_id"]
+    run_ = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_run(run_id)
+    assert run_.info.status == "FAILED" and "No space left" in run_.data.tags["failure_reason"]
