@@ -226,3 +226,29 @@ def test_nan_in_a_loss_stops_training_with_a_clear_error():
                 algo.train()
     finally:
         algo.stop()
+
+
+def test_nan_in_the_observations_stops_training_with_a_clear_error(tmp_path):
+    """A broken adversary (NaN weights, as a real policy file) drives the world to NaN: the env runner stops the
+    run with NumericalFault instead of filling the buffer with NaN."""
+    from rma3c_ray.algorithms.common.perturbers import ADVERSARY_PREFIX, load_policy, save_policy
+    from rma3c_ray.checkpoints import write_manifest
+    from rma3c_ray.errors import NumericalFault
+
+    rma3c = tiny_config("rma3c").build_algo()
+    rma3c.train()
+    ckpt = tmp_path / "rma3c"
+    rma3c.save_to_path(str(ckpt))
+    rma3c.stop()
+    blob = load_policy(str(ckpt))
+    sd = {k: (torch.full_like(v, float("nan")) if k.startswith(ADVERSARY_PREFIX) else v)
+          for k, v in blob["state_dict"].items()}
+    assert any(k.startswith(ADVERSARY_PREFIX) for k in sd)
+    save_policy(ckpt / "policy.pt", sd, blob["meta"])
+    write_manifest(ckpt)
+    algo = tiny_config("maddpg", perturb=f"adversary:{ckpt}").build_algo()
+    try:
+        with pytest.raises(NumericalFault, match="non-finite observation"):
+            algo.train()
+    finally:
+        algo.stop()

@@ -1,0 +1,51 @@
+"""Sweep throughput: the smoke sweep (sweeps/smoke.yaml) on a local Ray cluster of 1 vs 2 CPUs (worker
+processes), run one after the other from this process. Prints wall times, the ratio, and the largest number
+of trainings / evaluations that ran at once (from the sweep's own summary: trial start/end times).
+
+    python benchmarks/bench_sweep.py [--sweep sweeps/smoke.yaml] [--cpus 1 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(sweep: Path, cpus: int) -> dict:
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "rma3c_ray.cli", "sweep", str(sweep), "--num-cpus", str(cpus),
+                            "--out", d, "--tracking-uri", f"sqlite:///{d}/mlflow.db", "--quiet"],
+                           capture_output=True, text=True, cwd=d)
+        wall = time.perf_counter() - t0
+        if r.returncode:
+            sys.exit(f"sweep failed with {cpus} CPUs: {r.stderr.strip().splitlines()[-1:]}")
+        s = json.loads(r.stdout.strip().splitlines()[-1])
+        return {"cpus": cpus, "wall_s": wall, "sweep_s": s["seconds"], "trials": s["trials"],
+                "max_concurrent_trainings": s["max_concurrent_trainings"],
+                "max_concurrent_evaluations": s["max_concurrent_evaluations"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sweep", default=str(ROOT / "sweeps" / "smoke.yaml"))
+    ap.add_argument("--cpus", type=int, nargs="+", default=[1, 2])
+    a = ap.parse_args()
+    rows = [run(Path(a.sweep).resolve(), c) for c in a.cpus]
+    base = rows[0]["wall_s"]
+    print(f"{'CPUs':>4} {'wall s':>8} {'sweep s':>8} {'speed-up':>8} {'trainings at once':>18} {'evals at once':>14}")
+    for r in rows:
+        print(f"{r['cpus']:>4} {r['wall_s']:>8.1f} {r['sweep_s']:>8.1f} {base / r['wall_s']:>8.2f} "
+              f"{r['max_concurrent_trainings']:>18} {r['max_concurrent_evaluations']:>14}")
+    print(json.dumps(rows))
+
+
+if __name__ == "__main__":
+    main()

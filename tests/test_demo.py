@@ -1,0 +1,127 @@
+"""The README's main job, for real: ``rma3c-ray demo`` (a local Ray cluster, sqlite MLflow), then its runs read
+back with MLflow's client, its report checked against numbers computed here from the logged metrics, and the
+MLflow UI started by ``rma3c-ray ui`` rendering the runs in headless Chromium (screenshot saved)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "test-artifacts"
+METHOD = {("rma3c", "none"): "RMA3C", ("maddpg", "noise"): "MADDPG w/ N", ("maddpg", "chi*"): "MADDPG w/ chi*"}
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    d = tmp_path_factory.mktemp("demo")
+    t0 = time.time()
+    r = subprocess.run([sys.executable, "-m", "rma3c_ray.cli", "demo", "--out", str(d / "sweeps_out"),
+                        "--tracking-uri", f"sqlite:///{d / 'mlflow.db'}"], cwd=d, capture_output=True, text=True,
+                       timeout=1200)
+    return {"dir": d, "proc": r, "seconds": time.time() - t0, "uri": f"sqlite:///{d / 'mlflow.db'}",
+            "sweep": d / "sweeps_out" / "demo"}
+
+
+def _runs(demo):
+    import mlflow
+
+    mlflow.set_tracking_uri(demo["uri"])
+    return mlflow.search_runs(experiment_names=["sweep-demo"])
+
+
+@pytest.mark.slow
+def test_demo_sweep_runs_and_links(demo):
+    r = demo["proc"]
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "[train]" in r.stdout and "[eval]" in r.stdout and "== report" in r.stdout  # progress throughout
+    assert f"rma3c-ray ui --tracking-uri {demo['uri']}" in r.stdout
+    print(f"demo wall time {demo['seconds']:.0f} s")
+    df = _runs(demo)
+    parent = df[df["tags.rma3c.role"] == "sweep"]
+    kids = df[df["tags.rma3c.role"] == "trial"]
+    assert len(parent) == 1 and parent["status"].iloc[0] == "FINISHED"
+    assert len(kids) == 9 and set(kids["status"]) == {"FINISHED"}
+    assert set(kids["tags.mlflow.parentRunId"]) == {parent["run_id"].iloc[0]}
+    got = sorted(zip(kids["tags.algo"], kids["tags.train_mode"], kids["tags.seed"]))
+    want = sorted([("rma3c", "none", str(s)) for s in range(3)] + [("maddpg", m, str(s)) for m in ("noise", "chi*")
+                                                                     for s in range(3)])
+    assert got == want
+    for m in ("none", "noise", "chistar"):
+        assert kids[f"metrics.test/{m}/mean"].notna().all()
+        assert (kids[f"metrics.test/{m}/runs"] == 3).all()
+    assert kids["metrics.train/return_last1000"].notna().all()
+
+
+def _table(path: Path) -> dict:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 1 and rows[0]["task"].lower() == "cn"
+    return rows[0]
+
+
+@pytest.mark.slow
+def test_demo_report_matches_the_logged_metrics(demo):
+    from mlflow.tracking import MlflowClient
+
+    rep = demo["sweep"] / "report"
+    df = _runs(demo)
+    kids = df[df["tags.rma3c.role"] == "trial"]
+    for table, metric in (("table1_train", "metrics.train/return_last1000"),
+                          ("table2_test_noise", "metrics.test/noise/mean"),
+                          ("table3_test_chistar", "metrics.test/chistar/mean"),
+                          ("table4_test_clean", "metrics.test/none/mean")):
+        row = _table(rep / f"{table}.csv")
+        for (algo, mode), name in METHOD.items():
+            vals = kids[(kids["tags.algo"] == algo) & (kids["tags.train_mode"] == mode)][metric].to_numpy()
+            assert len(vals) == 3
+            assert float(row[f"{name} mean"]) == pytest.approx(vals.mean(), rel=1e-6)
+            assert float(row[f"{name} std_seeds"]) == pytest.approx(vals.std(ddof=1), rel=1e-6)
+            assert int(row[f"{name} n"]) == 3
+    # relative improvement of RMA3C over each baseline, recomputed from the runs
+    with open(rep / "stats.csv") as f:
+        stats = [s for s in csv.DictReader(f) if s["evaluation"] in ("chistar", "chi*", "test/chistar")]
+    assert stats
+    chi = kids.set_index(["tags.algo", "tags.train_mode"])["metrics.test/chistar/mean"]
+    r_mean = chi.loc[("rma3c", "none")].mean()
+    for s in stats:
+        algo, mode = next(k for k, v in METHOD.items() if v == s["baseline"])
+        b = chi.loc[(algo, mode)].mean()
+        assert float(s["improvement_pct"]) == pytest.approx((r_mean - b) / abs(b) * 100, rel=1e-6)
+    for png in rep.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    parent_id = json.loads((demo["sweep"] / "sweep.json").read_text())["parent_run_id"]
+    logged = {Path(a.path).name for a in MlflowClient(demo["uri"]).list_artifacts(parent_id, "report")}
+    assert {"table1_train.csv", "table3_test_chistar.md", "stats.tex", "report.md"} <= logged
+    print((rep / "table3_test_chistar.md").read_text())
+
+
+@pytest.mark.slow
+def test_mlflow_ui_shows_the_demo_runs_in_chromium(demo):
+    from browser import render
+
+    from rma3c_ray.ui import mlflow_runs_url, start_ui, stop_ui
+
+    assert demo["proc"].returncode == 0
+    meta = json.loads((demo["sweep"] / "sweep.json").read_text())
+    proc, url = start_ui(demo["uri"])
+    try:
+        shot = demo["dir"] / "demo_mlflow_ui.png"
+        dom = render(mlflow_runs_url(url, meta["experiment_id"]), shot)
+        assert "sweep-demo" in dom
+        kids = [t["key"] for t in meta["trials"]]
+        shown = [k for k in kids if k in dom]
+        assert shown, "no trial run name in the rendered runs table"
+        assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        ARTIFACTS.mkdir(exist_ok=True)
+        shutil.copy(shot, ARTIFACTS / shot.name)
+    finally:
+        stop_ui(proc)
+    assert proc.poll() is not None
