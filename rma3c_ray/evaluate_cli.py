@@ -13,14 +13,16 @@ def add_evaluate_parser(sub) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="checkpoint directory (holds policy.pt)")
     src.add_argument("--run-dir", help="run directory of rma3c-ray train (its latest checkpoint is used)")
+    src.add_argument("--run-id", help="MLflow run id of a finished training (its final checkpoint is used)")
     p.add_argument("--perturb", default="none",
-                   help="none | noise | adversary:<RMA3C checkpoint> | best-response")
+                   help="none | noise | adversary:<RMA3C checkpoint dir or MLflow run id> | best-response")
     p.add_argument("--episodes", type=int, default=2000)
     p.add_argument("--runs", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--d", type=float, default=None, help="budget (default: the policy's training d)")
     p.add_argument("--br-episodes", type=int, default=2000, help="best-response adversary training episodes")
-    p.add_argument("--tracking-uri", default=None, help="log to this MLflow store (default: the run's own)")
+    p.add_argument("--tracking-uri", default=None,
+                   help="MLflow store of --run-id / to log to (default: the run's own, else sqlite:///mlflow.db)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
 
@@ -32,10 +34,18 @@ def _cmd_evaluate(a) -> int:
         raise UserError(f"--episodes and --runs must be positive, got {a.episodes} and {a.runs}")
     if a.d is not None:
         check_budget(a.d)
+    if a.perturb.startswith("adversary:"):  # an RMA3C run id instead of a checkpoint directory
+        src = a.perturb.split(":", 1)[1]
+        if not Path(src).exists() and _looks_like_run_id(src):
+            a.perturb = f"adversary:{checkpoint_of_run(src, a.tracking_uri)}"
     if a.perturb != "best-response":
         parse_perturb(a.perturb)
     meta = None
-    if a.run_dir:
+    if a.run_id:
+        ckpt = Path(checkpoint_of_run(a.run_id, a.tracking_uri))
+        rd_meta = ckpt.parent.parent / "run.json"
+        meta = json.loads(rd_meta.read_text()) if rd_meta.is_file() else None
+    elif a.run_dir:
         from rma3c_ray.train import RunDir
 
         rd = RunDir(Path(a.run_dir).resolve())
@@ -80,6 +90,28 @@ def _cmd_evaluate(a) -> int:
         print(f"{a.perturb}: mean {res['mean']:.2f} +- {res['std_episodes']:.2f} over episodes, "
               f"+- {res['std_runs']:.2f} over {a.runs} runs")
     return 0
+
+
+def _looks_like_run_id(text: str) -> bool:
+    return len(text) == 32 and all(c in "0123456789abcdef" for c in text)
+
+
+def checkpoint_of_run(run_id: str, tracking_uri: str | None) -> str:
+    """The final checkpoint a finished ``rma3c-ray train`` run recorded in its ``checkpoint_path`` tag."""
+    from mlflow.tracking import MlflowClient
+
+    from rma3c_ray.train import DEFAULT_TRACKING_URI, absolute_uri
+
+    uri = absolute_uri(tracking_uri or DEFAULT_TRACKING_URI)
+    try:
+        run = MlflowClient(uri).get_run(run_id)
+    except Exception as e:  # noqa: BLE001 - unknown id, unusable store
+        raise UserError(f"no MLflow run {run_id!r} in {uri}: {str(e).strip().splitlines()[0][:160]}") from None
+    path = run.data.tags.get("checkpoint_path")
+    if not path:
+        raise UserError(f"MLflow run {run_id} has no final checkpoint (status {run.info.status}); "
+                        "evaluate a finished training, or use --run-dir for its latest checkpoint")
+    return path
 
 
 def _log_to_mlflow(meta: dict, a, res: dict) -> None:

@@ -118,6 +118,13 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     assert r.data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
     bad = run(["evaluate", "--checkpoint", str(tmp_path / "nope")], tmp_path)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    # by MLflow run id: the run's final checkpoint; the result lands in that run
+    ev = run(["evaluate", "--run-id", r.info.run_id, "--episodes", "8", "--runs", "2", "--json"], tmp_path)
+    assert ev.returncode == 0, ev.stderr[-1500:]
+    res = json.loads(ev.stdout[ev.stdout.index("{"):])
+    assert client.get_run(r.info.run_id).data.metrics["test/none/mean"] == pytest.approx(res["mean"])
+    bad = run(["evaluate", "--run-id", "0" * 32], tmp_path)
+    assert bad.returncode == 2 and "no MLflow run" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
 
 
 def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):
