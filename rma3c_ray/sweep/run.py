@@ -145,6 +145,7 @@ def eval_job(config: dict, ctx: dict) -> None:
         client.set_tag(done["run_id"], f"test/{k}/protocol", f"{res['runs']}x{res['episodes']}")
         _write_json(out, {**res, "mode": mode, "started": started, "ended": time.time()})
         tune.report({"evaluated": i + 1, "of": len(t.eval_modes)})
+    client.set_tag(done["run_id"], "eval_modes", ",".join(t.eval_modes))
     tune.report({"evaluated": len(t.eval_modes), "of": len(t.eval_modes), "done": 1})
 
 
