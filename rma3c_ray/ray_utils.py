@@ -34,6 +34,8 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
             socket.create_connection((host, port), timeout=5).close()
         except OSError as e:
             raise UserError(f"cannot reach Ray at {address!r}: {e.strerror or e}") from None
+    for name in ("ray", "ray._private"):  # Ray's own notices (e.g. "token authentication is enabled") stay quiet
+        logging.getLogger(name).setLevel(logging.ERROR)
     try:
         ray.init(address=address, num_cpus=num_cpus if not address else None, include_dashboard=False,
                  log_to_driver=False, configure_logging=False)

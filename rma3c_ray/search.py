@@ -133,6 +133,9 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     tracking_uri = absolute_uri(tracking_uri)
     from mlflow.tracking import MlflowClient
 
+    from rma3c_ray.train import check_tracking_server
+
+    check_tracking_server(tracking_uri)
     try:
         client = MlflowClient(tracking_uri)
         experiment = f"tune-{study_name}"

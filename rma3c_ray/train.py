@@ -66,6 +66,21 @@ def absolute_uri(uri: str) -> str:
     return uri
 
 
+def check_tracking_server(uri: str) -> None:
+    """An http(s) tracking server that does not accept connections is refused within seconds (MLflow's client
+    would retry with backoff for minutes)."""
+    import socket
+    from urllib.parse import urlparse
+
+    u = urlparse(uri)
+    if u.scheme in ("http", "https"):
+        port = u.port or (443 if u.scheme == "https" else 80)
+        try:
+            socket.create_connection((u.hostname or "", port), timeout=5).close()
+        except OSError as e:
+            raise UserError(f"MLflow tracking URI {uri!r} is not usable: {e.strerror or e}") from None
+
+
 # ------------------------------------------------------------------------------------------ config
 def _parse_overrides(items: list[str]) -> dict:
     out = {}
@@ -254,6 +269,7 @@ def train(args: TrainArgs) -> dict:
         raise UserError(f"cannot write to run directory {run_dir.root}: {e.strerror}") from None
 
     mlflow.set_tracking_uri(args.tracking_uri)
+    check_tracking_server(args.tracking_uri)
     try:
         client = MlflowClient(args.tracking_uri)
         exp = client.get_experiment_by_name(args.experiment)

@@ -239,6 +239,16 @@ def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
     assert not (tmp_path / "sweeps_out").exists() and not (tmp_path / "mlflow.db").exists()
 
 
+def test_unusable_tracking_uri_is_one_line_and_writes_nothing(tmp_path):
+    f = _write_sweep(tmp_path, name="badtrack")
+    for uri in ("bogus://x", "http://127.0.0.1:9"):  # no such store; a server that is not there
+        t0 = time.time()
+        r = subprocess.run(CLI + ["sweep", str(f), "--num-cpus", "1", "--tracking-uri", uri],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=180)
+        assert r.returncode == 2 and "MLflow tracking URI" in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+        assert time.time() - t0 < 90 and not (tmp_path / "sweeps_out").exists()
+
+
 def test_resume_needs_the_same_file_and_a_sweep(tmp_path):
     f = _write_sweep(tmp_path, name="rs")
     r = subprocess.run(CLI + ["sweep", str(f), "--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=120)

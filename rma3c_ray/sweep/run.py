@@ -228,6 +228,9 @@ def _run_stage(stage: str, fn, keys: list[str], ctx: dict, spec: SweepSpec, quie
 def _mlflow_client(uri: str):
     from mlflow.tracking import MlflowClient
 
+    from rma3c_ray.train import check_tracking_server
+
+    check_tracking_server(uri)
     try:
         client = MlflowClient(uri)
         client.search_experiments(max_results=1)
@@ -295,6 +298,7 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
+    client = _mlflow_client(tracking_uri)
     import ray
 
     try:
@@ -304,7 +308,6 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
         probe.unlink()
     except OSError as e:
         raise UserError(f"cannot write to sweep directory {sd.root}: {e.strerror}") from None
-    client = _mlflow_client(tracking_uri)
 
     if stored is None:
         exp = client.get_experiment_by_name(spec.experiment)
