@@ -145,6 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.demo import add_demo_parser
 
     add_demo_parser(sub)
+    from rma3c_ray.ui import add_ui_parser
+
+    add_ui_parser(sub)
     return p
 
 
