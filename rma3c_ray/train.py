@@ -66,6 +66,17 @@ def absolute_uri(uri: str) -> str:
     return uri
 
 
+def ensure_writable(path: Path, what: str) -> None:
+    """Create ``path`` and prove it takes a file, or a one-line UserError (read-only, no permission, full)."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write_probe"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as e:
+        raise UserError(f"cannot write to {what} {path}: {e.strerror}") from None
+
+
 def check_tracking_server(uri: str) -> None:
     """An http(s) tracking server that does not accept connections is refused within seconds (MLflow's client
     would retry with backoff for minutes)."""
@@ -260,13 +271,7 @@ def train(args: TrainArgs) -> dict:
         settings = {**_load_config_file(args.config_file), **args.settings, **_parse_overrides(args.overrides)}
     cfg = build_config(args.algo, args.env, args.seed, args.perturb, settings)
 
-    try:
-        run_dir.root.mkdir(parents=True, exist_ok=True)
-        probe = run_dir.root / ".write_probe"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as e:
-        raise UserError(f"cannot write to run directory {run_dir.root}: {e.strerror}") from None
+    ensure_writable(run_dir.root, "run directory")
 
     mlflow.set_tracking_uri(args.tracking_uri)
     check_tracking_server(args.tracking_uri)

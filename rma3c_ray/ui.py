@@ -508,13 +508,9 @@ def _port(text: str) -> int:
 
 
 def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
+    from rma3c_ray.cli import _positive_int
+
+    return _positive_int(text)
 
 
 class _Terminated(Exception):

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.train import absolute_uri
+from rma3c_ray.train import absolute_uri, ensure_writable
 from rma3c_ray.sweep.spec import EVAL_METRIC_KEY, SweepSpec, Trial, load_spec, rma3c_key
 
 DEFAULT_OUT = "sweeps_out"
@@ -301,13 +301,7 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     client = _mlflow_client(tracking_uri)
     import ray
 
-    try:
-        sd.root.mkdir(parents=True, exist_ok=True)
-        probe = sd.root / ".write_probe"
-        probe.write_text("ok")
-        probe.unlink()
-    except OSError as e:
-        raise UserError(f"cannot write to sweep directory {sd.root}: {e.strerror}") from None
+    ensure_writable(sd.root, "sweep directory")
 
     if stored is None:
         exp = client.get_experiment_by_name(spec.experiment)

@@ -8,7 +8,6 @@ Thm. 4.10).  Values use V = E[sum_{t>=0} gamma^t r(s_t, a_t)].
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
@@ -91,7 +90,7 @@ def _adversary_mdp(game: SAMG, pi):
     Prop. 4.1 has reward -c(s, rho) = -sum_a pi(a|rho) r(s,a) and transition
     T(s, rho, s') = sum_a pi(a|rho) p(s'|s,a); only rho in P_s = prod_i P^i_s is allowed.
     """
-    S, n = game.n_states, game.n_agents
+    S = game.n_states
     # pi(a | rho) for every joint rho: shape (S^n, |A|)
     Pj = np.ones((1, 1))
     for p in pi:
