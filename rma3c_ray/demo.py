@@ -45,6 +45,8 @@ def _cmd_demo(a) -> int:
         md = sweep_dir / "report" / f"{table}.md"
         if md.is_file():
             print(md.read_text(), flush=True)
+    for k, v in json.loads((sweep_dir / "report" / "summary.json").read_text()).get("random_policy", {}).items():
+        print(f"reference: a uniformly random policy on {k}: {v['mean']:.2f} +- {v['std']:.2f}", flush=True)
     total = time.time() - t0
     print(f"== demo done in {total:.0f} s. Report: {sweep_dir / 'report' / 'report.md'} "
           f"({len(rep['files'])} files, also logged to the sweep's parent MLflow run)", flush=True)

@@ -101,6 +101,12 @@ def test_demo_report_matches_the_logged_metrics(demo):
     logged = {Path(a.path).name for a in MlflowClient(demo["uri"]).list_artifacts(parent_id, "report")}
     assert {"table1_train.csv", "table3_test_chistar.md", "stats.tex", "report.md"} <= logged
     print((rep / "table3_test_chistar.md").read_text())
+    # the report puts a random policy's return next to the tables (computed here independently)
+    from rma3c_ray.envs.rollout import random_returns
+
+    ref = json.loads((rep / "summary.json").read_text())["random_policy"]["cn (paper rewards)"]
+    assert ref["mean"] == pytest.approx(random_returns("cn", episodes=ref["episodes"], seed=0).mean())
+    assert "uniformly random policy" in (rep / "report.md").read_text()
 
 
 @pytest.mark.slow

@@ -119,7 +119,9 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
                    for k, v in table_info.items()},
         "plots": [str(p) for p in plot_files],
     }
+    summary["random_policy"] = random_reference(sweep)
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out)
+    report_md += _random_md(summary["random_policy"])
     _write(out / "report.md", report_md, files, log)
     summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
     _write(out / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n", files, log)
@@ -133,6 +135,35 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     log(f"logged {len(files)} files to MLflow run {parent_id} under {ARTIFACT_PATH}/")
     return {"files": [str(p) for p in files], "tables": table_info, "stats": summary["stats"],
             "counts": c, "missing": data["missing"], "out_dir": str(out)}
+
+
+RANDOM_EPISODES = 500
+
+
+def random_reference(sweep: dict) -> dict:
+    """A uniformly random policy's return per task (same reward mode as the trials, no perturbation): the floor
+    a trained policy should clear."""
+    from rma3c_ray.envs.rollout import random_returns
+
+    out = {}
+    for t in sweep.get("trials", []):
+        mode = (t.get("settings") or {}).get("reward_mode", "paper")
+        key = f"{t['task']} ({mode} rewards)"
+        if key not in out:
+            r = random_returns(t["task"], episodes=RANDOM_EPISODES, seed=0, reward_mode=mode)
+            out[key] = {"task": t["task"], "reward_mode": mode, "mean": float(r.mean()), "std": float(r.std()),
+                        "episodes": RANDOM_EPISODES}
+    return out
+
+
+def _random_md(ref: dict) -> str:
+    if not ref:
+        return ""
+    L = ["", "## Reference: a uniformly random policy", "",
+         "| task | return (mean ± std over episodes) | episodes |", "|---|---|---|"]
+    for k, v in ref.items():
+        L.append(f"| {k} | {v['mean']:.2f} ± {v['std']:.2f} | {v['episodes']} |")
+    return "\n".join(L) + "\n"
 
 
 def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out: Path) -> str:
