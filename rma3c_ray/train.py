@@ -28,6 +28,7 @@ DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
 DEFAULT_EXPERIMENT = "rma3c-ray"
 WINDOW = 1000  # the paper's training figure: mean return of the last 1000 episodes
 WINDOW_FILE = "train_window.json"
+PENDING_FILE = "pending_metrics.json"  # the metrics of the iterations a checkpoint holds, until MLflow has them
 
 
 @dataclass
@@ -287,9 +288,13 @@ def train(args: TrainArgs) -> dict:
 
     init_ray(args.address, args.num_cpus)
 
+    from rma3c_ray.tracking import close_dead_runs, owner_tags
+
+    close_dead_runs(client, exp_id, keep=meta["mlflow_run_id"] if meta else None)
     algo = cfg.build_algo()
     resumed_from = None
     window: deque = deque(maxlen=WINDOW)  # returns of the last WINDOW training episodes
+    unsent: list = []  # metrics a checkpoint holds that a killed process may not have logged yet
     if meta is not None:
         ckpt = run_dir.latest()
         if ckpt is not None:
@@ -297,13 +302,17 @@ def train(args: TrainArgs) -> dict:
             resumed_from = str(ckpt)
             if (ckpt / WINDOW_FILE).is_file():
                 window.extend(json.loads((ckpt / WINDOW_FILE).read_text()))
+            if (ckpt / PENDING_FILE).is_file():
+                unsent = json.loads((ckpt / PENDING_FILE).read_text())
         run_id = meta["mlflow_run_id"]
         run = client.get_run(run_id)
         mlflow.start_run(run_id=run_id)
-        mlflow.set_tag("resumed_from", resumed_from or "scratch")
+        mlflow.set_tags({"resumed_from": resumed_from or "scratch", **owner_tags()})
+        if "failure_reason" in run.data.tags:  # set by a command that found the killed process gone
+            mlflow.delete_tag("failure_reason")
     else:
         tags = {"algo": args.algo, "task": args.env, "seed": str(args.seed), "train_mode": args.perturb,
-                **{k: str(v) for k, v in args.tags.items()}}
+                **{k: str(v) for k, v in args.tags.items()}, **owner_tags()}
         if args.parent_run_id:
             tags["mlflow.parentRunId"] = args.parent_run_id
         run = mlflow.start_run(experiment_id=exp_id, run_name=args.run_name(), tags=tags)
@@ -316,14 +325,25 @@ def train(args: TrainArgs) -> dict:
     summary = {"run_id": run_id, "run_dir": str(run_dir.root), "resumed_from": resumed_from}
     status = "FAILED"
     last = {}
-    # Metrics reach MLflow when the checkpoint that holds their iteration is safely written: a run killed
-    # between checkpoints and resumed logs each iteration exactly once (no duplicate, no gap).
-    pending: list[tuple[int, dict]] = []
+    # Metrics reach MLflow after the checkpoint that holds their iteration is written, and that checkpoint
+    # keeps them too: a run killed anywhere and resumed logs each iteration exactly once (no duplicate: the
+    # iterations after the checkpoint were never logged; no gap: what the kill left unlogged is sent on resume).
+    pending: list = []  # [step, {metric: value}]
 
     def flush():
-        for step, m in pending:
-            mlflow.log_metrics(m, step=step)
+        from mlflow.entities import Metric
+
+        ts = int(time.time() * 1000)
+        ms = [Metric(k, v, ts, step) for step, m in pending for k, v in m.items()]
+        for i in range(0, len(ms), 1000):  # MLflow's batch limit
+            client.log_batch(run_id, metrics=ms[i:i + 1000])
         pending.clear()
+
+    if unsent:
+        logged = {k: max((h.step for h in client.get_metric_history(run_id, k)), default=0)
+                  for k in {k for _, m in unsent for k in m}}
+        pending.extend([step, {k: v for k, v in m.items() if step > logged[k]}] for step, m in unsent)
+        flush()
 
     try:
         t_start = time.time()
@@ -332,7 +352,7 @@ def train(args: TrainArgs) -> dict:
             fam = result["family"]
             it = algo.iteration
             metrics = {k: float(v) for k, v in fam.items() if isinstance(v, (int, float))}
-            pending.append((it, metrics))
+            pending.append([it, metrics])
             window.extend(fam.get("episode_returns", ()))
             last = fam
             if args.on_iteration is not None:
@@ -344,9 +364,9 @@ def train(args: TrainArgs) -> dict:
                       f"return {_fmt(ret) if ret is not None else '-'} | {fam['env_steps_per_s']:.0f} steps/s"
                       f"{' | ' + losses if losses else ''}", flush=True)
             if it % args.checkpoint_every == 0:
-                run_dir.save(algo, extra={WINDOW_FILE: list(window)})
+                run_dir.save(algo, extra={WINDOW_FILE: list(window), PENDING_FILE: pending})
                 flush()
-        final = run_dir.save(algo, extra={WINDOW_FILE: list(window)})
+        final = run_dir.save(algo, extra={WINDOW_FILE: list(window), PENDING_FILE: pending})
         flush()
         if window:
             mlflow.log_metrics({f"train/return_last{WINDOW}": float(sum(window) / len(window)),
@@ -363,7 +383,10 @@ def train(args: TrainArgs) -> dict:
         status = "KILLED"
         raise
     except Exception as e:
-        flush()  # keep the history up to the failure for diagnosis
+        # the iterations since the last checkpoint are not logged (a resume recomputes them: logging them now
+        # would duplicate their steps); the last one's numbers go into a tag for diagnosis
+        if pending:
+            mlflow.set_tag("failure_last_metrics", json.dumps({"iteration": pending[-1][0], **pending[-1][1]})[:4900])
         if type(e).__name__ == "TrialPruned":  # stopped by Optuna's pruner: not a failure
             mlflow.set_tag("optuna_pruned", str(e)[:200] or "true")
             status = "KILLED"

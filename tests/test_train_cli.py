@@ -144,17 +144,27 @@ def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):
     proc.wait(timeout=30)
     assert latest.exists(), "no checkpoint before the kill"
     killed_at = int(latest.read_text().strip().split("_")[1])
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    exp_id = client.get_experiment_by_name("rma3c-ray").experiment_id
+    (killed,) = client.search_runs([exp_id])
+    assert killed.info.status == "RUNNING"  # SIGKILL: nobody could close it
+    # the next command on the experiment notices the dead process and marks its run FAILED
+    other = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "8", "--name", "other", "--num-cpus", "1",
+                 *TINY_SETS[:10]], tmp_path)
+    assert other.returncode == 0, other.stderr[-1500:]
+    killed = client.get_run(killed.info.run_id)
+    assert killed.info.status == "FAILED" and "ended without closing the run" in killed.data.tags["failure_reason"]
     out = run([*args, "--resume"], tmp_path)
     assert out.returncode == 0, out.stderr[-1500:]
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["resumed_from"].endswith(f"ckpt_{killed_at:06d}")
     assert f"iter {killed_at + 1} |" in out.stdout  # the iteration counter continues
 
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    runs = client.search_runs([client.get_experiment_by_name("rma3c-ray").experiment_id])
+    runs = client.search_runs([exp_id], "tags.mlflow.runName = 'maddpg-cn-s4-none'")
     assert len(runs) == 1 and runs[0].info.status == "FINISHED"  # no duplicate run, not left RUNNING
+    assert "failure_reason" not in runs[0].data.tags  # resumed and finished: the old verdict is gone
     steps = [m.step for m in client.get_metric_history(runs[0].info.run_id, "episode_return_mean")]
     assert steps == list(range(1, summary["iterations"] + 1))  # each iteration once: no gap, no duplicate
 

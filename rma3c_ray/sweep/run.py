@@ -318,6 +318,9 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     else:
         exp_id, parent_id = stored["experiment_id"], stored["parent_run_id"]
         client.update_run(parent_id, status="RUNNING")
+        from rma3c_ray.tracking import close_dead_runs
+
+        close_dead_runs(client, exp_id)  # the killed driver's trials: FAILED until their training resumes
         stale = _close_stale_runs(client, sd, spec, parent_id, exp_id)
         if stale and not quiet:
             print(f"marked {stale} orphaned run(s) FAILED", flush=True)
