@@ -136,6 +136,14 @@ def _trial_runs(df):
     return df[df["tags.rma3c.role"] == "trial"]
 
 
+def _mid_training(run_dir: Path) -> bool:
+    """A checkpoint written, far from the end (30 iterations): not in its final save / MLflow upload."""
+    try:
+        return 2 <= int((run_dir / "latest").read_text().split("_")[1]) <= 15
+    except (OSError, ValueError, IndexError):
+        return False
+
+
 @pytest.mark.slow
 def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     """SIGKILL the sweep driver while trainings run; --resume finishes every trial with exactly one FINISHED
@@ -151,7 +159,7 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     # wait until one training finished and the next one has written a checkpoint
     while time.time() < deadline and p.poll() is None:
         done = list(trials.glob("*/done.json"))
-        started = [d for d in trials.glob("*") if (d / "latest").exists() and not (d / "done.json").exists()]
+        started = [d for d in trials.glob("*") if not (d / "done.json").exists() and _mid_training(d)]
         if done and started:
             break
         time.sleep(0.5)
