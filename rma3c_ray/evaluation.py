@@ -57,6 +57,11 @@ def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, 
 
     blob = load_policy(checkpoint)
     meta = blob["meta"]
+    if meta.get("algo") == "mappo":
+        from rma3c_ray.errors import UserError
+
+        raise UserError("best-response is not available for MAPPO: its shared discrete actor does not fit the "
+                        "RMA3C adversary trainer; test it under noise or adversary:<RMA3C checkpoint>")
     s = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
     s["d"] = meta["settings"]["d"] if d is None else d
     s.update(settings or {})

@@ -363,6 +363,10 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
         rets = evaluate(str(path), perturb, episodes=4, num_envs=2)
         assert rets.shape == (4,) and np.isfinite(rets).all()
     assert modules[CRITIC_ID]["value_norm.debiasing_term"] > 0  # the normaliser has state worth keeping
+    from rma3c_ray.evaluation import train_best_response
+
+    with pytest.raises(UserError, match="best-response is not available for MAPPO"):  # said, not a traceback
+        train_best_response(str(path), str(tmp_path / "br"), episodes=4)
 
     algo2 = mappo_config().build_algo()
     try:
