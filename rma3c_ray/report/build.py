@@ -41,13 +41,9 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     if not uri:
         raise UserError(f"sweep {sweep.get('name')!r} names no tracking_uri; pass --tracking-uri")
     out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write_test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as e:
-        raise UserError(f"cannot write the report to {out}: {e.strerror}") from None
+    from rma3c_ray.train import ensure_writable
+
+    ensure_writable(out, "report directory")
 
     client = open_client(uri)
     data = read_trials(client, sweep, log=log)
