@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from rma3c_ray.algorithms import ALGORITHMS
@@ -95,6 +95,7 @@ GOOD = {"name": "f", "algorithms": ["rma3c", "maddpg"], "tasks": ["cn"], "episod
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(changes={"groups": [None]}, drop=[])  # once found by the fuzzer: "got NoneType"
 @given(changes=st.dictionaries(st.sampled_from(SWEEP_KEYS), NODE, max_size=4),
        drop=st.lists(st.sampled_from(list(GOOD)), max_size=2))
 def test_random_sweep_files_pass_or_name_the_field(changes, drop):

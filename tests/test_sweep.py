@@ -57,6 +57,8 @@ def base(**over) -> dict:
     ({"name": "a b"}, "name: required, letters/digits"),
     ({"groups": [{"name": "g", "tasks": ["xx"]}]}, "groups[0].tasks[0]: unknown task 'xx'"),
     ({"groups": [{"name": "g"}, {"name": "g"}]}, "groups[1].name: group 'g' is defined twice"),
+    ({"groups": [None]}, "groups[0]: must be a mapping, got null"),
+    ({"settings": [1]}, "settings: must be a mapping, got a list"),
 ])
 def test_bad_sweep_fields_name_the_field(over, field):
     with pytest.raises(UserError) as e:

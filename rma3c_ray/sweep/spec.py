@@ -110,6 +110,14 @@ class _Where:
         raise UserError(f"{self.path}: {field}: {msg}")
 
 
+def _kind(v) -> str:
+    """A value's kind in YAML's words (a message names what the user wrote, not a Python type)."""
+    if v is None:
+        return "null (an empty value)"
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list"}.get(
+        type(v), type(v).__name__)
+
+
 def _suggest(key: str, allowed) -> str:
     close = difflib.get_close_matches(key, allowed, n=1)
     return f" (did you mean {close[0]!r}?)" if close else f" (allowed: {', '.join(allowed)})"
@@ -186,7 +194,7 @@ def _mapping(w, field, v) -> dict:
     if v is None:
         return {}
     if not isinstance(v, dict):
-        w.fail(field, f"must be a mapping, got {type(v).__name__}")
+        w.fail(field, f"must be a mapping, got {_kind(v)}")
     for k in v:
         if not isinstance(k, str):
             w.fail(field, f"keys must be strings, got {k!r}")
@@ -260,7 +268,7 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
     for gi, g in enumerate(groups):
         gf = f"groups[{gi}]"
         if not isinstance(g, dict):
-            w.fail(gf, f"must be a mapping, got {type(g).__name__}")
+            w.fail(gf, f"must be a mapping, got {_kind(g)}")
         _check_keys(w, gf, g, GROUP_KEYS)
         gname = g.get("name", "main" if len(groups) == 1 else None)
         if not isinstance(gname, str) or not NAME_RE.match(gname):
