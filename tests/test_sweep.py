@@ -146,6 +146,29 @@ def _mid_training(run_dir: Path) -> bool:
         return False
 
 
+def _kill_session(sid: int, timeout: float = 20.0) -> None:
+    """SIGKILL every process of session ``sid`` (the driver was started with start_new_session) until none is left."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        alive = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == sid and fields[0] != "Z":  # fields after the name: state, ppid, pgrp, session
+                alive.append(int(stat.parent.name))
+        if not alive:
+            return
+        for pid in alive:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.2)
+    raise AssertionError(f"processes of session {sid} still alive after SIGKILL")
+
+
 @pytest.mark.slow
 def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     """SIGKILL the sweep driver while trainings run; --resume finishes every trial with exactly one FINISHED
@@ -166,9 +189,10 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
             break
         time.sleep(0.5)
     assert p.poll() is None, p.stdout.read()
-    os.kill(p.pid, signal.SIGKILL)  # the driver only: its Ray processes die with it (fate sharing)
+    # the driver and every Ray process it started, at once (a crashed machine): a trial must not get to finish
+    # in the seconds fate sharing would take to reach the workers
+    _kill_session(p.pid)
     p.wait()
-    time.sleep(3)
     before = {d.parent.name: json.loads(d.read_text()) for d in trials.glob("*/done.json")}
     interrupted = [d.name for d in trials.glob("*") if (d / "run.json").exists() and not (d / "done.json").exists()]
     assert before and interrupted
