@@ -2,7 +2,15 @@
 
 
 class UserError(ValueError):
-    """Bad input from the user (unknown name, bad budget, malformed file...)."""
+    """Bad input from the user (unknown name, bad budget, malformed file...).
+
+    The message is always one line: control characters that came in with the user's input (a newline in a
+    --set key, a value of "\x1f") are shown escaped, as repr() would."""
+
+    def __init__(self, message="", *args):
+        if isinstance(message, str) and any(ord(c) < 32 or c == "\x7f" for c in message):
+            message = "".join(c if ord(c) >= 32 and c != "\x7f" else repr(c)[1:-1] for c in message)
+        super().__init__(message, *args)
 
 
 class NumericalFault(RuntimeError):

@@ -40,6 +40,7 @@ def test_build_config_accepts_or_raises_user_error(algo, task, seed, perturb, ov
 
 @settings(max_examples=80, deadline=None)
 @given(items=st.lists(st.text(max_size=12), max_size=4))
+@example(items=["0\n=\x1f"])  # control characters from the user: shown escaped, still one line
 def test_set_parser(items):
     try:
         out = _parse_overrides(items)
@@ -62,6 +63,7 @@ def test_parse_perturb(text):
 @given(d=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=3), st.none()),
        std=st.one_of(st.floats(-2, 2), st.just(float("nan"))), n=st.one_of(st.integers(-2, 7), st.none()),
        mode=st.sampled_from(["none", "noise", "gauss"]))
+@example(d=1.06137120408508e+38, std=1.0, n=2, mode="noise")  # finite, but overflows float32 observations
 def test_make_env_options(d, std, n, mode):
     try:
         env = make_env("cn", perturb=mode, d=d, noise_std=std, n_agents=n)
@@ -74,6 +76,7 @@ def test_make_env_options(d, std, n, mode):
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(algo=st.sampled_from(list(ALGORITHMS)), perturb=st.sampled_from(["none", "noise"]),
        overrides=st.dictionaries(st.sampled_from(KEYS), VALUES, min_size=1, max_size=3))
+@example(algo="maddpg", perturb="none", overrides={"warmup_steps": "\n"})
 def test_settings_on_valid_runs(algo, perturb, overrides):
     try:
         build_config(algo, "cn", 0, perturb if algo != "rma3c" else "none", overrides)

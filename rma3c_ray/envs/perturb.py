@@ -28,6 +28,9 @@ def is_admissible(true_obs: np.ndarray, rho: np.ndarray, d: float, atol: float =
     return bool(np.all(np.abs(np.asarray(rho, np.float64) - np.asarray(true_obs, np.float64)) <= d + atol))
 
 
+MAX_BUDGET = 1e6
+
+
 def check_budget(d) -> float:
     try:
         d = float(d)
@@ -35,6 +38,9 @@ def check_budget(d) -> float:
         raise UserError(f"perturbation budget d must be a number, got {d!r}") from None
     if not np.isfinite(d) or d < 0:
         raise UserError(f"perturbation budget d must be finite and >= 0, got {d}")
+    if d > MAX_BUDGET:  # o + d * noise would overflow float32 observations long before 3.4e38
+        raise UserError(f"perturbation budget d must be <= {MAX_BUDGET:g} (observations are float32 of order 1; "
+                        f"the paper uses d <= 2), got {d:g}")
     return d
 
 
