@@ -1,8 +1,11 @@
 """``rma3c-ray tune``: Optuna hyperparameter search, trials run as Ray tasks, every trial an MLflow child run.
 
 - Storage: any Optuna RDB URL (``sqlite:///optuna.db`` by default, PostgreSQL/MySQL for a cluster). Rerunning
-  the same ``--study`` continues it (trials are added, never rerun); trials left RUNNING by a killed driver are
-  marked FAIL on restart.
+  the same ``--study`` continues it (trials are added, never rerun). Several drivers may share one study (e.g.
+  one per machine on a PostgreSQL storage): each records its host and pid on its trials and an Optuna heartbeat
+  every ``HEARTBEAT_S`` while they run. A trial left RUNNING by a killed driver is marked FAIL by the next driver:
+  at once when its driver was on the same host and is gone, else once its heartbeat is ``GRACE_S`` old. A live
+  driver's trials are never touched.
 - Fairness: a study records its algorithm, task and budget (episodes) and refuses another; the default budget is
   the same for every algorithm. The search space of each algorithm is declared once, in the registry.
 - Objective: the mean training return of the last fifth of the trial's episodes (paper units), maximised.
@@ -23,6 +26,9 @@ from rma3c_ray.errors import UserError
 
 DEFAULT_STORAGE = "sqlite:///optuna.db"
 DEFAULT_EPISODES = 2000
+HEARTBEAT_S = 10   # a driver records a heartbeat for each of its running trials this often
+GRACE_S = 60       # a RUNNING trial whose heartbeat is this old lost its driver
+DRIVER_ATTR = "rma3c_driver"  # "host:pid" of the driver that asked the trial
 
 
 def suggest(trial, space) -> dict:
@@ -79,10 +85,60 @@ def _storage(url: str):
     from rma3c_ray.train import absolute_uri
 
     url = absolute_uri(url)
+    _quiet_heartbeat_warnings()
     try:
-        return url, optuna.storages.RDBStorage(url)
+        return url, optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
     except Exception as e:  # noqa: BLE001 - bad URL, unreachable server, unwritable path
         raise UserError(f"Optuna storage {url!r} is not usable: {str(e).strip().splitlines()[0][:200]}") from None
+
+
+def _quiet_heartbeat_warnings() -> None:
+    """Optuna warns that heartbeats are meant for Study.optimize and that fail_stale_trials is experimental;
+    with ask/tell the driver records the heartbeats itself (``run_search``), so both are noise here."""
+    import warnings
+
+    import optuna
+
+    warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used", category=UserWarning)
+    for what in ("fail_stale_trials", "heartbeat_interval", "grace_period"):
+        warnings.filterwarnings("ignore", message=f".*{what}.* is (an )?experimental",
+                                category=optuna.exceptions.ExperimentalWarning)
+
+
+def _driver_id() -> str:
+    import os
+    import socket
+
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
+    """Mark FAIL the RUNNING trials of ``st`` whose driver is gone (see the module doc); returns their numbers.
+    Same host: the recorded pid no longer exists. Any host: the Optuna heartbeat is ``GRACE_S`` old, or (a driver
+    killed between asking a trial and recording its owner) no owner was recorded ``GRACE_S`` after the start."""
+    import optuna
+
+    from rma3c_ray.tracking import pid_alive
+
+    _quiet_heartbeat_warnings()
+    host, me = _driver_id().rsplit(":", 1)
+    before = {t.number for t in st.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))}
+    optuna.storages.fail_stale_trials(st)  # heartbeat older than the grace period
+    now = time.time() if now is None else now
+    for t in st.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        owner = t.user_attrs.get(DRIVER_ATTR)
+        if owner is None:
+            dead = t.datetime_start is not None and now - t.datetime_start.timestamp() > GRACE_S
+        else:
+            h, _, pid = str(owner).rpartition(":")
+            dead = h == host and pid.isdigit() and pid != me and not pid_alive(int(pid))
+        if dead:
+            try:
+                st._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+            except optuna.exceptions.UpdateFinishedTrialError:  # another driver got there first
+                pass
+    after = {t.number for t in st.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))}
+    return sorted(before - after)
 
 
 def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPISODES, storage: str = DEFAULT_STORAGE,
@@ -124,11 +180,13 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     else:
         for k, v in want.items():
             st.set_user_attr(k, v)
-    stale = [t for t in st.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.RUNNING]
-    for t in stale:  # a killed driver's trials: their workers are gone
-        rdb.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
-    if stale and not quiet:
-        print(f"marked {len(stale)} trial(s) left running by an interrupted search as FAIL", flush=True)
+    def reap():
+        gone = fail_abandoned_trials(st)
+        if gone and not quiet:
+            print(f"[tune {study_name}] trial(s) {', '.join(map(str, gone))} lost their driver (killed?): "
+                  "marked FAIL", flush=True)
+
+    reap()
 
     tracking_uri = absolute_uri(tracking_uri)
     from mlflow.tracking import MlflowClient
@@ -167,10 +225,13 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     asked = 0
     t0 = time.time()
     status = "FAILED"
+    last_beat = time.time()
     try:
         while asked < trials or running:
             while asked < trials and len(running) < width:
                 tr = st.ask()
+                tr.set_user_attr(DRIVER_ATTR, _driver_id())
+                rdb.record_heartbeat(tr._trial_id)
                 params = suggest(tr, spec.search_space)
                 running[task.remote(ctx, tr._trial_id, tr.number, params)] = tr
                 asked += 1
@@ -178,7 +239,14 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
                     print(f"[tune {study_name}] trial {tr.number} started: "
                           + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()),
                           flush=True)
-            ready, _ = ray.wait(list(running), num_returns=1)
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=HEARTBEAT_S)
+            if time.time() - last_beat >= HEARTBEAT_S or not ready:  # our trials are alive; others' may not be
+                for t in running.values():
+                    rdb.record_heartbeat(t._trial_id)
+                last_beat = time.time()
+                reap()
+            if not ready:
+                continue
             tr = running.pop(ready[0])
             try:
                 res = ray.get(ready[0])

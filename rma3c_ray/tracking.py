@@ -14,7 +14,7 @@ def owner_tags() -> dict:
     return {HOST_TAG: socket.gethostname(), PID_TAG: str(os.getpid())}
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -34,7 +34,7 @@ def close_dead_runs(client, experiment_id: str, keep: str | None = None) -> list
         if r.info.run_id == keep or tags.get(HOST_TAG) != host or not tags.get(PID_TAG, "").isdigit():
             continue
         pid = int(tags[PID_TAG])
-        if not _alive(pid):
+        if not pid_alive(pid):
             client.set_tag(r.info.run_id, "failure_reason",
                            f"its process {pid} on {host} ended without closing the run (killed?); resume it with --resume")
             client.set_terminated(r.info.run_id, "FAILED")

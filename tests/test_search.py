@@ -88,3 +88,64 @@ def test_tune_bad_input_one_line(tmp_path, args, msg):
     r = subprocess.run(CLI + ["tune"] + args, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert msg in r.stderr and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def _running_trial(st, owner=None):
+    from rma3c_ray.search import DRIVER_ATTR
+
+    t = st.ask()
+    if owner is not None:
+        t.set_user_attr(DRIVER_ATTR, owner)
+    return t
+
+
+def test_abandoned_trials_fail_and_live_drivers_keep_theirs(tmp_path):
+    """Drivers sharing one study: a trial whose driver is gone (dead pid on this host, a stale heartbeat from
+    any host, or no owner long after its start) is marked FAIL; trials of live drivers stay RUNNING."""
+    import socket
+    import time
+
+    from rma3c_ray.search import GRACE_S, fail_abandoned_trials
+
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'o.db'}", heartbeat_interval=1, grace_period=2)
+    st = optuna.create_study(study_name="s", storage=storage)
+    host = socket.gethostname()
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    live = subprocess.Popen(["sleep", "60"])
+    try:
+        t_dead = _running_trial(st, f"{host}:{dead.pid}")
+        t_live = _running_trial(st, f"{host}:{live.pid}")
+        t_remote = _running_trial(st, "another-host:4242")  # liveness known from its heartbeat only
+        t_stale = _running_trial(st, "another-host:4243")
+        t_orphan = _running_trial(st)  # a driver killed between ask() and recording itself
+        storage.record_heartbeat(t_stale._trial_id)
+        time.sleep(3)  # t_stale's heartbeat is now older than the grace period
+        for t in (t_live, t_remote):
+            storage.record_heartbeat(t._trial_id)
+        assert fail_abandoned_trials(st) == sorted([t_dead.number, t_stale.number])
+        assert fail_abandoned_trials(st, now=time.time() + GRACE_S + 1) == [t_orphan.number]
+        state = {t.number: t.state for t in st.get_trials()}
+        assert state[t_live.number] == state[t_remote.number] == optuna.trial.TrialState.RUNNING
+        assert {state[t.number] for t in (t_dead, t_stale, t_orphan)} == {optuna.trial.TrialState.FAIL}
+    finally:
+        live.kill()
+
+
+def test_tune_marks_a_killed_drivers_trial_failed(tmp_path):
+    """The CLI reaps a trial left RUNNING by a driver of this host that is gone, and says so in one line."""
+    import socket
+
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    base = CLI + ["tune", "--algo", "maddpg", "--env", "cn", "--episodes", "48", "--storage", storage] + FIXED
+    r = subprocess.run(base + ["--trials", "0"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    st = optuna.load_study(study_name="maddpg-cn", storage=storage)
+    t = _running_trial(st, f"{socket.gethostname()}:{gone.pid}")
+    r = subprocess.run(base + ["--trials", "0"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"trial(s) {t.number} lost their driver" in r.stdout and "Warning" not in r.stderr, r.stderr
+    assert optuna.load_study(study_name="maddpg-cn", storage=storage).trials[t.number].state == \
+        optuna.trial.TrialState.FAIL
