@@ -180,6 +180,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     else:
         for k, v in want.items():
             st.set_user_attr(k, v)
+
     def reap():
         gone = fail_abandoned_trials(st)
         if gone and not quiet:
@@ -266,6 +267,11 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"
+        for t in running.values():  # ours, and their Ray tasks end with this driver
+            try:
+                st.tell(t, state=optuna.trial.TrialState.FAIL)
+            except Exception:  # noqa: BLE001 - already finished elsewhere; the interrupt matters more
+                pass
         raise
     finally:
         client.set_terminated(parent_id, status)

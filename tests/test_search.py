@@ -149,3 +149,30 @@ def test_tune_marks_a_killed_drivers_trial_failed(tmp_path):
     assert f"trial(s) {t.number} lost their driver" in r.stdout and "Warning" not in r.stderr, r.stderr
     assert optuna.load_study(study_name="maddpg-cn", storage=storage).trials[t.number].state == \
         optuna.trial.TrialState.FAIL
+
+
+def test_ctrl_c_fails_the_drivers_own_trials_and_kills_the_parent_run(tmp_path):
+    """SIGINT mid-search: the driver's running trial ends FAIL (not RUNNING), its study parent run KILLED."""
+    import signal
+    import time
+
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    cmd = CLI + ["tune", "--algo", "maddpg", "--env", "cn", "--episodes", "4000", "--storage", storage,
+                 "--num-cpus", "1", "--trials", "2"] + FIXED
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 120
+    for line in p.stdout:  # wait until a trial runs
+        if "trial 0 started" in line or time.time() > deadline:
+            break
+    time.sleep(5)
+    p.send_signal(signal.SIGINT)
+    out = p.communicate(timeout=120)[0]
+    assert p.returncode != 0 and "Traceback" not in out, out[-2000:]
+    st = optuna.load_study(study_name="maddpg-cn", storage=storage)
+    assert [t.state for t in st.trials] == [optuna.trial.TrialState.FAIL]
+
+    import mlflow
+
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    df = mlflow.search_runs(experiment_names=["tune-maddpg-cn"])
+    assert df[df["tags.rma3c.role"] == "optuna-study"]["status"].tolist() == ["KILLED"]
