@@ -106,10 +106,11 @@ def _quiet_heartbeat_warnings() -> None:
 
 
 def _driver_id() -> str:
-    import os
-    import socket
+    """"host:pid" of this process, from the same owner record MLflow runs carry (``tracking.owner_tags``)."""
+    from rma3c_ray.tracking import HOST_TAG, PID_TAG, owner_tags
 
-    return f"{socket.gethostname()}:{os.getpid()}"
+    tags = owner_tags()
+    return f"{tags[HOST_TAG]}:{tags[PID_TAG]}"
 
 
 def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
