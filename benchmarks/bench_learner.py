@@ -13,6 +13,10 @@ Paper settings on cooperative navigation (cn): 3 agents, obs 18, 5 actions, batc
              the bmm throughput measured in the same run on (3, 1024, 64) x (3, 64, 64), single thread
   floor'     the same for the FLOPs ``update_round`` actually executes (it caches the frozen critic's
              observation part and shares one adversary forward per GDA step, so it does fewer)
+  matmuls    a diagnostic, not a target: every matmul call one ``update_round`` makes (recorded with a
+             TorchDispatchMode: op, shapes, strides, backward included), each replayed hot at its own shape and
+             layout and summed. ours minus this is the time spent outside matmuls or on data that is not in
+             cache; this minus floor' is what the round's small or transposed shapes cost against the bmm peak
 
     python benchmarks/bench_learner.py [--device cuda] [--algorithm rma3c|maddpg|m3ddpg] [--simultaneous]
                                        [--rounds 7] [--batch 1024] [--no-malloc-tune]
@@ -25,7 +29,9 @@ default the process calls ``tune_malloc()`` (both implementations run in this pr
 from __future__ import annotations
 
 import argparse
+import collections
 import copy
+import math
 import statistics
 import time
 from typing import Sequence
@@ -104,8 +110,15 @@ class ReferenceLearner:
         return sample_uniform((self.n, B, self.act_dim), device=self.device, dtype=self.dtype, generator=generator)
 
     def _clip(self, module):
-        if self.cfg.grad_clip is not None:
-            nn.utils.clip_grad_norm_(module.parameters(), self.cfg.grad_clip)
+        c = self.cfg.grad_clip
+        if c is None:
+            return
+        if self.cfg.grad_clip_per == "network":
+            nn.utils.clip_grad_norm_(module.parameters(), c)
+        else:  # tf.clip_by_norm on every variable (openai/maddpg's minimize_and_clip)
+            for p in module.parameters():
+                if p.grad is not None:
+                    p.grad.mul_(c / max(p.grad.norm().item(), c))
 
     def _shift(self, critic, obs_all, acts, i, rates):
         """M3DDPG: a_j += rate_j * normalize(d(-Q_i)/d a_j) for j != i (per sample, action dim)."""
@@ -278,20 +291,21 @@ def round_flops(cfg: UpdateConfig, n: int, obs: int, act: int, B: int, hidden=(6
     fwd = lambda s: _mlp_flops(B, n, s, False, False, False)  # noqa: E731
     train = lambda s, ig=False: _mlp_flops(B, n, s, True, True, ig)  # noqa: E731
     through = lambda s: _mlp_flops(B, n, s, False, True, True)  # frozen, gradient to its input  # noqa: E731
+    # the frozen critic in a policy loss; executed: own-action columns only, last layer on the batch mean (1 row)
+    pc = (through(own[:-1]) + _mlp_flops(1, n, own[-2:], False, True, True)) if executed else through(critic)
     m3 = cfg.algorithm == "m3ddpg"
-    pol_critic = own if executed else critic
     const = 2 * B * (S + J) * h[0] * n if executed else 0  # the own-action critic's constant, once per round
     # critic step: (target adversary) + target actor + (m3ddpg probe) + target critic forwards, critic trained
     f = (fwd(adv) if cfg.has_adversary else 0) + fwd(actor) + (through(critic) if m3 else 0) + fwd(critic)
     f += train(critic)
     if not cfg.has_adversary:  # one actor step, adversary-free; m3ddpg: probe + critic on the shifted actions
-        fa = train(actor) + (2 * through(critic) if m3 else through(pol_critic) + const)
+        fa = train(actor) + (2 * through(critic) if m3 else pc + const)
         return f + fa
     if cfg.simultaneous_gda:
-        return f + const + cfg.gda_steps * (train(adv) + train(actor, ig=True) + through(pol_critic))
+        return f + const + cfg.gda_steps * (train(adv) + train(actor, ig=True) + pc)
     adv_fwd_in_actor_step = 0 if executed else fwd(adv)
-    fa = adv_fwd_in_actor_step + train(actor) + through(pol_critic)
-    fx = train(adv) + through(actor) + through(pol_critic)
+    fa = adv_fwd_in_actor_step + train(actor) + pc
+    fx = train(adv) + through(actor) + pc
     return f + const + cfg.gda_steps * (fa + fx)
 
 
@@ -313,6 +327,67 @@ def bmm_throughput(device, dtype=torch.float32, shape=(3, 1024, 64, 64), reps=20
         _sync(device)
         best = min(best, (clock() - t) / reps)
     return 2 * n * B * k * m / best
+
+
+_MATMULS = ("bmm", "baddbmm", "mm", "addmm")
+
+
+def record_matmuls(fn) -> "collections.Counter":
+    """Run ``fn`` once and count its matmul calls by (op, (shape, stride) of each tensor argument, scalars)."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    ops = {getattr(torch.ops.aten, m).default for m in _MATMULS}
+    calls: collections.Counter = collections.Counter()
+
+    class _Record(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            if func in ops:
+                sig = tuple((tuple(a.shape), tuple(a.stride())) if isinstance(a, torch.Tensor) else a for a in args)
+                calls[(func, sig, tuple(sorted((kwargs or {}).items())))] += 1
+            return func(*args, **(kwargs or {}))
+
+    with _Record():
+        fn()
+    return calls
+
+
+def recorded_flops(calls) -> int:
+    """Matmul FLOPs (2 m k n per product) of calls recorded by ``record_matmuls``."""
+    total = 0
+    for (func, sig, _), count in calls.items():
+        a, b = (sig[1], sig[2]) if func._opname in ("baddbmm", "addmm") else (sig[0], sig[1])
+        (*batch, m, k), nn = a[0], b[0][-1]
+        total += count * 2 * math.prod(batch) * m * k * nn
+    return total
+
+
+def replay_matmuls(calls, device, dtype=torch.float32, reps=20) -> float:
+    """Seconds the recorded matmul calls take when each is replayed hot (same op, shapes, strides), best of 3
+    blocks per call signature, summed over calls."""
+    device = torch.device(device)
+    clock = time.perf_counter if device.type == "cuda" else time.thread_time
+    total = 0.0
+    for (func, sig, kw), count in calls.items():
+        args = []
+        for a in sig:
+            if isinstance(a, tuple) and len(a) == 2 and isinstance(a[0], tuple):
+                t = torch.empty_strided(a[0], a[1], device=device, dtype=dtype)
+                args.append(t.normal_())  # expanded (stride 0) operands are filled through their storage
+            else:
+                args.append(a)
+        kwargs = dict(kw)
+        for _ in range(3):
+            func(*args, **kwargs)
+        best = float("inf")
+        for _ in range(3):
+            _sync(device)
+            t0 = clock()
+            for _ in range(reps):
+                func(*args, **kwargs)
+            _sync(device)
+            best = min(best, (clock() - t0) / reps)
+        total += count * best
+    return total
 
 
 def _sync(device):
@@ -377,12 +452,14 @@ def main(argv=None):
             ref_fn()
     # interleaved repetitions: one round of each and one bmm throughput block, so that each ratio compares
     # measurements taken under the same load
-    t_ours, t_ref, thr = [], [], []
+    calls = record_matmuls(ours_fn)
+    t_ours, t_ref, thr, t_mm = [], [], [], []
     for _ in range(args.rounds):
         t_ours.append(time_one(ours_fn))
         if ref_fn:
             t_ref.append(time_one(ref_fn))
         thr.append(bmm_throughput(dev, shape=(n, B, 64, 64), reps=50))
+        t_mm.append(replay_matmuls(calls, dev, reps=5))
     med = statistics.median
     ms = lambda t: 1e3 * med(t)  # noqa: E731
     floor = [1e3 * flops / x for x in thr]
@@ -400,6 +477,8 @@ def main(argv=None):
         print(f"  reference  {ms(t_ref):9.2f} ms / round  {spread(t_ref)}")
     print(f"  floor      {med(floor):9.2f} ms / round  (algorithm FLOPs / bmm throughput)")
     print(f"  floor'     {med(floor_x):9.2f} ms / round  (FLOPs ours executes / bmm throughput)")
+    print(f"  matmuls    {ms(t_mm):9.2f} ms / round  ({sum(calls.values())} matmul calls of {len(calls)} "
+          f"signatures, {recorded_flops(calls) / 1e9:.3f} GFLOP, each replayed hot at its own shape and layout)")
     if t_ref:
         r = [b / a for a, b in zip(t_ours, t_ref)]
         print(f"  reference / ours = {med(r):.2f}   (target >= 2; per-repetition median, range "
@@ -408,6 +487,10 @@ def main(argv=None):
     f2 = [1e3 * a / f for a, f in zip(t_ours, floor_x)]
     print(f"  ours / floor     = {med(f1):.2f}   (target <= 1.5; range {min(f1):.2f}-{max(f1):.2f});  "
           f"ours / floor' = {med(f2):.2f}")
+    f3 = [a / m for a, m in zip(t_ours, t_mm)]
+    f4 = [m / (1e-3 * f) for m, f in zip(t_mm, floor_x)]
+    print(f"  ours / matmuls   = {med(f3):.2f}   (the rest: elementwise work, autograd, data out of cache);  "
+          f"matmuls / floor' = {med(f4):.2f}   (shape and layout cost)")
 
 
 if __name__ == "__main__":

@@ -174,8 +174,8 @@ def config_params(cfg) -> dict:
     """The run's hyperparameters for MLflow (flat, strings)."""
     keys = ["task", "reward_mode", "episode_len", "actor_lr", "critic_lr", "gamma", "tau", "hidden",
             "train_batch_size_per_learner", "buffer_size", "warmup_steps", "train_every", "grad_clip",
-            "logits_reg", "d", "train_perturb", "noise_std", "noise_low", "noise_high", "steps_per_iteration",
-            "num_env_runners", "num_envs_per_env_runner", "seed", "adversary_lr", "gda_steps",
+            "grad_clip_per", "logits_reg", "d", "train_perturb", "noise_std", "noise_low", "noise_high",
+            "steps_per_iteration", "num_env_runners", "num_envs_per_env_runner", "seed", "adversary_lr", "gda_steps",
             "simultaneous_gda", "adv_eps", "adv_eps_s", "num_gpus_per_learner", "train_actors",
             # MAPPO (marlbenchmark settings)
             "lambda_", "clip_param", "num_epochs", "num_mini_batch", "entropy_coeff", "vf_clip_param",

@@ -145,7 +145,7 @@ def test_baseline_trained_with_noise_and_with_chi_star(tmp_path):
 def test_bad_configs_are_user_errors():
     for settings, needle in [({"actor_lr": -1}, "actor_lr"), ({"gamma": 1.5}, "gamma"), ({"d": -0.1}, "budget d"),
                              ({"warmup_steps": 10}, "warmup_steps"), ({"bogus": 1}, "unknown maddpg setting"),
-                             ({"gda_steps": 0}, "unknown maddpg setting")]:
+                             ({"gda_steps": 0}, "unknown maddpg setting"), ({"grad_clip_per": "layer"}, "grad_clip_per")]:
         with pytest.raises(UserError, match=needle):
             tiny_config("maddpg", **settings)
     with pytest.raises(UserError, match="gda_steps"):

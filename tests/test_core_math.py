@@ -13,6 +13,7 @@ from torch import nn
 
 from rma3c_ray.algorithms.core import (FixedPerturber, ALGORITHMS, JointNets, StackedMLP, UpdateConfig, actor_loss, actor_step,
                                        adversary_loss, adversary_step, clip_grad_norm_per_agent_,
+                                       clip_grad_norm_per_tensor_,
                                        critic_loss, critic_step, grad_reverse, gumbel_softmax, m3ddpg_shift,
                                        make_optimizers, make_sequential, polyak_, prepare_batch,
                                        replace_own_action, sample_gumbel_softmax, simultaneous_gda_step, td_target,
@@ -177,6 +178,23 @@ def test_clip_grad_norm_per_agent_matches_torch():
 # =============================================================================================================
 # networks: init, layout helpers, padding exactness
 # =============================================================================================================
+def test_clip_grad_norm_per_tensor_by_hand():
+    # tf.clip_by_norm on each agent's slice of each tensor: g * 0.5 / max(||g||, 0.5)
+    w = torch.zeros(2, 2, 2, dtype=F64, requires_grad=True)
+    b = torch.zeros(2, 1, 2, dtype=F64, requires_grad=True)
+    w.grad = torch.tensor([[[3.0, 0.0], [0.0, 4.0]], [[0.1, 0.2], [0.2, 0.0]]], dtype=F64)  # norms 5 and 0.3
+    b.grad = torch.tensor([[[0.6, 0.8]], [[0.0, 0.0]]], dtype=F64)  # norms 1 and 0
+    norms = clip_grad_norm_per_tensor_([w, b], 0.5)
+    assert torch.allclose(norms, torch.tensor([[5.0, 0.3], [1.0, 0.0]], dtype=F64))
+    assert torch.allclose(w.grad, torch.tensor([[[0.3, 0.0], [0.0, 0.4]], [[0.1, 0.2], [0.2, 0.0]]], dtype=F64))
+    assert torch.allclose(b.grad, torch.tensor([[[0.3, 0.4]], [[0.0, 0.0]]], dtype=F64))
+    # per network (the default) the same gradients give one factor per agent: 0.5 / sqrt(25 + 1) for agent 0
+    w.grad = torch.tensor([[[3.0, 0.0], [0.0, 4.0]], [[0.1, 0.2], [0.2, 0.0]]], dtype=F64)
+    b.grad = torch.tensor([[[0.6, 0.8]], [[0.0, 0.0]]], dtype=F64)
+    clip_grad_norm_per_agent_([w, b], 0.5)
+    assert torch.allclose(b.grad[0], torch.tensor([[0.6, 0.8]], dtype=F64) * 0.5 / (26 ** 0.5 + 1e-6))
+
+
 def test_stacked_init_matches_nn_linear_default():
     torch.manual_seed(123)
     st = StackedMLP(3, 6, 2, (8, 8))
@@ -425,6 +443,21 @@ def test_batched_equals_reference_float64(algorithm, simultaneous):
     assert any((p - q).abs().max() > 1e-4 for p, q in zip(nets.actors.parameters(), before))  # it did learn
 
 
+@pytest.mark.parametrize("algorithm", ["maddpg", "rma3c"])
+def test_batched_equals_reference_with_per_tensor_clipping(algorithm):
+    cfg = UpdateConfig(algorithm=algorithm, gda_steps=3, grad_clip_per="tensor", grad_clip=0.05)
+    nets = small_nets(adversary=cfg.has_adversary)
+    opts = make_optimizers(nets, lr_adversary=0.01)
+    ref = ReferenceLearner.from_joint(nets, cfg, lr_adversary=0.01)
+    batch = small_batch(nets)
+    for r in range(2):
+        m_ours = update_round(nets, opts, batch, cfg, generator=gen(20 + r))
+        m_ref = ref.update_round(batch, generator=gen(20 + r))
+        for k in m_ours:
+            assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-12, rel=1e-10), k
+    _compare_params(nets, ref, cfg, atol=1e-12)
+
+
 def test_batched_equals_reference_float32():
     cfg = UpdateConfig(algorithm="rma3c", gda_steps=3)
     nets = small_nets(adversary=True, dtype=torch.float32)
@@ -437,6 +470,20 @@ def test_batched_equals_reference_float32():
         assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-5), k
     # first Adam steps move each weight by ~lr * sign(grad): compare with a tolerance well below lr
     _compare_params(nets, ref, cfg, atol=1e-4)
+
+
+@pytest.mark.parametrize("algorithm,simultaneous", CASES)
+def test_benchmark_flop_count_is_what_update_round_runs(algorithm, simultaneous):
+    # bench_learner's floor' is round_flops(executed=True) / bmm throughput: that count must be the matmul work
+    # update_round really does, recorded op by op (backward included); the as-written count is never smaller
+    cfg = UpdateConfig(algorithm=algorithm, gda_steps=3, simultaneous_gda=simultaneous)
+    nets = JointNets([6, 6, 6], 4, hidden=(16, 8), adversary=cfg.has_adversary, generator=gen(1))
+    opts = make_optimizers(nets)
+    batch = bench.make_batch(3, 6, 4, 40, torch.device("cpu"), gen(2))
+    calls = bench.record_matmuls(lambda: update_round(nets, opts, batch, cfg, generator=gen(3)))
+    executed = bench.round_flops(cfg, 3, 6, 4, 40, (16, 8), executed=True)
+    assert bench.recorded_flops(calls) == executed
+    assert bench.round_flops(cfg, 3, 6, 4, 40, (16, 8)) >= executed
 
 
 # =============================================================================================================

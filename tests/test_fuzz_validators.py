@@ -15,7 +15,8 @@ from rma3c_ray.train import _parse_overrides, build_config
 
 KEYS = ["actor_lr", "critic_lr", "gamma", "tau", "d", "warmup_steps", "buffer_size", "train_every",
         "train_batch_size_per_learner", "hidden", "gda_steps", "adversary_lr", "episode_len", "noise_std",
-        "steps_per_iteration", "clip_param", "num_epochs", "entropy_coeff", "lambda_", "grad_clip", "bogus"]
+        "steps_per_iteration", "clip_param", "num_epochs", "entropy_coeff", "lambda_", "grad_clip", "grad_clip_per",
+        "bogus"]
 VALUES = st.one_of(st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
                    st.booleans(), st.none(), st.lists(st.integers(-5, 100), max_size=3))
 

@@ -12,7 +12,7 @@ import torch
 
 __all__ = ["gumbel_softmax", "sample_gumbel_softmax", "sample_uniform", "td_target", "critic_loss", "actor_loss",
            "adversary_loss", "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_",
-           "UNIFORM_EPS"]
+           "clip_grad_norm_per_tensor_", "UNIFORM_EPS"]
 
 UNIFORM_EPS = 1e-10
 
@@ -117,4 +117,19 @@ def clip_grad_norm_per_agent_(params: Iterable[torch.Tensor], max_norm: float) -
     coef = (max_norm / (norms + 1e-6)).clamp_(max=1.0)
     for g in grads:
         g.mul_(coef.view(-1, *([1] * (g.dim() - 1))).to(g.dtype))
+    return norms
+
+
+@torch.no_grad()
+def clip_grad_norm_per_tensor_(params: Iterable[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """openai/maddpg's clipping (``U.minimize_and_clip``: ``tf.clip_by_norm`` on each variable's gradient), which
+    the authors' RMA3C code inherits: agent i's slice of every weight and bias tensor is clipped on its own,
+    g <- g * max_norm / max(||g||_2, max_norm). Returns the norms before clipping, (n_tensors, n)."""
+    grads = [p.grad for p in params if p.grad is not None]
+    if not grads:
+        return torch.zeros(0)
+    norms = torch.stack([g.pow(2).flatten(1).sum(dim=1).sqrt() for g in grads])  # (n_tensors, n)
+    coef = max_norm / norms.clamp(min=max_norm)
+    for g, c in zip(grads, coef):
+        g.mul_(c.view(-1, *([1] * (g.dim() - 1))).to(g.dtype))
     return norms

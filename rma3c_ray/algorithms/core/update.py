@@ -24,6 +24,8 @@ Differences from the authors' sequential per-agent TF code, all deliberate:
   * one Gumbel draw of the next joint action a' is shared by all critics' targets (they draw one per critic; the
     expectation is the same);
   * M3DDPG actor loss uses the shifted (adversarial) actions; their code computes adv_q and then uses plain q.
+  * gradients are clipped per agent network (``grad_clip_per="network"``); their ``minimize_and_clip`` clips
+    each variable on its own (``grad_clip_per="tensor"`` does that).
 """
 
 from __future__ import annotations
@@ -33,8 +35,8 @@ from typing import Callable, Mapping, NamedTuple, Optional, Sequence
 
 import torch
 
-from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, critic_loss, gumbel_softmax,
-                     m3ddpg_shift, polyak_, replace_own_action, sample_uniform, td_target)
+from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip_grad_norm_per_tensor_,
+                     critic_loss, gumbel_softmax, m3ddpg_shift, polyak_, replace_own_action, sample_uniform, td_target)
 from .nets import JointNets
 
 __all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step", "actor_step",
@@ -57,7 +59,9 @@ class UpdateConfig:
     d: float = 1.0                    # L-inf perturbation radius of the RMA3C adversary
     gda_steps: int = 20               # RMA3C: GDA iterations per round on the same minibatch
     logits_reg: float = 1e-3          # actor logits^2 regulariser (openai/maddpg)
-    grad_clip: Optional[float] = 0.5  # per-agent grad-norm clip of every network; None = off
+    grad_clip: Optional[float] = 0.5  # grad-norm clip of every network; None = off
+    grad_clip_per: str = "network"    # "network": each agent's network as a whole; "tensor": each agent's slice
+    #                                   of each weight/bias on its own (openai/maddpg and the authors' code)
     simultaneous_gda: bool = False    # RMA3C: one forward/backward for both players (paper eq. def_gda_update)
     adv_eps: float = 1e-3             # M3DDPG step size: critic target (all other agents), actor (opponents)
     adv_eps_s: float = 1e-5           # M3DDPG step size for teammates in the actor loss
@@ -78,6 +82,8 @@ class UpdateConfig:
             raise ValueError(f"gda_steps must be >= 1, got {self.gda_steps}")
         if self.grad_clip is not None and self.grad_clip <= 0:
             raise ValueError(f"grad_clip must be > 0 or None, got {self.grad_clip}")
+        if self.grad_clip_per not in ("network", "tensor"):
+            raise ValueError(f"grad_clip_per must be 'network' or 'tensor', got {self.grad_clip_per!r}")
 
     @property
     def has_adversary(self) -> bool:
@@ -166,7 +172,8 @@ def _zero_grad(net) -> None:
 
 def _clip_and_step(opt, net, cfg: UpdateConfig) -> None:
     if cfg.grad_clip is not None:
-        clip_grad_norm_per_agent_(net.parameters(), cfg.grad_clip)
+        clip = clip_grad_norm_per_agent_ if cfg.grad_clip_per == "network" else clip_grad_norm_per_tensor_
+        clip(net.parameters(), cfg.grad_clip)
     opt.step()
 
 

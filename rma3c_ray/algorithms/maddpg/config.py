@@ -16,7 +16,8 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
 
     actor_lr / critic_lr 0.01, gamma 0.95, tau 0.01 (polyak), hidden (64, 64) ReLU, batch 1024
     (``train_batch_size_per_learner``), buffer_size 1e6, warmup_steps 1024*25 transitions before the first
-    update, train_every 100 env steps per update round, grad_clip 0.5 (per agent, per network),
+    update, train_every 100 env steps per update round, grad_clip 0.5 (per agent, per network;
+    grad_clip_per "tensor" clips each weight and bias on its own, as openai/maddpg and the authors' code do),
     logits_reg 1e-3 (actor logits regulariser).
     steps_per_iteration: env steps sampled per ``train()`` iteration (1000 = 40 episodes).
     """
@@ -42,6 +43,7 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         self.warmup_steps = 1024 * 25
         self.train_every = 100
         self.grad_clip = 0.5
+        self.grad_clip_per = "network"
         self.logits_reg = 1e-3
         self.steps_per_iteration = 1000
         # sampling: one local env runner with 4 vectorized env copies; remote runners via env_runners()
@@ -79,7 +81,8 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
     def update_kwargs(self) -> dict:
         """Arguments of the learner core's UpdateConfig."""
         return dict(algorithm=self.algo_name, gamma=self.gamma, tau=self.tau, d=self.d,
-                    logits_reg=self.logits_reg, grad_clip=self.grad_clip, teams=self.task_info()["teams"])
+                    logits_reg=self.logits_reg, grad_clip=self.grad_clip, grad_clip_per=self.grad_clip_per,
+                    teams=self.task_info()["teams"])
 
     def validate(self) -> None:
         from ray.util import log_once
@@ -101,6 +104,9 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         need(number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma!r}")
         need(number(self.tau) and 0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau!r}")
         need(number(self.grad_clip) and self.grad_clip > 0, f"grad_clip must be > 0 (paper: 0.5), got {self.grad_clip!r}")
+        need(self.grad_clip_per in ("network", "tensor"),
+             f"grad_clip_per must be 'network' (each agent's network as a whole) or 'tensor' (each weight and "
+             f"bias on its own, as the authors' code), got {self.grad_clip_per!r}")
         need(number(self.logits_reg) and self.logits_reg >= 0,
              f"logits_reg must be >= 0 (paper: 1e-3), got {self.logits_reg!r}")
         b = self.train_batch_size_per_learner
