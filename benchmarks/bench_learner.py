@@ -180,6 +180,11 @@ class ReferenceLearner:
                 else:
                     self._actor_phase(o, buf, B, generator, add)
                     self._adversary_phase(o, buf, B, generator, add)
+            # how the updated adversaries use their budget: saturated coordinates, spread over the batch
+            with torch.no_grad():
+                us = [torch.tanh(self.advs[i](o[i])) for i in range(n)]
+            add("adversary_saturation", sum((u.abs() > 0.99).sum().item() for u in us) / (B * sum(self.obs_dims)))
+            add("adversary_spread", sum(u.std(dim=0).sum().item() for u in us) / sum(self.obs_dims))
 
         # 3. targets
         with torch.no_grad():
@@ -301,6 +306,8 @@ def round_flops(cfg: UpdateConfig, n: int, obs: int, act: int, B: int, hidden=(6
     if not cfg.has_adversary:  # one actor step, adversary-free; m3ddpg: probe + critic on the shifted actions
         fa = train(actor) + (2 * through(critic) if m3 else pc + const)
         return f + fa
+    if executed:  # ``adversary_diagnostics``: one forward of the updated adversaries (a metric, not the algorithm)
+        f += fwd(adv)
     if cfg.simultaneous_gda:
         return f + const + cfg.gda_steps * (train(adv) + train(actor, ig=True) + pc)
     adv_fwd_in_actor_step = 0 if executed else fwd(adv)

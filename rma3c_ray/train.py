@@ -29,6 +29,9 @@ DEFAULT_EXPERIMENT = "rma3c-ray"
 WINDOW = 1000  # the paper's training figure: mean return of the last 1000 episodes
 WINDOW_FILE = "train_window.json"
 PENDING_FILE = "pending_metrics.json"  # the metrics of the iterations a checkpoint holds, until MLflow has them
+# RMA3C: the adversary counts as collapsed to a constant +-d shift when its perturbation barely varies over the
+# batch while nearly every coordinate sits in the flat part of the tanh (see core.update.adversary_diagnostics)
+COLLAPSE_SPREAD, COLLAPSE_SATURATION = 0.05, 0.95
 
 
 @dataclass
@@ -168,6 +171,16 @@ def build_config(algo: str, task: str, seed: int, perturb: str = "none", setting
     except (ValueError, TypeError) as e:  # RLlib's own validation
         raise UserError(f"invalid {algo} config: {str(e).strip().splitlines()[0]}") from None
     return cfg
+
+
+def adversary_collapse_note(metrics: dict) -> str | None:
+    """A warning when an RMA3C iteration's adversary diagnostics say its perturbation is a constant +-d shift."""
+    spread, sat = metrics.get("adversary_spread"), metrics.get("adversary_saturation")
+    if spread is None or sat is None or not (spread < COLLAPSE_SPREAD and sat > COLLAPSE_SATURATION):
+        return None
+    return (f"the adversary has collapsed to a constant shift of +-d ({sat:.0%} of coordinates saturated, spread "
+            f"{spread:.3f}); the actor can undo a constant shift, so the training return under it says nothing "
+            f"about robustness: test the policy with rma3c-ray evaluate (none, noise, best-response)")
 
 
 def config_params(cfg) -> dict:
@@ -345,6 +358,7 @@ def train(args: TrainArgs) -> dict:
         pending.extend([step, {k: v for k, v in m.items() if step > logged[k]}] for step, m in unsent)
         flush()
 
+    collapsed = "adversary_collapsed" in client.get_run(run_id).data.tags  # a resumed run keeps the first one
     try:
         t_start = time.time()
         while algo.counters["episodes"] < args.episodes:
@@ -363,6 +377,11 @@ def train(args: TrainArgs) -> dict:
                 print(f"[{args.run_name()}] iter {it} | episodes {fam['episodes_lifetime']}/{args.episodes} | "
                       f"return {_fmt(ret) if ret is not None else '-'} | {fam['env_steps_per_s']:.0f} steps/s"
                       f"{' | ' + losses if losses else ''}", flush=True)
+            note = None if collapsed else adversary_collapse_note(fam)
+            if note:
+                collapsed = True
+                mlflow.set_tag("adversary_collapsed", f"iteration {it}")
+                print(f"[{args.run_name()}] note: {note}", file=sys.stderr, flush=True)
             if it % args.checkpoint_every == 0:
                 run_dir.save(algo, extra={WINDOW_FILE: list(window), PENDING_FILE: pending})
                 flush()

@@ -195,6 +195,28 @@ def test_clip_grad_norm_per_tensor_by_hand():
     assert torch.allclose(b.grad[0], torch.tensor([[0.6, 0.8]], dtype=F64) * 0.5 / (26 ** 0.5 + 1e-6))
 
 
+def test_adversary_diagnostics_by_hand():
+    from rma3c_ray.algorithms.core.update import adversary_diagnostics
+
+    # agents with 2 and 1 real observation coordinates (agent 1 padded), one hidden unit per layer
+    nets = JointNets([2, 1], 3, hidden=(1,), adversary=True, dtype=F64)
+    w0, w1 = nets.adversaries.weights
+    b0, b1 = nets.adversaries.biases
+    with torch.no_grad():
+        for t in (w0, w1, b0, b1):
+            t.zero_()
+        w0[0, 0, 0] = 1.0          # agent 0: hidden = relu(o_0)
+        w1[0, 0, 1] = 1.0          # coordinate 1 = tanh(hidden): varies with o_0
+        b1[0, 0, 0] = 10.0         # coordinate 0 = tanh(10): saturated, constant
+        b1[1, 0, 0] = -10.0        # agent 1: tanh(-10), saturated, constant
+    obs = torch.zeros(2, 2, 2, dtype=F64)
+    obs[0, :, 0] = torch.tensor([0.5, 1.5])
+    m = adversary_diagnostics(nets, obs)
+    assert m["adversary_saturation"].item() == pytest.approx(2 / 3)  # 2 of the 3 real coordinates, each sample
+    spread = abs(math.tanh(1.5) - math.tanh(0.5)) / math.sqrt(2)  # batch std (n - 1) of agent 0's coordinate 1
+    assert m["adversary_spread"].item() == pytest.approx(spread / 3)  # mean over the 3 real coordinates
+
+
 def test_stacked_init_matches_nn_linear_default():
     torch.manual_seed(123)
     st = StackedMLP(3, 6, 2, (8, 8))

@@ -45,10 +45,20 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     hist = client.get_metric_history(r.info.run_id, "episode_return_mean")
     assert [m.step for m in hist] == list(range(1, second["iterations"] + 1))  # no gap, no duplicate
     for key in ("loss/critic_loss", "loss/actor_loss", "loss/adversary_loss", "env_steps_per_s",
-                "agent_return/agent_0"):
+                "agent_return/agent_0", "adversary_saturation", "adversary_spread"):
         assert key in r.data.metrics, key
     arts = {a.path for a in client.list_artifacts(r.info.run_id, "checkpoint")}
     assert "checkpoint/policy.pt" in arts and "checkpoint/learner_group" in arts
+
+
+def test_adversary_collapse_note():
+    from rma3c_ray.train import adversary_collapse_note
+
+    assert adversary_collapse_note({"loss/critic_loss": 1.0}) is None  # baselines: no adversary metrics
+    assert adversary_collapse_note({"adversary_spread": 0.3, "adversary_saturation": 1.0}) is None  # varies
+    assert adversary_collapse_note({"adversary_spread": 0.01, "adversary_saturation": 0.5}) is None  # unsaturated
+    note = adversary_collapse_note({"adversary_spread": 0.001, "adversary_saturation": 0.999})
+    assert "constant shift" in note and "100% of coordinates saturated" in note and "\n" not in note
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -41,7 +41,7 @@ from .nets import JointNets
 
 __all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step", "actor_step",
            "adversary_step", "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse",
-           "ALGORITHMS"]
+           "adversary_diagnostics", "ALGORITHMS"]
 
 ALGORITHMS = ("maddpg", "m3ddpg", "rma3c")
 
@@ -327,6 +327,21 @@ def _simultaneous_gda_step(nets, opts, p: PreparedBatch, cfg, generator, own_cri
     return {"actor_loss": loss.detach().mean(), "actor_q_mean": qm.mean(), "adversary_loss": qm.mean()}
 
 
+@torch.no_grad()
+def adversary_diagnostics(nets: JointNets, obs: torch.Tensor) -> dict[str, torch.Tensor]:
+    """How the adversaries use their budget on a batch of true observations (n, B, obs_max), u = tanh(chi(o)):
+    ``adversary_saturation``: fraction of real coordinates with |u| > 0.99 (the tanh is saturated; its gradient
+    vanishes, so a saturated adversary learns no more); ``adversary_spread``: the batch std of u, averaged over
+    agents and real coordinates. Spread near 0 means the perturbation is a constant shift of +-d, which the actor
+    can learn to undo: the training return under such an adversary says nothing about robustness."""
+    u = torch.tanh(nets.adversaries(obs, frozen=True))
+    mask = nets.obs_mask  # (n, 1, obs_max)
+    real = mask.sum() * obs.shape[1]
+    sat = ((u.abs() > 0.99).to(u.dtype) * mask).sum() / real
+    spread = (u.std(dim=1, keepdim=True) * mask).sum() / mask.sum() if obs.shape[1] > 1 else u.new_zeros(())
+    return {"adversary_saturation": sat, "adversary_spread": spread}
+
+
 def _floats(m: Mapping[str, torch.Tensor]) -> dict[str, float]:
     keys = list(m)
     vals = torch.stack([m[k].detach().to(torch.float64) for k in keys]).tolist()  # one device sync
@@ -391,6 +406,7 @@ def update_round(nets: JointNets, opts: Mapping, batch, cfg: UpdateConfig, pertu
                 rows.append(_actor_step(nets, opts["actor"], p, cfg, None, generator, own_critic=own,
                                         o_pi=rho.detach()))
                 rows.append(_adversary_step(nets, opts["adversary"], p, cfg, generator, own_critic=own, rho=rho))
+        rows.append(adversary_diagnostics(nets, p.obs))
     pairs = [(nets.target_critics, nets.critics)]
     if cfg.train_actors:
         pairs.append((nets.target_actors, nets.actors))
