@@ -131,6 +131,8 @@ def store(tmp_path_factory):
                            "train_mode": mode, "d": D, "episodes": 1000})
             tags = {"mlflow.parentRunId": parent, "rma3c.role": "trial", "algo": algo, "task": task,
                     "seed": str(seed), "train_mode": mode, "d": str(D), "group": "main", "trial": key}
+            if (algo, task, seed) == ("rma3c", "cn", 1):
+                tags["adversary_collapsed"] = "iteration 7"  # as train() tags it
             run = client.create_run(exp_id, run_name=key, tags=tags).info.run_id
             ms, now = [], 0
             lifetime = np.cumsum(rng.integers(8, 12, size=10)) * (seed + 1)  # seeds cover different ranges
@@ -239,10 +241,13 @@ def test_report_files_and_progress(report):
     md = (out / "report.md").read_text()
     assert "missing or unfinished (not used): **3**" in md
     assert "FAILED" in md and "RUNNING" in md and "NOT STARTED" in md
+    # the one RMA3C trial tagged adversary_collapsed is named, out of the 6 finished RMA3C trials
+    assert "adversary collapsed to a constant +-d shift during training: **1 of 6** (rma3c-none-cn-s1)" in md
     for png in sorted(out.glob("*.png")):
         assert f"]({png.name})" in md
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"]["finished_used"] == 15 and summary["counts"]["expected"] == 18
+    assert summary["adversary_collapsed"] == {"rma3c-none-cn-s1": "iteration 7"}
 
 
 def test_table_numbers_match_mlflow(store, report):

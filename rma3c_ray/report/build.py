@@ -93,6 +93,7 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
         "parent_run_id": sweep.get("parent_run_id"), "tracking_uri": uri,
         "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "counts": c, "missing": data["missing"],
+        "adversary_collapsed": {t.key: t.adversary_collapsed for t in trials if t.adversary_collapsed},
         "conventions": {
             "cell": "mean over seeds; std_seeds = sample std (ddof=1) of the per-seed values",
             "std_episodes": "std over all test episodes of all seeds, pooled from per-seed means and "
@@ -176,6 +177,14 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
         L.append(f"- trial runs not listed in sweep.json (used if FINISHED): {c['extra_not_in_sweep_json']}")
     if c["duplicate_finished"]:
         L.append(f"- trials with several FINISHED runs (the latest is used): {c['duplicate_finished']}")
+    collapsed = [t for t in data["trials"] if t.adversary_collapsed]
+    if collapsed:
+        rma3c = sum(1 for t in data["trials"] if t.algo == "rma3c")
+        L.append(f"- RMA3C trials whose adversary collapsed to a constant +-d shift during training: "
+                 f"**{len(collapsed)} of {rma3c}** ({', '.join(tables._md_escape(t.key) for t in collapsed[:10])}"
+                 f"{', ...' if len(collapsed) > 10 else ''}). Their training return is measured under a shift the "
+                 f"actor can undo, not under a working adversary: read their test rows (clean, N, chi*, "
+                 f"best response) instead")
     if data["missing"]:
         L += ["", "| trial | status |", "|---|---|"]
         for m in data["missing"][:MAX_MISSING_LISTED]:

@@ -101,6 +101,7 @@ class Trial:
     d: float
     metrics: dict = field(default_factory=dict)
     curve: tuple | None = None  # (episodes_lifetime array, episode_return_mean array)
+    adversary_collapsed: str | None = None  # RMA3C: "iteration N" when its adversary became a constant shift
 
     @property
     def method(self) -> str:
@@ -257,7 +258,8 @@ def _trial_from_run(run, key: str, spec: dict) -> Trial | None:
     if algo in ("none", "") or task in ("none", ""):
         return None
     return Trial(key=key, run_id=run.info.run_id, group=group, algo=algo, task=task, seed=seed,
-                 train_mode=train_mode, d=d, metrics={k: float(v) for k, v in run.data.metrics.items()})
+                 train_mode=train_mode, d=d, metrics={k: float(v) for k, v in run.data.metrics.items()},
+                 adversary_collapsed=tags.get("adversary_collapsed"))
 
 
 def read_curves(client, trials: list[Trial]) -> int:
