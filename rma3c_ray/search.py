@@ -27,6 +27,7 @@ from rma3c_ray.errors import UserError
 DEFAULT_STORAGE = "sqlite:///optuna.db"
 DEFAULT_EPISODES = 2000
 HEARTBEAT_S = 10   # a driver records a heartbeat for each of its running trials this often
+POLL_S = 1.0       # the driver's loop wakes this often (finished trials, interrupts)
 GRACE_S = 60       # a RUNNING trial whose heartbeat is this old lost its driver
 DRIVER_ATTR = "rma3c_driver"  # "host:pid" of the driver that asked the trial
 
@@ -111,6 +112,37 @@ def _driver_id() -> str:
 
     tags = owner_tags()
     return f"{tags[HOST_TAG]}:{tags[PID_TAG]}"
+
+
+class _Interrupts:
+    """SIGINT / SIGTERM raise KeyboardInterrupt as usual and are also remembered. A KeyboardInterrupt raised
+    while the main thread runs inside a library or C callback can be swallowed there (seen once in CI: a
+    Ctrl-C mid-trial left the driver running); the search loop polls this flag, so the interrupt still stops
+    it within ``POLL_S``."""
+
+    def __init__(self):
+        import signal
+        import threading
+
+        self.hit = False
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handler)
+
+    def _handler(self, signum, frame):
+        self.hit = True
+        raise KeyboardInterrupt
+
+    def __call__(self) -> bool:
+        return self.hit
+
+    def restore(self) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)
+        self._old = {}
 
 
 def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
@@ -228,8 +260,11 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     t0 = time.time()
     status = "FAILED"
     last_beat = time.time()
+    interrupted = _Interrupts()
     try:
         while asked < trials or running:
+            if interrupted():
+                raise KeyboardInterrupt
             while asked < trials and len(running) < width:
                 tr = st.ask()
                 tr.set_user_attr(DRIVER_ATTR, _driver_id())
@@ -241,8 +276,10 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
                     print(f"[tune {study_name}] trial {tr.number} started: "
                           + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()),
                           flush=True)
-            ready, _ = ray.wait(list(running), num_returns=1, timeout=HEARTBEAT_S)
-            if time.time() - last_beat >= HEARTBEAT_S or not ready:  # our trials are alive; others' may not be
+            ready, _ = ray.wait(list(running), num_returns=1, timeout=POLL_S)
+            if interrupted():
+                raise KeyboardInterrupt
+            if time.time() - last_beat >= HEARTBEAT_S:  # our trials are alive; others' may not be
                 for t in running.values():
                     rdb.record_heartbeat(t._trial_id)
                 last_beat = time.time()
@@ -275,6 +312,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
                 pass
         raise
     finally:
+        interrupted.restore()
         client.set_terminated(parent_id, status)
     done = [t for t in st.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
     summary = {"study": study_name, "storage": url, "trials": len(st.trials), "complete": len(done),

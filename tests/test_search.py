@@ -176,3 +176,26 @@ def test_ctrl_c_fails_the_drivers_own_trials_and_kills_the_parent_run(tmp_path):
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     df = mlflow.search_runs(experiment_names=["tune-maddpg-cn"])
     assert df[df["tags.rma3c.role"] == "optuna-study"]["status"].tolist() == ["KILLED"]
+
+
+def test_an_interrupt_swallowed_by_a_library_still_stops_the_search_loop():
+    """The tune loop polls _Interrupts: a KeyboardInterrupt that some callee catches is not lost."""
+    import os
+    import signal
+
+    from rma3c_ray.search import _Interrupts
+
+    before = signal.getsignal(signal.SIGINT)
+    flag = _Interrupts()
+    try:
+        assert not flag()
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs at the next bytecode boundary
+                pass
+        except KeyboardInterrupt:  # a library swallowing it
+            pass
+        assert flag()
+    finally:
+        flag.restore()
+    assert signal.getsignal(signal.SIGINT) is before
