@@ -184,7 +184,8 @@ class ReferenceLearner:
             with torch.no_grad():
                 us = [torch.tanh(self.advs[i](o[i])) for i in range(n)]
             add("adversary_saturation", sum((u.abs() > 0.99).sum().item() for u in us) / (B * sum(self.obs_dims)))
-            add("adversary_spread", sum(u.std(dim=0).sum().item() for u in us) / sum(self.obs_dims))
+            if B > 1:
+                add("adversary_spread", sum(u.std(dim=0).sum().item() for u in us) / sum(self.obs_dims))
 
         # 3. targets
         with torch.no_grad():

@@ -175,9 +175,6 @@ def test_clip_grad_norm_per_agent_matches_torch():
     assert torch.allclose(p.grad, torch.tensor([[3.0, 4.0]]) * 0.5 / (5 + 1e-6))
 
 
-# =============================================================================================================
-# networks: init, layout helpers, padding exactness
-# =============================================================================================================
 def test_clip_grad_norm_per_tensor_by_hand():
     # tf.clip_by_norm on each agent's slice of each tensor: g * 0.5 / max(||g||, 0.5)
     w = torch.zeros(2, 2, 2, dtype=F64, requires_grad=True)
@@ -195,6 +192,9 @@ def test_clip_grad_norm_per_tensor_by_hand():
     assert torch.allclose(b.grad[0], torch.tensor([[0.6, 0.8]], dtype=F64) * 0.5 / (26 ** 0.5 + 1e-6))
 
 
+# =============================================================================================================
+# networks: init, layout helpers, padding exactness
+# =============================================================================================================
 def test_adversary_diagnostics_by_hand():
     from rma3c_ray.algorithms.core.update import adversary_diagnostics
 
@@ -215,6 +215,7 @@ def test_adversary_diagnostics_by_hand():
     assert m["adversary_saturation"].item() == pytest.approx(2 / 3)  # 2 of the 3 real coordinates, each sample
     spread = abs(math.tanh(1.5) - math.tanh(0.5)) / math.sqrt(2)  # batch std (n - 1) of agent 0's coordinate 1
     assert m["adversary_spread"].item() == pytest.approx(spread / 3)  # mean over the 3 real coordinates
+    assert set(adversary_diagnostics(nets, obs[:, :1])) == {"adversary_saturation"}  # no spread of one sample
 
 
 def test_stacked_init_matches_nn_linear_default():

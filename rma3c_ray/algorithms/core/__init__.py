@@ -7,8 +7,8 @@ runtime: tune_malloc                     (opt-in process setting: keep freed CPU
 """
 
 from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip_grad_norm_per_tensor_,
-                     critic_loss, gumbel_softmax,
-                     m3ddpg_shift, polyak_, replace_own_action, sample_gumbel_softmax, sample_uniform, td_target)
+                     critic_loss, gumbel_softmax, m3ddpg_shift, polyak_, replace_own_action, sample_gumbel_softmax,
+                     sample_uniform, td_target)
 from .nets import JointNets, StackedMLP, make_sequential
 from .perturbers import FixedPerturber
 from .runtime import tune_malloc
@@ -20,7 +20,8 @@ __all__ = [
     "StackedMLP", "JointNets", "make_sequential",
     "gumbel_softmax", "sample_gumbel_softmax", "sample_uniform", "td_target", "critic_loss", "actor_loss",
     "adversary_loss", "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_",
-    "clip_grad_norm_per_tensor_", "UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step", "actor_step", "adversary_step",
+    "clip_grad_norm_per_tensor_", "UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step",
+    "actor_step", "adversary_step",
     "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse",
     "FixedPerturber", "ALGORITHMS", "tune_malloc",
 ]

@@ -36,14 +36,17 @@ from typing import Callable, Mapping, NamedTuple, Optional, Sequence
 import torch
 
 from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip_grad_norm_per_tensor_,
-                     critic_loss, gumbel_softmax, m3ddpg_shift, polyak_, replace_own_action, sample_uniform, td_target)
+                     critic_loss, gumbel_softmax, m3ddpg_shift, polyak_, replace_own_action, sample_uniform,
+                     td_target)
 from .nets import JointNets
 
 __all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step", "actor_step",
            "adversary_step", "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse",
-           "adversary_diagnostics", "ALGORITHMS"]
+           "adversary_diagnostics", "ALGORITHMS", "CLIPPERS"]
 
 ALGORITHMS = ("maddpg", "m3ddpg", "rma3c")
+# UpdateConfig.grad_clip_per -> how a network's gradients are clipped (per agent network, or per tensor slice)
+CLIPPERS = {"network": clip_grad_norm_per_agent_, "tensor": clip_grad_norm_per_tensor_}
 
 # perturb(nets, obs (n, B, obs_max), target: bool) -> obs' (n, B, obs_max); called under torch.no_grad()
 Perturber = Callable[[JointNets, torch.Tensor, bool], torch.Tensor]
@@ -82,8 +85,8 @@ class UpdateConfig:
             raise ValueError(f"gda_steps must be >= 1, got {self.gda_steps}")
         if self.grad_clip is not None and self.grad_clip <= 0:
             raise ValueError(f"grad_clip must be > 0 or None, got {self.grad_clip}")
-        if self.grad_clip_per not in ("network", "tensor"):
-            raise ValueError(f"grad_clip_per must be 'network' or 'tensor', got {self.grad_clip_per!r}")
+        if self.grad_clip_per not in CLIPPERS:
+            raise ValueError(f"grad_clip_per must be one of {tuple(CLIPPERS)}, got {self.grad_clip_per!r}")
 
     @property
     def has_adversary(self) -> bool:
@@ -172,8 +175,7 @@ def _zero_grad(net) -> None:
 
 def _clip_and_step(opt, net, cfg: UpdateConfig) -> None:
     if cfg.grad_clip is not None:
-        clip = clip_grad_norm_per_agent_ if cfg.grad_clip_per == "network" else clip_grad_norm_per_tensor_
-        clip(net.parameters(), cfg.grad_clip)
+        CLIPPERS[cfg.grad_clip_per](net.parameters(), cfg.grad_clip)
     opt.step()
 
 
@@ -332,14 +334,15 @@ def adversary_diagnostics(nets: JointNets, obs: torch.Tensor) -> dict[str, torch
     """How the adversaries use their budget on a batch of true observations (n, B, obs_max), u = tanh(chi(o)):
     ``adversary_saturation``: fraction of real coordinates with |u| > 0.99 (the tanh is saturated; its gradient
     vanishes, so a saturated adversary learns no more); ``adversary_spread``: the batch std of u, averaged over
-    agents and real coordinates. Spread near 0 means the perturbation is a constant shift of +-d, which the actor
-    can learn to undo: the training return under such an adversary says nothing about robustness."""
+    agents and real coordinates (left out for a batch of one). Spread near 0 means the perturbation is a constant
+    shift of +-d, which the actor can learn to undo: the training return under such an adversary says nothing
+    about robustness."""
     u = torch.tanh(nets.adversaries(obs, frozen=True))
     mask = nets.obs_mask  # (n, 1, obs_max)
-    real = mask.sum() * obs.shape[1]
-    sat = ((u.abs() > 0.99).to(u.dtype) * mask).sum() / real
-    spread = (u.std(dim=1, keepdim=True) * mask).sum() / mask.sum() if obs.shape[1] > 1 else u.new_zeros(())
-    return {"adversary_saturation": sat, "adversary_spread": spread}
+    out = {"adversary_saturation": ((u.abs() > 0.99).to(u.dtype) * mask).sum() / (mask.sum() * obs.shape[1])}
+    if obs.shape[1] > 1:
+        out["adversary_spread"] = (u.std(dim=1, keepdim=True) * mask).sum() / mask.sum()
+    return out
 
 
 def _floats(m: Mapping[str, torch.Tensor]) -> dict[str, float]:

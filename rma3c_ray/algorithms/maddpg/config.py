@@ -104,7 +104,9 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         need(number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma!r}")
         need(number(self.tau) and 0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau!r}")
         need(number(self.grad_clip) and self.grad_clip > 0, f"grad_clip must be > 0 (paper: 0.5), got {self.grad_clip!r}")
-        need(self.grad_clip_per in ("network", "tensor"),
+        from rma3c_ray.algorithms.core.update import CLIPPERS
+
+        need(isinstance(self.grad_clip_per, str) and self.grad_clip_per in CLIPPERS,
              f"grad_clip_per must be 'network' (each agent's network as a whole) or 'tensor' (each weight and "
              f"bias on its own, as the authors' code), got {self.grad_clip_per!r}")
         need(number(self.logits_reg) and self.logits_reg >= 0,
