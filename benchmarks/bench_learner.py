@@ -17,9 +17,12 @@ Paper settings on cooperative navigation (cn): 3 agents, obs 18, 5 actions, batc
              TorchDispatchMode: op, shapes, strides, backward included), each replayed hot at its own shape and
              layout and summed. ours minus this is the time spent outside matmuls or on data that is not in
              cache; this minus floor' is what the round's small or transposed shapes cost against the bmm peak
+  overhead   a diagnostic: the same round on a batch of 8 (``--overhead-batch``), where the kernels do almost no
+             work, so what remains is the per-op cost (Python, dispatch, autograd, optimizer steps); printed for
+             the reference too, and ours split into matmuls + overhead + the rest
 
     python benchmarks/bench_learner.py [--device cuda] [--algorithm rma3c|maddpg|m3ddpg] [--simultaneous]
-                                       [--rounds 7] [--batch 1024] [--no-malloc-tune]
+                                       [--rounds 7] [--batch 1024] [--overhead-batch 8] [--no-malloc-tune]
 
 CPU timings use thread CPU time and are interleaved (one round of each implementation and one bmm throughput
 block per repetition); ratios are per-repetition medians, because the machines here are shared and noisy. By
@@ -424,6 +427,8 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=7, help="timed repetitions (ours, reference, bmm interleaved)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-reference", action="store_true")
+    ap.add_argument("--overhead-batch", type=int, default=8,
+                    help="batch of the overhead diagnostic (same round on a tiny batch; 0 = skip)")
     ap.add_argument("--no-malloc-tune", action="store_true",
                     help="leave glibc's malloc trimming on (see rma3c_ray.algorithms.core.runtime)")
     args = ap.parse_args(argv)
@@ -452,22 +457,38 @@ def main(argv=None):
 
     ours_fn = lambda: update_round(nets, opts, batch, cfg, generator=gen)  # noqa: E731
     ref_fn = (lambda: ref.update_round(batch, generator=gen)) if ref else None  # noqa: E731
+    # overhead diagnostic: the same round on a tiny batch, on copies (the timed learners are left alone); its
+    # kernels do almost no work, so its time is the per-op cost: Python, dispatch, autograd, optimizer steps
+    small_fns = []
+    if args.overhead_batch > 0:
+        s_nets = copy.deepcopy(nets)
+        s_opts = make_optimizers(s_nets)
+        s_batch = make_batch(n, obs, act, args.overhead_batch, dev, gen)
+        small_fns.append(lambda: update_round(s_nets, s_opts, s_batch, cfg, generator=gen))
+        if ref:
+            s_ref = ReferenceLearner.from_joint(s_nets, cfg)
+            small_fns.append(lambda: s_ref.update_round(s_batch, generator=gen))
     flops = round_flops(cfg, n, obs, act, B, nets.hidden)
     flops_x = round_flops(cfg, n, obs, act, B, nets.hidden, executed=True)
     for _ in range(2):  # warm-up
         ours_fn()
         if ref_fn:
             ref_fn()
+        for fn in small_fns:
+            fn()
     # interleaved repetitions: one round of each and one bmm throughput block, so that each ratio compares
     # measurements taken under the same load
     calls = record_matmuls(ours_fn)
     t_ours, t_ref, thr, t_mm = [], [], [], []
+    t_small = [[] for _ in small_fns]
     for _ in range(args.rounds):
         t_ours.append(time_one(ours_fn))
         if ref_fn:
             t_ref.append(time_one(ref_fn))
         thr.append(bmm_throughput(dev, shape=(n, B, 64, 64), reps=50))
         t_mm.append(replay_matmuls(calls, dev, reps=5))
+        for fn, ts in zip(small_fns, t_small):
+            ts.append(time_one(fn))
     med = statistics.median
     ms = lambda t: 1e3 * med(t)  # noqa: E731
     floor = [1e3 * flops / x for x in thr]
@@ -499,6 +520,12 @@ def main(argv=None):
     f4 = [m / (1e-3 * f) for m, f in zip(t_mm, floor_x)]
     print(f"  ours / matmuls   = {med(f3):.2f}   (the rest: elementwise work, autograd, data out of cache);  "
           f"matmuls / floor' = {med(f4):.2f}   (shape and layout cost)")
+    if t_small:
+        rest = [a - m - s for a, m, s in zip(t_ours, t_mm, t_small[0])]
+        print(f"  overhead   {ms(t_small[0]):9.2f} ms / round  (ours on a batch of {args.overhead_batch}: per-op cost, "
+              f"kernels nearly idle)" + (f";  reference on the same batch {ms(t_small[1]):.2f} ms" if ref else ""))
+        print(f"  split of ours: matmuls {ms(t_mm):.1f} + per-op overhead {ms(t_small[0]):.1f} + the rest "
+              f"(elementwise kernels, cache misses) {ms(rest):.1f} ms")
 
 
 if __name__ == "__main__":

@@ -152,7 +152,7 @@ def test_polyak_by_hand():
 
 def test_clip_grad_norm_per_agent_matches_torch():
     n = 4
-    shapes = [(n, 3, 5), (n, 1, 5), (n, 5, 2)]
+    shapes = [(n, 3, 5), (n, 1, 5), (n, 5, 2), (n, 4)]  # mixed ranks: the per-tensor scaling path
     params = [torch.zeros(s, requires_grad=True) for s in shapes]
     g = gen(0)
     scale = torch.tensor([0.01, 0.2, 3.0, 50.0])  # agents below and above the threshold
@@ -555,6 +555,43 @@ def test_update_round_reproducible():
         runs.append((m, [p.detach().clone() for p in nets.parameters()]))
     assert runs[0][0] == runs[1][0]
     assert all(torch.equal(a, b) for a, b in zip(runs[0][1], runs[1][1]))
+
+
+def _round_on_meta_default(nets, opts, p, cfg, perturber=None):
+    """update_round with the DEFAULT device set to 'meta': a tensor made without naming the nets' device (as
+    a GPU learner would get on the CPU) becomes a meta tensor and fails where it meets the CPU nets."""
+    with torch.device("meta"):
+        return update_round(nets, opts, p, cfg, perturber=perturber, generator=gen(0))
+
+
+@pytest.mark.parametrize("algorithm,simultaneous,perturb",
+                         [(a, s, "none") for a, s in CASES] + [("maddpg", False, "noise"),
+                                                               ("m3ddpg", False, "adversary")])
+def test_update_round_places_every_tensor_on_the_nets_device(algorithm, simultaneous, perturb):
+    # the CPU stand-in for the CUDA tests below: nothing in the round may rely on the default device
+    cfg = UpdateConfig(algorithm=algorithm, gda_steps=2, simultaneous_gda=simultaneous, teams=[0, 0, 1])
+    results = []
+    for trap in (False, True):
+        nets = small_nets(adversary=cfg.has_adversary or perturb == "adversary")
+        chi = nets.adversaries if perturb == "adversary" else None
+        pert = None if perturb == "none" else FixedPerturber(perturb, 0.5, nets.obs_mask, generator=gen(5),
+                                                             adversary=chi)
+        p = prepare_batch(nets, small_batch(nets))  # the batch is the caller's: built outside the trap
+        opts = make_optimizers(nets)
+        results.append(_round_on_meta_default(nets, opts, p, cfg, pert) if trap else
+                       update_round(nets, opts, p, cfg, perturber=pert, generator=gen(0)))
+    assert results[0] == results[1]  # the trap changes nothing else
+
+
+def test_the_default_device_trap_catches_a_tensor_made_on_the_default_device(monkeypatch):
+    import rma3c_ray.algorithms.core.update as U
+
+    monkeypatch.setattr(U, "_noise", lambda nets, B, generator: U.sample_uniform((nets.n, B, nets.act_dim),
+                                                                                  dtype=nets.dtype))
+    nets = small_nets()
+    with pytest.raises(RuntimeError, match="meta"):
+        _round_on_meta_default(nets, make_optimizers(nets), prepare_batch(nets, small_batch(nets)),
+                               UpdateConfig(algorithm="rma3c", gda_steps=1))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

@@ -112,12 +112,23 @@ def clip_grad_norm_per_agent_(params: Iterable[torch.Tensor], max_norm: float) -
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
         return torch.zeros(0)
-    sq = torch.stack([g.pow(2).flatten(1).sum(dim=1) for g in grads]).sum(dim=0)  # (n,)
-    norms = sq.sqrt()
+    # the norm of the per-tensor norms, as clip_grad_norm_ computes it; one foreach multiply scales them all
+    per_tensor = torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads])  # (k, n)
+    norms = torch.linalg.vector_norm(per_tensor, dim=0)
     coef = (max_norm / (norms + 1e-6)).clamp_(max=1.0)
-    for g in grads:
-        g.mul_(coef.view(-1, *([1] * (g.dim() - 1))).to(g.dtype))
+    _scale_per_agent_(grads, [coef] * len(grads))
     return norms
+
+
+def _scale_per_agent_(grads: list[torch.Tensor], coefs: Sequence[torch.Tensor]) -> None:
+    """grads[j] *= coefs[j][i] on agent slice i; coefs[j]: (n,). One foreach call for same-rank tensors."""
+    ranks = {g.dim() for g in grads}
+    if len(ranks) == 1:
+        shape = (-1, *([1] * (grads[0].dim() - 1)))
+        torch._foreach_mul_(grads, [c.view(shape).to(grads[0].dtype) for c in coefs])
+    else:
+        for g, c in zip(grads, coefs):
+            g.mul_(c.view(-1, *([1] * (g.dim() - 1))).to(g.dtype))
 
 
 @torch.no_grad()
@@ -128,8 +139,7 @@ def clip_grad_norm_per_tensor_(params: Iterable[torch.Tensor], max_norm: float) 
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:
         return torch.zeros(0)
-    norms = torch.stack([g.pow(2).flatten(1).sum(dim=1).sqrt() for g in grads])  # (n_tensors, n)
+    norms = torch.stack([torch.linalg.vector_norm(g.flatten(1), dim=1) for g in grads])  # (n_tensors, n)
     coef = max_norm / norms.clamp(min=max_norm)
-    for g, c in zip(grads, coef):
-        g.mul_(c.view(-1, *([1] * (g.dim() - 1))).to(g.dtype))
+    _scale_per_agent_(grads, list(coef.unbind(0)))
     return norms

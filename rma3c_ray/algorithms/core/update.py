@@ -211,6 +211,9 @@ class _OwnActionCritic:
         ar = torch.arange(n, device=nets.device)
         self.w_own = w0[:, S:].reshape(n, n, A, w0.shape[-1])[ar, ar]  # (n, A, H): rows of slot i, critic i
         self.critics = nets.critics
+        # the later layers, detached once (views: they share the critics' storage)
+        self.rest = [(w.detach(), b.detach()) for w, b in zip(list(nets.critics.weights)[1:],
+                                                               list(nets.critics.biases)[1:])]
 
     def __call__(self, a: torch.Tensor) -> torch.Tensor:
         """a: (n, B, A) agent i's action for critic i -> Q (n, B, 1); gradients flow to a only."""
@@ -221,12 +224,12 @@ class _OwnActionCritic:
         """mean_b Q_i(o_b, a_b) -> (n, 1, 1), all the policy losses need. The last critic layer is affine, so
         the batch mean is taken before it: mean_b(h_b W + c) = (mean_b h_b) W + c (exact). Its backward is a
         broadcast view instead of an (n, B, H) outer product."""
-        c = self.critics
         h = torch.baddbmm(self.const, a, self.w_own).relu_()
-        for k in range(1, c.n_layers - 1):
-            h = torch.baddbmm(c.biases[k].detach(), h, c.weights[k].detach()).relu_()
+        for w, b in self.rest[:-1]:
+            h = torch.baddbmm(b, h, w).relu_()
         h_mean = h.sum(dim=1, keepdim=True) / h.shape[1]  # sum: its backward is an expand (no copy)
-        return torch.baddbmm(c.biases[-1].detach(), h_mean, c.weights[-1].detach())
+        w, b = self.rest[-1]
+        return torch.baddbmm(b, h_mean, w)
 
 
 # ---- 1. critic ---------------------------------------------------------------------------------------------
