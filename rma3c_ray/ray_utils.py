@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import logging
+import signal
 import socket
+import threading
 
 from rma3c_ray.errors import UserError
 
@@ -36,10 +38,17 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
             raise UserError(f"cannot reach Ray at {address!r}: {e.strerror or e}") from None
     for name in ("ray", "ray._private"):  # Ray's own notices (e.g. "token authentication is enabled") stay quiet
         logging.getLogger(name).setLevel(logging.ERROR)
+    # ray.init replaces the SIGTERM handler with sys.exit (and its core worker prints a C++ stack on the signal):
+    # a CLI command that set one (SIGTERM = Ctrl-C: run marked KILLED, one line) gets it back
+    main = threading.current_thread() is threading.main_thread()
+    term = signal.getsignal(signal.SIGTERM) if main else None
     try:
         ray.init(address=address, num_cpus=num_cpus if not address else None, include_dashboard=False,
                  log_to_driver=False, configure_logging=False)
     except (ConnectionError, ValueError, RuntimeError) as e:
         raise UserError(f"cannot reach Ray at {address!r}: {str(e).strip().splitlines()[0][:200]}") from None
+    finally:
+        if callable(term):
+            signal.signal(signal.SIGTERM, term)
     for name in ("ray", "ray.rllib", "ray.tune", "ray.train"):  # after init: Ray configures its loggers
         logging.getLogger(name).setLevel(logging.ERROR)

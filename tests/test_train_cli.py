@@ -211,3 +211,28 @@ def test_full_disk_stops_with_one_line_and_keeps_the_last_checkpoint(tmp_path, s
     run_id = json.loads((run_dir / "run.json").read_text())["mlflow_run_id"]
     run_ = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_run(run_id)
     assert run_.info.status == "FAILED" and "No space left" in run_.data.tags["failure_reason"]
+
+
+def test_sigterm_stops_train_like_ctrl_c(tmp_path):
+    """SIGTERM (kill, a scheduler, docker stop) mid-training: one line, exit 130, the MLflow run KILLED, no stack
+    dump. ray.init replaces the handler with sys.exit (the run then ended FAILED, with a C++ stack on stderr)."""
+    import signal
+    import time
+
+    args = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "4000", "--seed", "5", "--num-cpus", "1",
+            *TINY_SETS[:10]]
+    proc = subprocess.Popen([sys.executable, "-m", "rma3c_ray.cli", *args], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    first = proc.stdout.readline()  # the first progress line: Ray is up, the run is open
+    assert "iter 1 |" in first, first
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-1500:]
+    assert err.strip().splitlines()[-1] == "rma3c-ray: interrupted"
+    assert "SIGTERM received" not in err and "Traceback" not in err, err[-1500:]
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    (r,) = client.search_runs([client.get_experiment_by_name("rma3c-ray").experiment_id])
+    assert r.info.status == "KILLED"
