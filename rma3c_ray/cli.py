@@ -164,6 +164,18 @@ def _quiet_libraries() -> None:
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
+def _disconnect_ray() -> None:
+    """After an interrupt: leave Ray now. Otherwise Tune's exit hook asks the GCS to forget its registrations,
+    and when the signal went to the whole process group (a scheduler) the GCS is gone: 60 s of retries, then a
+    C++ error line and exit 1."""
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        try:
+            ray.shutdown()
+        except Exception:  # noqa: BLE001 - leaving anyway
+            pass
+
+
 def main(argv: list[str] | None = None) -> int:
     _quiet_libraries()
     try:
@@ -174,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("rma3c-ray: interrupted", file=sys.stderr)
+        _disconnect_ray()
         return 130
     except OSError as e:  # a file system problem we did not anticipate: still one line, no traceback
         where = f" ({e.filename})" if getattr(e, "filename", None) else ""

@@ -237,6 +237,28 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     assert r.returncode == 0 and len(_trial_runs(_runs(db, "sweep-kt"))) == 4
 
 
+def test_sigterm_to_the_sweeps_process_group_is_one_line_and_closes_its_runs(tmp_path):
+    """A scheduler's stop: SIGTERM to the driver and every Ray process it started. The driver says one line and
+    exits 130 within seconds, its MLflow runs closed (KILLED, resumable), not RUNNING. (Before: Tune's exit hook
+    retried the dead GCS for 60 s, then a C++ error line and exit 1.)"""
+    f = _write_sweep(tmp_path, episodes=120)
+    out = tmp_path / "out"
+    p = subprocess.Popen(CLI + ["sweep", str(f), "--out", str(out), "--num-cpus", "1"], cwd=tmp_path,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    trials = out / "kt" / "trials"
+    deadline = time.time() + 180
+    while time.time() < deadline and p.poll() is None and not any(_mid_training(d) for d in trials.glob("*")):
+        time.sleep(0.3)
+    assert p.poll() is None, p.stderr.read()
+    os.killpg(p.pid, signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err[-2000:]
+    assert err.strip().splitlines()[-1] == "rma3c-ray: interrupted" and "GCS" not in err, err[-2000:]
+    df = _runs(tmp_path / "mlflow.db", "sweep-kt")
+    assert len(_trial_runs(df)) >= 1 and "RUNNING" not in set(df["status"])
+    assert set(df[df["tags.rma3c.role"] == "sweep"]["status"]) == {"KILLED"}
+
+
 @pytest.mark.slow
 def test_sweep_on_two_node_cluster(tmp_path):
     """A two-node ray.cluster_utils.Cluster (1 CPU each): trials are spread over both nodes, two at a time."""
