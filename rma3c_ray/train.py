@@ -201,6 +201,16 @@ def config_params(cfg) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ run dir
+class _DirLock:
+    def __init__(self, fd: int):
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing the descriptor drops the flock
+            self.fd = None
+
+
 class RunDir:
     def __init__(self, root: Path):
         self.root = root
@@ -217,6 +227,21 @@ class RunDir:
         tmp = self.meta_file.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(meta, indent=2))
         os.replace(tmp, self.meta_file)
+
+    def lock(self) -> "_DirLock":
+        """An exclusive lock on the run directory for as long as this process trains in it. The OS drops it when
+        the process ends, however it ends (SIGKILL included), so it never goes stale. A second ``train`` or
+        ``--resume`` of a live run is refused instead of writing the same checkpoints and MLflow run twice."""
+        import fcntl
+
+        fd = os.open(self.root, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise UserError(f"run directory {self.root} is in use: another rma3c-ray process is training this run; "
+                            f"wait for it to end or stop it, then --resume") from None
+        return _DirLock(fd)
 
     def latest(self) -> Path | None:
         f = self.root / "latest"
@@ -286,6 +311,16 @@ def train(args: TrainArgs) -> dict:
     cfg = build_config(args.algo, args.env, args.seed, args.perturb, settings)
 
     ensure_writable(run_dir.root, "run directory")
+    lock = run_dir.lock()
+    try:
+        return _train_locked(args, run_dir, meta, settings, cfg)
+    finally:
+        lock.release()
+
+
+def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings: dict, cfg) -> dict:
+    import mlflow
+    from mlflow.tracking import MlflowClient
 
     mlflow.set_tracking_uri(args.tracking_uri)
     check_tracking_server(args.tracking_uri)

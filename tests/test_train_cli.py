@@ -213,9 +213,11 @@ def test_full_disk_stops_with_one_line_and_keeps_the_last_checkpoint(tmp_path, s
     assert run_.info.status == "FAILED" and "No space left" in run_.data.tags["failure_reason"]
 
 
-def test_sigterm_stops_train_like_ctrl_c(tmp_path):
-    """SIGTERM (kill, a scheduler, docker stop) mid-training: one line, exit 130, the MLflow run KILLED, no stack
-    dump. ray.init replaces the handler with sys.exit (the run then ended FAILED, with a C++ stack on stderr)."""
+def test_a_live_run_refuses_a_second_resume_and_sigterm_stops_it_like_ctrl_c(tmp_path):
+    """While a training runs, a second ``--resume`` of it is refused in one line (it used to train the same run a
+    second time: the same checkpoints, every later metric logged twice). Then SIGTERM (kill, a scheduler, docker
+    stop): one line, exit 130, the MLflow run KILLED, no stack dump (ray.init had replaced the handler with
+    sys.exit: the run ended FAILED and the process aborted with a C++ stack)."""
     import signal
     import time
 
@@ -225,7 +227,8 @@ def test_sigterm_stops_train_like_ctrl_c(tmp_path):
                             stderr=subprocess.PIPE, text=True)
     first = proc.stdout.readline()  # the first progress line: Ray is up, the run is open
     assert "iter 1 |" in first, first
-    time.sleep(1.0)
+    second = run([*args, "--resume"], tmp_path)
+    assert second.returncode == 2 and second.stderr.count("\n") == 1 and "is in use" in second.stderr, second.stderr
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-1500:]
@@ -236,3 +239,16 @@ def test_sigterm_stops_train_like_ctrl_c(tmp_path):
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     (r,) = client.search_runs([client.get_experiment_by_name("rma3c-ray").experiment_id])
     assert r.info.status == "KILLED"
+
+
+def test_run_dir_lock_is_exclusive_released_and_writes_nothing(tmp_path):
+    from rma3c_ray.errors import UserError
+    from rma3c_ray.train import RunDir
+
+    rd = RunDir(tmp_path)
+    held = rd.lock()
+    with pytest.raises(UserError, match="in use"):
+        rd.lock()
+    held.release()
+    rd.lock().release()  # free again once released (a process that ends releases it too)
+    assert list(tmp_path.iterdir()) == []
