@@ -201,6 +201,20 @@ def config_params(cfg) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ run dir
+def lock_dir(path: Path, in_use: str) -> "_DirLock":
+    """An exclusive flock on the directory itself (nothing is written). The OS drops it when the process ends,
+    however it ends (SIGKILL included), so it never goes stale. ``in_use``: the one-line error when held."""
+    import fcntl
+
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise UserError(in_use) from None
+    return _DirLock(fd)
+
+
 class _DirLock:
     def __init__(self, fd: int):
         self.fd = fd
@@ -229,19 +243,10 @@ class RunDir:
         os.replace(tmp, self.meta_file)
 
     def lock(self) -> "_DirLock":
-        """An exclusive lock on the run directory for as long as this process trains in it. The OS drops it when
-        the process ends, however it ends (SIGKILL included), so it never goes stale. A second ``train`` or
-        ``--resume`` of a live run is refused instead of writing the same checkpoints and MLflow run twice."""
-        import fcntl
-
-        fd = os.open(self.root, os.O_RDONLY)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            raise UserError(f"run directory {self.root} is in use: another rma3c-ray process is training this run; "
-                            f"wait for it to end or stop it, then --resume") from None
-        return _DirLock(fd)
+        """Held while this process trains in the run directory: a second ``train`` or ``--resume`` of a live
+        run is refused instead of writing the same checkpoints and MLflow run twice."""
+        return lock_dir(self.root, f"run directory {self.root} is in use: another rma3c-ray process is training "
+                                   f"this run; wait for it to end or stop it, then --resume")
 
     def latest(self) -> Path | None:
         f = self.root / "latest"
@@ -287,9 +292,6 @@ def _fmt(v) -> str:
 
 def train(args: TrainArgs) -> dict:
     """Run (or resume) one training; returns a summary dict."""
-    import mlflow
-    from mlflow.tracking import MlflowClient
-
     if not isinstance(args.episodes, int) or args.episodes < 1:
         raise UserError(f"--episodes must be a positive integer, got {args.episodes!r}")
     if args.checkpoint_every < 1:

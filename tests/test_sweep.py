@@ -237,19 +237,26 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     assert r.returncode == 0 and len(_trial_runs(_runs(db, "sweep-kt"))) == 4
 
 
-def test_sigterm_to_the_sweeps_process_group_is_one_line_and_closes_its_runs(tmp_path):
-    """A scheduler's stop: SIGTERM to the driver and every Ray process it started. The driver says one line and
-    exits 130 within seconds, its MLflow runs closed (KILLED, resumable), not RUNNING. (Before: Tune's exit hook
-    retried the dead GCS for 60 s, then a C++ error line and exit 1.)"""
+def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_line(tmp_path):
+    """While a sweep runs, ``sweep --resume`` of it from another process is refused in one line (before: it ran
+    the same trials again, and Tune printed a traceback for each one it found busy). Then a scheduler's stop:
+    SIGTERM to the driver and every Ray process it started. The driver says one line and exits 130 within
+    seconds, its MLflow runs closed (KILLED, resumable), not RUNNING. (Before: Tune's exit hook retried the dead
+    GCS for 60 s, then a C++ error line and exit 1.)"""
     f = _write_sweep(tmp_path, episodes=120)
     out = tmp_path / "out"
-    p = subprocess.Popen(CLI + ["sweep", str(f), "--out", str(out), "--num-cpus", "1"], cwd=tmp_path,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    cmd = CLI + ["sweep", str(f), "--out", str(out), "--num-cpus", "1"]
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
     trials = out / "kt" / "trials"
     deadline = time.time() + 180
     while time.time() < deadline and p.poll() is None and not any(_mid_training(d) for d in trials.glob("*")):
         time.sleep(0.3)
     assert p.poll() is None, p.stderr.read()
+    second = subprocess.run(cmd + ["--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2 and second.stderr.count("\n") == 1 and "is in use" in second.stderr, \
+        second.stderr[-2000:]
+    assert p.poll() is None  # the first driver goes on
     os.killpg(p.pid, signal.SIGTERM)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err[-2000:]

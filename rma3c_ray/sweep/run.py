@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.train import absolute_uri, ensure_writable
+from rma3c_ray.train import absolute_uri, ensure_writable, lock_dir
 from rma3c_ray.sweep.spec import EVAL_METRIC_KEY, SweepSpec, Trial, load_spec, rma3c_key
 
 DEFAULT_OUT = "sweeps_out"
@@ -299,10 +299,20 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
     client = _mlflow_client(tracking_uri)
+    ensure_writable(sd.root, "sweep directory")
+    lock = lock_dir(sd.root, f"{sd.root} is in use: another rma3c-ray sweep is running it; wait for it to end "
+                             f"or stop it, then --resume")
+    try:
+        return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet)
+    finally:
+        lock.release()
+
+
+def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
+                      quiet: bool) -> dict:
     import ray
 
-    ensure_writable(sd.root, "sweep directory")
-
+    sweep_file = sd.root / SWEEP_FILE
     if stored is None:
         exp = client.get_experiment_by_name(spec.experiment)
         exp_id = exp.experiment_id if exp else client.create_experiment(spec.experiment)
