@@ -182,7 +182,10 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         return args.func(args)
     except UserError as e:
-        print(f"rma3c-ray: error: {e}", file=sys.stderr)
+        # raised in a Ray task, it arrives as a RayTaskError that is also a UserError, and its text is the remote
+        # traceback: report the original's one line
+        cause = getattr(e, "cause", None)
+        print(f"rma3c-ray: error: {cause if isinstance(cause, UserError) else e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("rma3c-ray: interrupted", file=sys.stderr)

@@ -15,7 +15,8 @@ def add_evaluate_parser(sub) -> None:
     src.add_argument("--run-dir", help="run directory of rma3c-ray train (its latest checkpoint is used)")
     src.add_argument("--run-id", help="MLflow run id of a finished training (its final checkpoint is used)")
     p.add_argument("--perturb", default="none",
-                   help="none | noise | adversary:<RMA3C checkpoint dir or MLflow run id> | best-response")
+                   help="none | noise | adversary:<RMA3C checkpoint, run directory or MLflow run id> | "
+                        "best-response")
     p.add_argument("--episodes", type=int, default=2000)
     p.add_argument("--runs", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
@@ -34,12 +35,8 @@ def _cmd_evaluate(a) -> int:
         raise UserError(f"--episodes and --runs must be positive, got {a.episodes} and {a.runs}")
     if a.d is not None:
         check_budget(a.d)
-    if a.perturb.startswith("adversary:"):  # an RMA3C run id instead of a checkpoint directory
-        src = a.perturb.split(":", 1)[1]
-        if not Path(src).exists() and _looks_like_run_id(src):
-            a.perturb = f"adversary:{checkpoint_of_run(src, a.tracking_uri)}"
     if a.perturb != "best-response":
-        parse_perturb(a.perturb)
+        parse_perturb(a.perturb)  # before any file is read: a malformed spec is the first thing reported
     meta = None
     if a.run_id:
         ckpt = Path(checkpoint_of_run(a.run_id, a.tracking_uri))
@@ -62,7 +59,9 @@ def _cmd_evaluate(a) -> int:
             meta = json.loads(rd_meta.read_text())
     from rma3c_ray.algorithms.common.perturbers import load_policy
 
-    load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
+    policy = load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
+    if a.perturb != "best-response":
+        a.perturb = resolve_perturb(a.perturb, a.tracking_uri, obs_dims=policy.get("meta", {}).get("obs_dims"))
     from rma3c_ray.ray_utils import init_ray
 
     init_ray()
@@ -90,6 +89,30 @@ def _cmd_evaluate(a) -> int:
         print(f"{a.perturb}: mean {res['mean']:.2f} +- {res['std_episodes']:.2f} over episodes, "
               f"+- {res['std_runs']:.2f} over {a.runs} runs")
     return 0
+
+
+def resolve_perturb(perturb: str, tracking_uri: str | None, obs_dims=None) -> str:
+    """``adversary:<source>`` with the source made a checkpoint directory, once, here in the driver: a run
+    directory of ``rma3c-ray train`` means its latest complete checkpoint, a 32-hex MLflow run id the final
+    checkpoint that run recorded. The adversaries are then loaded and checked, so a bad source is one line
+    before any Ray task starts. Other perturbations are returned as they are."""
+    if not perturb.startswith("adversary:"):
+        return perturb
+    src = perturb.split(":", 1)[1]
+    p = Path(src)
+    if p.is_dir() and (p / "run.json").is_file():
+        from rma3c_ray.train import RunDir
+
+        ckpt = RunDir(p.resolve()).latest()
+        if ckpt is None:
+            raise UserError(f"run directory {src} has no complete checkpoint yet")
+        src = str(ckpt)
+    elif not p.exists() and _looks_like_run_id(src):
+        src = checkpoint_of_run(src, tracking_uri)
+    from rma3c_ray.algorithms.common.perturbers import load_adversaries
+
+    load_adversaries(src, None if obs_dims is None else {"obs_dims": obs_dims})  # complete, right task
+    return f"adversary:{src}"
 
 
 def _looks_like_run_id(text: str) -> bool:

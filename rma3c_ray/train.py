@@ -500,7 +500,8 @@ def add_train_parser(sub) -> None:
     p.add_argument("--env", required=True, help=f"task: one of {', '.join(TASKS)}")
     p.add_argument("--episodes", type=int, required=True, help="training budget in episodes")
     p.add_argument("--seed", type=str, default="0")
-    p.add_argument("--perturb", default="none", help="training perturbation: none | noise | adversary:<RMA3C checkpoint>")
+    p.add_argument("--perturb", default="none", help="training perturbation: none | noise | "
+                   "adversary:<RMA3C checkpoint, run directory or MLflow run id>")
     p.add_argument("--config", dest="config_file", help="YAML file of settings (see the algorithm's config)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting (repeatable), e.g. --set warmup_steps=5000")
@@ -530,7 +531,13 @@ def _cmd_train(a) -> int:
         seed = int(a.seed)
     except ValueError:
         raise UserError(f"--seed must be an integer, got {a.seed!r}") from None
-    args = TrainArgs(algo=a.algo, env=a.env, episodes=a.episodes, seed=seed, perturb=a.perturb,
+    from rma3c_ray.evaluate_cli import resolve_perturb
+    from rma3c_ray.envs import parse_perturb
+
+    parse_perturb(a.perturb)
+    # a run directory or MLflow run id as chi*'s source: its checkpoint, fixed once for every env runner
+    perturb = a.perturb if a.resume else resolve_perturb(a.perturb, a.tracking_uri)
+    args = TrainArgs(algo=a.algo, env=a.env, episodes=a.episodes, seed=seed, perturb=perturb,
                      config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
                      experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,
                      resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet)

@@ -89,3 +89,29 @@ def test_solve_round_trip(tmp_path):
     out = run("solve", str(f))
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["value"] == pytest.approx(100, rel=1e-12)
+
+
+def test_a_user_error_raised_in_a_ray_task_is_reported_in_one_line(monkeypatch, capsys):
+    """Ray re-raises a task's exception as a RayTaskError that is also an instance of the original class, with
+    the remote traceback as its text: the CLI reports the original's one line."""
+    import argparse
+
+    from ray.exceptions import RayTaskError
+
+    from rma3c_ray import cli
+    from rma3c_ray.errors import UserError
+
+    err = RayTaskError("_eval_run", "Traceback (most recent call last):\n  File \"x.py\", line 1\nUserError: bad",
+                       UserError("bad source")).as_instanceof_cause()
+    assert isinstance(err, UserError) and "\n" in str(err)
+
+    def fail(_):
+        raise err
+
+    class Parser:
+        def parse_args(self, argv):
+            return argparse.Namespace(func=fail)
+
+    monkeypatch.setattr(cli, "build_parser", Parser)
+    assert cli.main([]) == 2
+    assert capsys.readouterr().err == "rma3c-ray: error: bad source\n"

@@ -31,6 +31,12 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     second = json.loads(out2.stdout.strip().splitlines()[-1])
     assert second["run_id"] == first["run_id"] and second["resumed_from"]
     assert second["iterations"] == 2 * first["iterations"]
+    # its run directory as chi*'s source: the latest checkpoint, fixed once in the driver
+    ev = run(["evaluate", "--run-dir", "runs/rma3c-cn-s2-none", "--perturb", "adversary:runs/rma3c-cn-s2-none",
+              "--episodes", "4", "--runs", "1", "--json"], tmp_path)
+    assert ev.returncode == 0, ev.stderr[-1500:]
+    res = json.loads(ev.stdout[ev.stdout.index("{"):])
+    assert res["perturb"] == f"adversary:{second['checkpoint']}"
 
     from mlflow.tracking import MlflowClient
 
@@ -128,6 +134,10 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     assert r.data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
     bad = run(["evaluate", "--checkpoint", str(tmp_path / "nope")], tmp_path)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    # chi* from a run without adversaries: refused in the driver, one line (it was a remote traceback)
+    bad = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "adversary:runs/maddpg-cn-s0-none"],
+              tmp_path)
+    assert bad.returncode == 2 and "has no adversaries" in bad.stderr and bad.stderr.count("\n") == 1, bad.stderr
     # by MLflow run id: the run's final checkpoint; the result lands in that run
     ev = run(["evaluate", "--run-id", r.info.run_id, "--episodes", "8", "--runs", "2", "--json"], tmp_path)
     assert ev.returncode == 0, ev.stderr[-1500:]

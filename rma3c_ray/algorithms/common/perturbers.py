@@ -41,15 +41,16 @@ def load_policy(source: str) -> dict:
         raise UserError(f"cannot read policy from {f}: {type(e).__name__}") from None
 
 
-def load_adversaries(source: str, expect: dict) -> dict:
+def load_adversaries(source: str, expect: dict | None) -> dict:
     """chi* of an RMA3C checkpoint: {"state_dict": StackedMLP state, "meta": ...}. ``expect["obs_dims"]`` is
-    the task's observation sizes; a checkpoint from another task (or without adversaries) is a UserError."""
+    the task's observation sizes (None: not checked); a checkpoint from another task (or without adversaries)
+    is a UserError."""
     blob = load_policy(source)
     meta = blob.get("meta", {})
     adv = {k[len(ADVERSARY_PREFIX):]: v for k, v in blob["state_dict"].items() if k.startswith(ADVERSARY_PREFIX)}
     if not adv:
         raise UserError(f"checkpoint {source!r} ({meta.get('algo')}) has no adversaries: chi* comes from an RMA3C run")
-    if list(meta.get("obs_dims", [])) != list(expect["obs_dims"]):
+    if expect is not None and list(meta.get("obs_dims", [])) != list(expect["obs_dims"]):
         raise UserError(f"adversaries at {source!r} were trained on task {meta.get('task')!r} with observation "
                         f"sizes {meta.get('obs_dims')}; this run's task needs {list(expect['obs_dims'])}")
     return {"state_dict": adv, "meta": meta}
