@@ -78,7 +78,8 @@ def _cmd_evaluate(a) -> int:
                                                      flush=True))
         perturb = f"adversary:{br_dir}"
     print(f"evaluating {ckpt} under {a.perturb}: {a.runs} runs x {a.episodes} episodes ...", flush=True)
-    res = evaluate_protocol(str(ckpt), perturb, episodes=a.episodes, runs=a.runs, seed=a.seed, d=a.d)
+    res = evaluate_protocol(str(ckpt), perturb, episodes=a.episodes, runs=a.runs, seed=a.seed, d=a.d,
+                            progress=lambda k, n, m: print(f"  run {k}/{n} done: mean {m:.2f}", flush=True))
     res["perturb"] = a.perturb
     res["checkpoint"] = str(ckpt)
     if meta is not None:

@@ -84,18 +84,29 @@ def _eval_run(checkpoint, perturb, episodes, seed, d):
 
 
 def evaluate_protocol(checkpoint: str, perturb: str = "none", *, episodes: int = 2000, runs: int = 10,
-                      seed: int = 0, d: float | None = None, parallel: bool = True) -> dict:
+                      seed: int = 0, d: float | None = None, parallel: bool = True, progress=None) -> dict:
     """The paper's test protocol: ``runs`` independent test runs of ``episodes`` episodes each (different
     seeds), in parallel as Ray tasks when Ray is initialised. Returns mean/std over all episodes and over
-    the runs' means, in paper reward units."""
+    the runs' means, in paper reward units. ``progress(done, runs, run_mean)`` is called as each run ends."""
     import ray
 
     seeds = [seed + 1000 * r for r in range(runs)]
     if parallel and ray.is_initialized():
         task = ray.remote(num_cpus=1)(_eval_run)
-        per_run = ray.get([task.remote(checkpoint, perturb, episodes, s, d) for s in seeds])
+        refs = [task.remote(checkpoint, perturb, episodes, s, d) for s in seeds]
+        index, results, left = {r: i for i, r in enumerate(refs)}, {}, list(refs)
+        while left:  # in completion order, for progress; the result keeps the seeds' order
+            ready, left = ray.wait(left, num_returns=1)
+            results[index[ready[0]]] = ray.get(ready[0])
+            if progress is not None:
+                progress(len(results), runs, float(results[index[ready[0]]].mean()))
+        per_run = [results[i] for i in range(runs)]
     else:
-        per_run = [_eval_run(checkpoint, perturb, episodes, s, d) for s in seeds]
+        per_run = []
+        for s in seeds:
+            per_run.append(_eval_run(checkpoint, perturb, episodes, s, d))
+            if progress is not None:
+                progress(len(per_run), runs, float(per_run[-1].mean()))
     allr = np.concatenate(per_run)
     means = np.array([r.mean() for r in per_run])
     return {"perturb": perturb, "episodes": int(episodes), "runs": int(runs),

@@ -127,6 +127,9 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     res = json.loads(ev.stdout[ev.stdout.index("{"):])
     assert res["runs"] == 2 and len(res["run_means"]) == 2 and res["mean"] < 0
     assert res["run_means"][0] != res["run_means"][1]  # independent test runs
+    shown = [line for line in ev.stdout.splitlines() if " done: mean " in line]  # progress, one line per run
+    assert [line.split()[1] for line in shown] == ["1/2", "2/2"]
+    assert sorted(float(line.split()[-1]) for line in shown) == sorted(round(m, 2) for m in res["run_means"])
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
