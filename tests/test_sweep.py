@@ -146,6 +146,23 @@ def _mid_training(run_dir: Path) -> bool:
         return False
 
 
+def _sweep_caught_mid_training(tmp_path: Path, after_one_finished: bool, **popen):
+    """A 4-trial sweep on 1 CPU (120 episodes each: long enough to be caught mid-way), started in its own
+    session; returns once a training is mid-way (and, if asked, another one has finished)."""
+    f = _write_sweep(tmp_path, episodes=120)
+    out = tmp_path / "out"
+    cmd = CLI + ["sweep", str(f), "--out", str(out), "--num-cpus", "1"]
+    p = subprocess.Popen(cmd, cwd=tmp_path, text=True, start_new_session=True, **popen)
+    trials = out / "kt" / "trials"
+    deadline = time.time() + 300
+    while time.time() < deadline and p.poll() is None:
+        started = [d for d in trials.glob("*") if not (d / "done.json").exists() and _mid_training(d)]
+        if started and (not after_one_finished or list(trials.glob("*/done.json"))):
+            break
+        time.sleep(0.3)
+    return f, cmd, p, out
+
+
 def _kill_session(sid: int, timeout: float = 20.0) -> None:
     """SIGKILL every process of session ``sid`` (the driver was started with start_new_session) until none is left."""
     deadline = time.time() + timeout
@@ -174,20 +191,9 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     """SIGKILL the sweep driver while trainings run; --resume finishes every trial with exactly one FINISHED
     MLflow run, keeps the finished ones, continues the interrupted ones from their checkpoints, and never
     oversubscribes the cluster (4 trainings queue on 1 CPU)."""
-    f = _write_sweep(tmp_path, episodes=120)  # long enough to be caught mid-way
-    out = tmp_path / "out"
-    cmd = CLI + ["sweep", str(f), "--out", str(out), "--num-cpus", "1"]
-    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                         start_new_session=True)
+    # caught when one training finished and the next one has written a checkpoint
+    f, cmd, p, out = _sweep_caught_mid_training(tmp_path, True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     trials = out / "kt" / "trials"
-    deadline = time.time() + 300
-    # wait until one training finished and the next one has written a checkpoint
-    while time.time() < deadline and p.poll() is None:
-        done = list(trials.glob("*/done.json"))
-        started = [d for d in trials.glob("*") if not (d / "done.json").exists() and _mid_training(d)]
-        if done and started:
-            break
-        time.sleep(0.5)
     assert p.poll() is None, p.stdout.read()
     # the driver and every Ray process it started, at once (a crashed machine): a trial must not get to finish
     # in the seconds fate sharing would take to reach the workers
@@ -243,15 +249,7 @@ def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_li
     SIGTERM to the driver and every Ray process it started. The driver says one line and exits 130 within
     seconds, its MLflow runs closed (KILLED, resumable), not RUNNING. (Before: Tune's exit hook retried the dead
     GCS for 60 s, then a C++ error line and exit 1.)"""
-    f = _write_sweep(tmp_path, episodes=120)
-    out = tmp_path / "out"
-    cmd = CLI + ["sweep", str(f), "--out", str(out), "--num-cpus", "1"]
-    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
-    trials = out / "kt" / "trials"
-    deadline = time.time() + 180
-    while time.time() < deadline and p.poll() is None and not any(_mid_training(d) for d in trials.glob("*")):
-        time.sleep(0.3)
+    _, cmd, p, out = _sweep_caught_mid_training(tmp_path, False, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     assert p.poll() is None, p.stderr.read()
     second = subprocess.run(cmd + ["--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert second.returncode == 2 and second.stderr.count("\n") == 1 and "is in use" in second.stderr, \
