@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 
 from rma3c_ray.errors import UserError
 
@@ -180,6 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     _quiet_libraries()
     try:
         args = build_parser().parse_args(argv)
+        if threading.current_thread() is threading.main_thread():
+            from rma3c_ray.train import _sigterm_as_interrupt
+
+            _sigterm_as_interrupt()  # every command: SIGTERM stops it like Ctrl-C (ui installs its own)
         return args.func(args)
     except UserError as e:
         # raised in a Ray task, it arrives as a RayTaskError that is also a UserError, and its text is the remote

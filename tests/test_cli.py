@@ -115,3 +115,26 @@ def test_a_user_error_raised_in_a_ray_task_is_reported_in_one_line(monkeypatch, 
     monkeypatch.setattr(cli, "build_parser", Parser)
     assert cli.main([]) == 2
     assert capsys.readouterr().err == "rma3c-ray: error: bad source\n"
+
+
+def test_sigterm_stops_any_command_like_ctrl_c():
+    """Every command, not just those that start Ray jobs: SIGTERM gives one line and exit 130 (evaluate
+    printed a C++ stack and exited 1)."""
+    import signal
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "rma3c_ray.cli", "envs", "cn", "--rollout", "1000000"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    def catches_sigterm() -> bool:  # the kernel's view: a handler for SIGTERM is installed
+        status = open(f"/proc/{p.pid}/status").read()
+        mask = int(next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1], 16)
+        return bool(mask >> (signal.SIGTERM - 1) & 1)
+
+    deadline = time.time() + 60
+    while p.poll() is None and not catches_sigterm() and time.time() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)  # into the rollout
+    assert p.poll() is None
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and err == "rma3c-ray: interrupted\n", err
