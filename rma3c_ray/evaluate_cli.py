@@ -82,13 +82,13 @@ def _cmd_evaluate(a) -> int:
                             progress=lambda k, n, m: print(f"  run {k}/{n} done: mean {m:.2f}", flush=True))
     res["perturb"] = a.perturb
     res["checkpoint"] = str(ckpt)
-    if meta is not None:
-        _log_to_mlflow(meta, a, res)
-    if a.json:
-        print(json.dumps(res, indent=2))
+    if a.json:  # the result first: if MLflow refuses it below, it is still on the screen
+        print(json.dumps(res, indent=2), flush=True)
     else:
         print(f"{a.perturb}: mean {res['mean']:.2f} +- {res['std_episodes']:.2f} over episodes, "
-              f"+- {res['std_runs']:.2f} over {a.runs} runs")
+              f"+- {res['std_runs']:.2f} over {a.runs} runs", flush=True)
+    if meta is not None:
+        _log_to_mlflow(meta, a, res)
     return 0
 
 

@@ -137,6 +137,11 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     assert r.data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
     bad = run(["evaluate", "--checkpoint", str(tmp_path / "nope")], tmp_path)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    # a store that does not hold the run: one line, exit 2, and the result is still printed (it was lost)
+    other = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--episodes", "4", "--runs", "1", "--json",
+                 "--tracking-uri", f"sqlite:///{tmp_path / 'other.db'}"], tmp_path)
+    assert other.returncode == 2 and "not logged to MLflow" in other.stderr, other.stderr[-1500:]
+    assert json.loads(other.stdout[other.stdout.index("{"):])["runs"] == 1
     # chi* from a run without adversaries: refused in the driver, one line (it was a remote traceback)
     bad = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "adversary:runs/maddpg-cn-s0-none"],
               tmp_path)
