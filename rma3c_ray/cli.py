@@ -177,13 +177,20 @@ def _disconnect_ray() -> None:
             pass
 
 
+def _sigterm_as_interrupt() -> None:
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     _quiet_libraries()
     try:
         args = build_parser().parse_args(argv)
         if threading.current_thread() is threading.main_thread():
-            from rma3c_ray.train import _sigterm_as_interrupt
-
             _sigterm_as_interrupt()  # every command: SIGTERM stops it like Ctrl-C (ui installs its own)
         return args.func(args)
     except UserError as e:

@@ -26,9 +26,6 @@ def _cmd_demo(a) -> int:
     from rma3c_ray.report import build_report, resolve_sweep
     from rma3c_ray.sweep.run import SWEEP_FILE, run_sweep
     from rma3c_ray.sweep.spec import load_spec
-    from rma3c_ray.train import _sigterm_as_interrupt
-
-    _sigterm_as_interrupt()
     t0 = time.time()
     name = load_spec(DEMO_SPEC).name
     sweep_dir = Path(a.out).resolve() / name

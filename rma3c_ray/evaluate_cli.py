@@ -37,6 +37,8 @@ def _cmd_evaluate(a) -> int:
         check_budget(a.d)
     if a.perturb != "best-response":
         parse_perturb(a.perturb)  # before any file is read: a malformed spec is the first thing reported
+    from rma3c_ray.tracking import checkpoint_of_run
+
     meta = None
     if a.run_id:
         ckpt = Path(checkpoint_of_run(a.run_id, a.tracking_uri))
@@ -57,7 +59,7 @@ def _cmd_evaluate(a) -> int:
         rd_meta = ckpt.parent.parent / "run.json"
         if rd_meta.is_file():
             meta = json.loads(rd_meta.read_text())
-    from rma3c_ray.algorithms.common.perturbers import load_policy
+    from rma3c_ray.algorithms.common.perturbers import load_policy, resolve_perturb
 
     policy = load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
     if a.perturb != "best-response":
@@ -90,52 +92,6 @@ def _cmd_evaluate(a) -> int:
     if meta is not None:
         _log_to_mlflow(meta, a, res)
     return 0
-
-
-def resolve_perturb(perturb: str, tracking_uri: str | None, obs_dims=None) -> str:
-    """``adversary:<source>`` with the source made a checkpoint directory, once, here in the driver: a run
-    directory of ``rma3c-ray train`` means its latest complete checkpoint, a 32-hex MLflow run id the final
-    checkpoint that run recorded. The adversaries are then loaded and checked, so a bad source is one line
-    before any Ray task starts. Other perturbations are returned as they are."""
-    if not perturb.startswith("adversary:"):
-        return perturb
-    src = perturb.split(":", 1)[1]
-    p = Path(src)
-    if p.is_dir() and (p / "run.json").is_file():
-        from rma3c_ray.train import RunDir
-
-        ckpt = RunDir(p.resolve()).latest()
-        if ckpt is None:
-            raise UserError(f"run directory {src} has no complete checkpoint yet")
-        src = str(ckpt)
-    elif not p.exists() and _looks_like_run_id(src):
-        src = checkpoint_of_run(src, tracking_uri)
-    from rma3c_ray.algorithms.common.perturbers import load_adversaries
-
-    load_adversaries(src, None if obs_dims is None else {"obs_dims": obs_dims})  # complete, right task
-    return f"adversary:{src}"
-
-
-def _looks_like_run_id(text: str) -> bool:
-    return len(text) == 32 and all(c in "0123456789abcdef" for c in text)
-
-
-def checkpoint_of_run(run_id: str, tracking_uri: str | None) -> str:
-    """The final checkpoint a finished ``rma3c-ray train`` run recorded in its ``checkpoint_path`` tag."""
-    from mlflow.tracking import MlflowClient
-
-    from rma3c_ray.train import DEFAULT_TRACKING_URI, absolute_uri
-
-    uri = absolute_uri(tracking_uri or DEFAULT_TRACKING_URI)
-    try:
-        run = MlflowClient(uri).get_run(run_id)
-    except Exception as e:  # noqa: BLE001 - unknown id, unusable store
-        raise UserError(f"no MLflow run {run_id!r} in {uri}: {str(e).strip().splitlines()[0][:160]}") from None
-    path = run.data.tags.get("checkpoint_path")
-    if not path:
-        raise UserError(f"MLflow run {run_id} has no final checkpoint (status {run.info.status}); "
-                        "evaluate a finished training, or use --run-dir for its latest checkpoint")
-    return path
 
 
 def _log_to_mlflow(meta: dict, a, res: dict) -> None:

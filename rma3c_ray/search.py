@@ -376,9 +376,8 @@ def add_tune_parser(sub) -> None:
 
 
 def _cmd_tune(a) -> int:
-    from rma3c_ray.train import _parse_overrides, _sigterm_as_interrupt
+    from rma3c_ray.train import _parse_overrides
 
-    _sigterm_as_interrupt()
     summary = run_search(a.algo, a.env, a.trials, episodes=a.episodes, storage=a.storage, study=a.study, seed=a.seed,
                          parallel=a.parallel, settings=_parse_overrides(a.overrides), tracking_uri=a.tracking_uri,
                          out=a.out, address=a.address, num_cpus=a.num_cpus, export=a.export, quiet=a.quiet)

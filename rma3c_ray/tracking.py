@@ -1,4 +1,6 @@
-"""MLflow runs whose process died: a run records the host and pid that drive it; any later command on that host
+"""MLflow helpers shared by the commands.
+
+Runs whose process died: a run records the host and pid that drive it; any later command on that host
 that opens the experiment marks the RUNNING runs of dead processes FAILED, so no run stays RUNNING forever.
 (``--resume`` reopens such a run: FAILED -> RUNNING -> FINISHED.)"""
 
@@ -6,6 +8,8 @@ from __future__ import annotations
 
 import os
 import socket
+
+from rma3c_ray.errors import UserError
 
 HOST_TAG, PID_TAG = "rma3c.host", "rma3c.pid"
 
@@ -40,3 +44,21 @@ def close_dead_runs(client, experiment_id: str, keep: str | None = None) -> list
             client.set_terminated(r.info.run_id, "FAILED")
             closed.append(r.info.run_id)
     return closed
+
+
+def checkpoint_of_run(run_id: str, tracking_uri: str | None) -> str:
+    """The final checkpoint a finished ``rma3c-ray train`` run recorded in its ``checkpoint_path`` tag."""
+    from mlflow.tracking import MlflowClient
+
+    from rma3c_ray.train import DEFAULT_TRACKING_URI, absolute_uri
+
+    uri = absolute_uri(tracking_uri or DEFAULT_TRACKING_URI)
+    try:
+        run = MlflowClient(uri).get_run(run_id)
+    except Exception as e:  # noqa: BLE001 - unknown id, unusable store
+        raise UserError(f"no MLflow run {run_id!r} in {uri}: {str(e).strip().splitlines()[0][:160]}") from None
+    path = run.data.tags.get("checkpoint_path")
+    if not path:
+        raise UserError(f"MLflow run {run_id} has no final checkpoint (status {run.info.status}); "
+                        "evaluate a finished training, or use --run-dir for its latest checkpoint")
+    return path

@@ -216,6 +216,8 @@ def lock_dir(path: Path, in_use: str) -> "_DirLock":
 
 
 class _DirLock:
+    """Held from ``lock_dir`` until ``release()`` (or the end of a ``with`` block)."""
+
     def __init__(self, fd: int):
         self.fd = fd
 
@@ -223,6 +225,12 @@ class _DirLock:
         if self.fd is not None:
             os.close(self.fd)  # closing the descriptor drops the flock
             self.fd = None
+
+    def __enter__(self) -> "_DirLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 class RunDir:
@@ -313,11 +321,8 @@ def train(args: TrainArgs) -> dict:
     cfg = build_config(args.algo, args.env, args.seed, args.perturb, settings)
 
     ensure_writable(run_dir.root, "run directory")
-    lock = run_dir.lock()
-    try:
+    with run_dir.lock():
         return _train_locked(args, run_dir, meta, settings, cfg)
-    finally:
-        lock.release()
 
 
 def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings: dict, cfg) -> dict:
@@ -517,33 +522,24 @@ def add_train_parser(sub) -> None:
     p.set_defaults(func=_cmd_train)
 
 
-def _sigterm_as_interrupt() -> None:
-    import signal
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
-
-
 def _cmd_train(a) -> int:
     try:
         seed = int(a.seed)
     except ValueError:
         raise UserError(f"--seed must be an integer, got {a.seed!r}") from None
-    from rma3c_ray.evaluate_cli import resolve_perturb
+    from rma3c_ray.algorithms.common.perturbers import resolve_perturb
     from rma3c_ray.envs import parse_perturb
 
-    parse_perturb(a.perturb)
-    # a run directory or MLflow run id as chi*'s source: its checkpoint, fixed once for every env runner
-    perturb = a.perturb if a.resume else resolve_perturb(a.perturb, a.tracking_uri)
+    if a.resume:  # the run's own perturbation comes back from run.json; a malformed flag is still an error
+        perturb = str(parse_perturb(a.perturb))
+    else:  # a run directory or MLflow run id as chi*'s source: its checkpoint, fixed once for every env runner
+        perturb = resolve_perturb(a.perturb, a.tracking_uri)
     args = TrainArgs(algo=a.algo, env=a.env, episodes=a.episodes, seed=seed, perturb=perturb,
                      config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
                      experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,
                      resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet)
     from rma3c_ray.errors import NumericalFault
 
-    _sigterm_as_interrupt()
     try:
         summary = train(args)
     except NumericalFault as e:

@@ -237,7 +237,6 @@ def test_a_live_run_refuses_a_second_resume_and_sigterm_stops_it_like_ctrl_c(tmp
     stop): one line, exit 130, the MLflow run KILLED, no stack dump (ray.init had replaced the handler with
     sys.exit: the run ended FAILED and the process aborted with a C++ stack)."""
     import signal
-    import time
 
     args = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "4000", "--seed", "5", "--num-cpus", "1",
             *TINY_SETS[:10]]
@@ -264,9 +263,13 @@ def test_run_dir_lock_is_exclusive_released_and_writes_nothing(tmp_path):
     from rma3c_ray.train import RunDir
 
     rd = RunDir(tmp_path)
-    held = rd.lock()
-    with pytest.raises(UserError, match="in use"):
-        rd.lock()
-    held.release()
-    rd.lock().release()  # free again once released (a process that ends releases it too)
+    with rd.lock():
+        with pytest.raises(UserError, match="in use"):
+            rd.lock()
+    rd.lock().release()  # free again once the block ends (a process that ends releases it too)
+    with pytest.raises(RuntimeError, match="boom"):  # an error inside the block releases it as well
+        with rd.lock():
+            raise RuntimeError("boom")
+    with rd.lock():
+        pass
     assert list(tmp_path.iterdir()) == []

@@ -300,12 +300,9 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
     client = _mlflow_client(tracking_uri)
     ensure_writable(sd.root, "sweep directory")
-    lock = lock_dir(sd.root, f"{sd.root} is in use: another rma3c-ray sweep is running it; wait for it to end "
-                             f"or stop it, then --resume")
-    try:
+    with lock_dir(sd.root, f"{sd.root} is in use: another rma3c-ray sweep is running it; wait for it to end or "
+                           f"stop it, then --resume"):
         return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet)
-    finally:
-        lock.release()
 
 
 def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
@@ -425,8 +422,6 @@ def add_sweep_parser(sub) -> None:
 
 
 def _cmd_sweep(a) -> int:
-    from rma3c_ray.train import _sigterm_as_interrupt
-
     if a.num_cpus is not None and a.num_cpus < 1:
         raise UserError(f"--num-cpus must be >= 1, got {a.num_cpus}")
     if a.check:
@@ -437,7 +432,6 @@ def _cmd_sweep(a) -> int:
             print(f"skipped {what}: {why}")
         print(f"{len(spec.trials)} trainings")
         return 0
-    _sigterm_as_interrupt()
     summary = run_sweep(a.file, out=a.out, address=a.address, resume=a.resume, tracking_uri=a.tracking_uri,
                         num_cpus=a.num_cpus, quiet=a.quiet)
     print(json.dumps(summary), flush=True)

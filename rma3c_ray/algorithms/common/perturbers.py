@@ -56,6 +56,37 @@ def load_adversaries(source: str, expect: dict | None) -> dict:
     return {"state_dict": adv, "meta": meta}
 
 
+def resolve_perturb(perturb: str, tracking_uri: str | None, obs_dims=None) -> str:
+    """``adversary:<source>`` with the source made a checkpoint directory, once, here in the driver: a run
+    directory of ``rma3c-ray train`` means its latest complete checkpoint, a 32-hex MLflow run id the final
+    checkpoint that run recorded. The adversaries are then loaded and checked, so a bad source is one line
+    before any Ray task starts. Other (valid) perturbations are returned as they are."""
+    from rma3c_ray.envs import parse_perturb
+
+    spec = parse_perturb(perturb)  # a malformed spec: one-line UserError
+    if spec.mode != "adversary":
+        return perturb
+    src = spec.source
+    p = Path(src)
+    if p.is_dir() and (p / "run.json").is_file():
+        from rma3c_ray.train import RunDir
+
+        ckpt = RunDir(p.resolve()).latest()
+        if ckpt is None:
+            raise UserError(f"run directory {src} has no complete checkpoint yet")
+        src = str(ckpt)
+    elif not p.exists() and _looks_like_run_id(src):
+        from rma3c_ray.tracking import checkpoint_of_run
+
+        src = checkpoint_of_run(src, tracking_uri)
+    load_adversaries(src, None if obs_dims is None else {"obs_dims": obs_dims})  # complete, right task
+    return f"adversary:{src}"
+
+
+def _looks_like_run_id(text: str) -> bool:
+    return len(text) == 32 and all(c in "0123456789abcdef" for c in text)
+
+
 def build_perturber(config, nets, device="cpu") -> FixedPerturber | None:
     """The training perturbation a config asks for (``train_perturb``), or None (none / RMA3C's own chi)."""
     from rma3c_ray.algorithms.core import StackedMLP
