@@ -135,11 +135,6 @@ def _load_config_file(path: str | None) -> dict:
     return data
 
 
-# settings users may change (the algorithm's own plus a few RLlib ones); anything else is refused
-RLLIB_SETTINGS = ("num_env_runners", "num_envs_per_env_runner", "num_gpus_per_learner", "num_learners",
-                  "train_batch_size_per_learner")
-
-
 def build_config(algo: str, task: str, seed: int, perturb: str = "none", settings: dict | None = None):
     from rma3c_ray.algorithms import get_algorithm
     from rma3c_ray.envs import get_task, parse_perturb
@@ -153,15 +148,10 @@ def build_config(algo: str, task: str, seed: int, perturb: str = "none", setting
     cfg.task = task
     cfg.train_perturb = perturb
     cfg.seed = seed
-    for key, value in (settings or {}).items():
+    for key in settings or {}:
         if key in ("task", "seed", "train_perturb"):
             raise UserError(f"set {key} with its own flag, not as a setting")
-        if key in RLLIB_SETTINGS or (hasattr(cfg, key) and key in vars(cfg) and not key.startswith("_")):
-            if key == "hidden":
-                value = tuple(value) if isinstance(value, (list, tuple)) else value
-            setattr(cfg, key, value)
-        else:
-            raise UserError(f"unknown {algo} setting {key!r}")
+    cfg.settings(**(settings or {}))  # the config's declared user settings; anything else is refused
     if spec.cooperative_only and not cfg.task_info()["cooperative"]:
         raise UserError(f"{algo} supports cooperative tasks only (cn, cn4, cn6, et), as in the paper; got {task!r}")
     try:
@@ -184,20 +174,10 @@ def adversary_collapse_note(metrics: dict) -> str | None:
 
 
 def config_params(cfg) -> dict:
-    """The run's hyperparameters for MLflow (flat, strings)."""
-    keys = ["task", "reward_mode", "episode_len", "actor_lr", "critic_lr", "gamma", "tau", "hidden",
-            "train_batch_size_per_learner", "buffer_size", "warmup_steps", "train_every", "grad_clip",
-            "grad_clip_per", "logits_reg", "d", "train_perturb", "noise_std", "noise_low", "noise_high",
-            "steps_per_iteration", "num_env_runners", "num_envs_per_env_runner", "seed", "adversary_lr", "gda_steps",
-            "simultaneous_gda", "adv_eps", "adv_eps_s", "num_gpus_per_learner", "train_actors",
-            # MAPPO (marlbenchmark settings)
-            "lambda_", "clip_param", "num_epochs", "num_mini_batch", "entropy_coeff", "vf_clip_param",
-            "huber_delta", "use_valuenorm", "value_norm_beta", "opti_eps", "layer_norm", "vf_loss_coeff"]
-    out = {"algo": cfg.algo_name}
-    for k in keys:
-        if hasattr(cfg, k):
-            out[k] = str(getattr(cfg, k))
-    return out
+    """The run's hyperparameters for MLflow (flat, strings): its flags and every user setting it declares
+    (plus MAPPO's derived batch size)."""
+    keys = ["task", "train_perturb", "seed", *cfg.user_settings(), "train_batch_size_per_learner"]
+    return {"algo": cfg.algo_name, **{k: str(getattr(cfg, k)) for k in dict.fromkeys(keys)}}
 
 
 # ------------------------------------------------------------------------------------------ run dir

@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+from rma3c_ray.algorithms import ALGORITHMS
+
 TINY_SETS = ["--set", "warmup_steps=256", "--set", "buffer_size=5000", "--set", "train_batch_size_per_learner=64",
              "--set", "steps_per_iteration=200", "--set", "train_every=50", "--set", "gda_steps=2",
              "--set", "hidden=[16, 16]"]
@@ -273,3 +275,35 @@ def test_run_dir_lock_is_exclusive_released_and_writes_nothing(tmp_path):
     with rd.lock():
         pass
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_user_settings_are_declared_once_and_anything_else_is_refused(algo):
+    """What ``--set`` may change is the config's declared ``user_settings()``: each exists, takes its own default
+    back, is logged to MLflow, and covers the Optuna space. RLlib attributes the algorithm never reads (its generic
+    ``lr``, MAPPO's derived batch size) used to be accepted and silently ignored; they are refused now, with the
+    setting to use instead."""
+    from rma3c_ray.errors import UserError
+    from rma3c_ray.train import build_config, config_params
+
+    cfg = build_config(algo, "cn", 0)
+    declared = cfg.user_settings()
+    assert len(set(declared)) == len(declared)
+    build_config(algo, "cn", 0, "none", {k: getattr(cfg, k) for k in declared})  # every one settable
+    params = config_params(cfg)
+    assert set(declared) <= set(params) and params["algo"] == algo
+    assert {name for name, *_ in ALGORITHMS[algo].search_space} <= set(declared)
+    refused = {"lr": "actor_lr", "minibatch_size": "", "num_learners_x": ""}
+    if ALGORITHMS[algo].on_policy:
+        refused["train_batch_size_per_learner"] = "steps_per_iteration"
+    else:
+        refused["num_epochs"] = ""
+    for key, hint in refused.items():
+        with pytest.raises(UserError, match=f"setting '{key}'.*{hint}") as e:
+            build_config(algo, "cn", 0, "none", {key: 1})
+        assert "\n" not in str(e.value)
+    for bad, needle in [({"num_learners": 2}, "one learner"), ({"num_env_runners": -1}, "num_env_runners"),
+                        ({"num_gpus_per_learner": -1}, "num_gpus_per_learner"),
+                        ({"restart_failed_env_runners": "yes"}, "true or false")]:
+        with pytest.raises(UserError, match=needle):
+            build_config(algo, "cn", 0, "none", bad)

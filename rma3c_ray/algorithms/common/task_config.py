@@ -10,7 +10,23 @@ class TaskSettings:
     """task, reward_mode ("paper"), episode_len (25): the env (``rma3c_ray.envs``);
     train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint>`` (baselines "w/ N", "w/ chi*");
     d 1.0: the L-inf budget of every perturbation; noise_std / noise_low / noise_high: the truncated normal
-    of "w/ N" (lambda 0.5, [-1, 1])."""
+    of "w/ N" (lambda 0.5, [-1, 1]).
+
+    What a user may set (``--set``, ``--config``, sweep files, Optuna spaces) is declared once per config class:
+    ``TASK_SETTINGS`` + ``RLLIB_SETTINGS`` + the algorithm's own ``SETTINGS``. Every other attribute (RLlib's
+    generic ``lr``, derived or internal fields) is refused rather than silently ignored. ``task``, ``seed`` and
+    ``train_perturb`` have their own flags."""
+
+    TASK_SETTINGS = ("reward_mode", "episode_len", "d", "noise_std", "noise_low", "noise_high")
+    # RLlib's own settings that these algorithms do read: resources, sampling, fault tolerance
+    RLLIB_SETTINGS = ("num_env_runners", "num_envs_per_env_runner", "num_gpus_per_learner", "num_learners",
+                      "restart_failed_env_runners")
+    SETTINGS: tuple = ()
+    SETTING_HINTS: dict = {}  # a name users try that the config derives or lacks -> what to set instead
+
+    @classmethod
+    def user_settings(cls) -> tuple:
+        return cls.TASK_SETTINGS + cls.RLLIB_SETTINGS + cls.SETTINGS
 
     def init_task_settings(self) -> None:
         self.task = "cn"
@@ -21,11 +37,11 @@ class TaskSettings:
         self.noise_std, self.noise_low, self.noise_high = 0.5, -1.0, 1.0
 
     def settings(self, **kwargs):
-        """Set the algorithm's own settings by name (RLlib's training()/env_runners() keep theirs)."""
+        """Set user settings by name (``user_settings()``); an unknown name is a UserError."""
         for k, v in kwargs.items():
-            if not hasattr(self, k):
-                raise UserError(f"unknown {self.algo_name} setting {k!r}")
-            setattr(self, k, v)
+            if k not in self.user_settings():
+                raise UserError(unknown_setting(self.algo_name, k, self.user_settings(), self.SETTING_HINTS))
+            setattr(self, k, tuple(v) if k == "hidden" and isinstance(v, list) else v)
         return self
 
     def task_info(self) -> dict:
@@ -56,6 +72,7 @@ class TaskSettings:
         check_budget(self.d)
         if not (isinstance(self.episode_len, int) and not isinstance(self.episode_len, bool) and self.episode_len >= 1):
             raise UserError(f"episode_len must be a positive integer (paper: 25), got {self.episode_len}")
+        self._validate_rllib_settings()
         spec = parse_perturb(self.train_perturb)
         if getattr(self, "has_adversary", False) and spec.mode != "none":
             raise UserError(f"{self.algo_name} trains its own adversary; set train_perturb to 'none' "
@@ -69,3 +86,32 @@ class TaskSettings:
             from rma3c_ray.algorithms.common.perturbers import load_adversaries
 
             load_adversaries(spec.source, {"obs_dims": self.task_info()["obs_dims"]})
+
+    def _validate_rllib_settings(self) -> None:
+        def integer(v, lo):
+            return isinstance(v, int) and not isinstance(v, bool) and v >= lo
+
+        if not integer(self.num_env_runners, 0):
+            raise UserError(f"num_env_runners must be an integer >= 0 (0: sample in the driver), "
+                            f"got {self.num_env_runners!r}")
+        if not integer(self.num_envs_per_env_runner, 1):
+            raise UserError(f"num_envs_per_env_runner must be a positive integer, got {self.num_envs_per_env_runner!r}")
+        if not (integer(self.num_learners, 0) and self.num_learners <= 1):
+            raise UserError(f"{self.algo_name} trains on one learner (its update rounds are not data-parallel); set "
+                            f"num_learners to 0 (in the driver) or 1 (a remote learner actor), got {self.num_learners!r}")
+        g = self.num_gpus_per_learner
+        if not (isinstance(g, (int, float)) and not isinstance(g, bool) and g >= 0):
+            raise UserError(f"num_gpus_per_learner must be a number >= 0, got {g!r}")
+        if not isinstance(self.restart_failed_env_runners, bool):
+            raise UserError(f"restart_failed_env_runners must be true or false, got {self.restart_failed_env_runners!r}")
+
+
+def unknown_setting(algo: str, key: str, allowed, hints: dict | None = None) -> str:
+    """The one-line error for a setting ``algo`` does not have, with the nearest names it does have."""
+    import difflib
+
+    if key in (hints or {}):
+        return f"{algo} has no setting {key!r}: set {hints[key]}"
+    near = [s for s in allowed if key in s or s in key] or difflib.get_close_matches(key, allowed, n=3, cutoff=0.75)
+    hint = f"did you mean {', '.join(near)}?" if near else f"its settings: {', '.join(sorted(allowed))}"
+    return f"unknown {algo} setting {key!r}; {hint}"

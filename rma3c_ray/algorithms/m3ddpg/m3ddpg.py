@@ -15,6 +15,7 @@ class M3DDPGConfig(MADDPGConfig):
     adv_eps_s 1e-5: shift size for teammates in the actor loss (M3DDPG's defaults)."""
 
     algo_name = "m3ddpg"
+    SETTINGS = MADDPGConfig.SETTINGS + ("adv_eps", "adv_eps_s")
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or M3DDPG)

@@ -24,6 +24,8 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
 
     algo_name = "maddpg"
     has_adversary = False
+    SETTINGS = ("actor_lr", "critic_lr", "gamma", "tau", "hidden", "train_batch_size_per_learner", "buffer_size",
+                "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration")
 
     def __init__(self, algo_class=None):
         if algo_class is None:
@@ -125,5 +127,3 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         need(isinstance(self.hidden, (list, tuple)) and len(self.hidden) >= 1
              and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in self.hidden),
              f"hidden must be a list of positive layer sizes (paper: [64, 64]), got {self.hidden}")
-        need(isinstance(self.num_envs_per_env_runner, int) and self.num_envs_per_env_runner >= 1,
-             f"num_envs_per_env_runner must be a positive integer, got {self.num_envs_per_env_runner!r}")

@@ -67,6 +67,12 @@ class MAPPOConfig(TaskSettings, PPOConfig):
 
     algo_name = "mappo"
     has_adversary = False
+    SETTING_HINTS = {"train_batch_size_per_learner": "steps_per_iteration (the on-policy batch; RLlib's batch size "
+                                                     "is derived from it)",
+                     "minibatch_size": "num_mini_batch (minibatches per epoch; the size is derived from it)"}
+    SETTINGS = ("steps_per_iteration", "actor_lr", "critic_lr", "opti_eps", "gamma", "lambda_", "clip_param",
+                "num_epochs", "num_mini_batch", "entropy_coeff", "grad_clip", "vf_loss_coeff", "vf_clip_param",
+                "huber_delta", "use_valuenorm", "value_norm_beta", "hidden", "layer_norm")
 
     def __init__(self, algo_class=None):
         if algo_class is None:
@@ -227,11 +233,6 @@ class MAPPOConfig(TaskSettings, PPOConfig):
         hidden = self.hidden
         need(isinstance(hidden, (list, tuple)) and len(hidden) >= 1 and all(isinstance(h, int) and h > 0 for h in hidden),
              f"hidden must be a list of positive layer sizes (paper: [64]), got {hidden!r}")
-        need(isinstance(self.num_envs_per_env_runner, int) and self.num_envs_per_env_runner >= 1,
-             "num_envs_per_env_runner must be a positive integer")
-        need((self.num_learners or 0) <= 1,
-             f"mappo trains on one learner (the whole on-policy batch at once); set num_learners to 0 or 1, "
-             f"got {self.num_learners}")
         need(self.use_kl_loss is False, "mappo has no KL penalty (marlbenchmark); set use_kl_loss to False")
         info = self.task_info()
         need(len(set(info["obs_dims"])) == 1 and len(set(info["act_dims"])) == 1,

@@ -14,6 +14,7 @@ class RMA3CConfig(MADDPGConfig):
 
     algo_name = "rma3c"
     has_adversary = True
+    SETTINGS = MADDPGConfig.SETTINGS + ("adversary_lr", "gda_steps", "simultaneous_gda", "train_actors")
 
     def __init__(self, algo_class=None):
         if algo_class is None:
