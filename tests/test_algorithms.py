@@ -116,6 +116,24 @@ def test_same_seed_same_first_iterations(algo_name):
         assert a[k] == b[k], k
 
 
+def test_a_remote_learner_actor_makes_the_same_updates_as_the_local_learner():
+    """num_learners=1 puts the learner in its own Ray actor (RLlib's LearnerGroup; the way to a GPU learner):
+    same seed, same first iterations as the learner in the driver, to the bit."""
+    runs = []
+    for learners in (0, 1):
+        algo = tiny_config("rma3c", seed=3, steps_per_iteration=400, num_learners=learners).build_algo()
+        try:
+            assert algo.learner_group.is_local == (learners == 0)
+            runs.append(algo.train()["family"])
+        finally:
+            algo.stop()
+    local, remote = runs
+    assert local["updates"] > 0
+    keys = [k for k in local if k.startswith(("episode_return", "loss/", "q_mean", "adversary"))]
+    assert any(k.startswith("loss/adversary") for k in keys), keys
+    assert {k: remote[k] for k in keys} == {k: local[k] for k in keys}
+
+
 def test_baseline_trained_with_noise_and_with_chi_star(tmp_path):
     rma3c = tiny_config("rma3c").build_algo()
     rma3c.train()
