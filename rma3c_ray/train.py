@@ -278,6 +278,22 @@ def _fmt(v) -> str:
     return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
+def _refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
+    """A resumed run keeps what it started with (its networks, buffer and MLflow params depend on it): another
+    --algo / --env, or a --set / --config value that differs from the run's, is an error, not silently dropped.
+    Restating the run's own values is fine (a sweep resumes its trials that way)."""
+    changed = [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in
+               (("algo", args.algo, meta["algo"]), ("env", args.env, meta["env"])) if mine != theirs]
+    given = {**_load_config_file(args.config_file), **args.settings, **_parse_overrides(args.overrides)}
+    stored = meta["settings"]
+    norm = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731 - lists and tuples alike
+    changed += [f"{k}={v!r} (the run: {stored[k]!r})" if k in stored else f"{k}={v!r} (the run: its default)"
+                for k, v in given.items() if k not in stored or norm(v) != norm(stored[k])]
+    if changed:
+        raise UserError(f"--resume continues run {name} as it started; it cannot "
+                        f"change {', '.join(changed)}: start a new run (another --name) for that")
+
+
 def train(args: TrainArgs) -> dict:
     """Run (or resume) one training; returns a summary dict."""
     if not isinstance(args.episodes, int) or args.episodes < 1:
@@ -291,6 +307,7 @@ def train(args: TrainArgs) -> dict:
         if not run_dir.meta_file.exists():
             raise UserError(f"nothing to resume at {run_dir.root} (no run.json); start without --resume")
         meta = run_dir.read_meta()
+        _refuse_changes_on_resume(args, meta, run_dir.root.name)
         args.algo, args.env, args.seed, args.perturb = meta["algo"], meta["env"], meta["seed"], meta["perturb"]
         settings = meta["settings"]
         args.episodes = max(args.episodes, meta["episodes"]) if args.episodes else meta["episodes"]
@@ -495,7 +512,9 @@ def add_train_parser(sub) -> None:
     p.add_argument("--out", default="runs", help="parent of the run directory (checkpoints, run.json)")
     p.add_argument("--name", help="run directory name (default algo-task-sSEED-mode)")
     p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints")
-    p.add_argument("--resume", action="store_true", help="continue the run in the run directory")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in the run directory (its seed, perturbation and settings come from "
+                        "run.json; --episodes may raise its budget)")
     p.add_argument("--num-cpus", type=int, default=None)
     p.add_argument("--address", default=None, help="Ray address (default: start a local cluster)")
     p.add_argument("--quiet", action="store_true")

@@ -27,7 +27,13 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert "iter 1 | episodes 8/40" in out.stdout  # progress lines
     first = json.loads(out.stdout.strip().splitlines()[-1])
-    # resume with a larger budget: same MLflow run, iterations continue
+    # a resume that would change the run (it used to drop --set / --config / --algo silently): one line, untouched
+    run_json = (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text()
+    bad = run([*args[:6], "80", *args[7:], "--set", "actor_lr=0.5", "--resume"], tmp_path)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
+    assert "cannot change actor_lr=0.5 (the run: its default)" in bad.stderr
+    assert (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text() == run_json
+    # resume with a larger budget, restating the run's own settings: same MLflow run, iterations continue
     out2 = run([*args[:6], "80", *args[7:], "--resume"], tmp_path)
     assert out2.returncode == 0, out2.stderr[-2000:]
     second = json.loads(out2.stdout.strip().splitlines()[-1])
