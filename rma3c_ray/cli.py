@@ -103,6 +103,17 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
+def seed_type(text: str) -> int:
+    """argparse type of every --seed: numpy and Optuna take seeds in [0, 2**32)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= v < 2**32:
+        raise argparse.ArgumentTypeError(f"a seed must lie in [0, 2**32), got {v}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.envs import ACTION_MODES, REWARD_MODES, TASKS
 
@@ -115,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.set_defaults(func=_cmd_toy)
 
     s = sub.add_parser("solve", help="robust agent policy of a finite SAMG given as a JSON file")
-    s.add_argument("game", help="JSON file with n_actions, P, R, adm, gamma, p0 (see rma3c_ray.theory.SAMG)")
+    s.add_argument("game", help="JSON file with P, R, adm, gamma and optionally p0 (see rma3c_ray.theory.SAMG)")
     s.set_defaults(func=_cmd_solve)
 
     e = sub.add_parser("envs", help="list the paper's tasks with agents and spaces")
@@ -124,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--action-mode", choices=ACTION_MODES, default="soft")
     e.add_argument("--rollout", type=_positive_int, nargs="?", const=100, default=0, metavar="EPISODES",
                    help="also print a uniformly random policy's episode return (default 100 episodes)")
-    e.add_argument("--seed", type=_int, default=0)
+    e.add_argument("--seed", type=seed_type, default=0)
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_envs)
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
 
 
 def add_evaluate_parser(sub) -> None:
+    from rma3c_ray.cli import seed_type
+
     p = sub.add_parser("evaluate", help="test a trained policy (2000 episodes x 10 runs by default)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="checkpoint directory (holds policy.pt)")
@@ -19,7 +22,7 @@ def add_evaluate_parser(sub) -> None:
                         "best-response")
     p.add_argument("--episodes", type=int, default=2000)
     p.add_argument("--runs", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_type, default=0)
     p.add_argument("--d", type=float, default=None, help="budget (default: the policy's training d)")
     p.add_argument("--br-episodes", type=int, default=2000, help="best-response adversary training episodes")
     p.add_argument("--tracking-uri", default=None,
@@ -33,6 +36,9 @@ def _cmd_evaluate(a) -> int:
 
     if a.episodes < 1 or a.runs < 1:
         raise UserError(f"--episodes and --runs must be positive, got {a.episodes} and {a.runs}")
+    if a.br_episodes < 1:
+        raise UserError(f"--br-episodes must be positive (an untrained adversary is no best response), "
+                        f"got {a.br_episodes}")
     if a.d is not None:
         check_budget(a.d)
     if a.perturb != "best-response":
@@ -69,19 +75,20 @@ def _cmd_evaluate(a) -> int:
     init_ray()
     from rma3c_ray.evaluation import evaluate_protocol, train_best_response
 
+    def say(msg):  # progress; with --json on stderr, so that stdout is the JSON alone
+        print(msg, file=sys.stderr if a.json else sys.stdout, flush=True)
+
     perturb = a.perturb
     if perturb == "best-response":
         br_dir = ckpt.parent / f"best_response_{ckpt.name}"
-        print(f"training a best-response adversary against the frozen policy ({a.br_episodes} episodes)...",
-              flush=True)
+        say(f"training a best-response adversary against the frozen policy ({a.br_episodes} episodes)...")
         train_best_response(str(ckpt), str(br_dir), episodes=a.br_episodes, seed=a.seed, d=a.d,
-                            progress=lambda f: print(f"  best response: episodes {f['episodes_lifetime']}, "
-                                                     f"return {f.get('episode_return_mean', float('nan')):.1f}",
-                                                     flush=True))
+                            progress=lambda f: say(f"  best response: episodes {f['episodes_lifetime']}, "
+                                                   f"return {f.get('episode_return_mean', float('nan')):.1f}"))
         perturb = f"adversary:{br_dir}"
-    print(f"evaluating {ckpt} under {a.perturb}: {a.runs} runs x {a.episodes} episodes ...", flush=True)
+    say(f"evaluating {ckpt} under {a.perturb}: {a.runs} runs x {a.episodes} episodes ...")
     res = evaluate_protocol(str(ckpt), perturb, episodes=a.episodes, runs=a.runs, seed=a.seed, d=a.d,
-                            progress=lambda k, n, m: print(f"  run {k}/{n} done: mean {m:.2f}", flush=True))
+                            progress=lambda k, n, m: say(f"  run {k}/{n} done: mean {m:.2f}"))
     res["perturb"] = a.perturb
     res["checkpoint"] = str(ckpt)
     if a.json:  # the result first: if MLflow refuses it below, it is still on the screen
@@ -97,13 +104,24 @@ def _cmd_evaluate(a) -> int:
 def _log_to_mlflow(meta: dict, a, res: dict) -> None:
     from mlflow.tracking import MlflowClient
 
+    from rma3c_ray.evaluation import result_metrics
+
     uri = a.tracking_uri or meta.get("tracking_uri")
+    tag, _, source = a.perturb.partition(":")
+    # what makes two results comparable: the sweep's "10x2000", plus the budget and the adversary when not default
+    proto = (f"{res['runs']}x{res['episodes']}" + (f" d={a.d:g}" if a.d is not None else "")
+             + (f" source={source}" if source else "") + (f" br_episodes={a.br_episodes}" if tag == "best-response"
+                                                           else ""))
     try:
         client = MlflowClient(uri)
-        tag = a.perturb.split(":")[0]
         run_id = meta["mlflow_run_id"]
-        for k in ("mean", "std_episodes", "std_runs"):
-            client.log_metric(run_id, f"test/{tag}/{k}", res[k])
-        client.set_tag(run_id, f"test/{tag}/protocol", f"{res['runs']}x{res['episodes']}")
+        run = client.get_run(run_id)
+        held = run.data.tags.get(f"test/{tag}/protocol")
+        if held not in (None, proto) and f"test/{tag}/mean" in run.data.metrics:
+            print(f"rma3c-ray: note: not logged to MLflow run {run_id}: it holds a test/{tag} result of another "
+                  f"protocol ({held}; this one: {proto}), which it keeps", file=sys.stderr)
+            return
+        client.log_batch(run_id, metrics=result_metrics(tag, res))
+        client.set_tag(run_id, f"test/{tag}/protocol", proto)
     except Exception as e:  # noqa: BLE001
         raise UserError(f"evaluation done but not logged to MLflow ({uri}): {str(e).splitlines()[0][:200]}") from None

@@ -8,6 +8,8 @@ does at test time.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from rma3c_ray.algorithms.common.perturbers import load_policy
@@ -112,3 +114,15 @@ def evaluate_protocol(checkpoint: str, perturb: str = "none", *, episodes: int =
     return {"perturb": perturb, "episodes": int(episodes), "runs": int(runs),
             "mean": float(allr.mean()), "std_episodes": float(allr.std()),
             "std_runs": float(means.std()), "run_means": means.tolist()}
+
+
+def result_metrics(k: str, res: dict) -> list:
+    """A test result as MLflow metrics ``test/<k>/...`` (step 0; ``run_mean`` at step r): what the report reads."""
+    from mlflow.entities import Metric
+
+    ts = int(time.time() * 1000)
+    ms = [Metric(f"test/{k}/{name}", float(res[src]), ts, 0) for name, src in
+          (("mean", "mean"), ("std_episodes", "std_episodes"), ("std_runs", "std_runs"),
+           ("episodes", "episodes"), ("runs", "runs"))]
+    ms += [Metric(f"test/{k}/run_mean", float(v), ts, r) for r, v in enumerate(res["run_means"])]
+    return ms

@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from collections import deque
@@ -47,6 +48,25 @@ def suggest(trial, space) -> dict:
         else:
             raise ValueError(f"unknown search-space kind {kind!r} for {name}")
     return out
+
+
+def open_study(name: str, storage, seed: int, episodes: int):
+    """Create or continue the study. A new study's sampler is seeded with ``seed`` (reproducible); a continued
+    one (trials already there, from an earlier run or another driver) gets a seed drawn from seed, trial count,
+    host and pid: the same seed again would propose the very same first points again (TPE's random start)."""
+    import socket
+    import zlib
+
+    import optuna
+
+    st = optuna.create_study(study_name=name, storage=storage, direction="maximize", load_if_exists=True,
+                             sampler=optuna.samplers.TPESampler(seed=seed),
+                             pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=episodes // 4))
+    n = len(st.get_trials(deepcopy=False))
+    if n:
+        st.sampler = optuna.samplers.TPESampler(
+            seed=zlib.crc32(f"{seed}:{n}:{socket.gethostname()}:{os.getpid()}".encode()))
+    return st
 
 
 def _objective(ctx: dict, trial_id: int, number: int, params: dict) -> dict:
@@ -190,6 +210,8 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
         raise UserError(f"--trials must be a non-negative integer, got {trials!r}")
     if not isinstance(episodes, int) or episodes < 1:
         raise UserError(f"--episodes must be a positive integer, got {episodes!r}")
+    if not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise UserError(f"--seed must be an integer in [0, 2**32), got {seed!r}")
     if parallel is not None and parallel < 1:
         raise UserError(f"--parallel must be >= 1, got {parallel}")
     settings = dict(settings or {})
@@ -200,9 +222,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     study_name = study or f"{algo}-{env}"
     url, rdb = _storage(storage)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    st = optuna.create_study(study_name=study_name, storage=rdb, direction="maximize", load_if_exists=True,
-                             sampler=optuna.samplers.TPESampler(seed=seed),
-                             pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=episodes // 4))
+    st = open_study(study_name, rdb, seed, episodes)
     want = {"algo": algo, "env": env, "episodes": episodes, "seed": seed, "settings": json.dumps(settings, sort_keys=True)}
     attrs = st.user_attrs
     if attrs:
@@ -354,6 +374,8 @@ def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, st
 
 
 def add_tune_parser(sub) -> None:
+    from rma3c_ray.cli import seed_type
+
     p = sub.add_parser("tune", help="Optuna hyperparameter search (trials on Ray, tracked in MLflow)")
     p.add_argument("--algo", required=True)
     p.add_argument("--env", required=True)
@@ -362,7 +384,7 @@ def add_tune_parser(sub) -> None:
                    help=f"training budget of every trial, the same for every algorithm (default {DEFAULT_EPISODES})")
     p.add_argument("--storage", default=DEFAULT_STORAGE, help="Optuna storage URL (sqlite for one machine, an RDB for a cluster)")
     p.add_argument("--study", default=None, help="study name (default ALGO-ENV); an existing study continues")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_type, default=0)
     p.add_argument("--parallel", type=int, default=None, help="trials at once (default: the cluster's CPUs)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="fixed setting for every trial (repeatable)")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import sys
 import time
@@ -32,6 +33,7 @@ PENDING_FILE = "pending_metrics.json"  # the metrics of the iterations a checkpo
 # RMA3C: the adversary counts as collapsed to a constant +-d shift when its perturbation barely varies over the
 # batch while nearly every coordinate sits in the flat part of the tanh (see core.update.adversary_diagnostics)
 COLLAPSE_SPREAD, COLLAPSE_SATURATION = 0.05, 0.95
+CKPT_NAME = re.compile(r"ckpt_\d{6}")  # RunDir.save's checkpoint directories
 
 
 @dataclass
@@ -132,6 +134,9 @@ def _load_config_file(path: str | None) -> dict:
         return {}
     if not isinstance(data, dict):
         raise UserError(f"config file {path} must hold a mapping of setting: value")
+    bad = [k for k in data if not isinstance(k, str)]
+    if bad:  # YAML reads `1:` as an int and `yes:` as True
+        raise UserError(f"config file {path}: setting names must be text, got {bad[0]!r}")
     return data
 
 
@@ -141,8 +146,8 @@ def build_config(algo: str, task: str, seed: int, perturb: str = "none", setting
 
     spec = get_algorithm(algo)
     get_task(task)
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise UserError(f"seed must be an integer, got {seed!r}")
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**32:
+        raise UserError(f"seed must be an integer in [0, 2**32), got {seed!r}")
     parse_perturb(perturb)
     cfg = spec.make_config()
     cfg.task = task
@@ -241,7 +246,10 @@ class RunDir:
         if not f.exists():
             return None
         p = self.ckpts / f.read_text().strip()
-        return p if p.is_dir() else None
+        if p.is_dir():
+            return p
+        old = p.with_name(p.name + ".old")  # a re-save of the same iteration was cut off before its rename
+        return old if old.is_dir() else None
 
     def save(self, algo, keep: int = 2, extra: dict | None = None) -> Path:
         """Checkpoint into a temp dir, rename it into place, then point ``latest`` at it (atomic)."""
@@ -254,12 +262,15 @@ class RunDir:
             algo.save_to_path(str(tmp))
             for fname, obj in (extra or {}).items():  # driver-side state (e.g. the training-return window)
                 (tmp / fname).write_text(json.dumps(obj))
-            if final.exists():
-                shutil.rmtree(final)
+            old = final.with_name(name + ".old")
+            if final.exists():  # the same iteration again: set the complete one aside (``latest`` finds it)
+                shutil.rmtree(old, ignore_errors=True)
+                os.replace(final, old)
             os.replace(tmp, final)
             ptr = self.root / "latest.tmp"
             ptr.write_text(name)
             os.replace(ptr, self.root / "latest")
+            shutil.rmtree(old, ignore_errors=True)
         except OSError as e:  # disk full, read-only, quota: the previous complete checkpoint stays in place
             shutil.rmtree(tmp, ignore_errors=True)
             (self.root / "latest.tmp").unlink(missing_ok=True)
@@ -267,7 +278,8 @@ class RunDir:
             raise CheckpointWriteError(f"cannot write checkpoint {final}: {e.strerror or e}; "
                                        f"{'the last complete checkpoint ' + prev.name + ' stays' if prev else 'no checkpoint yet'}"
                                        ) from None
-        done = sorted(p for p in self.ckpts.iterdir() if p.is_dir() and not p.name.endswith(".tmp"))
+        # only this run's own checkpoints rotate (e.g. a best_response_ckpt_* written by evaluate stays)
+        done = sorted(p for p in self.ckpts.iterdir() if p.is_dir() and CKPT_NAME.fullmatch(p.name))
         for old in done[:-keep]:
             shutil.rmtree(old, ignore_errors=True)
         return final
@@ -424,7 +436,9 @@ def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings:
             if it % args.checkpoint_every == 0:
                 run_dir.save(algo, extra={WINDOW_FILE: list(window), PENDING_FILE: pending})
                 flush()
-        final = run_dir.save(algo, extra={WINDOW_FILE: list(window), PENDING_FILE: pending})
+        final = run_dir.latest()
+        if final is None or final.name != f"ckpt_{algo.iteration:06d}":  # else just saved: not twice
+            final = run_dir.save(algo, extra={WINDOW_FILE: list(window), PENDING_FILE: pending})
         flush()
         if window:
             mlflow.log_metrics({f"train/return_last{WINDOW}": float(sum(window) / len(window)),
@@ -495,13 +509,14 @@ def _log_curve(client, run_id: str, title: str) -> None:
 
 def add_train_parser(sub) -> None:
     from rma3c_ray.algorithms import ALGORITHMS
+    from rma3c_ray.cli import seed_type
     from rma3c_ray.envs import TASKS
 
     p = sub.add_parser("train", help="train one algorithm on one task (local Ray, MLflow tracking)")
     p.add_argument("--algo", required=True, help=f"one of {', '.join(ALGORITHMS)}")
     p.add_argument("--env", required=True, help=f"task: one of {', '.join(TASKS)}")
     p.add_argument("--episodes", type=int, required=True, help="training budget in episodes")
-    p.add_argument("--seed", type=str, default="0")
+    p.add_argument("--seed", type=seed_type, default=0)
     p.add_argument("--perturb", default="none", help="training perturbation: none | noise | "
                    "adversary:<RMA3C checkpoint, run directory or MLflow run id>")
     p.add_argument("--config", dest="config_file", help="YAML file of settings (see the algorithm's config)")
@@ -522,10 +537,7 @@ def add_train_parser(sub) -> None:
 
 
 def _cmd_train(a) -> int:
-    try:
-        seed = int(a.seed)
-    except ValueError:
-        raise UserError(f"--seed must be an integer, got {a.seed!r}") from None
+    seed = a.seed
     from rma3c_ray.algorithms.common.perturbers import resolve_perturb
     from rma3c_ray.envs import parse_perturb
 

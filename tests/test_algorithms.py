@@ -86,6 +86,35 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
         algo2.stop()
 
 
+def test_run_dir_saves_rotate_only_checkpoints_and_a_resave_never_leaves_latest_dangling(tmp_path):
+    """A second save of the same iteration (the end of a run whose last iteration was also a periodic one) used
+    to delete the checkpoint ``latest`` names before writing its replacement, so a kill in between left nothing
+    to resume; and the rotation deleted everything else in checkpoints/, e.g. evaluate's best-response adversary."""
+    from rma3c_ray.train import RunDir
+
+    rd = RunDir(tmp_path)
+    algo = tiny_config("maddpg").build_algo()
+    try:
+        algo.train()
+        first = rd.save(algo)
+        br = rd.ckpts / f"best_response_{first.name}"
+        br.mkdir()
+        again = rd.save(algo)  # same iteration
+        assert again == first and rd.latest() == first and (first / "policy.pt").is_file()
+        assert not list(rd.ckpts.glob("*.old")) and not list(rd.ckpts.glob("*.tmp"))
+        # a re-save cut off between setting the complete one aside and renaming the new one into place
+        first.rename(first.with_name(first.name + ".old"))
+        assert rd.latest() == first.with_name(first.name + ".old")
+        first.with_name(first.name + ".old").rename(first)
+        for _ in range(3):
+            algo.train()
+            rd.save(algo, keep=2)
+        kept = sorted(p.name for p in rd.ckpts.iterdir())
+        assert kept == [br.name, "ckpt_000003", "ckpt_000004"], kept
+    finally:
+        algo.stop()
+
+
 def test_restore_refuses_checkpoint_from_another_task(tmp_path):
     algo = tiny_config("maddpg", "cn").build_algo()
     algo.train()

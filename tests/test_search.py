@@ -31,6 +31,28 @@ def test_every_algorithm_declares_a_valid_search_space(algo):
         build_config(algo, "cn", 0, "none", {**fixed, **params})  # every suggestion is a valid config
 
 
+def test_a_continued_study_proposes_new_points_and_a_new_one_is_reproducible(tmp_path):
+    """Continuing a study (a second ``tune`` run, or a second driver) used to rebuild TPE with the same seed, so
+    its random start proposed exactly the points the study had already tried."""
+    from rma3c_ray.search import open_study
+
+    space = ALGORITHMS["maddpg"].search_space
+    storage = f"sqlite:///{tmp_path / 'o.db'}"
+
+    def session(name, k=3):
+        st = open_study(name, storage, seed=0, episodes=100)
+        out = []
+        for _ in range(k):
+            t = st.ask()
+            out.append(suggest(t, space))
+            st.tell(t, 0.0)
+        return out
+
+    first, second = session("s"), session("s")
+    assert not any(p in first for p in second), (first, second)
+    assert session("fresh") == first  # a new study with the same seed: the same points (reproducible)
+
+
 @pytest.mark.slow
 def test_tune_study_runs_continues_and_exports(tmp_path):
     storage = f"sqlite:///{tmp_path / 'optuna.db'}"
@@ -79,6 +101,7 @@ def test_tune_study_runs_continues_and_exports(tmp_path):
     (["--algo", "ppo", "--env", "cn", "--trials", "1"], "unknown algorithm 'ppo'"),
     (["--algo", "maddpg", "--env", "zz", "--trials", "1"], "unknown task"),
     (["--algo", "maddpg", "--env", "cn", "--trials", "-1"], "--trials must be a non-negative integer"),
+    (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--seed", "-1"], "a seed must lie in [0, 2**32)"),
     (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--set", "actor_lr=0.1"], "searched by tune"),
     (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--storage", "sqlite:////nonexistent/dir/o.db"],
      "Optuna storage"),

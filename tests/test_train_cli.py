@@ -80,6 +80,8 @@ def test_adversary_collapse_note():
     (["train", "--algo", "maddpg", "--env", "zz", "--episodes", "5"], "unknown task"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "0"], "--episodes"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--seed", "x1"], "--seed"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--seed", "-1"], "a seed must lie in"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config", "keys.yaml"], "must be text"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--perturb", "gauss"], "unknown perturbation"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--set", "d=-1"], "budget d"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--set", "nonsense"], "key=value"),
@@ -91,6 +93,7 @@ def test_adversary_collapse_note():
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--out", "/dev/null/x"], "cannot write"),
 ])
 def test_train_bad_input(tmp_path, args, needle):
+    (tmp_path / "keys.yaml").write_text("yes: 1\n")
     out = run(args, tmp_path, timeout=120)
     assert out.returncode == 2, out.stderr[-1500:]
     lines = out.stderr.strip().splitlines()
@@ -132,10 +135,10 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     ev = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "noise", "--episodes", "16",
               "--runs", "2", "--json"], tmp_path)
     assert ev.returncode == 0, ev.stderr[-1500:]
-    res = json.loads(ev.stdout[ev.stdout.index("{"):])
+    res = json.loads(ev.stdout)  # --json: stdout is the JSON alone, progress goes to stderr
     assert res["runs"] == 2 and len(res["run_means"]) == 2 and res["mean"] < 0
     assert res["run_means"][0] != res["run_means"][1]  # independent test runs
-    shown = [line for line in ev.stdout.splitlines() if " done: mean " in line]  # progress, one line per run
+    shown = [line for line in ev.stderr.splitlines() if " done: mean " in line]  # progress, one line per run
     assert [line.split()[1] for line in shown] == ["1/2", "2/2"]
     assert sorted(float(line.split()[-1]) for line in shown) == sorted(round(m, 2) for m in res["run_means"])
     from mlflow.tracking import MlflowClient
@@ -143,6 +146,16 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     r = client.search_runs([client.get_experiment_by_name("rma3c-ray").experiment_id])[0]
     assert r.data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
+    assert r.data.metrics["test/noise/episodes"] == 16 and r.data.tags["test/noise/protocol"] == "2x16"
+    # a quick check under another protocol does not replace the recorded result (the report reads it)
+    quick = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "noise", "--episodes", "4",
+                 "--runs", "1", "--d", "0.5"], tmp_path)
+    assert quick.returncode == 0 and "not logged to MLflow run" in quick.stderr, quick.stderr[-1500:]
+    assert "protocol (2x16; this one: 1x4 d=0.5)" in quick.stderr and "noise: mean" in quick.stdout
+    assert client.get_run(r.info.run_id).data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
+    bad = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "best-response", "--br-episodes",
+               "0"], tmp_path)
+    assert bad.returncode == 2 and "--br-episodes must be positive" in bad.stderr, bad.stderr
     bad = run(["evaluate", "--checkpoint", str(tmp_path / "nope")], tmp_path)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     # a store that does not hold the run: one line, exit 2, and the result is still printed (it was lost)

@@ -117,7 +117,7 @@ def eval_job(config: dict, ctx: dict) -> None:
     from mlflow.tracking import MlflowClient
     from ray import tune
 
-    from rma3c_ray.evaluation import evaluate_protocol, train_best_response
+    from rma3c_ray.evaluation import evaluate_protocol, result_metrics, train_best_response
 
     sd = SweepDir(Path(ctx["dir"]))
     t = Trial(**ctx["trials"][config["key"]])
@@ -141,23 +141,12 @@ def eval_job(config: dict, ctx: dict) -> None:
         res = evaluate_protocol(done["checkpoint"], perturb, episodes=t.eval_episodes, runs=t.eval_runs,
                                 seed=100_000 + t.seed, parallel=False)
         k = EVAL_METRIC_KEY[mode]
-        client.log_batch(done["run_id"], metrics=_metrics(k, res))
+        client.log_batch(done["run_id"], metrics=result_metrics(k, res))
         client.set_tag(done["run_id"], f"test/{k}/protocol", f"{res['runs']}x{res['episodes']}")
         _write_json(out, {**res, "mode": mode, "started": started, "ended": time.time()})
         tune.report({"evaluated": i + 1, "of": len(t.eval_modes)})
     client.set_tag(done["run_id"], "eval_modes", ",".join(t.eval_modes))
     tune.report({"evaluated": len(t.eval_modes), "of": len(t.eval_modes), "done": 1})
-
-
-def _metrics(k: str, res: dict):
-    from mlflow.entities import Metric
-
-    ts = int(time.time() * 1000)
-    ms = [Metric(f"test/{k}/{name}", float(res[src]), ts, 0) for name, src in
-          (("mean", "mean"), ("std_episodes", "std_episodes"), ("std_runs", "std_runs"),
-           ("episodes", "episodes"), ("runs", "runs"))]
-    ms += [Metric(f"test/{k}/run_mean", float(v), ts, r) for r, v in enumerate(res["run_means"])]
-    return ms
 
 
 # ------------------------------------------------------------------------------------------ driver
