@@ -262,7 +262,12 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
                                             "optuna_storage": url}).info.run_id
         st.set_user_attr("mlflow_parent_run_id", parent_id)
     else:
-        client.update_run(parent_id, status="RUNNING")
+        try:
+            client.update_run(parent_id, status="RUNNING")
+        except Exception as e:  # noqa: BLE001 - e.g. each machine on its own store for one shared study
+            raise UserError(f"study {study_name!r} is tracked in MLflow run {parent_id}, which {tracking_uri} does "
+                            f"not hold: pass the study's --tracking-uri "
+                            f"({str(e).strip().splitlines()[0][:120]})") from None
 
     import ray
 
@@ -359,9 +364,10 @@ def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, st
 
     name = f"best-{study}".replace(".", "-")[:64]
     clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
+    d = clean.pop("d", None)  # a sweep sets the budget itself (its own field), not as an algorithm setting
     data = {"name": name, "description": f"best configuration of Optuna study {study}",
             "algorithms": [algo], "tasks": [env], "seeds": 10, "train_modes": ["none", "noise"],
-            "episodes": episodes, "algo_settings": {algo: clean}}
+            "episodes": episodes, **({"d": d} if d is not None else {}), "algo_settings": {algo: clean}}
     parse_spec(data, path)
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")

@@ -46,8 +46,8 @@ class TrainArgs:
     config_file: str | None = None
     overrides: list[str] = field(default_factory=list)
     settings: dict = field(default_factory=dict)  # programmatic settings (sweeps), below --set overrides
-    tracking_uri: str = DEFAULT_TRACKING_URI
-    experiment: str = DEFAULT_EXPERIMENT
+    tracking_uri: str | None = DEFAULT_TRACKING_URI  # None: the default, or on resume the run's own
+    experiment: str | None = DEFAULT_EXPERIMENT
     out: str = "runs"
     name: str | None = None
     checkpoint_every: int = 10
@@ -296,6 +296,11 @@ def _refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
     Restating the run's own values is fine (a sweep resumes its trials that way)."""
     changed = [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in
                (("algo", args.algo, meta["algo"]), ("env", args.env, meta["env"])) if mine != theirs]
+    given_uri = absolute_uri(args.tracking_uri) if args.tracking_uri is not None else None
+    changed += [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in
+                (("tracking-uri", given_uri, meta.get("tracking_uri")), ("experiment", args.experiment,
+                                                                         meta.get("experiment")))
+                if mine is not None and theirs is not None and mine != theirs]
     given = {**_load_config_file(args.config_file), **args.settings, **_parse_overrides(args.overrides)}
     stored = meta["settings"]
     norm = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731 - lists and tuples alike
@@ -312,7 +317,6 @@ def train(args: TrainArgs) -> dict:
         raise UserError(f"--episodes must be a positive integer, got {args.episodes!r}")
     if args.checkpoint_every < 1:
         raise UserError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
-    args.tracking_uri = absolute_uri(args.tracking_uri)
     run_dir = RunDir(Path(args.out).resolve() / args.run_name())
     meta = None
     if args.resume:
@@ -321,12 +325,17 @@ def train(args: TrainArgs) -> dict:
         meta = run_dir.read_meta()
         _refuse_changes_on_resume(args, meta, run_dir.root.name)
         args.algo, args.env, args.seed, args.perturb = meta["algo"], meta["env"], meta["seed"], meta["perturb"]
+        # the run's own MLflow store and experiment (a resume from elsewhere used to open ./mlflow.db)
+        args.tracking_uri = meta.get("tracking_uri") or args.tracking_uri
+        args.experiment = meta.get("experiment") or args.experiment
         settings = meta["settings"]
         args.episodes = max(args.episodes, meta["episodes"]) if args.episodes else meta["episodes"]
     else:
         if run_dir.meta_file.exists():
             raise UserError(f"run directory {run_dir.root} already holds a run; use --resume or another --name")
         settings = {**_load_config_file(args.config_file), **args.settings, **_parse_overrides(args.overrides)}
+    args.tracking_uri = absolute_uri(args.tracking_uri or DEFAULT_TRACKING_URI)
+    args.experiment = args.experiment or DEFAULT_EXPERIMENT
     cfg = build_config(args.algo, args.env, args.seed, args.perturb, settings)
 
     ensure_writable(run_dir.root, "run directory")
@@ -369,7 +378,11 @@ def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings:
             if (ckpt / PENDING_FILE).is_file():
                 unsent = json.loads((ckpt / PENDING_FILE).read_text())
         run_id = meta["mlflow_run_id"]
-        run = client.get_run(run_id)
+        try:
+            run = client.get_run(run_id)
+        except Exception as e:  # noqa: BLE001 - deleted run, store replaced
+            raise UserError(f"MLflow run {run_id} of {run_dir.root.name} is not in {args.tracking_uri}: "
+                            f"{str(e).strip().splitlines()[0][:160]}") from None
         mlflow.start_run(run_id=run_id)
         mlflow.set_tags({"resumed_from": resumed_from or "scratch", **owner_tags()})
         if "failure_reason" in run.data.tags:  # set by a command that found the killed process gone
@@ -522,8 +535,10 @@ def add_train_parser(sub) -> None:
     p.add_argument("--config", dest="config_file", help="YAML file of settings (see the algorithm's config)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting (repeatable), e.g. --set warmup_steps=5000")
-    p.add_argument("--tracking-uri", default=DEFAULT_TRACKING_URI)
-    p.add_argument("--experiment", default=DEFAULT_EXPERIMENT)
+    p.add_argument("--tracking-uri", default=None,
+                   help=f"MLflow store (default {DEFAULT_TRACKING_URI}; --resume: the run's own)")
+    p.add_argument("--experiment", default=None,
+                   help=f"MLflow experiment (default {DEFAULT_EXPERIMENT}; --resume: the run's own)")
     p.add_argument("--out", default="runs", help="parent of the run directory (checkpoints, run.json)")
     p.add_argument("--name", help="run directory name (default algo-task-sSEED-mode)")
     p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints")

@@ -53,6 +53,17 @@ def test_a_continued_study_proposes_new_points_and_a_new_one_is_reproducible(tmp
     assert session("fresh") == first  # a new study with the same seed: the same points (reproducible)
 
 
+def test_export_of_a_study_with_a_fixed_budget_d_is_a_valid_sweep(tmp_path):
+    """``tune --set d=0.5 --export`` used to write d under algo_settings, which the sweep parser refuses: the
+    study could never be exported. d is the sweep's own field."""
+    from rma3c_ray.search import export_sweep
+    from rma3c_ray.sweep.spec import load_spec
+
+    path = export_sweep(str(tmp_path / "best.yaml"), "rma3c", "cn", 100, {"d": 0.5, "actor_lr": 0.02}, "st")
+    spec = load_spec(path)
+    assert {t.d for t in spec.trials} == {0.5} and spec.trials[0].settings["actor_lr"] == 0.02
+
+
 @pytest.mark.slow
 def test_tune_study_runs_continues_and_exports(tmp_path):
     storage = f"sqlite:///{tmp_path / 'optuna.db'}"

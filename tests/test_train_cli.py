@@ -33,9 +33,15 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
     assert "cannot change actor_lr=0.5 (the run: its default)" in bad.stderr
     assert (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text() == run_json
-    # resume with a larger budget, restating the run's own settings: same MLflow run, iterations continue
-    out2 = run([*args[:6], "80", *args[7:], "--resume"], tmp_path)
+    bad = run([*args[:6], "80", *args[7:], "--resume", "--experiment", "other"], tmp_path)
+    assert bad.returncode == 2 and "cannot change --experiment other (the run: rma3c-ray)" in bad.stderr, bad.stderr
+    # resume with a larger budget, restating the run's own settings, from another directory: same MLflow run
+    # (the run's own store: it used to open ./mlflow.db there and die on a traceback), iterations continue
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out2 = run([*args[:6], "80", *args[7:], "--resume", "--out", str(tmp_path / "runs")], elsewhere)
     assert out2.returncode == 0, out2.stderr[-2000:]
+    assert list(elsewhere.iterdir()) == []
     second = json.loads(out2.stdout.strip().splitlines()[-1])
     assert second["run_id"] == first["run_id"] and second["resumed_from"]
     assert second["iterations"] == 2 * first["iterations"]
