@@ -91,6 +91,26 @@ def test_expansion_and_dependencies():
     assert {t.train_mode for t in spec.trials if t.algo == "rma3c"} == {"none"}
 
 
+def test_a_group_adds_to_the_top_level_mappings_instead_of_replacing_them():
+    """A group with its own ``settings``/``eval`` used to drop the top-level ones silently (here: hidden and
+    warmup_steps, so the groups' networks differed; the eval modes and br_episodes fell back to defaults)."""
+    spec = parse_spec(base(algorithms=["rma3c", "maddpg"], train_modes=["none"], seeds=1,
+                           settings={"warmup_steps": 5000, "hidden": [32, 32]},
+                           algo_settings={"rma3c": {"gda_steps": 3}},
+                           eval={"modes": ["none", "best-response"], "br_episodes": 50},
+                           groups=[{"name": "g", "settings": {"buffer_size": 200000}, "eval": {"runs": 2},
+                                    "algo_settings": {"rma3c": {"adversary_lr": 0.01}}},
+                                   {"name": "h", "settings": {"hidden": [8]}, "eval": {"modes": ["none"]}}]))
+    by = {(t.group, t.algo): t for t in spec.trials}
+    g = by["g", "rma3c"]
+    assert g.settings == {"warmup_steps": 5000, "hidden": [32, 32], "buffer_size": 200000, "gda_steps": 3,
+                          "adversary_lr": 0.01, "d": 1.0}
+    assert (g.eval_modes, g.eval_runs, g.br_episodes) == (("none", "best-response"), 2, 50)
+    assert by["g", "maddpg"].settings == {"warmup_steps": 5000, "hidden": [32, 32], "buffer_size": 200000, "d": 1.0}
+    h = by["h", "rma3c"]  # a key the group names replaces the top-level value
+    assert h.settings["hidden"] == [8] and h.settings["warmup_steps"] == 5000 and h.eval_modes == ("none",)
+
+
 def test_mappo_is_skipped_on_competitive_tasks():
     spec = parse_spec(base(algorithms=["rma3c", "mappo"], tasks=["cn", "ka"], seeds=1))
     assert {(t.algo, t.task) for t in spec.trials} == {("rma3c", "cn"), ("rma3c", "ka"), ("mappo", "cn")}

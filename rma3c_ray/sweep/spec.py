@@ -1,7 +1,9 @@
 """Declarative sweep files (YAML): validation with one-line errors naming the field, and expansion into trials.
 
 A sweep file is a mapping; its top-level keys are the defaults of every group, ``groups`` (optional) lists
-groups that override them (e.g. the paper's main comparison, the CN scaling study, the budget-d study)::
+groups that override them (e.g. the paper's main comparison, the CN scaling study, the budget-d study). A
+group's ``settings``, ``eval``, ``resources`` and ``algo_settings`` (per algorithm) are merged key by key into
+the top-level ones; any other key replaces the top-level value::
 
     name: smoke                      # [A-Za-z0-9_-]+, names the output directory and the MLflow experiment
     algorithms: [rma3c, maddpg]
@@ -31,6 +33,22 @@ from pathlib import Path
 import yaml
 
 from rma3c_ray.errors import UserError
+
+MERGED_KEYS = ("settings", "eval", "resources")  # a group's mapping adds to the top-level one, key by key
+
+
+def _merge_group(defaults: dict, g: dict) -> dict:
+    """The group's effective fields (mappings merged, see the module doc; ill-typed values are left for the
+    field checks to report)."""
+    out = {**defaults, **g}
+    for k in MERGED_KEYS:
+        if isinstance(defaults.get(k), dict) and isinstance(g.get(k), dict):
+            out[k] = {**defaults[k], **g[k]}
+    top, mine = defaults.get("algo_settings"), g.get("algo_settings")
+    if isinstance(top, dict) and isinstance(mine, dict):
+        out["algo_settings"] = {**top, **{a: {**top[a], **s} if isinstance(top.get(a), dict) and isinstance(s, dict)
+                                          else s for a, s in mine.items()}}
+    return out
 
 GROUP_KEYS = ("name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
               "eval")
@@ -276,7 +294,7 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
         if gname in seen_groups:
             w.fail(f"{gf}.name", f"group {gname!r} is defined twice")
         seen_groups.add(gname)
-        merged = {**defaults, **g}
+        merged = _merge_group(defaults, g)
 
         def field(k, gi=gi, g=g):
             return f"groups[{gi}].{k}" if k in g else k
