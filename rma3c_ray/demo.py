@@ -17,7 +17,8 @@ DEMO_SPEC = Path(__file__).parent / "sweep" / "demo.yaml"
 def add_demo_parser(sub) -> None:
     p = sub.add_parser("demo", help="small RMA3C vs MADDPG sweep on cn + report (a few minutes on 2 cores)")
     p.add_argument("--out", default="sweeps_out", help="parent of the sweep's output directory")
-    p.add_argument("--tracking-uri", default="sqlite:///mlflow.db")
+    p.add_argument("--tracking-uri", default=None,
+                   help="MLflow store (default sqlite:///mlflow.db; a continued demo: its own)")
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray cluster (default: all)")
     p.set_defaults(func=_cmd_demo)
 

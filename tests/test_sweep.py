@@ -233,6 +233,11 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     meta = json.loads((out / "kt" / "sweep.json").read_text())
     orphan = client.create_run(meta["experiment_id"], tags={"mlflow.parentRunId": meta["parent_run_id"]}).info.run_id
 
+    # resuming into another MLflow store (it used to go to the sweep's own store without a word): one line
+    r = subprocess.run(cmd + ["--resume", "--tracking-uri", f"sqlite:///{tmp_path / 'other.db'}"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "differs (leave it out to resume there)" in r.stderr, r.stderr[-1500:]
+    assert r.stderr.count("\n") == 1 and not (tmp_path / "other.db").exists()
     r = subprocess.run(cmd + ["--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])

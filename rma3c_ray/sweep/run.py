@@ -267,7 +267,9 @@ def concurrency(intervals: list[tuple[float, float]]) -> int:
 
 
 def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, resume: bool = False,
-              tracking_uri: str = "sqlite:///mlflow.db", num_cpus: int | None = None, quiet: bool = False) -> dict:
+              tracking_uri: str | None = None, num_cpus: int | None = None, quiet: bool = False) -> dict:
+    """Run (or with ``resume`` continue) a sweep file. ``tracking_uri``: default sqlite:///mlflow.db; a resumed
+    sweep stays in its own store (another one given is an error)."""
     spec = load_spec(path)
     sd = SweepDir(Path(out).resolve() / spec.name)
     sweep_file = sd.root / SWEEP_FILE
@@ -278,10 +280,13 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
         if stored["spec"] != json.loads(json.dumps(spec.raw, default=str)):
             raise UserError(f"{path} changed since the sweep in {sd.root} started; resume with the same file, "
                             "or start a new sweep (another name or --out)")
+        if tracking_uri is not None and absolute_uri(tracking_uri) != stored["tracking_uri"]:
+            raise UserError(f"the sweep in {sd.root} is tracked in {stored['tracking_uri']}; --tracking-uri "
+                            f"{tracking_uri} differs (leave it out to resume there)")
         tracking_uri = stored["tracking_uri"]
     elif stored is not None or (sd.root / "trials").exists():
         raise UserError(f"{sd.root} already holds sweep {spec.name!r}; use --resume, or another --out / name")
-    tracking_uri = absolute_uri(tracking_uri)
+    tracking_uri = absolute_uri(tracking_uri or "sqlite:///mlflow.db")
     from rma3c_ray.ray_utils import init_ray
 
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
@@ -403,7 +408,8 @@ def add_sweep_parser(sub) -> None:
     p.add_argument("--address", default=None, help="Ray cluster: auto | host:port | ray://host:port (default: local)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep (finished jobs are kept)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"parent of the sweep's output directory (default {DEFAULT_OUT})")
-    p.add_argument("--tracking-uri", default="sqlite:///mlflow.db")
+    p.add_argument("--tracking-uri", default=None,
+                   help="MLflow store (default sqlite:///mlflow.db; --resume: the sweep's own)")
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local cluster (default: all)")
     p.add_argument("--check", action="store_true", help="validate the file and list its trials; run nothing")
     p.add_argument("--quiet", action="store_true")
