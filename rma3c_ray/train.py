@@ -41,8 +41,8 @@ class TrainArgs:
     algo: str
     env: str
     episodes: int
-    seed: int = 0
-    perturb: str = "none"
+    seed: int | None = 0         # None (and perturb None): not given; a new run takes 0 / "none", a resume the run's
+    perturb: str | None = "none"
     config_file: str | None = None
     overrides: list[str] = field(default_factory=list)
     settings: dict = field(default_factory=dict)  # programmatic settings (sweeps), below --set overrides
@@ -60,8 +60,8 @@ class TrainArgs:
     on_iteration: object = None  # callable(family_metrics) after every iteration (sweeps report progress)
 
     def run_name(self) -> str:
-        tag = self.perturb.split(":")[0]
-        return self.name or f"{self.algo}-{self.env}-s{self.seed}-{tag}"
+        tag = (self.perturb or "none").split(":")[0]
+        return self.name or f"{self.algo}-{self.env}-s{0 if self.seed is None else self.seed}-{tag}"
 
 
 def absolute_uri(uri: str) -> str:
@@ -296,6 +296,12 @@ def _refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
     Restating the run's own values is fine (a sweep resumes its trials that way)."""
     changed = [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in
                (("algo", args.algo, meta["algo"]), ("env", args.env, meta["env"])) if mine != theirs]
+    if args.seed is not None and args.seed != meta["seed"]:
+        changed.append(f"--seed {args.seed} (the run: {meta['seed']})")
+    if args.perturb is not None and not _same_perturbation(args.perturb, meta["perturb"], args.tracking_uri):
+        changed.append(f"--perturb {args.perturb} (the run: {meta['perturb']})")
+    if args.episodes < meta["episodes"]:
+        changed.append(f"--episodes {args.episodes} (the run: {meta['episodes']}; a resume may raise the budget)")
     given_uri = absolute_uri(args.tracking_uri) if args.tracking_uri is not None else None
     changed += [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in
                 (("tracking-uri", given_uri, meta.get("tracking_uri")), ("experiment", args.experiment,
@@ -309,6 +315,24 @@ def _refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
     if changed:
         raise UserError(f"--resume continues run {name} as it started; it cannot "
                         f"change {', '.join(changed)}: start a new run (another --name) for that")
+
+
+def _same_perturbation(given: str, stored: str, tracking_uri: str | None) -> bool:
+    """Whether ``--perturb given`` names the run's own training perturbation ``stored`` (for chi*: the checkpoint
+    fixed when the run started; its source run directory, or the same checkpoint by another name, also match)."""
+    from rma3c_ray.envs import parse_perturb
+
+    g, s = parse_perturb(given), parse_perturb(stored)
+    if g.mode != s.mode:
+        return False
+    if g.mode != "adversary" or g.source == s.source:
+        return True
+    src, fixed = Path(g.source).resolve(), Path(s.source).resolve()
+    if (src / "run.json").is_file() and fixed.is_relative_to(src):
+        return True
+    from rma3c_ray.algorithms.common.perturbers import resolve_perturb
+
+    return Path(resolve_perturb(given, tracking_uri).split(":", 1)[1]).resolve() == fixed
 
 
 def train(args: TrainArgs) -> dict:
@@ -333,6 +357,8 @@ def train(args: TrainArgs) -> dict:
     else:
         if run_dir.meta_file.exists():
             raise UserError(f"run directory {run_dir.root} already holds a run; use --resume or another --name")
+        args.seed = 0 if args.seed is None else args.seed
+        args.perturb = args.perturb or "none"
         settings = {**_load_config_file(args.config_file), **args.settings, **_parse_overrides(args.overrides)}
     args.tracking_uri = absolute_uri(args.tracking_uri or DEFAULT_TRACKING_URI)
     args.experiment = args.experiment or DEFAULT_EXPERIMENT
@@ -385,6 +411,8 @@ def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings:
                             f"{str(e).strip().splitlines()[0][:160]}") from None
         mlflow.start_run(run_id=run_id)
         mlflow.set_tags({"resumed_from": resumed_from or "scratch", **owner_tags()})
+        if args.episodes != meta["episodes"]:  # the raised budget is the run's from now on
+            run_dir.write_meta({**meta, "episodes": args.episodes})
         if "failure_reason" in run.data.tags:  # set by a command that found the killed process gone
             mlflow.delete_tag("failure_reason")
     else:
@@ -529,9 +557,9 @@ def add_train_parser(sub) -> None:
     p.add_argument("--algo", required=True, help=f"one of {', '.join(ALGORITHMS)}")
     p.add_argument("--env", required=True, help=f"task: one of {', '.join(TASKS)}")
     p.add_argument("--episodes", type=int, required=True, help="training budget in episodes")
-    p.add_argument("--seed", type=seed_type, default=0)
-    p.add_argument("--perturb", default="none", help="training perturbation: none | noise | "
-                   "adversary:<RMA3C checkpoint, run directory or MLflow run id>")
+    p.add_argument("--seed", type=seed_type, default=None, help="default 0; --resume: the run's own")
+    p.add_argument("--perturb", default=None, help="training perturbation: none (default) | noise | "
+                   "adversary:<RMA3C checkpoint, run directory or MLflow run id>; --resume: the run's own")
     p.add_argument("--config", dest="config_file", help="YAML file of settings (see the algorithm's config)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting (repeatable), e.g. --set warmup_steps=5000")
@@ -552,14 +580,13 @@ def add_train_parser(sub) -> None:
 
 
 def _cmd_train(a) -> int:
-    seed = a.seed
     from rma3c_ray.algorithms.common.perturbers import resolve_perturb
     from rma3c_ray.envs import parse_perturb
 
-    if a.resume:  # the run's own perturbation comes back from run.json; a malformed flag is still an error
-        perturb = str(parse_perturb(a.perturb))
+    if a.resume:  # seed and perturbation: the run's own (a different one given is refused); a malformed one errs
+        seed, perturb = a.seed, (None if a.perturb is None else str(parse_perturb(a.perturb)))
     else:  # a run directory or MLflow run id as chi*'s source: its checkpoint, fixed once for every env runner
-        perturb = resolve_perturb(a.perturb, a.tracking_uri)
+        seed, perturb = (0 if a.seed is None else a.seed), resolve_perturb(a.perturb or "none", a.tracking_uri)
     args = TrainArgs(algo=a.algo, env=a.env, episodes=a.episodes, seed=seed, perturb=perturb,
                      config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
                      experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,

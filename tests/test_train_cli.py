@@ -42,6 +42,14 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     out2 = run([*args[:6], "80", *args[7:], "--resume", "--out", str(tmp_path / "runs")], elsewhere)
     assert out2.returncode == 0, out2.stderr[-2000:]
     assert list(elsewhere.iterdir()) == []
+    assert json.loads((tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text())["episodes"] == 80  # the new budget
+    resume80 = [*args[:6], "80", *args[7:], "--resume", "--name", "rma3c-cn-s2-none"]  # the run's own, budget 80
+    assert resume80[7:9] == ["--seed", "2"]
+    for changed, needle in [([*resume80[:8], "3", *resume80[9:]], "--seed 3 (the run: 2)"),
+                            ([*resume80, "--perturb", "noise"], "--perturb noise (the run: none)"),
+                            ([*args, "--resume"], "--episodes 40 (the run: 80; a resume may raise the budget)")]:
+        bad = run(changed, tmp_path)  # these were dropped silently
+        assert bad.returncode == 2 and needle in bad.stderr and bad.stderr.count("\n") == 1, bad.stderr
     second = json.loads(out2.stdout.strip().splitlines()[-1])
     assert second["run_id"] == first["run_id"] and second["resumed_from"]
     assert second["iterations"] == 2 * first["iterations"]
