@@ -34,6 +34,7 @@ PENDING_FILE = "pending_metrics.json"  # the metrics of the iterations a checkpo
 # batch while nearly every coordinate sits in the flat part of the tanh (see core.update.adversary_diagnostics)
 COLLAPSE_SPREAD, COLLAPSE_SATURATION = 0.05, 0.95
 CKPT_NAME = re.compile(r"ckpt_\d{6}")  # RunDir.save's checkpoint directories
+CHI_STAR_DIR = "chi_star"  # a "w/ chi*" run's copy of the adversaries it trains against
 
 
 @dataclass
@@ -298,7 +299,8 @@ def _refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
                (("algo", args.algo, meta["algo"]), ("env", args.env, meta["env"])) if mine != theirs]
     if args.seed is not None and args.seed != meta["seed"]:
         changed.append(f"--seed {args.seed} (the run: {meta['seed']})")
-    if args.perturb is not None and not _same_perturbation(args.perturb, meta["perturb"], args.tracking_uri):
+    own = [meta["perturb"]] + ([f"adversary:{meta['perturb_source']}"] if meta.get("perturb_source") else [])
+    if args.perturb is not None and not any(_same_perturbation(args.perturb, p, args.tracking_uri) for p in own):
         changed.append(f"--perturb {args.perturb} (the run: {meta['perturb']})")
     if args.episodes < meta["episodes"]:
         changed.append(f"--episodes {args.episodes} (the run: {meta['episodes']}; a resume may raise the budget)")
@@ -369,6 +371,25 @@ def train(args: TrainArgs) -> dict:
         return _train_locked(args, run_dir, meta, settings, cfg)
 
 
+def _keep_chi_star(source: str, dst: Path) -> Path:
+    """Copy the frozen chi* a baseline trains against into its own run directory (policy.pt + manifest, written
+    aside and renamed into place). The source checkpoint may go later (its run rotates its checkpoints when it
+    trains on): restarted env runners and ``--resume`` still find the same adversaries."""
+    from rma3c_ray.algorithms.common.perturbers import POLICY_FILE
+    from rma3c_ray.checkpoints import write_manifest
+
+    src = Path(source)
+    src = src / POLICY_FILE if src.is_dir() else src
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    shutil.copy2(src, tmp / POLICY_FILE)
+    write_manifest(tmp)
+    shutil.rmtree(dst, ignore_errors=True)
+    os.replace(tmp, dst)
+    return dst
+
+
 def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings: dict, cfg) -> dict:
     import mlflow
     from mlflow.tracking import MlflowClient
@@ -390,6 +411,10 @@ def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings:
     from rma3c_ray.tracking import close_dead_runs, owner_tags
 
     close_dead_runs(client, exp_id, keep=meta["mlflow_run_id"] if meta else None)
+    source = None
+    if meta is None and args.perturb.startswith("adversary:"):  # "w/ chi*": train against a copy of its own
+        source = args.perturb.split(":", 1)[1]
+        args.perturb = cfg.train_perturb = f"adversary:{_keep_chi_star(source, run_dir.root / CHI_STAR_DIR)}"
     algo = cfg.build_algo()
     resumed_from = None
     window: deque = deque(maxlen=WINDOW)  # returns of the last WINDOW training episodes
@@ -417,12 +442,14 @@ def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings:
             mlflow.delete_tag("failure_reason")
     else:
         tags = {"algo": args.algo, "task": args.env, "seed": str(args.seed), "train_mode": args.perturb,
+                **({"chi_star_source": source} if source else {}),
                 **{k: str(v) for k, v in args.tags.items()}, **owner_tags()}
         if args.parent_run_id:
             tags["mlflow.parentRunId"] = args.parent_run_id
         run = mlflow.start_run(experiment_id=exp_id, run_name=args.run_name(), tags=tags)
         mlflow.log_params(config_params(cfg))
         run_dir.write_meta({"algo": args.algo, "env": args.env, "seed": args.seed, "perturb": args.perturb,
+                            **({"perturb_source": source} if source else {}),
                             "episodes": args.episodes, "settings": settings,
                             "mlflow_run_id": run.info.run_id, "tracking_uri": args.tracking_uri,
                             "experiment": args.experiment})

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -35,6 +36,19 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     assert (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text() == run_json
     bad = run([*args[:6], "80", *args[7:], "--resume", "--experiment", "other"], tmp_path)
     assert bad.returncode == 2 and "cannot change --experiment other (the run: rma3c-ray)" in bad.stderr, bad.stderr
+    # a baseline w/ chi* from this run's directory trains against a copy in its own run directory: the RMA3C
+    # run resumed below rotates away the checkpoint it started from, and the baseline still resumes
+    chi = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "16", "--num-cpus", "2", *TINY_SETS[:10],
+           "--perturb", "adversary:runs/rma3c-cn-s2-none"]
+    b = run(chi, tmp_path)
+    assert b.returncode == 0, b.stderr[-1500:]
+    base_dir = tmp_path / "runs/maddpg-cn-s0-adversary"
+    meta = json.loads((base_dir / "run.json").read_text())
+    assert meta["perturb"] == f"adversary:{base_dir / 'chi_star'}"
+    assert meta["perturb_source"] == first["checkpoint"]
+    copied = (base_dir / "chi_star/policy.pt").read_bytes()
+    assert copied == (tmp_path / "runs/rma3c-cn-s2-none/checkpoints" / Path(first["checkpoint"]).name /
+                      "policy.pt").read_bytes()
     # resume with a larger budget, restating the run's own settings, from another directory: same MLflow run
     # (the run's own store: it used to open ./mlflow.db there and die on a traceback), iterations continue
     elsewhere = tmp_path / "elsewhere"
@@ -43,6 +57,11 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     assert out2.returncode == 0, out2.stderr[-2000:]
     assert list(elsewhere.iterdir()) == []
     assert json.loads((tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text())["episodes"] == 80  # the new budget
+    assert not Path(first["checkpoint"]).exists()  # rotated away
+    b = run([*chi[:6], "24", *chi[7:], "--resume"], tmp_path)  # the same source named again: its own run
+    assert b.returncode == 0, b.stderr[-1500:]
+    assert json.loads(b.stdout.strip().splitlines()[-1])["episodes"] == 24
+    assert (base_dir / "chi_star/policy.pt").read_bytes() == copied
     resume80 = [*args[:6], "80", *args[7:], "--resume", "--name", "rma3c-cn-s2-none"]  # the run's own, budget 80
     assert resume80[7:9] == ["--seed", "2"]
     for changed, needle in [([*resume80[:8], "3", *resume80[9:]], "--seed 3 (the run: 2)"),
@@ -64,7 +83,7 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
 
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name("rma3c-ray")
-    runs = client.search_runs([exp.experiment_id])
+    runs = client.search_runs([exp.experiment_id], "tags.algo = 'rma3c'")
     assert len(runs) == 1
     r = runs[0]
     assert r.info.status == "FINISHED"
