@@ -30,6 +30,9 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
         return
     if num_cpus is not None and (isinstance(num_cpus, bool) or not isinstance(num_cpus, int) or num_cpus < 1):
         raise UserError(f"--num-cpus must be a positive integer, got {num_cpus!r}")
+    if address and num_cpus is not None:  # it would be dropped without a word
+        raise UserError("--num-cpus sizes the local cluster this command starts; with --address the cluster's "
+                        "own CPUs count (set them where the cluster starts: ray start --num-cpus)")
     if address and address != "auto":
         host, port = _host_port(address)
         try:

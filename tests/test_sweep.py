@@ -323,6 +323,10 @@ def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
     assert "cannot reach Ray at '127.0.0.1:9'" in r.stderr and "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0
     assert not (tmp_path / "sweeps_out").exists() and not (tmp_path / "mlflow.db").exists()
+    # --num-cpus with --address used to be dropped without a word
+    r = subprocess.run(CLI + ["sweep", str(f), "--address", "127.0.0.1:9", "--num-cpus", "2"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--num-cpus sizes the local cluster" in r.stderr and r.stderr.count("\n") == 1
 
 
 def test_unusable_tracking_uri_is_one_line_and_writes_nothing(tmp_path):
