@@ -128,16 +128,18 @@ def test_restore_refuses_checkpoint_from_another_task(tmp_path):
         other.stop()
 
 
+def _first_iteration(algo_name: str, **settings) -> tuple[dict, bool]:
+    """The family metrics of a fresh tiny run's first iteration (seed 3), and whether its learner was local."""
+    algo = tiny_config(algo_name, seed=3, steps_per_iteration=400, **settings).build_algo()
+    try:
+        return algo.train()["family"], algo.learner_group.is_local
+    finally:
+        algo.stop()
+
+
 @pytest.mark.parametrize("algo_name", OFF_POLICY)
 def test_same_seed_same_first_iterations(algo_name):
-    runs = []
-    for _ in range(2):
-        algo = tiny_config(algo_name, seed=3, steps_per_iteration=400).build_algo()
-        try:
-            runs.append(algo.train()["family"])
-        finally:
-            algo.stop()
-    a, b = runs
+    (a, _), (b, _) = _first_iteration(algo_name), _first_iteration(algo_name)
     assert a["updates"] > 0
     keys = [k for k in a if k.startswith(("episode_return", "agent_return", "loss/", "q_mean"))]
     assert keys
@@ -148,15 +150,8 @@ def test_same_seed_same_first_iterations(algo_name):
 def test_a_remote_learner_actor_makes_the_same_updates_as_the_local_learner():
     """num_learners=1 puts the learner in its own Ray actor (RLlib's LearnerGroup; the way to a GPU learner):
     same seed, same first iterations as the learner in the driver, to the bit."""
-    runs = []
-    for learners in (0, 1):
-        algo = tiny_config("rma3c", seed=3, steps_per_iteration=400, num_learners=learners).build_algo()
-        try:
-            assert algo.learner_group.is_local == (learners == 0)
-            runs.append(algo.train()["family"])
-        finally:
-            algo.stop()
-    local, remote = runs
+    (local, is_local), (remote, remote_is_local) = (_first_iteration("rma3c", num_learners=n) for n in (0, 1))
+    assert is_local and not remote_is_local
     assert local["updates"] > 0
     keys = [k for k in local if k.startswith(("episode_return", "loss/", "q_mean", "adversary"))]
     assert any(k.startswith("loss/adversary") for k in keys), keys
