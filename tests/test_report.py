@@ -127,8 +127,11 @@ def store(tmp_path_factory):
     for algo, mode, task, seeds, tests in PLAN:
         for seed in seeds:
             key = _key(algo, mode, task, seed)
+            # the sweep's planned tests: as logged, except M3DDPG's clean test, which never ran
+            planned = [{"chistar": "chi*", "best_response": "best-response"}.get(m, m) for m in tests]
             trials.append({"key": key, "group": "main", "algo": algo, "task": task, "seed": seed,
-                           "train_mode": mode, "d": D, "episodes": 1000})
+                           "train_mode": mode, "d": D, "episodes": 1000,
+                           "eval_modes": (["none"] if algo == "m3ddpg" else []) + planned})
             tags = {"mlflow.parentRunId": parent, "rma3c.role": "trial", "algo": algo, "task": task,
                     "seed": str(seed), "train_mode": mode, "d": str(D), "group": "main", "trial": key}
             if (algo, task, seed) == ("rma3c", "cn", 1):
@@ -240,6 +243,9 @@ def test_report_files_and_progress(report):
     assert "reading 17 trial runs" in report["stdout"] and "wrote " in report["stdout"]
     md = (out / "report.md").read_text()
     assert "missing or unfinished (not used): **3**" in md
+    # a finished training whose clean test never ran is named, not just counted as a smaller n
+    assert "test evaluations missing for used trials (those cells have a smaller n): **3**" in md
+    assert "| m3ddpg-chistar-cn-s0 | none |" in md
     assert "FAILED" in md and "RUNNING" in md and "NOT STARTED" in md
     # the one RMA3C trial tagged adversary_collapsed is named, out of the 6 finished RMA3C trials
     assert "adversary collapsed to a constant +-d shift during training: **1 of 6** (rma3c-none-cn-s1)" in md
@@ -247,6 +253,7 @@ def test_report_files_and_progress(report):
         assert f"]({png.name})" in md
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"]["finished_used"] == 15 and summary["counts"]["expected"] == 18
+    assert summary["missing_tests"] == [{"key": f"m3ddpg-chistar-cn-s{s}", "mode": "none"} for s in range(3)]
     assert summary["adversary_collapsed"] == {"rma3c-none-cn-s1": "iteration 7"}
 
 

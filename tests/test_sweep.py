@@ -45,6 +45,7 @@ def base(**over) -> dict:
     ({"episodes": {"rma3c": 10}}, "episodes: no budget for 'maddpg'"),
     ({"d": -0.5}, "d: "),
     ({"d": [0.5, "big"]}, "d[1]: budget d must be a number"),
+    ({"d": [0.1, 0.1000001]}, "d: a budget is listed twice"),  # the same trial key d0.1 (it skipped one)
     ({"train_modes": ["none", "adversarial"]}, "train_modes[1]: unknown train mode 'adversarial'"),
     ({"algorithms": ["maddpg"]}, "train_modes: chi* trains against RMA3C's adversary"),
     ({"settings": {"warmup_step": 10}}, "settings: "),

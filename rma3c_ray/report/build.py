@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import os
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
@@ -29,7 +30,9 @@ def _jsonable(x):
 
 
 def _write(path: Path, text: str, files: list, log) -> None:
-    path.write_text(text)
+    tmp = path.with_name(path.name + ".tmp")  # written aside, renamed into place: never a half-written file
+    tmp.write_text(text)
+    os.replace(tmp, path)
     files.append(path)
     log(f"wrote {path}")
 
@@ -50,10 +53,11 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     trials = data["trials"]
     c = data["counts"]
     log(f"using {c['finished_used']} FINISHED trial runs; {c['missing_or_unfinished']} of the trials missing or "
-        f"unfinished")
+        f"unfinished; {c['tests_missing']} test evaluation(s) of used trials missing")
     n_curves = read_curves(client, trials)
     log(f"read training curves of {n_curves} runs")
 
+    random = random_reference(sweep)  # the slow part that can fail (episodes played), before any file is written
     grid = tables.Grid.build(trials)
     files: list[Path] = []
     table_info = {}
@@ -92,7 +96,7 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
         "sweep": sweep.get("name"), "experiment": sweep.get("experiment"), "experiment_id": data["experiment_id"],
         "parent_run_id": sweep.get("parent_run_id"), "tracking_uri": uri,
         "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "counts": c, "missing": data["missing"],
+        "counts": c, "missing": data["missing"], "missing_tests": data["missing_tests"],
         "adversary_collapsed": {t.key: t.adversary_collapsed for t in trials if t.adversary_collapsed},
         "conventions": {
             "cell": "mean over seeds; std_seeds = sample std (ddof=1) of the per-seed values",
@@ -116,7 +120,7 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
                    for k, v in table_info.items()},
         "plots": [str(p) for p in plot_files],
     }
-    summary["random_policy"] = random_reference(sweep)
+    summary["random_policy"] = random
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out)
     report_md += _random_md(summary["random_policy"])
     _write(out / "report.md", report_md, files, log)
@@ -191,6 +195,13 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
             L.append(f"| {tables._md_escape(m['key'])} | {m['status']} |")
         if len(data["missing"]) > MAX_MISSING_LISTED:
             L.append(f"| ... {len(data['missing']) - MAX_MISSING_LISTED} more (see summary.json) | |")
+    if data["missing_tests"]:
+        L += ["", f"- test evaluations missing for used trials (those cells have a smaller n): "
+                  f"**{c['tests_missing']}**", "", "| trial | test mode |", "|---|---|"]
+        for m in data["missing_tests"][:MAX_MISSING_LISTED]:
+            L.append(f"| {tables._md_escape(m['key'])} | {m['mode']} |")
+        if len(data["missing_tests"]) > MAX_MISSING_LISTED:
+            L.append(f"| ... {len(data['missing_tests']) - MAX_MISSING_LISTED} more (see summary.json) | |")
     L += ["", "## Statistics conventions", "",
           "- a seed value is one trial run's number: `train/return_last1000` (mean return of its last "
           "min(1000, all) training episodes) or `test/<mode>/mean` (mean over all its test episodes); returns are "

@@ -213,7 +213,7 @@ def read_trials(client, sweep: dict, log=print) -> dict:
         key = r.data.tags.get("trial") or r.info.run_name or r.info.run_id
         by_key.setdefault(key, []).append(r)
 
-    trials, missing, skipped, duplicates = [], [], [], 0
+    trials, missing, skipped, duplicates, missing_tests = [], [], [], 0, []
     for key in list(spec_trials) + sorted(k for k in by_key if k not in spec_trials):
         cands = by_key.get(key, [])
         finished = [r for r in cands if r.info.status == "FINISHED"]
@@ -230,12 +230,21 @@ def read_trials(client, sweep: dict, log=print) -> dict:
             missing.append({"key": key, "status": "FINISHED (bad tags)"})
             continue
         trials.append(t)
+        # a finished training whose evaluation did not run (or not for every mode) drops out of those test
+        # tables: say which, rather than just show a smaller n
+        from rma3c_ray.sweep.spec import EVAL_METRIC_KEY
+
+        for mode in spec_trials.get(key, {}).get("eval_modes") or ():
+            k = EVAL_METRIC_KEY.get(mode, mode)
+            if f"test/{k}/mean" not in run.data.metrics:
+                missing_tests.append({"key": key, "mode": mode})
     counts = {"expected": len(spec_trials), "runs_found": len(runs), "finished_used": len(trials),
+              "tests_missing": len(missing_tests),
               "missing_or_unfinished": len(missing), "extra_not_in_sweep_json": sum(1 for k in by_key
                                                                                      if k not in spec_trials),
               "duplicate_finished": duplicates}
     return {"trials": trials, "parent": parent, "counts": counts, "missing": missing,
-            "experiment_id": exp.experiment_id}
+            "missing_tests": missing_tests, "experiment_id": exp.experiment_id}
 
 
 def _trial_from_run(run, key: str, spec: dict) -> Trial | None:

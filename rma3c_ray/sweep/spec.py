@@ -203,8 +203,8 @@ def _budgets(w, field, v) -> list:
         except UserError as e:
             w.fail(f, str(e))
         out.append(float(x))
-    if len(set(out)) != len(out):
-        w.fail(field, "a budget is listed twice")
+    if len({f"{x:g}" for x in out}) != len(out):  # trial keys, directories and MLflow tags name d as {d:g}
+        w.fail(field, "a budget is listed twice (budgets equal to 6 significant digits name the same trials)")
     return out
 
 
