@@ -293,8 +293,9 @@ def _fmt(v) -> str:
 
 def _refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
     """A resumed run keeps what it started with (its networks, buffer and MLflow params depend on it): another
-    --algo / --env, or a --set / --config value that differs from the run's, is an error, not silently dropped.
-    Restating the run's own values is fine (a sweep resumes its trials that way)."""
+    --algo / --env / --seed / --perturb / MLflow store or experiment, a lower --episodes, or a --set / --config
+    value that differs from the run's is an error, not silently dropped. Restating the run's own values is fine
+    (a sweep resumes its trials that way)."""
     changed = [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in
                (("algo", args.algo, meta["algo"]), ("env", args.env, meta["env"])) if mine != theirs]
     if args.seed is not None and args.seed != meta["seed"]:
