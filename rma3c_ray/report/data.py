@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
+from rma3c_ray.sweep.spec import EVAL_METRIC_KEY
 
 TEST_MODES = ("none", "noise", "chistar", "best_response")
 TEST_FIELDS = ("mean", "std_episodes", "std_runs", "episodes", "runs")
@@ -232,8 +233,6 @@ def read_trials(client, sweep: dict, log=print) -> dict:
         trials.append(t)
         # a finished training whose evaluation did not run (or not for every mode) drops out of those test
         # tables: say which, rather than just show a smaller n
-        from rma3c_ray.sweep.spec import EVAL_METRIC_KEY
-
         for mode in spec_trials.get(key, {}).get("eval_modes") or ():
             k = EVAL_METRIC_KEY.get(mode, mode)
             if f"test/{k}/mean" not in run.data.metrics:
