@@ -43,7 +43,7 @@ def raw_mpe2(num_envs: int, steps: int) -> float:
 
 def ours(num_envs: int, steps: int) -> float:
     from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
-    from rma3c_ray.train import build_config
+    from rma3c_ray.runs.train import build_config
 
     cfg = build_config("rma3c", "cn", 0, "none", {"num_envs_per_env_runner": num_envs})
     runner = JointEnvRunner(config=cfg, worker_index=0)

@@ -16,7 +16,7 @@ def main():
     import ray
 
     from rma3c_ray.algorithms import ALGORITHMS
-    from rma3c_ray.train import build_config
+    from rma3c_ray.runs.train import build_config
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=20000)

@@ -7,6 +7,7 @@ import json
 import sys
 import threading
 
+from rma3c_ray.argtypes import positive_int, seed_type
 from rma3c_ray.errors import UserError
 
 EXIT_USAGE = 2
@@ -86,34 +87,6 @@ def _cmd_envs(args) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
-
-
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-
-
-def seed_type(text: str) -> int:
-    """argparse type of every --seed: numpy and Optuna take seeds in [0, 2**32)."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 0 <= v < 2**32:
-        raise argparse.ArgumentTypeError(f"a seed must lie in [0, 2**32), got {v}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.envs import ACTION_MODES, REWARD_MODES, TASKS
 
@@ -133,31 +106,31 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("task", nargs="*", metavar="TASK", help=f"subset of {', '.join(TASKS)} (default: all)")
     e.add_argument("--reward-mode", choices=REWARD_MODES, default="paper")
     e.add_argument("--action-mode", choices=ACTION_MODES, default="soft")
-    e.add_argument("--rollout", type=_positive_int, nargs="?", const=100, default=0, metavar="EPISODES",
+    e.add_argument("--rollout", type=positive_int, nargs="?", const=100, default=0, metavar="EPISODES",
                    help="also print a uniformly random policy's episode return (default 100 episodes)")
     e.add_argument("--seed", type=seed_type, default=0)
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_envs)
 
-    from rma3c_ray.train import add_train_parser
+    from rma3c_ray.runs.train import add_train_parser
 
     add_train_parser(sub)
-    from rma3c_ray.evaluate_cli import add_evaluate_parser
+    from rma3c_ray.orchestration.evaluate_cli import add_evaluate_parser
 
     add_evaluate_parser(sub)
-    from rma3c_ray.sweep.run import add_sweep_parser
+    from rma3c_ray.orchestration.sweep.run import add_sweep_parser
 
     add_sweep_parser(sub)
-    from rma3c_ray.search import add_tune_parser
+    from rma3c_ray.orchestration.search import add_tune_parser
 
     add_tune_parser(sub)
-    from rma3c_ray.report import add_report_parser
+    from rma3c_ray.orchestration.report import add_report_parser
 
     add_report_parser(sub)
-    from rma3c_ray.demo import add_demo_parser
+    from rma3c_ray.orchestration.demo import add_demo_parser
 
     add_demo_parser(sub)
-    from rma3c_ray.ui import add_ui_parser
+    from rma3c_ray.orchestration.ui import add_ui_parser
 
     add_ui_parser(sub)
     return p

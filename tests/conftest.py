@@ -27,7 +27,7 @@ def ray_local():
 
 def tiny_config(algo: str, task: str = "cn", seed: int = 0, perturb: str = "none", **extra):
     from rma3c_ray.algorithms import get_algorithm
-    from rma3c_ray.train import build_config
+    from rma3c_ray.runs.train import build_config
 
     spec = get_algorithm(algo)
     settings = dict(TINY_ON_POLICY if spec.on_policy else TINY)

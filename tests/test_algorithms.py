@@ -90,7 +90,7 @@ def test_run_dir_saves_rotate_only_checkpoints_and_a_resave_never_leaves_latest_
     """A second save of the same iteration (the end of a run whose last iteration was also a periodic one) used
     to delete the checkpoint ``latest`` names before writing its replacement, so a kill in between left nothing
     to resume; and the rotation deleted everything else in checkpoints/, e.g. evaluate's best-response adversary."""
-    from rma3c_ray.train import RunDir
+    from rma3c_ray.runs.train import RunDir
 
     rd = RunDir(tmp_path)
     algo = tiny_config("maddpg").build_algo()
@@ -273,7 +273,7 @@ def test_nan_in_a_loss_stops_training_with_a_clear_error():
 def test_nan_in_the_observations_stops_training_with_a_clear_error(tmp_path):
     """A broken adversary (NaN weights, as a real policy file) drives the world to NaN: the env runner stops the
     run with NumericalFault instead of filling the buffer with NaN."""
-    from rma3c_ray.algorithms.common.perturbers import ADVERSARY_PREFIX, load_policy, save_policy
+    from rma3c_ray.perturbation.chi_star import ADVERSARY_PREFIX, load_policy, save_policy
     from rma3c_ray.checkpoints import write_manifest
     from rma3c_ray.errors import NumericalFault
 

@@ -11,7 +11,8 @@ import pytest
 import torch
 from torch import nn
 
-from rma3c_ray.algorithms.core import (FixedPerturber, ALGORITHMS, JointNets, StackedMLP, UpdateConfig, actor_loss, actor_step,
+from rma3c_ray.perturbation.torch_perturber import FixedPerturber
+from rma3c_ray.algorithms.core import (ALGORITHMS, JointNets, StackedMLP, UpdateConfig, actor_loss, actor_step,
                                        adversary_loss, adversary_step, clip_grad_norm_per_agent_,
                                        clip_grad_norm_per_tensor_,
                                        critic_loss, critic_step, grad_reverse, gumbel_softmax, m3ddpg_shift,

@@ -113,7 +113,7 @@ def test_demo_report_matches_the_logged_metrics(demo):
 def test_mlflow_ui_shows_the_demo_runs_in_chromium(demo):
     from browser import render
 
-    from rma3c_ray.ui import mlflow_runs_url, start_ui, stop_ui
+    from rma3c_ray.orchestration.ui import mlflow_runs_url, start_ui, stop_ui
 
     assert demo["proc"].returncode == 0
     meta = json.loads((demo["sweep"] / "sweep.json").read_text())

@@ -17,7 +17,7 @@ PROBE = "import ray; ray.init(address={addr!r}); print('CONNECTED')"
 def test_local_cluster_keeps_token_authentication():
     import ray
 
-    from rma3c_ray.ray_utils import init_ray
+    from rma3c_ray.runs.ray_utils import init_ray
 
     assert not ray.is_initialized()
     init_ray(num_cpus=1)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from rma3c_ray.algorithms import ALGORITHMS
 from rma3c_ray.envs import make_env, parse_perturb
 from rma3c_ray.errors import UserError
-from rma3c_ray.train import _parse_overrides, build_config
+from rma3c_ray.runs.train import _parse_overrides, build_config
 
 KEYS = ["actor_lr", "critic_lr", "gamma", "tau", "d", "warmup_steps", "buffer_size", "train_every",
         "train_batch_size_per_learner", "hidden", "gda_steps", "adversary_lr", "episode_len", "noise_std",
@@ -103,7 +103,7 @@ GOOD = {"name": "f", "algorithms": ["rma3c", "maddpg"], "tasks": ["cn"], "episod
 @given(changes=st.dictionaries(st.sampled_from(SWEEP_KEYS), NODE, max_size=4),
        drop=st.lists(st.sampled_from(list(GOOD)), max_size=2))
 def test_random_sweep_files_pass_or_name_the_field(changes, drop):
-    from rma3c_ray.sweep.spec import parse_spec
+    from rma3c_ray.orchestration.sweep.spec import parse_spec
 
     data = {k: v for k, v in {**GOOD, **changes}.items() if k not in drop}
     try:

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from rma3c_ray.envs.rollout import random_returns
-from rma3c_ray.evaluation import evaluate, train_best_response
-from rma3c_ray.train import build_config
+from rma3c_ray.orchestration.evaluation import evaluate, train_best_response
+from rma3c_ray.runs.train import build_config
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("ray_local")]
 

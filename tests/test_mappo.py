@@ -21,7 +21,7 @@ TINY = {"steps_per_iteration": 100, "num_envs_per_env_runner": 2, "hidden": (16,
 
 
 def mappo_config(task: str = "cn", perturb: str = "none", seed: int = 0, **settings) -> MAPPOConfig:
-    """What ``rma3c_ray.train.build_config`` does for mappo, on the tiny budget."""
+    """What ``rma3c_ray.runs.train.build_config`` does for mappo, on the tiny budget."""
     cfg = MAPPOConfig()
     cfg.task, cfg.train_perturb, cfg.seed = task, perturb, seed
     for k, v in {**TINY, **settings}.items():
@@ -137,7 +137,7 @@ def test_registered_for_the_cli():
 
     if "mappo" not in ALGORITHMS:
         pytest.skip("mappo is not in rma3c_ray.algorithms.registry yet")
-    from rma3c_ray.train import build_config
+    from rma3c_ray.runs.train import build_config
 
     spec = ALGORITHMS["mappo"]
     assert spec.on_policy and spec.cooperative_only and spec.config_class() is MAPPOConfig
@@ -291,7 +291,7 @@ def test_gae_uses_the_central_value():
 
 def test_perturbation_modes_noise_and_chi_star(tmp_path):
     from rma3c_ray.algorithms.core import StackedMLP
-    from rma3c_ray.algorithms.common.perturbers import load_adversaries
+    from rma3c_ray.perturbation.chi_star import load_adversaries
     from rma3c_ray.algorithms.mappo.perturb import FrozenChiStar
     from tests.conftest import tiny_config
 
@@ -363,7 +363,7 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
         rets = evaluate(str(path), perturb, episodes=4, num_envs=2)
         assert rets.shape == (4,) and np.isfinite(rets).all()
     assert modules[CRITIC_ID]["value_norm.debiasing_term"] > 0  # the normaliser has state worth keeping
-    from rma3c_ray.evaluation import train_best_response
+    from rma3c_ray.orchestration.evaluation import train_best_response
 
     with pytest.raises(UserError, match="best-response is not available for MAPPO"):  # said, not a traceback
         train_best_response(str(path), str(tmp_path / "br"), episodes=4)

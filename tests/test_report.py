@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.report import stats
+from rma3c_ray.orchestration.report import stats
 
 # ---------------------------------------------------------------------------------------------- statistics
 
@@ -79,7 +79,7 @@ def test_t_band_hand_values():
 
 
 def test_method_labels():
-    from rma3c_ray.report.data import method_label
+    from rma3c_ray.orchestration.report.data import method_label
 
     assert method_label("rma3c", "none") == "RMA3C"
     assert method_label("maddpg", "none") == "MADDPG"
@@ -192,7 +192,7 @@ def _run_report(argv: list[str]) -> int:
         from rma3c_ray.cli import main
 
         return main(argv)
-    from rma3c_ray.report import add_report_parser
+    from rma3c_ray.orchestration.report import add_report_parser
 
     p = argparse.ArgumentParser(prog="rma3c-ray")
     add_report_parser(p.add_subparsers(dest="command", required=True))
@@ -337,9 +337,9 @@ def test_artifacts_logged_to_parent(store, report):
 
 
 def test_budget_study_gets_d_column_and_plot(tmp_path):
-    from rma3c_ray.report import tables
-    from rma3c_ray.report.data import Trial
-    from rma3c_ray.report.plots import budget_plots
+    from rma3c_ray.orchestration.report import tables
+    from rma3c_ray.orchestration.report.data import Trial
+    from rma3c_ray.orchestration.report.plots import budget_plots
 
     trials = []
     for d in (0.1, 0.25, 0.5):
@@ -359,7 +359,7 @@ def test_budget_study_gets_d_column_and_plot(tmp_path):
 
 
 def test_bad_sweep_argument_is_one_line_user_error(store, tmp_path, capsys):
-    from rma3c_ray.report import resolve_sweep
+    from rma3c_ray.orchestration.report import resolve_sweep
 
     bad_json = tmp_path / "broken"
     bad_json.mkdir()
@@ -380,7 +380,7 @@ def test_bad_sweep_argument_is_one_line_user_error(store, tmp_path, capsys):
     assert rec["parent_run_id"] == store["parent"] and rec["dir"] == str(store["dir"].resolve())
     # a store that does not exist is refused without creating one
     with pytest.raises(UserError, match="does not exist"):
-        from rma3c_ray.report import build_report
+        from rma3c_ray.orchestration.report import build_report
 
         build_report(rec, tmp_path / "out", tracking_uri=f"sqlite:///{tmp_path / 'absent.db'}", log=lambda m: None)
     assert not (tmp_path / "absent.db").exists()

@@ -10,7 +10,7 @@ import optuna
 import pytest
 
 from rma3c_ray.algorithms import ALGORITHMS
-from rma3c_ray.search import suggest
+from rma3c_ray.orchestration.search import suggest
 
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
 FIXED = ["--set", "warmup_steps=1100", "--set", "hidden=[16,16]", "--set", "steps_per_iteration=100",
@@ -19,7 +19,7 @@ FIXED = ["--set", "warmup_steps=1100", "--set", "hidden=[16,16]", "--set", "step
 
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
 def test_every_algorithm_declares_a_valid_search_space(algo):
-    from rma3c_ray.train import build_config
+    from rma3c_ray.runs.train import build_config
 
     space = ALGORITHMS[algo].search_space
     assert space
@@ -34,7 +34,7 @@ def test_every_algorithm_declares_a_valid_search_space(algo):
 def test_a_continued_study_proposes_new_points_and_a_new_one_is_reproducible(tmp_path):
     """Continuing a study (a second ``tune`` run, or a second driver) used to rebuild TPE with the same seed, so
     its random start proposed exactly the points the study had already tried."""
-    from rma3c_ray.search import open_study
+    from rma3c_ray.orchestration.search import open_study
 
     space = ALGORITHMS["maddpg"].search_space
     storage = f"sqlite:///{tmp_path / 'o.db'}"
@@ -56,8 +56,8 @@ def test_a_continued_study_proposes_new_points_and_a_new_one_is_reproducible(tmp
 def test_export_of_a_study_with_a_fixed_budget_d_is_a_valid_sweep(tmp_path):
     """``tune --set d=0.5 --export`` used to write d under algo_settings, which the sweep parser refuses: the
     study could never be exported. d is the sweep's own field."""
-    from rma3c_ray.search import export_sweep
-    from rma3c_ray.sweep.spec import load_spec
+    from rma3c_ray.orchestration.search import export_sweep
+    from rma3c_ray.orchestration.sweep.spec import load_spec
 
     path = export_sweep(str(tmp_path / "best.yaml"), "rma3c", "cn", 100, {"d": 0.5, "actor_lr": 0.02}, "st")
     spec = load_spec(path)
@@ -92,7 +92,7 @@ def test_tune_study_runs_continues_and_exports(tmp_path):
     assert sorted(kids["tags.optuna_trial"].astype(int)) == [0, 1, 2]
 
     # the export is a valid sweep file holding the best parameters
-    from rma3c_ray.sweep.spec import load_spec
+    from rma3c_ray.orchestration.sweep.spec import load_spec
 
     spec = load_spec(tmp_path / "best.yaml")
     assert {t.seed for t in spec.trials} == set(range(10))
@@ -125,7 +125,7 @@ def test_tune_bad_input_one_line(tmp_path, args, msg):
 
 
 def _running_trial(st, owner=None):
-    from rma3c_ray.search import DRIVER_ATTR
+    from rma3c_ray.orchestration.search import DRIVER_ATTR
 
     t = st.ask()
     if owner is not None:
@@ -139,7 +139,7 @@ def test_abandoned_trials_fail_and_live_drivers_keep_theirs(tmp_path):
     import socket
     import time
 
-    from rma3c_ray.search import GRACE_S, fail_abandoned_trials
+    from rma3c_ray.orchestration.search import GRACE_S, fail_abandoned_trials
 
     storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'o.db'}", heartbeat_interval=1, grace_period=2)
     st = optuna.create_study(study_name="s", storage=storage)
@@ -217,7 +217,7 @@ def test_an_interrupt_swallowed_by_a_library_still_stops_the_search_loop():
     import os
     import signal
 
-    from rma3c_ray.search import _Interrupts
+    from rma3c_ray.orchestration.search import _Interrupts
 
     before = signal.getsignal(signal.SIGINT)
     flag = _Interrupts()

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.sweep.spec import load_spec, parse_spec
+from rma3c_ray.orchestration.sweep.spec import load_spec, parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
@@ -132,7 +132,7 @@ def test_shipped_sweep_files():
     assert all(t.eval_episodes == 2000 and t.eval_runs == 10 for t in paper.trials)
     for f in ("smoke.yaml",):
         assert load_spec(ROOT / "sweeps" / f).trials
-    from rma3c_ray.demo import DEMO_SPEC
+    from rma3c_ray.orchestration.demo import DEMO_SPEC
 
     assert len(load_spec(DEMO_SPEC).trials) == 9
 

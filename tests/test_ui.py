@@ -1,6 +1,6 @@
 """`rma3c-ray ui`: real servers on real stores, checked from outside (bind address, HTTP, a real browser).
 
-The command runs as ``python -c "...rma3c_ray.ui.main(...)"`` in a subprocess, exactly what ``rma3c-ray ui``
+The command runs as ``python -c "...rma3c_ray.orchestration.ui.main(...)"`` in a subprocess, exactly what ``rma3c-ray ui``
 runs. Set RMA3C_TEST_ARTIFACTS=DIR to keep the browser screenshots there (they always land in tmp_path).
 """
 
@@ -22,13 +22,13 @@ from pathlib import Path
 import pytest
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.ui import first_error_line, free_port, is_loopback, mlflow_runs_url, start_ui, stop_ui
+from rma3c_ray.orchestration.ui import first_error_line, free_port, is_loopback, mlflow_runs_url, start_ui, stop_ui
 from tests.browser import is_loopback_only, listen_addresses, render, visible_text
 
 REPO = Path(__file__).resolve().parent.parent
 # SIGINT's default handler even when the test runner was started with SIGINT ignored (a background job)
 LAUNCH = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-          "from rma3c_ray.ui import main; sys.exit(main(sys.argv[1:]))")
+          "from rma3c_ray.orchestration.ui import main; sys.exit(main(sys.argv[1:]))")
 CHILDREN = ["trial-maddpg-cn-s0", "trial-maddpg-cn-s1", "trial-rma3c-cn-s0"]
 PARENT = "sweep-uitest"
 
@@ -328,7 +328,7 @@ def test_loopback_rule():
 def test_add_ui_parser_and_exposed_command():
     import argparse
 
-    from rma3c_ray.ui import _cmd_ui, _server_command, add_ui_parser
+    from rma3c_ray.orchestration.ui import _cmd_ui, _server_command, add_ui_parser
 
     p = argparse.ArgumentParser(prog="rma3c-ray")
     add_ui_parser(p.add_subparsers(dest="command", required=True))
@@ -351,7 +351,7 @@ def test_cli_wiring():
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     if "ui" not in sub.choices:
         pytest.skip("rma3c-ray ui is not wired into rma3c_ray/cli.py yet")
-    from rma3c_ray.ui import _cmd_ui
+    from rma3c_ray.orchestration.ui import _cmd_ui
 
     a = parser.parse_args(["ui", "--optuna", "--port", "0"])
     assert a.func is _cmd_ui and a.optuna and a.port == 0 and a.host == "127.0.0.1"

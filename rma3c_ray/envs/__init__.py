@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from rma3c_ray.envs.mpe import ACTION_MODES, REWARD_MODES, MPETask
-from rma3c_ray.envs.perturb import (
+from rma3c_ray.perturbation import (  # re-exported: make_env's perturbations
     AdversaryPerturbation,
     NoisePerturbation,
     Perturbation,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pettingzoo.utils import BaseParallelWrapper
 
-from rma3c_ray.envs.perturb import Perturbation
+from rma3c_ray.perturbation.env_side import Perturbation
 from rma3c_ray.errors import UserError
 
 

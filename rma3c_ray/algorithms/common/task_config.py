@@ -83,7 +83,7 @@ class TaskSettings:
                                          and self.noise_low < self.noise_high):
             raise UserError("noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")
         if spec.mode == "adversary":  # fail now, not in a worker: missing file or another task's chi*
-            from rma3c_ray.algorithms.common.perturbers import load_adversaries
+            from rma3c_ray.perturbation.chi_star import load_adversaries
 
             load_adversaries(spec.source, {"obs_dims": self.task_info()["obs_dims"]})
 

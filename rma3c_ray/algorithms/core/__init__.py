@@ -10,7 +10,6 @@ from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip
                      critic_loss, gumbel_softmax, m3ddpg_shift, polyak_, replace_own_action, sample_gumbel_softmax,
                      sample_uniform, td_target)
 from .nets import JointNets, StackedMLP, make_sequential
-from .perturbers import FixedPerturber
 from .runtime import tune_malloc
 from .update import (ALGORITHMS, Perturber, PreparedBatch, UpdateConfig, actor_step,
                      adversary_step, critic_step, grad_reverse, make_optimizers, prepare_batch,
@@ -23,5 +22,5 @@ __all__ = [
     "clip_grad_norm_per_tensor_", "UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step",
     "actor_step", "adversary_step",
     "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse",
-    "FixedPerturber", "ALGORITHMS", "tune_malloc",
+    "ALGORITHMS", "tune_malloc",
 ]

@@ -22,7 +22,7 @@ from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
 from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
 
 from rma3c_ray.algorithms.common.buffer import JointReplayBuffer
-from rma3c_ray.algorithms.common.perturbers import POLICY_FILE, save_policy
+from rma3c_ray.perturbation.chi_star import POLICY_FILE, save_policy
 from rma3c_ray.algorithms.maddpg.config import MADDPGConfig
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID
 from rma3c_ray.checkpoints import verify, write_manifest

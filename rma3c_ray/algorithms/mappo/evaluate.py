@@ -1,6 +1,6 @@
 """Test a trained MAPPO policy (a checkpoint's ``policy.pt``: the shared actor) under a test perturbation.
 
-The family's ``rma3c_ray.evaluation`` loads MADDPG-shaped actors into a JointEnvRunner; a MAPPO actor is a
+The family's ``rma3c_ray.orchestration.evaluation`` loads MADDPG-shaped actors into a JointEnvRunner; a MAPPO actor is a
 different network with discrete actions, so it is run here by MAPPO's own env runner (RLlib's
 MultiAgentEnvRunner): same envs, same perturbation modes (``none``, ``noise``, ``adversary:<RMA3C checkpoint>``),
 actions sampled from the policy as in training. Returns are in paper units (sum over agents and steps).
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rma3c_ray.algorithms.common.perturbers import load_policy
+from rma3c_ray.perturbation.chi_star import load_policy
 
 
 def policy_runner(checkpoint: str, perturb: str = "none", *, seed: int = 0, d: float | None = None,
@@ -24,7 +24,7 @@ def policy_runner(checkpoint: str, perturb: str = "none", *, seed: int = 0, d: f
     blob = load_policy(checkpoint)
     meta = blob["meta"]
     if meta.get("algo") != "mappo":
-        raise UserError(f"{checkpoint!r} holds a {meta.get('algo')!r} policy; use rma3c_ray.evaluation for it")
+        raise UserError(f"{checkpoint!r} holds a {meta.get('algo')!r} policy; use rma3c_ray.orchestration.evaluation for it")
     s = meta["settings"]
     cfg = MAPPOConfig()
     cfg.task, cfg.seed, cfg.train_perturb = meta["task"], seed, perturb

@@ -32,7 +32,7 @@ from ray.rllib.utils.metrics import (
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
 )
 
-from rma3c_ray.algorithms.common.perturbers import POLICY_FILE, save_policy
+from rma3c_ray.perturbation.chi_star import POLICY_FILE, save_policy
 from rma3c_ray.algorithms.mappo.config import MAPPOConfig
 from rma3c_ray.algorithms.mappo.module import CRITIC_ID, POLICY_ID
 from rma3c_ray.checkpoints import verify, write_manifest

@@ -29,7 +29,7 @@ class FrozenChiStar:
 
     @classmethod
     def from_checkpoint(cls, source: str, task_info: dict, d: float) -> "FrozenChiStar":
-        from rma3c_ray.algorithms.common.perturbers import load_adversaries
+        from rma3c_ray.perturbation.chi_star import load_adversaries
 
         blob = load_adversaries(source, {"obs_dims": task_info["obs_dims"]})
         return cls(blob["state_dict"], task_info["agents"], task_info["obs_dims"], d)

@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.train import absolute_uri, ensure_writable, lock_dir
-from rma3c_ray.sweep.spec import EVAL_METRIC_KEY, SweepSpec, Trial, load_spec, rma3c_key
+from rma3c_ray.runs.train import absolute_uri, ensure_writable, lock_dir
+from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY, SweepSpec, Trial, load_spec, rma3c_key
 
 DEFAULT_OUT = "sweeps_out"
 SWEEP_FILE = "sweep.json"
@@ -74,7 +74,7 @@ def train_job(config: dict, ctx: dict) -> None:
     from ray import tune
 
     import ray
-    from rma3c_ray.train import TrainArgs, train
+    from rma3c_ray.runs.train import TrainArgs, train
 
     sd = SweepDir(Path(ctx["dir"]))
     t = Trial(**{**ctx["trials"][config["key"]], "eval_modes": ()})
@@ -117,7 +117,7 @@ def eval_job(config: dict, ctx: dict) -> None:
     from mlflow.tracking import MlflowClient
     from ray import tune
 
-    from rma3c_ray.evaluation import evaluate_protocol, result_metrics, train_best_response
+    from rma3c_ray.orchestration.evaluation import evaluate_protocol, result_metrics, train_best_response
 
     sd = SweepDir(Path(ctx["dir"]))
     t = Trial(**ctx["trials"][config["key"]])
@@ -217,7 +217,7 @@ def _run_stage(stage: str, fn, keys: list[str], ctx: dict, spec: SweepSpec, quie
 def _mlflow_client(uri: str):
     from mlflow.tracking import MlflowClient
 
-    from rma3c_ray.train import check_tracking_server
+    from rma3c_ray.runs.train import check_tracking_server
 
     check_tracking_server(uri)
     try:
@@ -287,7 +287,7 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     elif stored is not None or (sd.root / "trials").exists():
         raise UserError(f"{sd.root} already holds sweep {spec.name!r}; use --resume, or another --out / name")
     tracking_uri = absolute_uri(tracking_uri or "sqlite:///mlflow.db")
-    from rma3c_ray.ray_utils import init_ray
+    from rma3c_ray.runs.ray_utils import init_ray
 
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
@@ -319,7 +319,7 @@ def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | N
     else:
         exp_id, parent_id = stored["experiment_id"], stored["parent_run_id"]
         client.update_run(parent_id, status="RUNNING")
-        from rma3c_ray.tracking import close_dead_runs
+        from rma3c_ray.runs.tracking import close_dead_runs
 
         close_dead_runs(client, exp_id)  # the killed driver's trials: FAILED until their training resumes
         stale = _close_stale_runs(client, sd, spec, parent_id, exp_id)

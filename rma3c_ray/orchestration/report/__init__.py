@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rma3c_ray.report.data import resolve_sweep
+from rma3c_ray.orchestration.report.data import resolve_sweep
 
 __all__ = ["build_report", "resolve_sweep", "add_report_parser"]
 
@@ -16,7 +16,7 @@ __all__ = ["build_report", "resolve_sweep", "add_report_parser"]
 def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = None, log=print) -> dict:
     """Write the report of ``sweep`` (the dict from :func:`resolve_sweep`) into ``out_dir``, log every file to
     the sweep's parent MLflow run (artifact path ``report``); returns {"files": [...], "tables": {...}, ...}."""
-    from rma3c_ray.report.build import build_report as _build
+    from rma3c_ray.orchestration.report.build import build_report as _build
 
     return _build(sweep, out_dir, tracking_uri=tracking_uri, log=log)
 

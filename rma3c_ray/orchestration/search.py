@@ -73,7 +73,7 @@ def _objective(ctx: dict, trial_id: int, number: int, params: dict) -> dict:
     """One trial (a Ray task): train with ``params``, report intermediate returns, obey the pruner."""
     import optuna
 
-    from rma3c_ray.train import TrainArgs, train
+    from rma3c_ray.runs.train import TrainArgs, train
 
     storage = optuna.storages.RDBStorage(ctx["storage"])
     study = optuna.load_study(study_name=ctx["study"], storage=storage)
@@ -103,7 +103,7 @@ def _objective(ctx: dict, trial_id: int, number: int, params: dict) -> dict:
 def _storage(url: str):
     import optuna
 
-    from rma3c_ray.train import absolute_uri
+    from rma3c_ray.runs.train import absolute_uri
 
     url = absolute_uri(url)
     _quiet_heartbeat_warnings()
@@ -128,7 +128,7 @@ def _quiet_heartbeat_warnings() -> None:
 
 def _driver_id() -> str:
     """"host:pid" of this process, from the same owner record MLflow runs carry (``tracking.owner_tags``)."""
-    from rma3c_ray.tracking import HOST_TAG, PID_TAG, owner_tags
+    from rma3c_ray.runs.tracking import HOST_TAG, PID_TAG, owner_tags
 
     tags = owner_tags()
     return f"{tags[HOST_TAG]}:{tags[PID_TAG]}"
@@ -171,7 +171,7 @@ def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
     killed between asking a trial and recording its owner) no owner was recorded ``GRACE_S`` after the start."""
     import optuna
 
-    from rma3c_ray.tracking import pid_alive
+    from rma3c_ray.runs.tracking import pid_alive
 
     _quiet_heartbeat_warnings()
     host, me = _driver_id().rsplit(":", 1)
@@ -202,7 +202,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
 
     from rma3c_ray.algorithms import get_algorithm
     from rma3c_ray.envs import get_task
-    from rma3c_ray.train import absolute_uri, build_config
+    from rma3c_ray.runs.train import absolute_uri, build_config
 
     spec = get_algorithm(algo)
     env = get_task(env).name
@@ -245,7 +245,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     tracking_uri = absolute_uri(tracking_uri)
     from mlflow.tracking import MlflowClient
 
-    from rma3c_ray.train import check_tracking_server
+    from rma3c_ray.runs.train import check_tracking_server
 
     check_tracking_server(tracking_uri)
     try:
@@ -271,7 +271,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
 
     import ray
 
-    from rma3c_ray.ray_utils import init_ray
+    from rma3c_ray.runs.ray_utils import init_ray
 
     if trials:
         init_ray(address, num_cpus)
@@ -360,7 +360,7 @@ def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, st
     """Write the best configuration as a sweep file (10 seeds, the paper's evaluation), validated on the way."""
     import yaml
 
-    from rma3c_ray.sweep.spec import parse_spec
+    from rma3c_ray.orchestration.sweep.spec import parse_spec
 
     name = f"best-{study}".replace(".", "-")[:64]
     clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
@@ -380,7 +380,7 @@ def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, st
 
 
 def add_tune_parser(sub) -> None:
-    from rma3c_ray.cli import seed_type
+    from rma3c_ray.argtypes import seed_type
 
     p = sub.add_parser("tune", help="Optuna hyperparameter search (trials on Ray, tracked in MLflow)")
     p.add_argument("--algo", required=True)
@@ -404,7 +404,7 @@ def add_tune_parser(sub) -> None:
 
 
 def _cmd_tune(a) -> int:
-    from rma3c_ray.train import _parse_overrides
+    from rma3c_ray.runs.train import _parse_overrides
 
     summary = run_search(a.algo, a.env, a.trials, episodes=a.episodes, storage=a.storage, study=a.study, seed=a.seed,
                          parallel=a.parallel, settings=_parse_overrides(a.overrides), tracking_uri=a.tracking_uri,

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rma3c_ray.report import stats
-from rma3c_ray.report.data import TEST_MODES
-from rma3c_ray.report.tables import EVAL_LABELS, TASK_LABELS, Grid, _fmt_d, task_sort_key
+from rma3c_ray.orchestration.report import stats
+from rma3c_ray.orchestration.report.data import TEST_MODES
+from rma3c_ray.orchestration.report.tables import EVAL_LABELS, TASK_LABELS, Grid, _fmt_d, task_sort_key
 
 GRID_POINTS = 200
 

@@ -1,6 +1,6 @@
 """``rma3c-ray demo``: the README's main job on embedded defaults (local Ray, sqlite MLflow).
 
-Runs the demo sweep (``rma3c_ray/sweep/demo.yaml``: RMA3C and MADDPG on cn, 3 seeds, MADDPG trained w/ N and
+Runs the demo sweep (``rma3c_ray/orchestration/sweep/demo.yaml``: RMA3C and MADDPG on cn, 3 seeds, MADDPG trained w/ N and
 w/ chi*, everything tested clean / under N / under chi*), writes the report, and prints the command that opens
 the MLflow UI on the runs. Rerunning it continues (or just re-reports) the same sweep.
 """
@@ -24,9 +24,9 @@ def add_demo_parser(sub) -> None:
 
 
 def _cmd_demo(a) -> int:
-    from rma3c_ray.report import build_report, resolve_sweep
-    from rma3c_ray.sweep.run import SWEEP_FILE, run_sweep
-    from rma3c_ray.sweep.spec import load_spec
+    from rma3c_ray.orchestration.report import build_report, resolve_sweep
+    from rma3c_ray.orchestration.sweep.run import SWEEP_FILE, run_sweep
+    from rma3c_ray.orchestration.sweep.spec import load_spec
     t0 = time.time()
     name = load_spec(DEMO_SPEC).name
     sweep_dir = Path(a.out).resolve() / name

@@ -50,7 +50,7 @@ def checkpoint_of_run(run_id: str, tracking_uri: str | None) -> str:
     """The final checkpoint a finished ``rma3c-ray train`` run recorded in its ``checkpoint_path`` tag."""
     from mlflow.tracking import MlflowClient
 
-    from rma3c_ray.train import DEFAULT_TRACKING_URI, absolute_uri
+    from rma3c_ray.runs.train import DEFAULT_TRACKING_URI, absolute_uri
 
     uri = absolute_uri(tracking_uri or DEFAULT_TRACKING_URI)
     try:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.sweep.spec import EVAL_METRIC_KEY
+from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY
 
 TEST_MODES = ("none", "noise", "chistar", "best_response")
 TEST_FIELDS = ("mean", "std_episodes", "std_runs", "episodes", "runs")

@@ -7,8 +7,8 @@ import io
 import math
 from dataclasses import dataclass, field
 
-from rma3c_ray.report import stats
-from rma3c_ray.report.data import RMA3C, TEST_MODES, TRAIN_METRIC, Trial, method_label, method_sort_key
+from rma3c_ray.orchestration.report import stats
+from rma3c_ray.orchestration.report.data import RMA3C, TEST_MODES, TRAIN_METRIC, Trial, method_label, method_sort_key
 
 TASK_ORDER = ("cn", "cn4", "cn6", "et", "ka", "pd")
 TASK_LABELS = {"cn": "CN", "cn4": "CN (4 agents)", "cn6": "CN (6 agents)", "et": "ET", "ka": "KA", "pd": "PD"}

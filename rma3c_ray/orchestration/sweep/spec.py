@@ -248,7 +248,7 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
     """Validate a sweep mapping and expand it into trials; UserError names the first bad field."""
     from rma3c_ray.algorithms import ALGORITHMS
     from rma3c_ray.envs import TASKS, get_task
-    from rma3c_ray.train import build_config
+    from rma3c_ray.runs.train import build_config
 
     w = _Where(path)
     if not isinstance(data, dict):

@@ -333,7 +333,7 @@ def _same_perturbation(given: str, stored: str, tracking_uri: str | None) -> boo
     src, fixed = Path(g.source).resolve(), Path(s.source).resolve()
     if (src / "run.json").is_file() and fixed.is_relative_to(src):
         return True
-    from rma3c_ray.algorithms.common.perturbers import resolve_perturb
+    from rma3c_ray.runs.resolve import resolve_perturb
 
     return Path(resolve_perturb(given, tracking_uri).split(":", 1)[1]).resolve() == fixed
 
@@ -376,7 +376,7 @@ def _keep_chi_star(source: str, dst: Path) -> Path:
     """Copy the frozen chi* a baseline trains against into its own run directory (policy.pt + manifest, written
     aside and renamed into place). The source checkpoint may go later (its run rotates its checkpoints when it
     trains on): restarted env runners and ``--resume`` still find the same adversaries."""
-    from rma3c_ray.algorithms.common.perturbers import POLICY_FILE
+    from rma3c_ray.perturbation.chi_star import POLICY_FILE
     from rma3c_ray.checkpoints import write_manifest
 
     src = Path(source)
@@ -405,11 +405,11 @@ def _train_locked(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings:
         raise UserError(f"MLflow tracking URI {args.tracking_uri!r} is not usable: "
                         f"{str(e).strip().splitlines()[0][:200]}") from None
 
-    from rma3c_ray.ray_utils import init_ray
+    from rma3c_ray.runs.ray_utils import init_ray
 
     init_ray(args.address, args.num_cpus)
 
-    from rma3c_ray.tracking import close_dead_runs, owner_tags
+    from rma3c_ray.runs.tracking import close_dead_runs, owner_tags
 
     close_dead_runs(client, exp_id, keep=meta["mlflow_run_id"] if meta else None)
     source = None
@@ -578,7 +578,7 @@ def _log_curve(client, run_id: str, title: str) -> None:
 
 def add_train_parser(sub) -> None:
     from rma3c_ray.algorithms import ALGORITHMS
-    from rma3c_ray.cli import seed_type
+    from rma3c_ray.argtypes import seed_type
     from rma3c_ray.envs import TASKS
 
     p = sub.add_parser("train", help="train one algorithm on one task (local Ray, MLflow tracking)")
@@ -608,7 +608,7 @@ def add_train_parser(sub) -> None:
 
 
 def _cmd_train(a) -> int:
-    from rma3c_ray.algorithms.common.perturbers import resolve_perturb
+    from rma3c_ray.runs.resolve import resolve_perturb
     from rma3c_ray.envs import parse_perturb
 
     if a.resume:  # seed and perturbation: the run's own (a different one given is refused); a malformed one errs

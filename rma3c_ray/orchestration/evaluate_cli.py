@@ -10,7 +10,7 @@ from rma3c_ray.errors import UserError
 
 
 def add_evaluate_parser(sub) -> None:
-    from rma3c_ray.cli import seed_type
+    from rma3c_ray.argtypes import seed_type
 
     p = sub.add_parser("evaluate", help="test a trained policy (2000 episodes x 10 runs by default)")
     src = p.add_mutually_exclusive_group(required=True)
@@ -43,7 +43,7 @@ def _cmd_evaluate(a) -> int:
         check_budget(a.d)
     if a.perturb != "best-response":
         parse_perturb(a.perturb)  # before any file is read: a malformed spec is the first thing reported
-    from rma3c_ray.tracking import checkpoint_of_run
+    from rma3c_ray.runs.tracking import checkpoint_of_run
 
     meta = None
     if a.run_id:
@@ -51,7 +51,7 @@ def _cmd_evaluate(a) -> int:
         rd_meta = ckpt.parent.parent / "run.json"
         meta = json.loads(rd_meta.read_text()) if rd_meta.is_file() else None
     elif a.run_dir:
-        from rma3c_ray.train import RunDir
+        from rma3c_ray.runs.train import RunDir
 
         rd = RunDir(Path(a.run_dir).resolve())
         if not rd.meta_file.is_file():
@@ -65,15 +65,16 @@ def _cmd_evaluate(a) -> int:
         rd_meta = ckpt.parent.parent / "run.json"
         if rd_meta.is_file():
             meta = json.loads(rd_meta.read_text())
-    from rma3c_ray.algorithms.common.perturbers import load_policy, resolve_perturb
+    from rma3c_ray.perturbation.chi_star import load_policy
+    from rma3c_ray.runs.resolve import resolve_perturb
 
     policy = load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
     if a.perturb != "best-response":
         a.perturb = resolve_perturb(a.perturb, a.tracking_uri, obs_dims=policy.get("meta", {}).get("obs_dims"))
-    from rma3c_ray.ray_utils import init_ray
+    from rma3c_ray.runs.ray_utils import init_ray
 
     init_ray()
-    from rma3c_ray.evaluation import evaluate_protocol, train_best_response
+    from rma3c_ray.orchestration.evaluation import evaluate_protocol, train_best_response
 
     def say(msg):  # progress; with --json on stderr, so that stdout is the JSON alone
         print(msg, file=sys.stderr if a.json else sys.stdout, flush=True)
@@ -104,7 +105,7 @@ def _cmd_evaluate(a) -> int:
 def _log_to_mlflow(meta: dict, a, res: dict) -> None:
     from mlflow.tracking import MlflowClient
 
-    from rma3c_ray.evaluation import result_metrics
+    from rma3c_ray.orchestration.evaluation import result_metrics
 
     uri = a.tracking_uri or meta.get("tracking_uri")
     tag, _, source = a.perturb.partition(":")

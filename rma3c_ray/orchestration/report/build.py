@@ -9,9 +9,9 @@ import os
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.report import plots, tables
-from rma3c_ray.report.data import _one_line, open_client, read_curves, read_trials
-from rma3c_ray.report.stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES
+from rma3c_ray.orchestration.report import plots, tables
+from rma3c_ray.orchestration.report.data import _one_line, open_client, read_curves, read_trials
+from rma3c_ray.orchestration.report.stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES
 
 ARTIFACT_PATH = "report"
 MAX_MISSING_LISTED = 50
@@ -44,7 +44,7 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     if not uri:
         raise UserError(f"sweep {sweep.get('name')!r} names no tracking_uri; pass --tracking-uri")
     out = Path(out_dir)
-    from rma3c_ray.train import ensure_writable
+    from rma3c_ray.runs.train import ensure_writable
 
     ensure_writable(out, "report directory")
 

@@ -9,7 +9,7 @@ From Python (tests, other commands)::
     print(mlflow_runs_url(url, experiment_id, parent_run_id))
     stop_ui(proc)
 
-``python -m rma3c_ray.ui ...`` is the same command as ``rma3c-ray ui ...``.
+``python -m rma3c_ray.orchestration.ui ...`` is the same command as ``rma3c-ray ui ...``.
 """
 
 from __future__ import annotations
@@ -508,7 +508,7 @@ def _port(text: str) -> int:
 
 
 def _positive(text: str) -> int:
-    from rma3c_ray.cli import _positive_int
+    from rma3c_ray.argtypes import positive_int as _positive_int
 
     return _positive_int(text)
 
@@ -584,7 +584,7 @@ def _cmd_ui(a) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m rma3c_ray.ui [options]``: the same as ``rma3c-ray ui [options]``."""
+    """``python -m rma3c_ray.orchestration.ui [options]``: the same as ``rma3c-ray ui [options]``."""
 
     class _Parser(argparse.ArgumentParser):
         def error(self, message):

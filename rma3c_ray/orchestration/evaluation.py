@@ -12,14 +12,14 @@ import time
 
 import numpy as np
 
-from rma3c_ray.algorithms.common.perturbers import load_policy
+from rma3c_ray.perturbation.chi_star import load_policy
 
 
 def policy_runner(checkpoint: str, perturb: str = "none", *, seed: int = 0, d: float | None = None,
                   num_envs: int = 8):
     """A local JointEnvRunner acting with the checkpoint's actors under ``perturb``."""
     from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
-    from rma3c_ray.train import build_config
+    from rma3c_ray.runs.train import build_config
 
     blob = load_policy(checkpoint)
     meta = blob["meta"]
@@ -55,7 +55,7 @@ def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, 
     Prop 4.1, solved approximately with RMA3C's adversary update: critic steps + adversary ascent steps,
     actors fixed). Returns a checkpoint directory whose policy.pt holds that adversary (usable as
     ``adversary:<dir>``). Needs Ray initialised."""
-    from rma3c_ray.train import build_config
+    from rma3c_ray.runs.train import build_config
 
     blob = load_policy(checkpoint)
     meta = blob["meta"]
