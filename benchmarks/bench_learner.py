@@ -4,16 +4,17 @@ and vs a FLOP floor.
 Paper settings on cooperative navigation (cn): 3 agents, obs 18, 5 actions, batch 1024, 2x64 hidden,
 20 GDA steps, one thread. Prints ms per round for
 
-  ours       ``update_round`` (stacked networks, no per-agent loop, frozen nets without weight gradients)
+  ours       the algorithm's update rule (``RMA3CUpdate.round`` etc.: stacked networks, no per-agent loop,
+             frozen nets without weight gradients)
   reference  ``ReferenceLearner`` below: one nn.Sequential actor/critic/adversary and one Adam per agent, a
-             Python loop over agents, GUIDE section 2 written down literally (tests/test_core_math.py checks
-             that it and ``update_round`` produce the same losses and parameters)
+             Python loop over agents, the equations of docs/algorithms.md written down literally
+             (tests/test_core_math.py checks that it and the rules produce the same losses and parameters)
   floor      the round's matmul FLOPs as the algorithm is written (``round_flops``: 2 m k n per forward matmul,
              plus weight gradients where a network is trained and input gradients where one flows) divided by
              the bmm throughput measured in the same run on (3, 1024, 64) x (3, 64, 64), single thread
-  floor'     the same for the FLOPs ``update_round`` actually executes (it caches the frozen critic's
+  floor'     the same for the FLOPs the rule actually executes (it caches the frozen critic's
              observation part and shares one adversary forward per GDA step, so it does fewer)
-  matmuls    a diagnostic, not a target: every matmul call one ``update_round`` makes (recorded with a
+  matmuls    a diagnostic, not a target: every matmul call one round makes (recorded with a
              TorchDispatchMode: op, shapes, strides, backward included), each replayed hot at its own shape and
              layout and summed. ours minus this is the time spent outside matmuls or on data that is not in
              cache; this minus floor' is what the round's small or transposed shapes cost against the bmm peak
@@ -43,30 +44,41 @@ import torch
 from torch import nn
 
 from rma3c_ray.algorithms.core import (JointNets, UpdateConfig, gumbel_softmax, make_optimizers, make_sequential,
-                                       sample_uniform, tune_malloc, update_round)
+                                       sample_uniform, tune_malloc)
+from rma3c_ray.algorithms.m3ddpg.update_rule import M3DDPGUpdate
+from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
+from rma3c_ray.algorithms.rma3c.update_rule import RMA3CUpdate
+
+RULES = {r.name: r for r in (MADDPGUpdate, M3DDPGUpdate, RMA3CUpdate)}  # --algorithm -> update rule class
 
 
 # =============================================================================================================
-# Reference implementation: one network per agent and a Python loop over agents (GUIDE section 2, literally)
+# Reference implementation: one network per agent and a Python loop over agents (docs/algorithms.md, literally)
 # =============================================================================================================
 class ReferenceLearner:
     """MADDPG / M3DDPG / RMA3C with per-agent nn.Sequential networks and per-agent Adam optimizers.
 
+    Written independently of the update-rule classes (it is what they are tested against), so it names its
+    algorithm and branches on it, as a literal transcription of the three algorithms' equations.
+
     Written the plain way: every loss is backpropagated with ``loss.backward()`` into whatever it touches (the
     frozen critic/actor accumulate gradients that the next ``zero_grad`` of their own optimizer discards; only the
     intended network's optimizer steps). Gumbel noise: one (n, B, A) uniform draw per policy evaluation phase, in
-    the same order as ``update_round``, agent i using slice i, so both implementations see identical noise.
+    the same order as the update rules, agent i using slice i, so both implementations see identical noise.
     """
 
-    def __init__(self, obs_dims: Sequence[int], act_dim: int, cfg: UpdateConfig, hidden=(64, 64),
-                 lr_actor=0.01, lr_critic=0.01, lr_adversary=1e-3, device=None, dtype=None):
+    def __init__(self, obs_dims: Sequence[int], act_dim: int, cfg: UpdateConfig, algorithm: str = "rma3c",
+                 hidden=(64, 64), lr_actor=0.01, lr_critic=0.01, lr_adversary=1e-3, device=None, dtype=None):
+        if algorithm not in RULES:
+            raise ValueError(f"algorithm must be one of {tuple(RULES)}, got {algorithm!r}")
         self.cfg, self.obs_dims, self.act_dim, self.n = cfg, list(obs_dims), act_dim, len(obs_dims)
+        self.algorithm, self.has_adversary = algorithm, algorithm == "rma3c"
         n, S = self.n, sum(obs_dims)
         kw = dict(device=device, dtype=dtype)
         self.actors = [make_sequential(obs_dims[i], act_dim, hidden).to(**kw) for i in range(n)]
         self.critics = [make_sequential(S + n * act_dim, 1, hidden).to(**kw) for i in range(n)]
         self.advs = ([make_sequential(obs_dims[i], obs_dims[i], hidden).to(**kw) for i in range(n)]
-                     if cfg.has_adversary else [])
+                     if self.has_adversary else [])
         self._make_targets()
         self.opt_a = [torch.optim.Adam(m.parameters(), lr=lr_actor) for m in self.actors]
         self.opt_c = [torch.optim.Adam(m.parameters(), lr=lr_critic) for m in self.critics]
@@ -84,12 +96,13 @@ class ReferenceLearner:
         self.t_advs = [tgt(m) for m in self.advs]
 
     @classmethod
-    def from_joint(cls, nets: JointNets, cfg: UpdateConfig, **kw) -> "ReferenceLearner":
-        """Same initial weights as ``nets`` (online and target)."""
-        ref = cls(nets.obs_dims, nets.act_dim, cfg, nets.hidden, device=nets.device, dtype=nets.dtype, **kw)
+    def from_joint(cls, nets: JointNets, rule: MADDPGUpdate, **kw) -> "ReferenceLearner":
+        """The algorithm and settings of ``rule``, the same initial weights as ``nets`` (online and target)."""
+        ref = cls(nets.obs_dims, nets.act_dim, rule.cfg, rule.name, nets.hidden, device=nets.device,
+                  dtype=nets.dtype, **kw)
         pairs = [(ref.actors, nets.actors), (ref.t_actors, nets.target_actors), (ref.critics, nets.critics),
                  (ref.t_critics, nets.target_critics)]
-        if cfg.has_adversary:
+        if ref.has_adversary:
             pairs += [(ref.advs, nets.adversaries), (ref.t_advs, nets.target_adversaries)]
         for mods, stacked in pairs:
             for i, m in enumerate(mods):
@@ -154,12 +167,12 @@ class ReferenceLearner:
         with torch.no_grad():
             a2 = []
             for j in range(n):
-                x = o2[j] + cfg.d * torch.tanh(self.t_advs[j](o2[j])) if cfg.has_adversary else o2[j]
+                x = o2[j] + cfg.d * torch.tanh(self.t_advs[j](o2[j])) if self.has_adversary else o2[j]
                 a2.append(gumbel_softmax(self.t_actors[j](x), u[j]))
         cl, qm, ym = [], [], []
         for i in range(n):
             acts = list(a2)
-            if cfg.algorithm == "m3ddpg":
+            if self.algorithm == "m3ddpg":
                 acts = self._shift(self.t_critics[i], o2, acts, i, [cfg.adv_eps] * n)
             with torch.no_grad():
                 y = rew[:, i:i + 1] + cfg.gamma * (1 - dones[i].unsqueeze(1)) * self.t_critics[i](
@@ -174,7 +187,7 @@ class ReferenceLearner:
         add("critic_loss", sum(cl) / n), add("q_mean", sum(qm) / n), add("target_mean", sum(ym) / n)
 
         # 2. policies
-        if not cfg.has_adversary:
+        if not self.has_adversary:
             self._actor_phase(o, buf, B, generator, add)
         else:
             for _ in range(cfg.gda_steps):
@@ -193,7 +206,7 @@ class ReferenceLearner:
         # 3. targets
         with torch.no_grad():
             groups = [(self.t_actors, self.actors), (self.t_critics, self.critics)]
-            if cfg.has_adversary:
+            if self.has_adversary:
                 groups.append((self.t_advs, self.advs))
             for tg, sg in groups:
                 for t, s in zip(tg, sg):
@@ -207,11 +220,11 @@ class ReferenceLearner:
         al, qm = [], []
         for i in range(n):
             with torch.no_grad():
-                x = o[i] + cfg.d * torch.tanh(self.advs[i](o[i])) if cfg.has_adversary else o[i]
+                x = o[i] + cfg.d * torch.tanh(self.advs[i](o[i])) if self.has_adversary else o[i]
             logits = self.actors[i](x)
             acts = list(buf)
             acts[i] = gumbel_softmax(logits, u[i])
-            if cfg.algorithm == "m3ddpg":
+            if self.algorithm == "m3ddpg":
                 acts = self._shift(self.critics[i], o, acts, i, self._actor_rates(i))
             q = self.critics[i](torch.cat(o + acts, dim=1))
             loss = -q.mean() + cfg.logits_reg * (logits ** 2).mean()
@@ -282,16 +295,16 @@ def _mlp_flops(B: int, n: int, sizes: Sequence[int], wgrad: bool, bwd: bool, inp
     return f
 
 
-def round_flops(cfg: UpdateConfig, n: int, obs: int, act: int, B: int, hidden=(64, 64),
+def round_flops(rule: MADDPGUpdate, n: int, obs: int, act: int, B: int, hidden=(64, 64),
                 executed: bool = False) -> int:
     """Matmul FLOPs of one update round. Frozen weights get no weight gradients, observations no input
     gradients (both as the algorithm needs).
 
-    executed=False: the algorithm as written (GUIDE section 2): every critic evaluation multiplies the full
+    executed=False: the algorithm as written (docs/algorithms.md): every critic evaluation multiplies the full
     [o, a] input, the actor step and the adversary step each run the adversary forward.
-    executed=True: what ``update_round`` actually computes: during the policy phase the frozen critic's first
+    executed=True: what ``rule.round`` actually computes: during the policy phase the frozen critic's first
     layer is split into a constant part computed once per round and the A own-action columns
-    (``_OwnActionCritic``), and the alternating actor/adversary steps share one adversary forward.
+    (``OwnActionCritic``), and the alternating actor/adversary steps share one adversary forward.
     """
     h = list(hidden)
     S, J = n * obs, n * act
@@ -302,12 +315,13 @@ def round_flops(cfg: UpdateConfig, n: int, obs: int, act: int, B: int, hidden=(6
     through = lambda s: _mlp_flops(B, n, s, False, True, True)  # frozen, gradient to its input  # noqa: E731
     # the frozen critic in a policy loss; executed: own-action columns only, last layer on the batch mean (1 row)
     pc = (through(own[:-1]) + _mlp_flops(1, n, own[-2:], False, True, True)) if executed else through(critic)
-    m3 = cfg.algorithm == "m3ddpg"
+    cfg, has_adversary = rule.cfg, rule.has_adversary
+    m3 = isinstance(rule, M3DDPGUpdate)  # the minimax shift: one more frozen critic pass per critic use
     const = 2 * B * (S + J) * h[0] * n if executed else 0  # the own-action critic's constant, once per round
     # critic step: (target adversary) + target actor + (m3ddpg probe) + target critic forwards, critic trained
-    f = (fwd(adv) if cfg.has_adversary else 0) + fwd(actor) + (through(critic) if m3 else 0) + fwd(critic)
+    f = (fwd(adv) if has_adversary else 0) + fwd(actor) + (through(critic) if m3 else 0) + fwd(critic)
     f += train(critic)
-    if not cfg.has_adversary:  # one actor step, adversary-free; m3ddpg: probe + critic on the shifted actions
+    if not has_adversary:  # one actor step, adversary-free; m3ddpg: probe + critic on the shifted actions
         fa = train(actor) + (2 * through(critic) if m3 else pc + const)
         return f + fa
     if executed:  # ``adversary_diagnostics``: one forward of the updated adversaries (a metric, not the algorithm)
@@ -383,7 +397,9 @@ def replay_matmuls(calls, device, dtype=torch.float32, reps=20) -> float:
         for a in sig:
             if isinstance(a, tuple) and len(a) == 2 and isinstance(a[0], tuple):
                 t = torch.empty_strided(a[0], a[1], device=device, dtype=dtype)
-                args.append(t.normal_())  # expanded (stride 0) operands are filled through their storage
+                # filled through its storage: an expanded (stride 0) operand cannot be written in place
+                torch.as_strided(t, (t.untyped_storage().nbytes() // t.element_size(),), (1,)).normal_()
+                args.append(t)
             else:
                 args.append(a)
         kwargs = dict(kw)
@@ -417,7 +433,7 @@ def make_batch(n, obs, act, B, device, generator, dtype=torch.float32):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--algorithm", default="rma3c", choices=["maddpg", "m3ddpg", "rma3c"])
+    ap.add_argument("--algorithm", default="rma3c", choices=list(RULES))
     ap.add_argument("--simultaneous", action="store_true", help="RMA3C with simultaneous GDA")
     ap.add_argument("--agents", type=int, default=3)
     ap.add_argument("--obs", type=int, default=18)
@@ -436,12 +452,13 @@ def main(argv=None):
     tuned = False if args.no_malloc_tune else tune_malloc()
     dev = torch.device(args.device)
     n, obs, act, B = args.agents, args.obs, args.act, args.batch
-    cfg = UpdateConfig(algorithm=args.algorithm, gda_steps=args.gda_steps, simultaneous_gda=args.simultaneous)
+    rule = RULES[args.algorithm](UpdateConfig(gda_steps=args.gda_steps, simultaneous_gda=args.simultaneous))
+    cfg = rule.cfg
     gen = torch.Generator(device=dev).manual_seed(0)
-    nets = JointNets([obs] * n, act, adversary=cfg.has_adversary, device=dev,
+    nets = JointNets([obs] * n, act, adversary=rule.has_adversary, device=dev,
                      generator=torch.Generator().manual_seed(0))
     opts = make_optimizers(nets)
-    ref = None if args.no_reference else ReferenceLearner.from_joint(nets, cfg)
+    ref = None if args.no_reference else ReferenceLearner.from_joint(nets, rule)
     batch = make_batch(n, obs, act, B, dev, gen)
 
     # CPU: thread CPU time (the machines here are shared: wall time also counts the time other processes hold
@@ -455,7 +472,7 @@ def main(argv=None):
         _sync(dev)
         return clock() - t
 
-    ours_fn = lambda: update_round(nets, opts, batch, cfg, generator=gen)  # noqa: E731
+    ours_fn = lambda: rule.round(nets, opts, batch, generator=gen)  # noqa: E731
     ref_fn = (lambda: ref.update_round(batch, generator=gen)) if ref else None  # noqa: E731
     # overhead diagnostic: the same round on a tiny batch, on copies (the timed learners are left alone); its
     # kernels do almost no work, so its time is the per-op cost: Python, dispatch, autograd, optimizer steps
@@ -464,12 +481,12 @@ def main(argv=None):
         s_nets = copy.deepcopy(nets)
         s_opts = make_optimizers(s_nets)
         s_batch = make_batch(n, obs, act, args.overhead_batch, dev, gen)
-        small_fns.append(lambda: update_round(s_nets, s_opts, s_batch, cfg, generator=gen))
+        small_fns.append(lambda: rule.round(s_nets, s_opts, s_batch, generator=gen))
         if ref:
-            s_ref = ReferenceLearner.from_joint(s_nets, cfg)
+            s_ref = ReferenceLearner.from_joint(s_nets, rule)
             small_fns.append(lambda: s_ref.update_round(s_batch, generator=gen))
-    flops = round_flops(cfg, n, obs, act, B, nets.hidden)
-    flops_x = round_flops(cfg, n, obs, act, B, nets.hidden, executed=True)
+    flops = round_flops(rule, n, obs, act, B, nets.hidden)
+    flops_x = round_flops(rule, n, obs, act, B, nets.hidden, executed=True)
     for _ in range(2):  # warm-up
         ours_fn()
         if ref_fn:
@@ -493,9 +510,9 @@ def main(argv=None):
     ms = lambda t: 1e3 * med(t)  # noqa: E731
     floor = [1e3 * flops / x for x in thr]
     floor_x = [1e3 * flops_x / x for x in thr]
-    name = cfg.algorithm + (" (simultaneous GDA)" if cfg.simultaneous_gda else "")
+    name = rule.name + (" (simultaneous GDA)" if cfg.simultaneous_gda else "")
     print(f"{name} update round: {n} agents, obs {obs}, act {act}, batch {B}, hidden 2x64"
-          f"{f', {cfg.gda_steps} GDA steps' if cfg.has_adversary else ''}; device {dev}, "
+          f"{f', {cfg.gda_steps} GDA steps' if rule.has_adversary else ''}; device {dev}, "
           f"{torch.get_num_threads()} thread(s), malloc tuned: {tuned}; median of {args.rounds} interleaved "
           f"repetitions ({'wall' if dev.type == 'cuda' else 'thread CPU'} time)")
     print(f"  matmul FLOPs per round: {flops / 1e9:.3f} GFLOP as written, {flops_x / 1e9:.3f} GFLOP as executed "

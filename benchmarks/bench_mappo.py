@@ -15,7 +15,9 @@ steps/s (median over iterations, end-to-end ``train()`` wall time) for each, the
 learning share of an iteration, and the latest episode return (paper units, sum over agents and steps; MAPPO's
 over the last iteration's episodes, PPO's RLlib's 100-episode window) for reference.
 
-    python benchmarks/bench_mappo.py [--task cn] [--iters 10] [--steps 3200] [--envs 8]
+    python benchmarks/bench_mappo.py [--task cn] [--iters 10] [--steps 3200] [--envs 8] [--quick]
+
+``--quick``: 2 iterations of 400 env steps: a check that it runs, not a measurement.
 """
 
 from __future__ import annotations
@@ -89,7 +91,10 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1,
                     help="torch threads of the (shared) driver process; MAPPO's env runner sets 1 (family default)")
+    ap.add_argument("--quick", action="store_true", help="2 iterations of 400 env steps: check that it runs")
     args = ap.parse_args()
+    if args.quick:
+        args.iters, args.steps = 2, 400
     import torch
 
     torch.set_num_threads(args.threads)

@@ -9,7 +9,9 @@
 
 Targets (issue 3): ours >= 0.7 x raw and >= 2 x rllib.
 
-    python benchmarks/bench_sampling.py [--envs 4] [--steps 4000] [--rounds 3]
+    python benchmarks/bench_sampling.py [--envs 4] [--steps 4000] [--rounds 3] [--quick]
+
+``--quick``: 400 steps, 1 round: a check that it runs, not a measurement.
 """
 
 from __future__ import annotations
@@ -43,14 +45,17 @@ def raw_mpe2(num_envs: int, steps: int) -> float:
 
 def ours(num_envs: int, steps: int) -> float:
     from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
-    from rma3c_ray.runs.train import build_config
+    from rma3c_ray.runs.settings import build_config
 
     cfg = build_config("rma3c", "cn", 0, "none", {"num_envs_per_env_runner": num_envs})
     runner = JointEnvRunner(config=cfg, worker_index=0)
-    runner.sample(num_env_steps=num_envs * 25)  # warm up
-    t0 = time.perf_counter()
-    out = runner.sample(num_env_steps=steps)
-    return out["env_steps"] / (time.perf_counter() - t0)
+    try:
+        runner.sample(num_env_steps=num_envs * 25)  # warm up
+        t0 = time.perf_counter()
+        out = runner.sample(num_env_steps=steps)
+        return out["env_steps"] / (time.perf_counter() - t0)
+    finally:
+        runner.stop()
 
 
 def rllib_default(num_envs: int, steps: int) -> float:
@@ -75,7 +80,10 @@ def main():
     ap.add_argument("--envs", type=int, default=4)
     ap.add_argument("--steps", type=int, default=4000)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="400 steps, 1 round: check that it runs")
     args = ap.parse_args()
+    if args.quick:
+        args.steps, args.rounds = 400, 1
     torch.set_num_threads(1)
     res = {"raw": [], "ours": [], "rllib": []}
     for _ in range(args.rounds):

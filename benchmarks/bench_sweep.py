@@ -2,7 +2,9 @@
 processes), run one after the other from this process. Prints wall times, the ratio, and the largest number
 of trainings / evaluations that ran at once (from the sweep's own summary: trial start/end times).
 
-    python benchmarks/bench_sweep.py [--sweep sweeps/smoke.yaml] [--cpus 1 2]
+    python benchmarks/bench_sweep.py [--sweep sweeps/smoke.yaml] [--cpus 1 2] [--quick]
+
+``--quick``: a two-trial sweep (MADDPG, 1 seed, tiny budgets) on 1 CPU: a check that it runs, not a measurement.
 """
 
 from __future__ import annotations
@@ -16,6 +18,16 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+QUICK_SWEEP = """name: quick
+algorithms: [maddpg]
+tasks: [cn]
+seeds: 1
+train_modes: [none, noise]
+episodes: 12
+settings: {warmup_steps: 256, buffer_size: 5000, train_batch_size_per_learner: 64, steps_per_iteration: 100,
+           hidden: [16, 16], num_envs_per_env_runner: 2}
+eval: {modes: [none], episodes: 4, runs: 1}
+"""
 
 
 def run(sweep: Path, cpus: int) -> dict:
@@ -37,8 +49,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sweep", default=str(ROOT / "sweeps" / "smoke.yaml"))
     ap.add_argument("--cpus", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--quick", action="store_true", help="a two-trial sweep on 1 CPU: check that it runs")
     a = ap.parse_args()
-    rows = [run(Path(a.sweep).resolve(), c) for c in a.cpus]
+    with tempfile.TemporaryDirectory() as d:
+        sweep = Path(a.sweep).resolve()
+        if a.quick:
+            sweep, a.cpus = Path(d) / "quick.yaml", [1]
+            sweep.write_text(QUICK_SWEEP)
+        rows = [run(sweep, c) for c in a.cpus]
     base = rows[0]["wall_s"]
     print(f"{'CPUs':>4} {'wall s':>8} {'sweep s':>8} {'speed-up':>8} {'trainings at once':>18} {'evals at once':>14}")
     for r in rows:

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import os
+import signal
 import sys
 import threading
+import warnings
 
 from rma3c_ray.argtypes import positive_int, seed_type
 from rma3c_ray.errors import UserError
 
+# The commands' modules are imported inside build_parser and the _cmd_* functions, not here: importing this
+# module stays cheap, and Ray, MLflow, Optuna and torch (seconds of start-up) load only for a command using them.
 EXIT_USAGE = 2
 
 
@@ -112,36 +118,26 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_envs)
 
-    from rma3c_ray.runs.train import add_train_parser
+    from rma3c_ray.orchestration.demo import add_demo_parser
+    from rma3c_ray.orchestration.evaluate_cli import add_evaluate_parser
+    from rma3c_ray.orchestration.report import add_report_parser
+    from rma3c_ray.orchestration.search import add_tune_parser
+    from rma3c_ray.orchestration.sweep.run import add_sweep_parser
+    from rma3c_ray.orchestration.ui import add_ui_parser
+    from rma3c_ray.runs.command import add_train_parser
 
     add_train_parser(sub)
-    from rma3c_ray.orchestration.evaluate_cli import add_evaluate_parser
-
     add_evaluate_parser(sub)
-    from rma3c_ray.orchestration.sweep.run import add_sweep_parser
-
     add_sweep_parser(sub)
-    from rma3c_ray.orchestration.search import add_tune_parser
-
     add_tune_parser(sub)
-    from rma3c_ray.orchestration.report import add_report_parser
-
     add_report_parser(sub)
-    from rma3c_ray.orchestration.demo import add_demo_parser
-
     add_demo_parser(sub)
-    from rma3c_ray.orchestration.ui import add_ui_parser
-
     add_ui_parser(sub)
     return p
 
 
 def _quiet_libraries() -> None:
     """Keep stderr for our own one-line errors: RLlib / Ray / MLflow warnings go to ERROR level."""
-    import logging
-    import os
-    import warnings
-
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")  # also for Ray workers (they inherit the env)
     warnings.filterwarnings("ignore", category=DeprecationWarning)
@@ -162,8 +158,6 @@ def _disconnect_ray() -> None:
 
 
 def _sigterm_as_interrupt() -> None:
-    import signal
-
     def handler(signum, frame):
         raise KeyboardInterrupt
 

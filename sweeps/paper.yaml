@@ -1,10 +1,10 @@
-# The paper's full protocol (TMLR 2024, Sec. 6 and Appendix): RMA3C vs MADDPG, M3DDPG and MAPPO, 10 seeds.
+# The paper's full protocol (TMLR 2024, Sec. 5 and Appendix E): RMA3C vs MADDPG, M3DDPG and MAPPO, 10 seeds.
 # - main: CN, ET, KA, PD. Baselines trained w/o perturbation, w/ N (truncated normal, lambda 0.5, bounds
 #   [-1, 1], scaled by d) and w/ chi* (the RMA3C adversary of the same task and seed); every policy tested
 #   clean, under N and under chi* (2000 episodes x 10 test runs), plus each policy's own best-response
 #   adversary. MAPPO runs on the cooperative tasks only (CN, ET), as in the paper.
 # - cn-scaling: CN with 4 and 6 agents.
-# - budget: RMA3C and the baselines on CN at other budgets d (the paper's Fig. "different d"; these values
+# - budget: RMA3C and the baselines on CN at other budgets d (the paper's Fig. 5(b); these values
 #   are ours: the paper does not list them).
 # Budget: 100k training episodes, the paper's text (its hyperparameter table says 10k); d = 1.0 (table).
 # Hyperparameters: each algorithm's config defaults, which are the paper's table (see rma3c-ray train --help).

@@ -52,6 +52,15 @@ def test_smoke_every_algorithm_on_every_task(algo_name, task):
         algo.stop()
 
 
+@pytest.mark.parametrize("algo_name", list(ALGORITHMS))
+def test_config_and_algorithm_name_each_other(algo_name):
+    """RLlib links them both ways (the config's algo_class, the algorithm's get_default_config)."""
+    spec = ALGORITHMS[algo_name]
+    algo_cls = spec.algo_class()
+    assert spec.make_config().algo_class is algo_cls
+    assert type(algo_cls.get_default_config()) is spec.config_class()
+
+
 def test_checkpoint_round_trip_and_resume(tmp_path):
     cfg = tiny_config("rma3c")
     algo = cfg.build_algo()
@@ -62,6 +71,15 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
     state, buf, it = _module_state(algo), {k: v[: len(algo.buffer)].copy() for k, v in algo.buffer.data.items()}, algo.iteration
     counters = dict(algo.counters)
     algo.stop()
+    from rma3c_ray.orchestration.evaluation import evaluate, policy_runner
+
+    runner = policy_runner(str(path), num_envs=2)  # the family's runner, without RMA3C's own adversary
+    try:
+        assert type(runner).__name__ == "JointEnvRunner" and runner.module.nets.adversaries is None
+    finally:
+        runner.stop()
+    rets = evaluate(str(path), "noise", episodes=3, num_envs=2)
+    assert rets.shape == (3,) and np.isfinite(rets).all()
 
     algo2 = tiny_config("rma3c").build_algo()
     try:
@@ -90,7 +108,7 @@ def test_run_dir_saves_rotate_only_checkpoints_and_a_resave_never_leaves_latest_
     """A second save of the same iteration (the end of a run whose last iteration was also a periodic one) used
     to delete the checkpoint ``latest`` names before writing its replacement, so a kill in between left nothing
     to resume; and the rotation deleted everything else in checkpoints/, e.g. evaluate's best-response adversary."""
-    from rma3c_ray.runs.train import RunDir
+    from rma3c_ray.runs.rundir import RunDir
 
     rd = RunDir(tmp_path)
     algo = tiny_config("maddpg").build_algo()

@@ -1,25 +1,28 @@
-"""The pure-PyTorch learner core (rma3c_ray.algorithms.core): losses against hand computations, finite-difference
-gradient checks, padding exactness, frozen networks, and the batched update against a per-agent reference loop."""
+"""The pure-PyTorch learner core (rma3c_ray.algorithms.core) and the update rules built on it (maddpg/, m3ddpg/,
+rma3c/update_rule.py): losses against hand computations, finite-difference gradient checks, padding exactness,
+frozen networks, the perturbation formula and noise, and the batched update against a per-agent reference loop."""
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
 
-from rma3c_ray.perturbation.torch_perturber import FixedPerturber
-from rma3c_ray.algorithms.core import (ALGORITHMS, JointNets, StackedMLP, UpdateConfig, actor_loss, actor_step,
+from rma3c_ray.algorithms.core import (JointNets, OwnActionCritic, StackedMLP, UpdateConfig, actor_loss,
                                        adversary_loss, adversary_step, clip_grad_norm_per_agent_,
-                                       clip_grad_norm_per_tensor_,
-                                       critic_loss, critic_step, grad_reverse, gumbel_softmax, m3ddpg_shift,
-                                       make_optimizers, make_sequential, polyak_, prepare_batch,
-                                       replace_own_action, sample_gumbel_softmax, simultaneous_gda_step, td_target,
-                                       update_round)
-from rma3c_ray.algorithms.core.update import _OwnActionCritic
+                                       clip_grad_norm_per_tensor_, critic_loss, grad_reverse, gumbel_softmax,
+                                       m3ddpg_shift, make_optimizers, make_sequential, polyak_, prepare_batch,
+                                       replace_own_action, sample_gumbel_softmax, simultaneous_gda_step, td_target)
+from rma3c_ray.algorithms.m3ddpg.update_rule import M3DDPGUpdate
+from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
+from rma3c_ray.algorithms.rma3c.update_rule import RMA3CUpdate
+from rma3c_ray.perturbation.torch_perturber import ChiStarPerturber, NoisePerturber, perturb_obs
 
 _BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_learner.py"
 _spec = importlib.util.spec_from_file_location("bench_learner", _BENCH)
@@ -28,6 +31,17 @@ _spec.loader.exec_module(bench)
 ReferenceLearner = bench.ReferenceLearner
 
 F64 = torch.float64
+RULES = {r.name: r for r in (MADDPGUpdate, M3DDPGUpdate, RMA3CUpdate)}
+ALGORITHMS = tuple(RULES)
+
+
+def rule(algorithm: str = "rma3c", **settings) -> MADDPGUpdate:
+    """The update rule of ``algorithm`` with ``settings`` (UpdateConfig's fields)."""
+    return RULES[algorithm](UpdateConfig(**settings))
+
+
+def perturber(mode, d, mask, generator=None, adversary=None):
+    return NoisePerturber(d, mask, generator=generator) if mode == "noise" else ChiStarPerturber(d, mask, adversary)
 
 
 def gen(seed):
@@ -136,12 +150,12 @@ def test_m3ddpg_shift_by_hand():
 
 
 def test_m3ddpg_rates_from_teams():
-    cfg = UpdateConfig(algorithm="m3ddpg", teams=[0, 1, 1], adv_eps=1e-3, adv_eps_s=1e-5)
-    r = cfg.actor_rate(3)
+    m3 = rule("m3ddpg", teams=[0, 1, 1], adv_eps=1e-3, adv_eps_s=1e-5)
+    r = m3.actor_rate(3)
     expect = torch.tensor([[0, 1e-3, 1e-3], [1e-3, 0, 1e-5], [1e-3, 1e-5, 0]])
     assert torch.allclose(r, expect)
-    assert torch.allclose(cfg.critic_rate(3), 1e-3 * (1 - torch.eye(3)))
-    assert torch.allclose(UpdateConfig(algorithm="m3ddpg").actor_rate(2), torch.tensor([[0, 1e-5], [1e-5, 0]]))
+    assert torch.allclose(m3.critic_rate(3), 1e-3 * (1 - torch.eye(3)))
+    assert torch.allclose(rule("m3ddpg").actor_rate(2), torch.tensor([[0, 1e-5], [1e-5, 0]]))
 
 
 def test_polyak_by_hand():
@@ -302,7 +316,7 @@ def test_own_action_critic_equals_full_critic():
     a = torch.rand(nets.n, p.obs.shape[1], nets.act_dim, dtype=F64, requires_grad=True)
     q_full = nets.critics(nets.critic_input(p.flat_obs, replace_own_action(p.actions, a)), frozen=True)
     (g_full,) = torch.autograd.grad(q_full.sum(), a, retain_graph=True)
-    own = _OwnActionCritic(nets, p)
+    own = OwnActionCritic(nets, p)
     q_own = own(a)
     (g_own,) = torch.autograd.grad(q_own.sum(), a)
     assert torch.allclose(q_full, q_own, atol=1e-13) and torch.allclose(g_full, g_own, atol=1e-13)
@@ -361,7 +375,7 @@ def test_gradcheck_perturbation_path_and_grad_reverse():
     nets = small_nets(obs_dims=(3, 2), act=3, hidden=(5,), adversary=True)
     p = prepare_batch(nets, small_batch(nets, B=4))
     u = torch.rand(2, 4, 3, generator=gen(4), dtype=F64).clamp(1e-3, 1 - 1e-3)
-    own = _OwnActionCritic(nets, p)
+    own = OwnActionCritic(nets, p)
 
     def adv_obj(w0, w1, b0, b1, reverse=False):
         h = torch.baddbmm(b0, p.obs, w0).relu()
@@ -397,24 +411,25 @@ def test_frozen_networks_get_no_gradients():
     nets = small_nets()
     opts = make_optimizers(nets)
     batch = small_batch(nets)
-    cfg = UpdateConfig(algorithm="rma3c")
-    critic_step(nets, opts["critic"], batch, cfg, generator=gen(0))
+    r = rule("rma3c")
+    p = prepare_batch(nets, batch)
+    r.critic_phase(nets, opts["critic"], p, None, gen(0))
     assert all(g is None for g in _grads(nets.actors) + _grads(nets.adversaries))
     assert all(g is not None for g in _grads(nets.critics))
     nets.zero_grad(set_to_none=True)
-    actor_step(nets, opts["actor"], batch, cfg, generator=gen(0))
+    r.actor_update(nets, opts["actor"], p, None, gen(0))
     assert all(g is None for g in _grads(nets.critics) + _grads(nets.adversaries))
     assert all(g is not None for g in _grads(nets.actors))
     nets.zero_grad(set_to_none=True)
-    adversary_step(nets, opts["adversary"], batch, cfg, generator=gen(0))
+    adversary_step(nets, opts["adversary"], p, r.cfg, OwnActionCritic(nets, p), gen(0))
     assert all(g is None for g in _grads(nets.critics) + _grads(nets.actors))
     assert all(g is not None for g in _grads(nets.adversaries))
     nets.zero_grad(set_to_none=True)
-    simultaneous_gda_step(nets, opts, batch, cfg, generator=gen(0))
+    simultaneous_gda_step(nets, opts, p, r.cfg, OwnActionCritic(nets, p), gen(0))
     assert all(g is None for g in _grads(nets.critics))
     for alg in ALGORITHMS:
         n2 = small_nets(adversary=alg == "rma3c")
-        update_round(n2, make_optimizers(n2), batch, UpdateConfig(algorithm=alg, gda_steps=2), generator=gen(0))
+        rule(alg, gda_steps=2).round(n2, make_optimizers(n2), batch, generator=gen(0))
         for t in (n2.target_actors, n2.target_critics, n2.target_adversaries):
             if t is not None:
                 assert all(not p.requires_grad and p.grad is None for p in t.parameters())
@@ -423,17 +438,17 @@ def test_frozen_networks_get_no_gradients():
 def test_m3ddpg_actor_step_frozen_critic():
     nets = small_nets(adversary=False)
     opts = make_optimizers(nets)
-    actor_step(nets, opts["actor"], small_batch(nets), UpdateConfig(algorithm="m3ddpg"), generator=gen(0))
+    rule("m3ddpg").actor_update(nets, opts["actor"], prepare_batch(nets, small_batch(nets)), None, gen(0))
     assert all(g is None for g in _grads(nets.critics))
 
 
 # =============================================================================================================
 # batched update == straightforward per-agent reference (benchmarks/bench_learner.py), same weights and noise
 # =============================================================================================================
-def _compare_params(nets, ref, cfg, atol):
+def _compare_params(nets, ref, atol):
     groups = [(ref.actors, nets.actors), (ref.critics, nets.critics), (ref.t_actors, nets.target_actors),
               (ref.t_critics, nets.target_critics)]
-    if cfg.has_adversary:
+    if ref.has_adversary:
         groups += [(ref.advs, nets.adversaries), (ref.t_advs, nets.target_adversaries)]
     worst = 0.0
     for mods, st in groups:
@@ -451,80 +466,82 @@ CASES = [("maddpg", False), ("m3ddpg", False), ("rma3c", False), ("rma3c", True)
 
 @pytest.mark.parametrize("algorithm,simultaneous", CASES)
 def test_batched_equals_reference_float64(algorithm, simultaneous):
-    cfg = UpdateConfig(algorithm=algorithm, gda_steps=3, simultaneous_gda=simultaneous, teams=[0, 0, 1])
-    nets = small_nets(adversary=cfg.has_adversary)
+    rl = rule(algorithm, gda_steps=3, simultaneous_gda=simultaneous, teams=[0, 0, 1])
+    nets = small_nets(adversary=rl.has_adversary)
     opts = make_optimizers(nets, lr_adversary=0.01)
-    ref = ReferenceLearner.from_joint(nets, cfg, lr_adversary=0.01)
+    ref = ReferenceLearner.from_joint(nets, rl, lr_adversary=0.01)
     batch = small_batch(nets, done_per_agent=algorithm == "m3ddpg")
     before = [p.detach().clone() for p in nets.actors.parameters()]
     for r in range(2):  # second round: Adam state and polyak'd targets are exercised too
-        m_ours = update_round(nets, opts, batch, cfg, generator=gen(10 + r))
+        m_ours = rl.round(nets, opts, batch, generator=gen(10 + r))
         m_ref = ref.update_round(batch, generator=gen(10 + r))
         assert m_ours.keys() == m_ref.keys()
         for k in m_ours:
             assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-12, rel=1e-10), k
-    _compare_params(nets, ref, cfg, atol=1e-12)
+    _compare_params(nets, ref, atol=1e-12)
     assert any((p - q).abs().max() > 1e-4 for p, q in zip(nets.actors.parameters(), before))  # it did learn
 
 
 @pytest.mark.parametrize("algorithm", ["maddpg", "rma3c"])
 def test_batched_equals_reference_with_per_tensor_clipping(algorithm):
-    cfg = UpdateConfig(algorithm=algorithm, gda_steps=3, grad_clip_per="tensor", grad_clip=0.05)
-    nets = small_nets(adversary=cfg.has_adversary)
+    rl = rule(algorithm, gda_steps=3, grad_clip_per="tensor", grad_clip=0.05)
+    nets = small_nets(adversary=rl.has_adversary)
     opts = make_optimizers(nets, lr_adversary=0.01)
-    ref = ReferenceLearner.from_joint(nets, cfg, lr_adversary=0.01)
+    ref = ReferenceLearner.from_joint(nets, rl, lr_adversary=0.01)
     batch = small_batch(nets)
     for r in range(2):
-        m_ours = update_round(nets, opts, batch, cfg, generator=gen(20 + r))
+        m_ours = rl.round(nets, opts, batch, generator=gen(20 + r))
         m_ref = ref.update_round(batch, generator=gen(20 + r))
         for k in m_ours:
             assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-12, rel=1e-10), k
-    _compare_params(nets, ref, cfg, atol=1e-12)
+    _compare_params(nets, ref, atol=1e-12)
 
 
 def test_batched_equals_reference_float32():
-    cfg = UpdateConfig(algorithm="rma3c", gda_steps=3)
+    rl = rule("rma3c", gda_steps=3)
     nets = small_nets(adversary=True, dtype=torch.float32)
     opts = make_optimizers(nets)
-    ref = ReferenceLearner.from_joint(nets, cfg)
+    ref = ReferenceLearner.from_joint(nets, rl)
     batch = small_batch(nets)
-    m_ours = update_round(nets, opts, batch, cfg, generator=gen(7))
+    m_ours = rl.round(nets, opts, batch, generator=gen(7))
     m_ref = ref.update_round(batch, generator=gen(7))
     for k in m_ours:
         assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-5), k
     # first Adam steps move each weight by ~lr * sign(grad): compare with a tolerance well below lr
-    _compare_params(nets, ref, cfg, atol=1e-4)
+    _compare_params(nets, ref, atol=1e-4)
 
 
 @pytest.mark.parametrize("algorithm,simultaneous", CASES)
-def test_benchmark_flop_count_is_what_update_round_runs(algorithm, simultaneous):
+def test_benchmark_flop_count_is_what_the_round_runs(algorithm, simultaneous):
     # bench_learner's floor' is round_flops(executed=True) / bmm throughput: that count must be the matmul work
-    # update_round really does, recorded op by op (backward included); the as-written count is never smaller
-    cfg = UpdateConfig(algorithm=algorithm, gda_steps=3, simultaneous_gda=simultaneous)
-    nets = JointNets([6, 6, 6], 4, hidden=(16, 8), adversary=cfg.has_adversary, generator=gen(1))
+    # the rule's round really does, recorded op by op (backward included); the as-written count is never smaller
+    rl = rule(algorithm, gda_steps=3, simultaneous_gda=simultaneous)
+    nets = JointNets([6, 6, 6], 4, hidden=(16, 8), adversary=rl.has_adversary, generator=gen(1))
     opts = make_optimizers(nets)
     batch = bench.make_batch(3, 6, 4, 40, torch.device("cpu"), gen(2))
-    calls = bench.record_matmuls(lambda: update_round(nets, opts, batch, cfg, generator=gen(3)))
-    executed = bench.round_flops(cfg, 3, 6, 4, 40, (16, 8), executed=True)
+    calls = bench.record_matmuls(lambda: rl.round(nets, opts, batch, generator=gen(3)))
+    executed = bench.round_flops(rl, 3, 6, 4, 40, (16, 8), executed=True)
     assert bench.recorded_flops(calls) == executed
-    assert bench.round_flops(cfg, 3, 6, 4, 40, (16, 8)) >= executed
+    assert bench.round_flops(rl, 3, 6, 4, 40, (16, 8)) >= executed
 
 
 # =============================================================================================================
 # config, perturbers, reproducibility, devices
 # =============================================================================================================
 def test_update_config_validation():
-    with pytest.raises(ValueError, match="algorithm"):
+    with pytest.raises(TypeError, match="algorithm"):  # the rule's class is the algorithm, not a field
         UpdateConfig(algorithm="ppo")
     with pytest.raises(ValueError, match="gda_steps"):
         UpdateConfig(gda_steps=0)
+    with pytest.raises(ValueError, match="budget d"):  # perturbation.spec.check_budget, the one check of d
+        UpdateConfig(d=-0.5)
     nets = small_nets(adversary=False)
     with pytest.raises(ValueError, match="adversary=True"):
-        update_round(nets, make_optimizers(nets), small_batch(nets), UpdateConfig(algorithm="rma3c"))
+        rule("rma3c").round(nets, make_optimizers(nets), small_batch(nets))
     nets = small_nets(adversary=True)
     with pytest.raises(ValueError, match="perturber"):
-        update_round(nets, make_optimizers(nets), small_batch(nets), UpdateConfig(algorithm="rma3c"),
-                     perturber=FixedPerturber("noise", 1.0, nets.obs_mask))
+        rule("rma3c").round(nets, make_optimizers(nets), small_batch(nets),
+                            perturber=NoisePerturber(1.0, nets.obs_mask))
     with pytest.raises(ValueError, match="actions"):
         prepare_batch(nets, {**small_batch(nets), "actions": torch.zeros(32, 3, 9)})
 
@@ -532,55 +549,108 @@ def test_update_config_validation():
 def test_perturbers_for_baselines():
     nets = small_nets(adversary=True)  # "w/ chi*": adversaries loaded, frozen, used by a baseline
     obs = prepare_batch(nets, small_batch(nets)).obs
-    noisy = FixedPerturber("noise", 0.5, nets.obs_mask, generator=gen(0))(nets, obs, False)
+    noisy = NoisePerturber(0.5, nets.obs_mask, generator=gen(0))(nets, obs, False)
     assert ((noisy - obs).abs() <= 0.5 + 1e-12).all() and not torch.equal(noisy, obs)
     assert torch.equal(noisy[0, :, 3:], obs[0, :, 3:])  # padding untouched
-    chi = FixedPerturber("adversary", 0.5, nets.obs_mask, adversary=nets.adversaries)(nets, obs, True)
+    chi = ChiStarPerturber(0.5, nets.obs_mask, nets.adversaries)(nets, obs, True)
     assert torch.allclose(chi, nets.perturb(obs, 0.5))
     before = [p.detach().clone() for p in nets.adversaries.parameters()]
     for alg in ("maddpg", "m3ddpg"):
-        for pert in (FixedPerturber("noise", 1.0, nets.obs_mask, generator=gen(1)),
-                     FixedPerturber("adversary", 1.0, nets.obs_mask, adversary=nets.adversaries)):
-            m = update_round(nets, make_optimizers(nets), small_batch(nets), UpdateConfig(algorithm=alg),
-                             perturber=pert, generator=gen(2))
+        for pert in (NoisePerturber(1.0, nets.obs_mask, generator=gen(1)),
+                     ChiStarPerturber(1.0, nets.obs_mask, nets.adversaries)):
+            m = rule(alg).round(nets, make_optimizers(nets), small_batch(nets), perturber=pert, generator=gen(2))
             assert all(math.isfinite(v) for v in m.values())
     assert all(torch.equal(p, q) for p, q in zip(nets.adversaries.parameters(), before))  # chi* never trained
 
 
-def test_update_round_reproducible():
+def test_the_perturbation_formula_is_one_function():
+    # rho = o + d tanh(chi(o)) * mask: JointNets.perturb, the chi* perturber and MAPPO's env-side chi* all
+    # compute perturb_obs; the env-side one agent by agent and for all agents at once (float32, like training)
+    import pickle
+
+    from rma3c_ray.algorithms.common.perturbers import chi_star_perturber
+    from rma3c_ray.perturbation.torch_perturber import EnvSideChiStar
+
+    nets = small_nets(adversary=True, dtype=torch.float32)
+    obs = prepare_batch(nets, small_batch(nets)).obs
+    rho = perturb_obs(obs, nets.adversaries(obs), 0.4, nets.obs_mask)
+    assert torch.equal(nets.perturb(obs, 0.4), rho)
+    assert torch.equal(ChiStarPerturber(0.4, nets.obs_mask, copy.deepcopy(nets.adversaries))(nets, obs), rho)
+    agents = ["a", "b", "c"]
+    env_chi = pickle.loads(pickle.dumps(EnvSideChiStar(chi_star_perturber(nets.adversaries, 0.4), agents)))
+    true = {a: obs[i, 0, :k].numpy() for i, (a, k) in enumerate(zip(agents, nets.obs_dims))}
+    together = env_chi.deltas(true, agents)
+    for i, (a, k) in enumerate(zip(agents, nets.obs_dims)):
+        expect = (rho - obs)[i, 0, :k].detach().numpy()
+        np.testing.assert_allclose(together[a], expect, atol=1e-7)
+        np.testing.assert_array_equal(env_chi(a, true[a]), together[a])
+        assert together[a].dtype == np.float32
+
+
+def test_numpy_and_torch_noise_share_the_truncated_normal():
+    from scipy.special import ndtri
+
+    from rma3c_ray.perturbation import NoisePerturbation
+
+    u = torch.rand(2000, generator=gen(0), dtype=F64)
+    env_side = NoisePerturbation(d=1.0, std=0.3, low=-0.5, high=1.0)
+    torch_side = NoisePerturber(1.0, torch.ones(1, 1, 2000, dtype=F64), noise_std=0.3, noise_low=-0.5,
+                                noise_high=1.0)
+    assert env_side.noise == torch_side.noise
+    eps_np = env_side.noise.from_uniform(u.numpy(), ndtri, np.clip)
+    eps_t = torch_side.noise.from_uniform(u, torch.special.ndtri, torch.clamp)
+    np.testing.assert_allclose(eps_t.numpy(), eps_np, rtol=0, atol=1e-14)
+    assert eps_np.min() >= -0.5 and eps_np.max() <= 1.0
+    with pytest.raises(ValueError, match="low < high"):
+        NoisePerturber(1.0, torch.ones(1, 1, 3), noise_low=1.0, noise_high=-1.0)
+
+
+def test_m3ddpg_with_zero_step_sizes_is_maddpg():
+    # the variant is one hook each (target_joint_action, actor_value): with eps = 0 both are MADDPG's values
+    batch, results = None, []
+    for r in (rule("maddpg"), rule("m3ddpg", adv_eps=0.0, adv_eps_s=0.0)):
+        nets = small_nets(adversary=False)
+        batch = batch or small_batch(nets)
+        m = r.round(nets, make_optimizers(nets), batch, generator=gen(4))
+        results.append((m, [p.detach().clone() for p in nets.parameters()]))
+    (m0, p0), (m1, p1) = results
+    assert m0.keys() == m1.keys() and all(m0[k] == pytest.approx(m1[k], abs=1e-12) for k in m0)
+    assert all(torch.allclose(a, b, atol=1e-12) for a, b in zip(p0, p1))
+
+
+def test_the_round_is_reproducible():
     runs = []
     for _ in range(2):
         nets = small_nets()
         opts = make_optimizers(nets)
-        m = update_round(nets, opts, small_batch(nets), UpdateConfig(gda_steps=2), generator=gen(3))
+        m = rule("rma3c", gda_steps=2).round(nets, opts, small_batch(nets), generator=gen(3))
         runs.append((m, [p.detach().clone() for p in nets.parameters()]))
     assert runs[0][0] == runs[1][0]
     assert all(torch.equal(a, b) for a, b in zip(runs[0][1], runs[1][1]))
 
 
-def _round_on_meta_default(nets, opts, p, cfg, perturber=None):
-    """update_round with the DEFAULT device set to 'meta': a tensor made without naming the nets' device (as
+def _round_on_meta_default(nets, opts, p, rl, perturber=None):
+    """A round with the DEFAULT device set to 'meta': a tensor made without naming the nets' device (as
     a GPU learner would get on the CPU) becomes a meta tensor and fails where it meets the CPU nets."""
     with torch.device("meta"):
-        return update_round(nets, opts, p, cfg, perturber=perturber, generator=gen(0))
+        return rl.round(nets, opts, p, perturber=perturber, generator=gen(0))
 
 
 @pytest.mark.parametrize("algorithm,simultaneous,perturb",
                          [(a, s, "none") for a, s in CASES] + [("maddpg", False, "noise"),
                                                                ("m3ddpg", False, "adversary")])
-def test_update_round_places_every_tensor_on_the_nets_device(algorithm, simultaneous, perturb):
+def test_the_round_places_every_tensor_on_the_nets_device(algorithm, simultaneous, perturb):
     # the CPU stand-in for the CUDA tests below: nothing in the round may rely on the default device
-    cfg = UpdateConfig(algorithm=algorithm, gda_steps=2, simultaneous_gda=simultaneous, teams=[0, 0, 1])
+    rl = rule(algorithm, gda_steps=2, simultaneous_gda=simultaneous, teams=[0, 0, 1])
     results = []
     for trap in (False, True):
-        nets = small_nets(adversary=cfg.has_adversary or perturb == "adversary")
+        nets = small_nets(adversary=rl.has_adversary or perturb == "adversary")
         chi = nets.adversaries if perturb == "adversary" else None
-        pert = None if perturb == "none" else FixedPerturber(perturb, 0.5, nets.obs_mask, generator=gen(5),
-                                                             adversary=chi)
+        pert = None if perturb == "none" else perturber(perturb, 0.5, nets.obs_mask, gen(5), chi)
         p = prepare_batch(nets, small_batch(nets))  # the batch is the caller's: built outside the trap
         opts = make_optimizers(nets)
-        results.append(_round_on_meta_default(nets, opts, p, cfg, pert) if trap else
-                       update_round(nets, opts, p, cfg, perturber=pert, generator=gen(0)))
+        results.append(_round_on_meta_default(nets, opts, p, rl, pert) if trap else
+                       rl.round(nets, opts, p, perturber=pert, generator=gen(0)))
     assert results[0] == results[1]  # the trap changes nothing else
 
 
@@ -592,21 +662,21 @@ def test_the_default_device_trap_catches_a_tensor_made_on_the_default_device(mon
     nets = small_nets()
     with pytest.raises(RuntimeError, match="meta"):
         _round_on_meta_default(nets, make_optimizers(nets), prepare_batch(nets, small_batch(nets)),
-                               UpdateConfig(algorithm="rma3c", gda_steps=1))
+                               rule("rma3c", gda_steps=1))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 @pytest.mark.parametrize("algorithm,simultaneous", CASES)
 def test_cuda_batched_equals_reference(algorithm, simultaneous):
-    cfg = UpdateConfig(algorithm=algorithm, gda_steps=3, simultaneous_gda=simultaneous, teams=[0, 0, 1])
-    nets = small_nets(adversary=cfg.has_adversary).cuda()
+    rl = rule(algorithm, gda_steps=3, simultaneous_gda=simultaneous, teams=[0, 0, 1])
+    nets = small_nets(adversary=rl.has_adversary).cuda()
     assert nets.device.type == "cuda"
-    ref = ReferenceLearner.from_joint(nets, cfg)
+    ref = ReferenceLearner.from_joint(nets, rl)
     opts = make_optimizers(nets)
     batch = {k: v.cuda() for k, v in small_batch(nets).items()}
     for r in range(2):
-        m_ours = update_round(nets, opts, batch, cfg, generator=torch.Generator(device="cuda").manual_seed(r))
+        m_ours = rl.round(nets, opts, batch, generator=torch.Generator(device="cuda").manual_seed(r))
         m_ref = ref.update_round(batch, generator=torch.Generator(device="cuda").manual_seed(r))
         for k in m_ours:
             assert m_ours[k] == pytest.approx(m_ref[k], abs=1e-10, rel=1e-8), k
-    _compare_params(nets, ref, cfg, atol=1e-10)
+    _compare_params(nets, ref, atol=1e-10)

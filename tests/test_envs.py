@@ -225,6 +225,38 @@ def test_noise_is_the_truncated_normal():
     assert out.std() == pytest.approx(0.2 * ref.std(), rel=0.05)
 
 
+def test_noise_stream_is_the_inverse_cdf_of_one_uniform_draw():
+    # the numpy sampler's seeded stream: rng.uniform(Phi(l/std), Phi(u/std)) mapped by std * Phi^-1, clipped
+    from scipy.special import ndtr, ndtri
+
+    from rma3c_ray.perturbation import TruncatedNormal
+
+    p = NoisePerturbation(d=1.0, std=0.4, low=-0.9, high=1.5)
+    p.reset(7)
+    rng = np.random.default_rng([7, 0x5EED])
+    expect = np.clip(0.4 * ndtri(rng.uniform(ndtr(-0.9 / 0.4), ndtr(1.5 / 0.4), 1000)), -0.9, 1.5)
+    np.testing.assert_array_equal(p.sample(1000), expect)
+    assert p.noise == TruncatedNormal(0.4, -0.9, 1.5) and not p.noise.inside_unit_ball
+
+
+def test_an_adversary_with_deltas_perturbs_all_agents_in_one_call():
+    class Batched:
+        calls = 0
+
+        def __call__(self, agent, o):
+            raise AssertionError("the per-agent form is not used when deltas exists")
+
+        def deltas(self, obs, agents):
+            Batched.calls += 1
+            return {a: np.full_like(obs[a], 0.1 * i) for i, a in enumerate(agents)}
+
+    env = make_env("cn", perturb=AdversaryPerturbation(Batched(), d=1.0))
+    obs, infos = env.reset(seed=0)
+    assert Batched.calls == 1
+    for i, a in enumerate(env.possible_agents):
+        np.testing.assert_allclose(obs[a] - infos[a]["true_obs"], 0.1 * i, atol=1e-6)
+
+
 def test_only_selected_agents_are_perturbed():
     env = make_env("cn", perturb="noise", perturbed_agents=["agent_1"])
     obs, infos = env.reset(seed=0)
@@ -247,6 +279,7 @@ def test_adversary_mapping_per_agent():
     ({"name": "nope"}, "unknown task"),
     ({"name": "cn", "perturb": "noise", "d": -1.0}, "budget d"),
     ({"name": "cn", "perturb": "noise", "d": float("nan")}, "budget d"),
+    ({"name": "cn", "perturb": "noise", "d": True}, "budget d"),
     ({"name": "cn", "perturb": "noise", "noise_std": 0.0}, "std"),
     ({"name": "cn", "perturb": "noise", "noise_low": 1.0, "noise_high": -1.0}, "low < high"),
     ({"name": "cn", "perturb": "gauss"}, "unknown perturbation"),

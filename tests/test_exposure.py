@@ -24,7 +24,10 @@ def test_local_cluster_keeps_token_authentication():
     try:
         assert os.environ.get("RAY_AUTH_MODE") == "token"  # Ray 2.60's default; nothing of ours turns it off
         addr = ray.get_runtime_context().gcs_address
-        env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": "0123456789abcdef" * 2}
+        # the probe is refused on every try (InvalidAuthToken, checked below); Ray's driver retries 20 times a
+        # second apart before it gives up: 2 tries show the refusal without 18 s of sleeping
+        env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": "0123456789abcdef" * 2,
+               "RAY_NUM_REDIS_GET_RETRIES": "2"}
         r = subprocess.run([sys.executable, "-c", PROBE.format(addr=addr)], env=env, capture_output=True, text=True,
                            timeout=120)
         assert r.returncode != 0 and "CONNECTED" not in r.stdout

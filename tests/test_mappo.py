@@ -21,7 +21,7 @@ TINY = {"steps_per_iteration": 100, "num_envs_per_env_runner": 2, "hidden": (16,
 
 
 def mappo_config(task: str = "cn", perturb: str = "none", seed: int = 0, **settings) -> MAPPOConfig:
-    """What ``rma3c_ray.runs.train.build_config`` does for mappo, on the tiny budget."""
+    """What ``rma3c_ray.runs.settings.build_config`` does for mappo, on the tiny budget."""
     cfg = MAPPOConfig()
     cfg.task, cfg.train_perturb, cfg.seed = task, perturb, seed
     for k, v in {**TINY, **settings}.items():
@@ -137,7 +137,7 @@ def test_registered_for_the_cli():
 
     if "mappo" not in ALGORITHMS:
         pytest.skip("mappo is not in rma3c_ray.algorithms.registry yet")
-    from rma3c_ray.runs.train import build_config
+    from rma3c_ray.runs.settings import build_config
 
     spec = ALGORITHMS["mappo"]
     assert spec.on_policy and spec.cooperative_only and spec.config_class() is MAPPOConfig
@@ -357,13 +357,17 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
     counters, it = dict(algo.counters), algo.iteration
     algo.stop()
     assert (path / "policy.pt").is_file() and (path / "family_state.json").is_file()
-    from rma3c_ray.algorithms.mappo.evaluate import evaluate
+    from rma3c_ray.orchestration.evaluation import evaluate, policy_runner, train_best_response
 
     for perturb in ("none", "noise"):  # the exported actor alone, under a test perturbation
         rets = evaluate(str(path), perturb, episodes=4, num_envs=2)
         assert rets.shape == (4,) and np.isfinite(rets).all()
+    runner = policy_runner(str(path), num_envs=2)  # the registry routes a MAPPO policy to MAPPO's runner
+    try:
+        assert type(runner).__name__ == "MAPPOEnvRunner"
+    finally:
+        runner.stop()
     assert modules[CRITIC_ID]["value_norm.debiasing_term"] > 0  # the normaliser has state worth keeping
-    from rma3c_ray.orchestration.evaluation import train_best_response
 
     with pytest.raises(UserError, match="best-response is not available for MAPPO"):  # said, not a traceback
         train_best_response(str(path), str(tmp_path / "br"), episodes=4)

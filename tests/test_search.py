@@ -19,7 +19,7 @@ FIXED = ["--set", "warmup_steps=1100", "--set", "hidden=[16,16]", "--set", "step
 
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
 def test_every_algorithm_declares_a_valid_search_space(algo):
-    from rma3c_ray.runs.train import build_config
+    from rma3c_ray.runs.settings import build_config
 
     space = ALGORITHMS[algo].search_space
     assert space

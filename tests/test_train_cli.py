@@ -99,7 +99,7 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
 
 
 def test_adversary_collapse_note():
-    from rma3c_ray.runs.train import adversary_collapse_note
+    from rma3c_ray.runs.loop import adversary_collapse_note
 
     assert adversary_collapse_note({"loss/critic_loss": 1.0}) is None  # baselines: no adversary metrics
     assert adversary_collapse_note({"adversary_spread": 0.3, "adversary_saturation": 1.0}) is None  # varies
@@ -314,7 +314,7 @@ def test_a_live_run_refuses_a_second_resume_and_sigterm_stops_it_like_ctrl_c(tmp
 
 def test_run_dir_lock_is_exclusive_released_and_writes_nothing(tmp_path):
     from rma3c_ray.errors import UserError
-    from rma3c_ray.runs.train import RunDir
+    from rma3c_ray.runs.rundir import RunDir
 
     rd = RunDir(tmp_path)
     with rd.lock():
@@ -336,7 +336,7 @@ def test_user_settings_are_declared_once_and_anything_else_is_refused(algo):
     ``lr``, MAPPO's derived batch size) used to be accepted and silently ignored; they are refused now, with the
     setting to use instead."""
     from rma3c_ray.errors import UserError
-    from rma3c_ray.runs.train import build_config, config_params
+    from rma3c_ray.runs.settings import build_config, config_params
 
     cfg = build_config(algo, "cn", 0)
     declared = cfg.user_settings()

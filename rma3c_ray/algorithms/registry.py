@@ -1,5 +1,9 @@
 """The algorithm registry. Capabilities are declared once here; tests parametrize over ALGORITHMS, so a new
-algorithm is covered by every registry test as soon as it is registered."""
+algorithm is covered by every registry test as soon as it is registered. Training, evaluation and sweep
+expansion read these flags and hooks instead of testing algorithm names.
+
+Configs are named by path and imported on first use: ``rma3c-ray --help`` lists the algorithms without
+loading Ray."""
 
 from __future__ import annotations
 
@@ -13,10 +17,13 @@ from rma3c_ray.errors import UserError
 class AlgoSpec:
     name: str
     config_path: str  # "module:ConfigClass"
-    on_policy: bool = False
+    on_policy: bool = False  # learns from its own fresh samples (no replay buffer)
     centralized_critic: bool = True
-    has_adversary: bool = False
-    cooperative_only: bool = False
+    has_adversary: bool = False  # trains its own state adversary (then its adversary is chi*)
+    cooperative_only: bool = False  # refuses competitive tasks (skipped there by sweeps)
+    # why the best-response test (an RMA3C adversary trained against the frozen actors) does not apply to this
+    # algorithm's policies; "" when it does
+    no_best_response: str = ""
     # Optuna search space (``rma3c-ray tune``): (setting, "log" | "float" | "int" | "choice", low or choices, high)
     search_space: tuple = ()
 
@@ -26,6 +33,15 @@ class AlgoSpec:
 
     def make_config(self):
         return self.config_class()()
+
+    def algo_class(self):
+        """The RLlib Algorithm the config builds (``common.family.FamilyAlgorithm``)."""
+        return self.config_class().default_algo_class
+
+    def policy_runner(self, policy: dict, perturb: str = "none", *, seed: int = 0, d: float | None = None,
+                      num_envs: int = 8):
+        """The algorithm's PolicyRunner (``common.family``) for an exported policy (``load_policy``'s blob)."""
+        return self.algo_class().policy_runner(policy, perturb, seed=seed, d=d, num_envs=num_envs)
 
 
 _DDPG_SPACE = (("actor_lr", "log", 1e-3, 3e-2), ("critic_lr", "log", 1e-3, 3e-2), ("tau", "log", 3e-3, 3e-2),
@@ -38,6 +54,7 @@ ALGORITHMS: dict[str, AlgoSpec] = {
                       search_space=_DDPG_SPACE + (("adversary_lr", "log", 1e-4, 1e-2), ("gda_steps", "int", 1, 20))),
     "mappo": AlgoSpec("mappo", "rma3c_ray.algorithms.mappo.config:MAPPOConfig", on_policy=True,
                       cooperative_only=True,
+                      no_best_response="its shared discrete actor does not fit the RMA3C adversary trainer",
                       search_space=(("actor_lr", "log", 1e-4, 3e-3), ("critic_lr", "log", 1e-4, 3e-3),
                                     ("entropy_coeff", "log", 1e-3, 5e-2), ("clip_param", "float", 0.1, 0.3))),
 }

@@ -1,5 +1,6 @@
 """Reward functions of the ORIGINAL multi-agent particle environments (openai/multiagent-particle-envs),
-computed from an mpe2 world state. The paper's numbers use these rewards (GUIDE section 4); mpe2 changed them.
+computed from an mpe2 world state. The paper's numbers use these rewards (docs/algorithms.md, "Environments
+and rewards"); mpe2 changed them.
 
 Every function takes the mpe2 ``world`` after ``world.step()`` and returns one float per agent, in the
 order of ``world.agents``. Notation: p_i agent positions, l_k landmark positions, |.| the Euclidean norm.

@@ -5,6 +5,8 @@ from __future__ import annotations
 import gymnasium as gym
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
+from rma3c_ray.envs import make_env
+
 ENV_NAME = "rma3c_ray_mpe"
 
 
@@ -13,8 +15,6 @@ class RLlibMPEEnv(MultiAgentEnv):
 
     def __init__(self, config: dict | None = None):
         super().__init__()
-        from rma3c_ray.envs import make_env
-
         config = dict(config or {})
         self.par_env = make_env(config.pop("task", "cn"), **config)
         self.possible_agents = list(self.par_env.possible_agents)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rma3c_ray.envs import make_env
+from rma3c_ray.errors import UserError
 
 
 def random_action(space, rng: np.random.Generator):
@@ -17,8 +18,6 @@ def random_action(space, rng: np.random.Generator):
 def random_returns(task: str, episodes: int = 100, seed: int = 0, **env_options) -> np.ndarray:
     """Episode returns (sum over agents and steps, the openai/maddpg convention) of a random policy."""
     if not isinstance(episodes, int) or episodes < 1:
-        from rma3c_ray.errors import UserError
-
         raise UserError(f"episodes must be a positive integer, got {episodes!r}")
     env = make_env(task, **env_options)
     rng = np.random.default_rng(seed)

@@ -11,6 +11,10 @@ import json
 import time
 from pathlib import Path
 
+from rma3c_ray.orchestration.report import build_report, resolve_sweep
+from rma3c_ray.orchestration.sweep.run import SWEEP_FILE, run_sweep
+from rma3c_ray.orchestration.sweep.spec import load_spec
+
 DEMO_SPEC = Path(__file__).parent / "sweep" / "demo.yaml"
 
 
@@ -24,9 +28,6 @@ def add_demo_parser(sub) -> None:
 
 
 def _cmd_demo(a) -> int:
-    from rma3c_ray.orchestration.report import build_report, resolve_sweep
-    from rma3c_ray.orchestration.sweep.run import SWEEP_FILE, run_sweep
-    from rma3c_ray.orchestration.sweep.spec import load_spec
     t0 = time.time()
     name = load_spec(DEMO_SPEC).name
     sweep_dir = Path(a.out).resolve() / name

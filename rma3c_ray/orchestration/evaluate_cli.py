@@ -6,12 +6,18 @@ import json
 import sys
 from pathlib import Path
 
+from rma3c_ray.argtypes import seed_type
+from rma3c_ray.envs import check_budget, parse_perturb
 from rma3c_ray.errors import UserError
+from rma3c_ray.runs.ray_utils import init_ray
+from rma3c_ray.runs.rundir import RunDir
+from rma3c_ray.runs.tracking import checkpoint_of_run
+
+# This module is imported for the parser of ``rma3c-ray --help``: the imports that load torch, Ray or MLflow
+# (chi_star, resolve, evaluation, mlflow) are deferred into the command that needs them.
 
 
 def add_evaluate_parser(sub) -> None:
-    from rma3c_ray.argtypes import seed_type
-
     p = sub.add_parser("evaluate", help="test a trained policy (2000 episodes x 10 runs by default)")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="checkpoint directory (holds policy.pt)")
@@ -32,8 +38,6 @@ def add_evaluate_parser(sub) -> None:
 
 
 def _cmd_evaluate(a) -> int:
-    from rma3c_ray.envs import check_budget, parse_perturb
-
     if a.episodes < 1 or a.runs < 1:
         raise UserError(f"--episodes and --runs must be positive, got {a.episodes} and {a.runs}")
     if a.br_episodes < 1:
@@ -43,16 +47,12 @@ def _cmd_evaluate(a) -> int:
         check_budget(a.d)
     if a.perturb != "best-response":
         parse_perturb(a.perturb)  # before any file is read: a malformed spec is the first thing reported
-    from rma3c_ray.runs.tracking import checkpoint_of_run
-
     meta = None
     if a.run_id:
         ckpt = Path(checkpoint_of_run(a.run_id, a.tracking_uri))
         rd_meta = ckpt.parent.parent / "run.json"
         meta = json.loads(rd_meta.read_text()) if rd_meta.is_file() else None
     elif a.run_dir:
-        from rma3c_ray.runs.train import RunDir
-
         rd = RunDir(Path(a.run_dir).resolve())
         if not rd.meta_file.is_file():
             raise UserError(f"{a.run_dir} is not a run directory of rma3c-ray train (no run.json)")
@@ -65,16 +65,14 @@ def _cmd_evaluate(a) -> int:
         rd_meta = ckpt.parent.parent / "run.json"
         if rd_meta.is_file():
             meta = json.loads(rd_meta.read_text())
-    from rma3c_ray.perturbation.chi_star import load_policy
-    from rma3c_ray.runs.resolve import resolve_perturb
+    from rma3c_ray.perturbation.chi_star import load_policy  # deferred: start-up time (torch)
+    from rma3c_ray.runs.resolve import resolve_perturb  # deferred: start-up time (torch)
 
     policy = load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
     if a.perturb != "best-response":
         a.perturb = resolve_perturb(a.perturb, a.tracking_uri, obs_dims=policy.get("meta", {}).get("obs_dims"))
-    from rma3c_ray.runs.ray_utils import init_ray
-
     init_ray()
-    from rma3c_ray.orchestration.evaluation import evaluate_protocol, train_best_response
+    from rma3c_ray.orchestration.evaluation import evaluate_protocol, train_best_response  # deferred: torch, Ray
 
     def say(msg):  # progress; with --json on stderr, so that stdout is the JSON alone
         print(msg, file=sys.stderr if a.json else sys.stdout, flush=True)
@@ -103,9 +101,9 @@ def _cmd_evaluate(a) -> int:
 
 
 def _log_to_mlflow(meta: dict, a, res: dict) -> None:
-    from mlflow.tracking import MlflowClient
+    from mlflow.tracking import MlflowClient  # deferred: start-up time (see the top)
 
-    from rma3c_ray.orchestration.evaluation import result_metrics
+    from rma3c_ray.orchestration.evaluation import result_metrics  # deferred: start-up time (torch, Ray)
 
     uri = a.tracking_uri or meta.get("tracking_uri")
     tag, _, source = a.perturb.partition(":")

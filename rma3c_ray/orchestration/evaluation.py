@@ -1,9 +1,10 @@
-"""Evaluate a trained policy (any algorithm of the family) under a test perturbation, in paper reward units.
+"""Evaluate a trained policy (any registered algorithm) under a test perturbation, in paper reward units.
 
-The policy's actors come from the checkpoint's ``policy.pt``; the test perturbation is ``none``, ``noise``
-(w/ N, same budget d) or ``adversary:<RMA3C checkpoint>`` (w/ chi*). An RMA3C policy is tested WITHOUT its
-own adversary unless that is the test perturbation. Actions are sampled (Gumbel-softmax), as openai/maddpg
-does at test time.
+The policy comes from the checkpoint's ``policy.pt``; the algorithm that wrote it supplies the runner that acts
+with it (``AlgoSpec.policy_runner``, a ``PolicyRunner`` of ``rma3c_ray.algorithms.common.family``). The test
+perturbation is ``none``, ``noise`` (w/ N, same budget d) or ``adversary:<RMA3C checkpoint>`` (w/ chi*). An
+RMA3C policy is tested WITHOUT its own adversary unless that is the test perturbation. Actions are sampled
+(Gumbel-softmax for the MADDPG family, as openai/maddpg does at test time; MAPPO's categorical policy).
 """
 
 from __future__ import annotations
@@ -11,42 +12,30 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import ray
+from mlflow.entities import Metric
 
+from rma3c_ray.algorithms import get_algorithm
+from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation.chi_star import load_policy
+from rma3c_ray.runs.settings import build_config
 
 
 def policy_runner(checkpoint: str, perturb: str = "none", *, seed: int = 0, d: float | None = None,
                   num_envs: int = 8):
-    """A local JointEnvRunner acting with the checkpoint's actors under ``perturb``."""
-    from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
-    from rma3c_ray.runs.train import build_config
-
+    """A local runner acting with the checkpoint's policy under ``perturb`` (``episode_returns``, ``stop``)."""
     blob = load_policy(checkpoint)
-    meta = blob["meta"]
-    settings = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
-    settings["d"] = meta["settings"]["d"] if d is None else d
-    settings["num_envs_per_env_runner"] = num_envs
-    # the actors are the same network in every algorithm of the family: a MADDPG-shaped runner loads them
-    cfg = build_config("maddpg", meta["task"], seed, perturb, settings)
-    runner = JointEnvRunner(config=cfg, worker_index=0)
-    runner.set_policy_state(blob["state_dict"])
-    return runner
+    return get_algorithm(blob["meta"].get("algo")).policy_runner(blob, perturb, seed=seed, d=d, num_envs=num_envs)
 
 
 def evaluate(checkpoint: str, perturb: str = "none", episodes: int = 100, *, seed: int = 0,
              d: float | None = None, num_envs: int = 8) -> np.ndarray:
     """Episode returns (sum over agents and steps) of ``episodes`` test episodes (any registered algorithm)."""
-    if load_policy(checkpoint)["meta"].get("algo") == "mappo":  # a different actor: MAPPO's own runner
-        from rma3c_ray.algorithms.mappo.evaluate import evaluate as mappo_evaluate
-
-        return mappo_evaluate(checkpoint, perturb, episodes, seed=seed, d=d, num_envs=num_envs)
     runner = policy_runner(checkpoint, perturb, seed=seed, d=d, num_envs=num_envs)
-    returns: list[float] = []
-    ep_len = runner.config.episode_len
-    while len(returns) < episodes:
-        out = runner.sample(num_env_steps=ep_len * runner.num_envs)
-        returns += [e["return"] for e in out["episodes"]]
-    return np.array(returns[:episodes])
+    try:
+        return runner.episode_returns(episodes)
+    finally:
+        runner.stop()
 
 
 def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, seed: int = 0,
@@ -55,15 +44,12 @@ def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, 
     Prop 4.1, solved approximately with RMA3C's adversary update: critic steps + adversary ascent steps,
     actors fixed). Returns a checkpoint directory whose policy.pt holds that adversary (usable as
     ``adversary:<dir>``). Needs Ray initialised."""
-    from rma3c_ray.runs.train import build_config
-
     blob = load_policy(checkpoint)
     meta = blob["meta"]
-    if meta.get("algo") == "mappo":
-        from rma3c_ray.errors import UserError
-
-        raise UserError("best-response is not available for MAPPO: its shared discrete actor does not fit the "
-                        "RMA3C adversary trainer; test it under noise or adversary:<RMA3C checkpoint>")
+    spec = get_algorithm(meta.get("algo"))
+    if spec.no_best_response:
+        raise UserError(f"best-response is not available for {spec.name.upper()}: {spec.no_best_response}; "
+                        f"test it under noise or adversary:<RMA3C checkpoint>")
     s = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
     s["d"] = meta["settings"]["d"] if d is None else d
     s.update(settings or {})
@@ -90,8 +76,6 @@ def evaluate_protocol(checkpoint: str, perturb: str = "none", *, episodes: int =
     """The paper's test protocol: ``runs`` independent test runs of ``episodes`` episodes each (different
     seeds), in parallel as Ray tasks when Ray is initialised. Returns mean/std over all episodes and over
     the runs' means, in paper reward units. ``progress(done, runs, run_mean)`` is called as each run ends."""
-    import ray
-
     seeds = [seed + 1000 * r for r in range(runs)]
     if parallel and ray.is_initialized():
         task = ray.remote(num_cpus=1)(_eval_run)
@@ -118,8 +102,6 @@ def evaluate_protocol(checkpoint: str, perturb: str = "none", *, episodes: int =
 
 def result_metrics(k: str, res: dict) -> list:
     """A test result as MLflow metrics ``test/<k>/...`` (step 0; ``run_mean`` at step r): what the report reads."""
-    from mlflow.entities import Metric
-
     ts = int(time.time() * 1000)
     ms = [Metric(f"test/{k}/{name}", float(res[src]), ts, 0) for name, src in
           (("mean", "mean"), ("std_episodes", "std_episodes"), ("std_runs", "std_runs"),

@@ -18,12 +18,29 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import socket
 import sys
+import threading
 import time
+import warnings
+import zlib
 from collections import deque
 from pathlib import Path
 
+import yaml
+
+from rma3c_ray.algorithms import get_algorithm
+from rma3c_ray.argtypes import seed_type
+from rma3c_ray.envs import get_task
 from rma3c_ray.errors import UserError
+from rma3c_ray.orchestration.sweep.spec import parse_spec
+from rma3c_ray.runs.ray_utils import init_ray
+from rma3c_ray.runs.settings import TrainArgs, build_config, parse_overrides
+from rma3c_ray.runs.tracking import HOST_TAG, PID_TAG, absolute_uri, open_experiment, owner_tags, pid_alive
+
+# Optuna, Ray and the training module (MLflow, torch) are imported inside the functions that use them: the
+# CLI imports this module to build its parser.
 
 DEFAULT_STORAGE = "sqlite:///optuna.db"
 DEFAULT_EPISODES = 2000
@@ -54,9 +71,6 @@ def open_study(name: str, storage, seed: int, episodes: int):
     """Create or continue the study. A new study's sampler is seeded with ``seed`` (reproducible); a continued
     one (trials already there, from an earlier run or another driver) gets a seed drawn from seed, trial count,
     host and pid: the same seed again would propose the very same first points again (TPE's random start)."""
-    import socket
-    import zlib
-
     import optuna
 
     st = optuna.create_study(study_name=name, storage=storage, direction="maximize", load_if_exists=True,
@@ -71,9 +85,10 @@ def open_study(name: str, storage, seed: int, episodes: int):
 
 def _objective(ctx: dict, trial_id: int, number: int, params: dict) -> dict:
     """One trial (a Ray task): train with ``params``, report intermediate returns, obey the pruner."""
+    # deferred for start-up time: the training loop brings torch, RLlib and MLflow (this runs in the Ray task)
     import optuna
 
-    from rma3c_ray.runs.train import TrainArgs, train
+    from rma3c_ray.runs.train import train
 
     storage = optuna.storages.RDBStorage(ctx["storage"])
     study = optuna.load_study(study_name=ctx["study"], storage=storage)
@@ -103,8 +118,6 @@ def _objective(ctx: dict, trial_id: int, number: int, params: dict) -> dict:
 def _storage(url: str):
     import optuna
 
-    from rma3c_ray.runs.train import absolute_uri
-
     url = absolute_uri(url)
     _quiet_heartbeat_warnings()
     try:
@@ -116,8 +129,6 @@ def _storage(url: str):
 def _quiet_heartbeat_warnings() -> None:
     """Optuna warns that heartbeats are meant for Study.optimize and that fail_stale_trials is experimental;
     with ask/tell the driver records the heartbeats itself (``run_search``), so both are noise here."""
-    import warnings
-
     import optuna
 
     warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used", category=UserWarning)
@@ -128,8 +139,6 @@ def _quiet_heartbeat_warnings() -> None:
 
 def _driver_id() -> str:
     """"host:pid" of this process, from the same owner record MLflow runs carry (``tracking.owner_tags``)."""
-    from rma3c_ray.runs.tracking import HOST_TAG, PID_TAG, owner_tags
-
     tags = owner_tags()
     return f"{tags[HOST_TAG]}:{tags[PID_TAG]}"
 
@@ -141,9 +150,6 @@ class _Interrupts:
     it within ``POLL_S``."""
 
     def __init__(self):
-        import signal
-        import threading
-
         self.hit = False
         self._old = {}
         if threading.current_thread() is threading.main_thread():
@@ -158,8 +164,6 @@ class _Interrupts:
         return self.hit
 
     def restore(self) -> None:
-        import signal
-
         for sig, old in self._old.items():
             signal.signal(sig, old if old is not None else signal.SIG_DFL)
         self._old = {}
@@ -170,8 +174,6 @@ def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
     Same host: the recorded pid no longer exists. Any host: the Optuna heartbeat is ``GRACE_S`` old, or (a driver
     killed between asking a trial and recording its owner) no owner was recorded ``GRACE_S`` after the start."""
     import optuna
-
-    from rma3c_ray.runs.tracking import pid_alive
 
     _quiet_heartbeat_warnings()
     host, me = _driver_id().rsplit(":", 1)
@@ -198,14 +200,55 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
                study: str | None = None, seed: int = 0, parallel: int | None = None, settings: dict | None = None,
                tracking_uri: str = "sqlite:///mlflow.db", out: str = "tune_out", address: str | None = None,
                num_cpus: int | None = None, export: str | None = None, quiet: bool = False) -> dict:
+    """Run ``trials`` new trials of the study (default ALGO-ENV), then report it; see the module doc."""
     import optuna
-
-    from rma3c_ray.algorithms import get_algorithm
-    from rma3c_ray.envs import get_task
-    from rma3c_ray.runs.train import absolute_uri, build_config
+    import ray
 
     spec = get_algorithm(algo)
     env = get_task(env).name
+    settings = dict(settings or {})
+    _check_request(spec, algo, env, trials, episodes, seed, parallel, settings)
+    study_name = study or f"{algo}-{env}"
+    url, rdb = _storage(storage)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    st = open_study(study_name, rdb, seed, episodes)
+    attrs = st.user_attrs
+    _pin_study(st, study_name, attrs, {"algo": algo, "env": env, "episodes": episodes, "seed": seed,
+                                       "settings": json.dumps(settings, sort_keys=True)})
+    reap = _reaper(st, study_name, quiet)
+    reap()
+    tracking_uri = absolute_uri(tracking_uri)
+    experiment = f"tune-{study_name}"
+    client, exp_id = open_experiment(tracking_uri, experiment)
+    parent_id = _parent_run(client, exp_id, st, attrs, study_name, url, tracking_uri)
+    if trials:
+        init_ray(address, num_cpus)
+    ctx = {"storage": url, "study": study_name, "algo": algo, "env": env, "episodes": episodes, "seed": seed,
+           "settings": settings, "tracking_uri": tracking_uri, "experiment": experiment,
+           "out": str(Path(out).resolve() / study_name), "parent_run_id": parent_id}
+    width = parallel or max(1, int(ray.cluster_resources().get("CPU", 1))) if trials else 1
+    t0 = time.time()
+    status = "FAILED"
+    interrupted = _Interrupts()
+    try:
+        if trials:
+            _run_trials(st, rdb, spec.search_space, ctx, trials, width, reap, interrupted, quiet)
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        interrupted.restore()
+        client.set_terminated(parent_id, status)
+    summary = _study_summary(st, client, parent_id, url, time.time() - t0)
+    if export:
+        if "best_params" not in summary:
+            raise UserError(f"study {study_name!r} has no complete trial to export yet")
+        summary["exported"] = export_sweep(export, algo, env, episodes, {**settings, **st.best_params}, study_name)
+    return summary
+
+
+def _check_request(spec, algo: str, env: str, trials, episodes, seed, parallel, settings: dict) -> None:
     if not isinstance(trials, int) or trials < 0:
         raise UserError(f"--trials must be a non-negative integer, got {trials!r}")
     if not isinstance(episodes, int) or episodes < 1:
@@ -214,17 +257,14 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
         raise UserError(f"--seed must be an integer in [0, 2**32), got {seed!r}")
     if parallel is not None and parallel < 1:
         raise UserError(f"--parallel must be >= 1, got {parallel}")
-    settings = dict(settings or {})
     clash = sorted(set(settings) & {n for n, *_ in spec.search_space})
     if clash:
         raise UserError(f"--set {clash[0]} is searched by tune; fix it only outside the search")
     build_config(algo, env, seed, "none", settings)  # validates the fixed settings
-    study_name = study or f"{algo}-{env}"
-    url, rdb = _storage(storage)
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    st = open_study(study_name, rdb, seed, episodes)
-    want = {"algo": algo, "env": env, "episodes": episodes, "seed": seed, "settings": json.dumps(settings, sort_keys=True)}
-    attrs = st.user_attrs
+
+
+def _pin_study(st, study_name: str, attrs: dict, want: dict) -> None:
+    """A new study records its algorithm, task, budget, seed and fixed settings; a continued one must match."""
     if attrs:
         for k, v in want.items():
             if attrs.get(k) != v:
@@ -234,73 +274,55 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
         for k, v in want.items():
             st.set_user_attr(k, v)
 
+
+def _reaper(st, study_name: str, quiet: bool):
+    """A callable that marks FAIL the trials whose driver is gone (``fail_abandoned_trials``) and says so."""
     def reap():
         gone = fail_abandoned_trials(st)
         if gone and not quiet:
             print(f"[tune {study_name}] trial(s) {', '.join(map(str, gone))} lost their driver (killed?): "
                   "marked FAIL", flush=True)
+    return reap
 
-    reap()
 
-    tracking_uri = absolute_uri(tracking_uri)
-    from mlflow.tracking import MlflowClient
-
-    from rma3c_ray.runs.train import check_tracking_server
-
-    check_tracking_server(tracking_uri)
-    try:
-        client = MlflowClient(tracking_uri)
-        experiment = f"tune-{study_name}"
-        exp = client.get_experiment_by_name(experiment)
-        exp_id = exp.experiment_id if exp else client.create_experiment(experiment)
-    except Exception as e:  # noqa: BLE001
-        raise UserError(f"MLflow tracking URI {tracking_uri!r} is not usable: {str(e).splitlines()[0][:200]}") from None
+def _parent_run(client, exp_id: str, st, attrs: dict, study_name: str, url: str, tracking_uri: str) -> str:
+    """The study's MLflow parent run (its trials are child runs): made with the study, reopened as RUNNING when
+    the study continues."""
     parent_id = attrs.get("mlflow_parent_run_id")
     if parent_id is None:
         parent_id = client.create_run(exp_id, run_name=f"study-{study_name}",
                                       tags={"rma3c.role": "optuna-study", "optuna_study": study_name,
                                             "optuna_storage": url}).info.run_id
         st.set_user_attr("mlflow_parent_run_id", parent_id)
-    else:
-        try:
-            client.update_run(parent_id, status="RUNNING")
-        except Exception as e:  # noqa: BLE001 - e.g. each machine on its own store for one shared study
-            raise UserError(f"study {study_name!r} is tracked in MLflow run {parent_id}, which {tracking_uri} does "
-                            f"not hold: pass the study's --tracking-uri "
-                            f"({str(e).strip().splitlines()[0][:120]})") from None
+        return parent_id
+    try:
+        client.update_run(parent_id, status="RUNNING")
+    except Exception as e:  # noqa: BLE001 - e.g. each machine on its own store for one shared study
+        raise UserError(f"study {study_name!r} is tracked in MLflow run {parent_id}, which {tracking_uri} does "
+                        f"not hold: pass the study's --tracking-uri "
+                        f"({str(e).strip().splitlines()[0][:120]})") from None
+    return parent_id
 
+
+def _run_trials(st, rdb, space, ctx: dict, trials: int, width: int, reap, interrupted, quiet: bool) -> None:
+    """Ask ``trials`` new trials, run them as Ray tasks ``width`` at once and tell Optuna each result, recording
+    heartbeats of ours (and reaping others') every ``HEARTBEAT_S``. On an interrupt the running ones are told
+    FAIL (their Ray tasks end with this driver)."""
+    import optuna
     import ray
 
-    from rma3c_ray.runs.ray_utils import init_ray
-
-    if trials:
-        init_ray(address, num_cpus)
-    ctx = {"storage": url, "study": study_name, "algo": algo, "env": env, "episodes": episodes, "seed": seed,
-           "settings": settings, "tracking_uri": tracking_uri, "experiment": experiment,
-           "out": str(Path(out).resolve() / study_name), "parent_run_id": parent_id}
-    width = parallel or max(1, int(ray.cluster_resources().get("CPU", 1))) if trials else 1
-    task = ray.remote(num_cpus=1, max_retries=0)(_objective) if trials else None
+    task = ray.remote(num_cpus=1, max_retries=0)(_objective)
     running: dict = {}
     asked = 0
-    t0 = time.time()
-    status = "FAILED"
     last_beat = time.time()
-    interrupted = _Interrupts()
     try:
         while asked < trials or running:
             if interrupted():
                 raise KeyboardInterrupt
             while asked < trials and len(running) < width:
-                tr = st.ask()
-                tr.set_user_attr(DRIVER_ATTR, _driver_id())
-                rdb.record_heartbeat(tr._trial_id)
-                params = suggest(tr, spec.search_space)
+                tr, params = _ask(st, rdb, space, ctx["study"], quiet)
                 running[task.remote(ctx, tr._trial_id, tr.number, params)] = tr
                 asked += 1
-                if not quiet:
-                    print(f"[tune {study_name}] trial {tr.number} started: "
-                          + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()),
-                          flush=True)
             ready, _ = ray.wait(list(running), num_returns=1, timeout=POLL_S)
             if interrupted():
                 raise KeyboardInterrupt
@@ -309,59 +331,70 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
                     rdb.record_heartbeat(t._trial_id)
                 last_beat = time.time()
                 reap()
-            if not ready:
-                continue
-            tr = running.pop(ready[0])
-            try:
-                res = ray.get(ready[0])
-            except Exception as e:  # noqa: BLE001 - a crashed trial is recorded, the search goes on
-                st.tell(tr, state=optuna.trial.TrialState.FAIL)
-                print(f"[tune {study_name}] trial {tr.number} FAILED: {str(e).strip().splitlines()[-1][:200]}",
-                      flush=True)
-                continue
-            if res["state"] == "pruned":
-                st.tell(tr, state=optuna.trial.TrialState.PRUNED)
-                msg = res["message"]
-            else:
-                st.tell(tr, res["value"])
-                msg = f"value {res['value']:.2f}"
-            if not quiet:
-                print(f"[tune {study_name}] trial {tr.number} {res['state']}: {msg}", flush=True)
-        status = "FINISHED"
+            if ready:
+                _tell(st, running.pop(ready[0]), ready[0], ctx["study"], quiet)
     except KeyboardInterrupt:
-        status = "KILLED"
         for t in running.values():  # ours, and their Ray tasks end with this driver
             try:
                 st.tell(t, state=optuna.trial.TrialState.FAIL)
             except Exception:  # noqa: BLE001 - already finished elsewhere; the interrupt matters more
                 pass
         raise
-    finally:
-        interrupted.restore()
-        client.set_terminated(parent_id, status)
+
+
+def _ask(st, rdb, space, study_name: str, quiet: bool):
+    """A new trial, owned by this driver (its record and a first heartbeat), and its suggested parameters."""
+    tr = st.ask()
+    tr.set_user_attr(DRIVER_ATTR, _driver_id())
+    rdb.record_heartbeat(tr._trial_id)
+    params = suggest(tr, space)
+    if not quiet:
+        print(f"[tune {study_name}] trial {tr.number} started: "
+              + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in params.items()),
+              flush=True)
+    return tr, params
+
+
+def _tell(st, tr, ref, study_name: str, quiet: bool) -> None:
+    """Optuna learns how the finished trial ``tr`` (Ray task ``ref``) ended: a value, pruned, or FAIL."""
+    import optuna
+    import ray
+
+    try:
+        res = ray.get(ref)
+    except Exception as e:  # noqa: BLE001 - a crashed trial is recorded, the search goes on
+        st.tell(tr, state=optuna.trial.TrialState.FAIL)
+        print(f"[tune {study_name}] trial {tr.number} FAILED: {str(e).strip().splitlines()[-1][:200]}", flush=True)
+        return
+    if res["state"] == "pruned":
+        st.tell(tr, state=optuna.trial.TrialState.PRUNED)
+        msg = res["message"]
+    else:
+        st.tell(tr, res["value"])
+        msg = f"value {res['value']:.2f}"
+    if not quiet:
+        print(f"[tune {study_name}] trial {tr.number} {res['state']}: {msg}", flush=True)
+
+
+def _study_summary(st, client, parent_id: str, url: str, seconds: float) -> dict:
+    """The study's counts and best trial (also recorded on the parent MLflow run)."""
+    import optuna
+
     done = [t for t in st.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
-    summary = {"study": study_name, "storage": url, "trials": len(st.trials), "complete": len(done),
+    summary = {"study": st.study_name, "storage": url, "trials": len(st.trials), "complete": len(done),
                "pruned": sum(t.state == optuna.trial.TrialState.PRUNED for t in st.trials),
                "failed": sum(t.state == optuna.trial.TrialState.FAIL for t in st.trials),
-               "seconds": time.time() - t0, "parent_run_id": parent_id}
+               "seconds": seconds, "parent_run_id": parent_id}
     if done:
         best = st.best_trial
         summary.update({"best_value": best.value, "best_params": best.params, "best_trial": best.number})
         client.set_tag(parent_id, "best_params", json.dumps(best.params))
         client.log_metric(parent_id, "best_value", best.value)
-    if export:
-        if not done:
-            raise UserError(f"study {study_name!r} has no complete trial to export yet")
-        summary["exported"] = export_sweep(export, algo, env, episodes, {**settings, **st.best_params}, study_name)
     return summary
 
 
 def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, study: str) -> str:
     """Write the best configuration as a sweep file (10 seeds, the paper's evaluation), validated on the way."""
-    import yaml
-
-    from rma3c_ray.orchestration.sweep.spec import parse_spec
-
     name = f"best-{study}".replace(".", "-")[:64]
     clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
     d = clean.pop("d", None)  # a sweep sets the budget itself (its own field), not as an algorithm setting
@@ -380,8 +413,6 @@ def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, st
 
 
 def add_tune_parser(sub) -> None:
-    from rma3c_ray.argtypes import seed_type
-
     p = sub.add_parser("tune", help="Optuna hyperparameter search (trials on Ray, tracked in MLflow)")
     p.add_argument("--algo", required=True)
     p.add_argument("--env", required=True)
@@ -404,10 +435,8 @@ def add_tune_parser(sub) -> None:
 
 
 def _cmd_tune(a) -> int:
-    from rma3c_ray.runs.train import _parse_overrides
-
     summary = run_search(a.algo, a.env, a.trials, episodes=a.episodes, storage=a.storage, study=a.study, seed=a.seed,
-                         parallel=a.parallel, settings=_parse_overrides(a.overrides), tracking_uri=a.tracking_uri,
+                         parallel=a.parallel, settings=parse_overrides(a.overrides), tracking_uri=a.tracking_uri,
                          out=a.out, address=a.address, num_cpus=a.num_cpus, export=a.export, quiet=a.quiet)
     print(json.dumps(summary, default=str), file=sys.stdout)
     return 0

@@ -15,6 +15,7 @@ From Python (tests, other commands)::
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import ipaddress
 import json
 import os
@@ -30,9 +31,10 @@ import urllib.parse
 import urllib.request
 from pathlib import Path
 
+from rma3c_ray.argtypes import positive_int
 from rma3c_ray.errors import UserError
+from rma3c_ray.runs.tracking import DEFAULT_TRACKING_URI
 
-DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
 DEFAULT_OPTUNA_STORAGE = "sqlite:///optuna.db"
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORTS = {"mlflow": 5000, "optuna": 8080}
@@ -317,6 +319,34 @@ def start_ui(tracking_uri: str | None = None, host: str = DEFAULT_HOST, port: in
     to ``log`` (default: a new temp file; its path is ``proc.ui_log``). The server runs in its own process
     group and gets SIGTERM if the thread that started it dies. UserError (one line) when it cannot start.
     """
+    name, host, allowed_hosts = _check_request(kind, host, port, expose, allowed_hosts, workers)
+    uri, db, _ = resolve_store(tracking_uri or (DEFAULT_TRACKING_URI if kind == "mlflow" else DEFAULT_OPTUNA_STORAGE),
+                               kind)
+    if port == 0:
+        port = free_port(host if not _is_wildcard(host) else ("::" if ":" in host else "0.0.0.0"))
+    else:
+        _check_port(host, port)
+    url = f"http://{_url_host(host)}:{port}/"
+    if allowed_hosts:
+        allowed_hosts += [h for p in ("localhost", "127.0.0.1") for h in (p, f"{p}:{port}") if h not in allowed_hosts]
+    cmd = _server_command(kind, uri, db, host, port, allowed_hosts=allowed_hosts,
+                          artifacts_destination=artifacts_destination, workers=workers)
+    proc, log_path = _spawn(cmd, env, log, kind, name)
+    proc.ui_kind, proc.ui_url, proc.ui_log, proc.ui_store = kind, url, log_path, uri
+    proc.ui_log_is_temp = log is None
+    try:
+        _wait_ready(proc, kind, url, timeout)
+    except _NotReady:
+        stop_ui(proc, keep_log=True)  # the message points to the log
+        raise
+    except BaseException:
+        stop_ui(proc)
+        raise
+    return proc, url
+
+
+def _check_request(kind: str, host: str, port: int, expose: bool, allowed_hosts, workers: int):
+    """``start_ui``'s arguments checked (one-line UserErrors); returns (UI name, bare host, allowed hosts)."""
     if kind not in KINDS:
         raise UserError(f"unknown UI kind {kind!r} (choose from {', '.join(KINDS)})")
     name = _NAMES[kind]
@@ -334,22 +364,13 @@ def start_ui(tracking_uri: str | None = None, host: str = DEFAULT_HOST, port: in
         raise UserError(f"port must be in 0..65535, got {port!r}")
     if workers < 1:
         raise UserError(f"--workers must be positive, got {workers}")
-    if kind == "optuna":
-        import importlib.util
+    if kind == "optuna" and importlib.util.find_spec("optuna_dashboard") is None:
+        raise UserError("optuna-dashboard is not installed (pip install optuna-dashboard)")
+    return name, host, allowed_hosts
 
-        if importlib.util.find_spec("optuna_dashboard") is None:
-            raise UserError("optuna-dashboard is not installed (pip install optuna-dashboard)")
-    uri, db, _ = resolve_store(tracking_uri or (DEFAULT_TRACKING_URI if kind == "mlflow" else DEFAULT_OPTUNA_STORAGE),
-                               kind)
-    if port == 0:
-        port = free_port(host if not _is_wildcard(host) else ("::" if ":" in host else "0.0.0.0"))
-    else:
-        _check_port(host, port)
-    url = f"http://{_url_host(host)}:{port}/"
-    if allowed_hosts:
-        allowed_hosts += [h for p in ("localhost", "127.0.0.1") for h in (p, f"{p}:{port}") if h not in allowed_hosts]
-    cmd = _server_command(kind, uri, db, host, port, allowed_hosts=allowed_hosts,
-                          artifacts_destination=artifacts_destination, workers=workers)
+
+def _spawn(cmd: list[str], env: dict | None, log, kind: str, name: str) -> tuple[subprocess.Popen, str]:
+    """The server process, in its own session, its output to ``log`` (default: a new temp file)."""
     child_env = dict(os.environ if env is None else env)
     child_env.setdefault("PYTHONUNBUFFERED", "1")
     # MLflow's job runner (huey consumers for GenAI jobs: online scoring, ...) is 9 more processes this
@@ -370,17 +391,7 @@ def start_ui(tracking_uri: str | None = None, host: str = DEFAULT_HOST, port: in
     finally:
         if not logf.closed:
             logf.close()  # the child holds its own copy
-    proc.ui_kind, proc.ui_url, proc.ui_log, proc.ui_store = kind, url, log_path, uri
-    proc.ui_log_is_temp = log is None
-    try:
-        _wait_ready(proc, kind, url, timeout)
-    except _NotReady:
-        stop_ui(proc, keep_log=True)  # the message points to the log
-        raise
-    except BaseException:
-        stop_ui(proc)
-        raise
-    return proc, url
+    return proc, log_path
 
 
 def _group_members(pgid: int) -> list[int]:
@@ -493,7 +504,7 @@ def _add_ui_arguments(p) -> None:
                    help="MLflow's Host-header allow list (names clients use to reach it; wildcards allowed)")
     p.add_argument("--artifacts-destination", default=None, metavar="URI",
                    help="where the MLflow server stores proxied artifacts (default <store dir>/mlartifacts)")
-    p.add_argument("--workers", type=_positive, default=1, help="MLflow server worker processes (default 1)")
+    p.add_argument("--workers", type=positive_int, default=1, help="MLflow server worker processes (default 1)")
     p.add_argument("--log", default=None, help="server log file (default: a new temp file)")
 
 
@@ -505,12 +516,6 @@ def _port(text: str) -> int:
     if not 0 <= v <= 65535:
         raise argparse.ArgumentTypeError(f"expected 0..65535, got {v}")
     return v
-
-
-def _positive(text: str) -> int:
-    from rma3c_ray.argtypes import positive_int as _positive_int
-
-    return _positive_int(text)
 
 
 class _Terminated(Exception):

@@ -1,11 +1,14 @@
 """The exported policy file (``policy.pt``: actors, and for RMA3C the adversaries chi) and the chi* loader.
 
-A chi* source here is a checkpoint directory or a policy file; run directories and MLflow run ids are made
-checkpoints by the runs layer (``rma3c_ray.runs.resolve``) before they reach this module."""
+A chi* source here is a checkpoint directory or a policy file. Other references (a run directory of
+``rma3c-ray train``, an MLflow run id) are the business of the layers above: they either resolve the source
+before calling (``rma3c_ray.runs.resolve``) or pass a ``resolve`` callable (reference -> checkpoint directory or
+policy file), which this module calls and knows nothing else about."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import torch
 
@@ -14,6 +17,7 @@ from rma3c_ray.errors import UserError
 
 POLICY_FILE = "policy.pt"
 ADVERSARY_PREFIX = "nets.adversaries."
+Resolver = Callable[[str], str]  # a source reference -> a checkpoint directory or a policy file
 
 
 def save_policy(path: Path, state_dict: dict, meta: dict) -> None:
@@ -26,8 +30,11 @@ def save_policy(path: Path, state_dict: dict, meta: dict) -> None:
     tmp.replace(path)
 
 
-def load_policy(source: str) -> dict:
-    """The exported policy of a checkpoint directory (or the policy.pt file itself)."""
+def load_policy(source: str, resolve: Resolver | None = None) -> dict:
+    """The exported policy of a checkpoint directory (or the policy.pt file itself); ``resolve`` first maps
+    ``source`` to one of those (None: it already is one)."""
+    if resolve is not None:
+        source = resolve(source)
     p = Path(source)
     if p.is_dir():
         verify(p)  # refuse a corrupted or half-written checkpoint before torch.load
@@ -40,11 +47,11 @@ def load_policy(source: str) -> dict:
         raise UserError(f"cannot read policy from {f}: {type(e).__name__}") from None
 
 
-def load_adversaries(source: str, expect: dict | None) -> dict:
+def load_adversaries(source: str, expect: dict | None, resolve: Resolver | None = None) -> dict:
     """chi* of an RMA3C checkpoint: {"state_dict": StackedMLP state, "meta": ...}. ``expect["obs_dims"]`` is
     the task's observation sizes (None: not checked); a checkpoint from another task (or without adversaries)
-    is a UserError."""
-    blob = load_policy(source)
+    is a UserError. ``resolve``: as in ``load_policy``."""
+    blob = load_policy(source, resolve)
     meta = blob.get("meta", {})
     adv = {k[len(ADVERSARY_PREFIX):]: v for k, v in blob["state_dict"].items() if k.startswith(ADVERSARY_PREFIX)}
     if not adv:

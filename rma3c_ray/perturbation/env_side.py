@@ -6,9 +6,10 @@ from __future__ import annotations
 from typing import Callable, Mapping
 
 import numpy as np
-from scipy.special import ndtr, ndtri
+from scipy.special import ndtri
 
 from rma3c_ray.errors import UserError
+from rma3c_ray.perturbation.noise import TruncatedNormal
 from rma3c_ray.perturbation.spec import PERTURB_MODES, check_budget, project_linf
 
 
@@ -26,22 +27,16 @@ class Perturbation:
 
 
 class NoisePerturbation(Perturbation):
-    """Random state noise "w/ N": rho = o + d * eps, eps ~ N(0, std^2) truncated to [low, high] per coordinate
-    (defaults std 0.5, bounds [-1, 1], d 1.0: the paper's lambda, l, u). Sampled by inverse CDF, exactly."""
+    """Random state noise "w/ N": rho = o + d * eps, eps ~ ``TruncatedNormal(std, low, high)`` per coordinate
+    (defaults std 0.5, bounds [-1, 1], d 1.0: the paper's lambda, l, u), numpy side."""
 
     name = "noise"
 
     def __init__(self, d: float = 1.0, std: float = 0.5, low: float = -1.0, high: float = 1.0):
         self.d = check_budget(d)
-        std, low, high = float(std), float(low), float(high)
-        if not (np.isfinite(std) and std > 0):
-            raise UserError(f"noise std (lambda) must be > 0, got {std}")
-        if not (np.isfinite(low) and np.isfinite(high) and low < high):
-            raise UserError(f"noise bounds need low < high, got [{low}, {high}]")
-        self.std, self.low, self.high = std, low, high
-        self._cdf_lo, self._cdf_hi = ndtr(low / std), ndtr(high / std)
-        # with |l|, |u| <= 1 the noise d * eps already lies in the ball: no projection needed
-        self._inside = max(abs(low), abs(high)) <= 1.0
+        self.noise = TruncatedNormal(std, low, high)
+        self.std, self.low, self.high = self.noise.std, self.noise.low, self.noise.high
+        self._inside = self.noise.inside_unit_ball
         self.rng = np.random.default_rng()
 
     def reset(self, seed: int | None) -> None:
@@ -49,13 +44,12 @@ class NoisePerturbation(Perturbation):
             self.rng = np.random.default_rng([int(seed), 0x5EED])
 
     def sample(self, size) -> np.ndarray:
-        u = self.rng.uniform(self._cdf_lo, self._cdf_hi, size)
-        return np.clip(self.std * ndtri(u), self.low, self.high)
+        # rng.random + the affine map draws the same numbers as rng.uniform(Phi(l/std), Phi(u/std), size)
+        return self.noise.from_uniform(self.rng.random(size), ndtri, np.clip)
 
     def __call__(self, obs, agents):
         sizes = [obs[a].size for a in agents]
-        u = self.rng.uniform(self._cdf_lo, self._cdf_hi, sum(sizes))  # one draw for all agents
-        eps = np.clip(self.std * ndtri(u), self.low, self.high)
+        eps = self.sample(sum(sizes))  # one draw for all agents
         eps *= self.d
         out = dict(obs)
         start = 0
@@ -72,7 +66,9 @@ AdversaryFn = Callable[[str, np.ndarray], np.ndarray]
 
 class AdversaryPerturbation(Perturbation):
     """A (learned) adversary: ``fn(agent_id, true_obs) -> delta`` or a mapping agent -> ``fn(true_obs)``.
-    rho = project_linf(o, o + delta, d). RMA3C's adversaries output delta = d * tanh(chi(o))."""
+    rho = project_linf(o, o + delta, d). RMA3C's adversaries output delta = d * tanh(chi(o)). An ``fn`` that
+    also has ``deltas(obs, agents) -> {agent: delta}`` (``torch_perturber.EnvSideChiStar``) is called once per
+    step for all agents (one network forward instead of one per agent)."""
 
     name = "adversary"
 
@@ -85,12 +81,17 @@ class AdversaryPerturbation(Perturbation):
             self.fn = fn
         else:
             raise UserError("adversary must be a callable(agent_id, obs) or a mapping agent -> callable(obs)")
+        self._all_agents = getattr(fn, "deltas", None)
 
     def __call__(self, obs, agents):
+        if self._all_agents is not None:
+            deltas = self._all_agents(obs, agents)
+        else:
+            deltas = {a: self.fn(a, obs[a]) for a in agents}
         out = dict(obs)
         for a in agents:
             o = obs[a]
-            delta = np.asarray(self.fn(a, o), dtype=np.float64).reshape(o.shape)
+            delta = np.asarray(deltas[a], dtype=np.float64).reshape(o.shape)
             out[a] = project_linf(o, o + delta, self.d)
         return out
 

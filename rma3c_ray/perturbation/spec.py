@@ -30,6 +30,10 @@ MAX_BUDGET = 1e6
 
 
 def check_budget(d) -> float:
+    """The one validation of the budget d (every layer calls this): a finite number in [0, MAX_BUDGET], not
+    a bool (``true`` in a YAML file is no budget). Returns it as a float; anything else is a UserError."""
+    if isinstance(d, (bool, np.bool_)):
+        raise UserError(f"perturbation budget d must be a number, got {d!r}")
     try:
         d = float(d)
     except (TypeError, ValueError):

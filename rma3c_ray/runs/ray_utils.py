@@ -24,7 +24,7 @@ def _host_port(address: str) -> tuple[str, int] | None:
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     """``ray.init`` unless already connected. A host:port that does not accept connections is refused within
     seconds (Ray itself would retry for minutes)."""
-    import ray
+    import ray  # here, not at the top: the CLI imports this module to build its parsers (seconds of start-up)
 
     if ray.is_initialized():
         return

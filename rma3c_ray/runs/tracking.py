@@ -1,17 +1,60 @@
-"""MLflow helpers shared by the commands.
+"""MLflow helpers shared by the commands: the store's URI, its experiment, the owner of a run.
 
 Runs whose process died: a run records the host and pid that drive it; any later command on that host
 that opens the experiment marks the RUNNING runs of dead processes FAILED, so no run stays RUNNING forever.
-(``--resume`` reopens such a run: FAILED -> RUNNING -> FINISHED.)"""
+(``--resume`` reopens such a run: FAILED -> RUNNING -> FINISHED.)
+
+MLflow itself is imported where it is used: the CLI imports this module to build its parsers, and importing
+MLflow takes seconds.
+"""
 
 from __future__ import annotations
 
 import os
 import socket
+from pathlib import Path
+from urllib.parse import urlparse
 
 from rma3c_ray.errors import UserError
 
+DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
+DEFAULT_EXPERIMENT = "rma3c-ray"
 HOST_TAG, PID_TAG = "rma3c.host", "rma3c.pid"
+
+
+def absolute_uri(uri: str) -> str:
+    """``sqlite:///rel.db`` -> ``sqlite:////abs/rel.db``: runs and their evaluations may use other working dirs."""
+    prefix = "sqlite:///"
+    if uri.startswith(prefix) and not uri[len(prefix):].startswith("/"):
+        return prefix + str(Path(uri[len(prefix):]).resolve())
+    return uri
+
+
+def check_tracking_server(uri: str) -> None:
+    """An http(s) tracking server that does not accept connections is refused within seconds (MLflow's client
+    would retry with backoff for minutes)."""
+    u = urlparse(uri)
+    if u.scheme in ("http", "https"):
+        port = u.port or (443 if u.scheme == "https" else 80)
+        try:
+            socket.create_connection((u.hostname or "", port), timeout=5).close()
+        except OSError as e:
+            raise UserError(f"MLflow tracking URI {uri!r} is not usable: {e.strerror or e}") from None
+
+
+def open_experiment(uri: str, name: str):
+    """(client, experiment id) of experiment ``name`` in the store ``uri``, made when missing; an unreachable
+    or invalid store is a one-line UserError."""
+    from mlflow.tracking import MlflowClient
+
+    check_tracking_server(uri)
+    try:
+        client = MlflowClient(uri)
+        exp = client.get_experiment_by_name(name)
+        return client, (exp.experiment_id if exp else client.create_experiment(name))
+    except Exception as e:  # noqa: BLE001 - an unreachable or invalid store is bad input
+        raise UserError(f"MLflow tracking URI {uri!r} is not usable: "
+                        f"{str(e).strip().splitlines()[0][:200]}") from None
 
 
 def owner_tags() -> dict:
@@ -49,8 +92,6 @@ def close_dead_runs(client, experiment_id: str, keep: str | None = None) -> list
 def checkpoint_of_run(run_id: str, tracking_uri: str | None) -> str:
     """The final checkpoint a finished ``rma3c-ray train`` run recorded in its ``checkpoint_path`` tag."""
     from mlflow.tracking import MlflowClient
-
-    from rma3c_ray.runs.train import DEFAULT_TRACKING_URI, absolute_uri
 
     uri = absolute_uri(tracking_uri or DEFAULT_TRACKING_URI)
     try:

@@ -1,9 +1,9 @@
 """Exact evaluation, optimal adversaries and robust agent policies for finite SAMGs.
 
-Paper references: V_{pi,chi} (eq. def_state_value and its Bellman equation in the proof
-of Prop. 4.1), the adversaries' MDP (Prop. 4.1), Vbar_pi(s) = min_chi V_{pi,chi}(s)
-(eq. equ:optimalad), the worst-case expected state value (Def. 4.8) and the robust agent
-policy argmax_pi E_{s0~p0}[Vbar_pi(s0)] (Def. 4.9, equivalently the maximin problem of
+Paper references ("What is the Solution for State-Adversarial Multi-Agent Reinforcement Learning?", TMLR
+2024; docs/algorithms.md): V_{pi,chi} (eq. (1) and its Bellman equation (20) in the proof of Prop. 4.1), the
+adversaries' MDP (Prop. 4.1), Vbar_pi(s) = min_chi V_{pi,chi}(s) (eq. (2)), the worst-case expected state value
+(Def. 4.8) and the robust agent policy argmax_pi E_{s0~p0}[Vbar_pi(s0)] (Def. 4.9, equivalently the maximin problem of
 Thm. 4.10).  Values use V = E[sum_{t>=0} gamma^t r(s_t, a_t)].
 """
 from __future__ import annotations
@@ -148,7 +148,7 @@ def optimal_adversary(game: SAMG, pi, max_iter: int = 10_000) -> AdversaryResult
 
 
 def worst_case_value(game: SAMG, pi, p0=None):
-    """(Vbar_pi per state, E_{s0~p0}[Vbar_pi(s0)]) -- eq. equ:optimalad and Def. 4.8."""
+    """(Vbar_pi per state, E_{s0~p0}[Vbar_pi(s0)]) -- eq. (2) and Def. 4.8."""
     p0 = _p0(game, p0)
     V = optimal_adversary(game, pi).value
     return V, float(p0 @ V)

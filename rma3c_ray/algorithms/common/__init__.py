@@ -1,1 +1,2 @@
-"""Parts shared by the centralized-critic algorithm family (buffer, env runner, perturbations)."""
+"""Parts shared by the algorithm family: the algorithm base (``family``), the task settings every config
+inherits (``task_config``), the joint replay buffer, the env runner and the configs' training perturbations."""

@@ -1,5 +1,6 @@
-"""Joint replay buffer: one row per env step with every agent's transition aligned (RLlib's multi-agent
-episode buffers do not keep agents' rows aligned, see GUIDE section 5). Saved with checkpoints."""
+"""Joint replay buffer: one row per env step with every agent's transition aligned, as MADDPG's centralized
+critics need (RLlib's multi-agent episode buffers sample each agent's rows on their own). Saved with
+checkpoints."""
 
 from __future__ import annotations
 

@@ -1,21 +1,25 @@
 """JointEnvRunner: an RLlib EnvRunner (a Ray actor when remote) that steps several copies of a task in
 lockstep with every agent's actor, and, for RMA3C, every agent's adversary in the loop: at each step agent
 i acts on o_i + d*tanh(chi_i(o_i)) (baselines: on their fixed perturbation), while the TRUE observations
-go into the returned joint transitions. All agents and env copies go through the networks in one call."""
+go into the returned joint transitions. All agents and env copies go through the networks in one call.
+
+The runner's RL module is the config's (``get_multi_rl_module_spec``, one module, built ``inference_only``):
+any module with the family's ``act`` (see ``maddpg.module.JointModule``) and ``nets`` runs here.
+As a PolicyRunner (``common.family``) it also tests an exported policy: ``episode_returns``."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
 import torch
 from ray.rllib.core import COMPONENT_RL_MODULE
-from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.env.env_runner import EnvRunner
 from ray.rllib.utils.checkpoints import Checkpointable
 from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME
 
-from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs
+from rma3c_ray.algorithms.common.perturbers import build_perturber
 from rma3c_ray.envs import MPETask
 from rma3c_ray.errors import NumericalFault
 
@@ -37,11 +41,8 @@ class JointEnvRunner(EnvRunner, Checkpointable):
         self.generator = torch.Generator()
         self.generator.manual_seed(seed + 17)
         self._np_rng = np.random.default_rng(seed + 31)
-        spec = RLModuleSpec(**module_spec_kwargs(self.obs_dims, self.act_dim, cfg.hidden, cfg.has_adversary),
-                            inference_only=True)
+        (self.module_id, spec), = cfg.get_multi_rl_module_spec(inference_only=True).rl_module_specs.items()
         self.module = spec.build()
-        from rma3c_ray.algorithms.common.perturbers import build_perturber
-
         self.perturber = build_perturber(cfg, self.module.nets)
         self.use_own_adversary = bool(cfg.has_adversary)  # evaluation switches it off
         self.d = float(cfg.d)
@@ -118,12 +119,20 @@ class JointEnvRunner(EnvRunner, Checkpointable):
         return {"transitions": flat, "episodes": finished, "env_steps": n_steps,
                 "seconds": time.perf_counter() - t0, "worker_index": self.worker_index}
 
+    def episode_returns(self, episodes: int) -> np.ndarray:
+        """Returns (sum over agents and steps) of the next ``episodes`` finished episodes (whole vector steps)."""
+        returns: list[float] = []
+        while len(returns) < episodes:
+            out = self.sample(num_env_steps=self.config.episode_len * self.num_envs)
+            returns += [e["return"] for e in out["episodes"]]
+        return np.array(returns[:episodes])
+
     # --------------------------------------------------------------------------------- RLlib API
     def assert_healthy(self):
         assert self.envs and self.module is not None, "JointEnvRunner has no envs or module"
 
     def get_spaces(self):
-        return {MODULE_ID: (self.module.observation_space, self.module.action_space)}
+        return {self.module_id: (self.module.observation_space, self.module.action_space)}
 
     def get_metrics(self):
         return {}
@@ -133,20 +142,18 @@ class JointEnvRunner(EnvRunner, Checkpointable):
         self.module.set_state(state)
 
     def get_pid(self) -> int:
-        import os
-
         return os.getpid()
 
     def get_state(self, components=None, *, not_components=None, **kwargs):
         state = {NUM_ENV_STEPS_SAMPLED_LIFETIME: self.num_env_steps_sampled_lifetime}
         if self._check_component(COMPONENT_RL_MODULE, components, not_components):
-            state[COMPONENT_RL_MODULE] = {MODULE_ID: self.module.get_state()}
+            state[COMPONENT_RL_MODULE] = {self.module_id: self.module.get_state()}
         return state
 
     def set_state(self, state):
         if COMPONENT_RL_MODULE in state:
             mods = state[COMPONENT_RL_MODULE]
-            self.module.set_state(mods.get(MODULE_ID, mods))
+            self.module.set_state(mods.get(self.module_id, mods))
         if NUM_ENV_STEPS_SAMPLED_LIFETIME in state:
             self.num_env_steps_sampled_lifetime = state[NUM_ENV_STEPS_SAMPLED_LIFETIME]
 

@@ -1,29 +1,52 @@
 """The baselines' fixed training perturbation ("w/ N", "w/ chi*") of a config, as the torch perturber. The same
 perturber acts in the env runners (what the actor acts on) and in the learner (target actions and the
-policy-gradient input, as the authors do for w/ N)."""
+policy-gradient input, as the authors do for w/ N); MAPPO wraps the chi* one for use inside the env
+(``mappo.perturb.FrozenChiStar``)."""
 
 from __future__ import annotations
 
+from typing import Sequence
+
+import torch
+
 from rma3c_ray.algorithms.core.nets import StackedMLP
-from rma3c_ray.perturbation.chi_star import load_adversaries
+from rma3c_ray.perturbation.chi_star import Resolver, load_adversaries
 from rma3c_ray.perturbation.spec import parse_perturb
-from rma3c_ray.perturbation.torch_perturber import FixedPerturber
+from rma3c_ray.perturbation.torch_perturber import ChiStarPerturber, NoisePerturber, TorchPerturber
 
 
-def build_perturber(config, nets, device="cpu") -> FixedPerturber | None:
+def adversary_network(state_dict: dict, obs_dims: Sequence[int]) -> StackedMLP:
+    """The adversaries chi (a StackedMLP state dict: weights.k (n, in, out), biases.k (n, 1, out)) as the
+    StackedMLP they were trained as; the hidden sizes are read off the weights."""
+    n_layers = len([k for k in state_dict if k.startswith("weights.")])
+    obs_max = max(obs_dims)
+    hidden = tuple(int(state_dict[f"weights.{k}"].shape[-1]) for k in range(n_layers - 1))
+    net = StackedMLP(len(obs_dims), obs_max, obs_max, hidden, in_dims=obs_dims, out_dims=obs_dims)
+    net.load_state_dict({k: torch.as_tensor(v) for k, v in state_dict.items()})
+    return net
+
+
+def chi_star_perturber(adversaries: StackedMLP, d: float) -> ChiStarPerturber:
+    """"w/ chi*" with these (frozen) adversaries; the mask marks each agent's real observation coordinates."""
+    mask = torch.zeros(adversaries.n, 1, adversaries.in_dim)
+    for i, k in enumerate(adversaries.in_dims):
+        mask[i, 0, :k] = 1.0
+    return ChiStarPerturber(d, mask, adversaries)
+
+
+def load_chi_star(source: str, task_info: dict, d: float, resolve: Resolver | None = None) -> ChiStarPerturber:
+    """``chi_star_perturber`` of an RMA3C checkpoint's adversaries, checked against the task's observation
+    sizes (another task's chi* is a UserError). ``resolve``: see ``perturbation.chi_star.load_policy``."""
+    blob = load_adversaries(source, {"obs_dims": task_info["obs_dims"]}, resolve)
+    return chi_star_perturber(adversary_network(blob["state_dict"], task_info["obs_dims"]), d)
+
+
+def build_perturber(config, nets, device="cpu") -> TorchPerturber | None:
     """The training perturbation a config asks for (``train_perturb``), or None (none / RMA3C's own chi)."""
     spec = parse_perturb(config.train_perturb)
     if spec.mode == "none":
         return None
-    mask = nets.obs_mask.detach().to(device)
     if spec.mode == "noise":
-        return FixedPerturber("noise", config.d, mask, noise_std=config.noise_std, noise_low=config.noise_low,
-                              noise_high=config.noise_high).to(device)
-    info = config.task_info()
-    blob = load_adversaries(spec.source, {"obs_dims": info["obs_dims"]})
-    meta = blob["meta"]
-    obs_max = max(info["obs_dims"])
-    adv = StackedMLP(len(info["obs_dims"]), obs_max, obs_max, tuple(meta["settings"]["hidden"]), in_dims=info["obs_dims"],
-                     out_dims=info["obs_dims"])
-    adv.load_state_dict(blob["state_dict"])
-    return FixedPerturber("adversary", config.d, mask, adversary=adv).to(device)
+        return NoisePerturber(config.d, nets.obs_mask.detach(), noise_std=config.noise_std,
+                              noise_low=config.noise_low, noise_high=config.noise_high).to(device)
+    return load_chi_star(spec.source, config.task_info(), config.d).to(device)

@@ -3,7 +3,12 @@ One home for them (and for their validation), mixed into each algorithm's Algori
 
 from __future__ import annotations
 
+import difflib
+
+from rma3c_ray.envs import TASKS, MPETask
 from rma3c_ray.errors import UserError
+from rma3c_ray.perturbation import check_budget, parse_perturb
+from rma3c_ray.perturbation.chi_star import load_adversaries
 
 
 class TaskSettings:
@@ -23,6 +28,24 @@ class TaskSettings:
                       "restart_failed_env_runners")
     SETTINGS: tuple = ()
     SETTING_HINTS: dict = {}  # a name users try that the config derives or lacks -> what to set instead
+    algo_name: str
+    has_adversary = False  # trains its own adversary (RMA3C): then no fixed training perturbation
+    # the algorithm a config builds when none is given; set by that algorithm's class (common.family)
+    default_algo_class = None
+
+    @classmethod
+    def for_task(cls, task: str, seed: int = 0, perturb: str = "none", settings: dict | None = None):
+        """A validated config of this class: task, seed, training perturbation and user settings."""
+        cfg = cls()
+        cfg.task, cfg.seed, cfg.train_perturb = task, seed, perturb
+        cfg.settings(**(settings or {}))
+        try:
+            cfg.validate()
+        except UserError:
+            raise
+        except (ValueError, TypeError) as e:  # RLlib's own validation
+            raise UserError(f"invalid {cfg.algo_name} config: {str(e).strip().splitlines()[0]}") from None
+        return cfg
 
     @classmethod
     def user_settings(cls) -> tuple:
@@ -49,8 +72,6 @@ class TaskSettings:
         key = (self.task, self.reward_mode, self.episode_len)
         cache = getattr(self, "_task_info_cache", None)
         if cache is None or cache[0] != key:
-            from rma3c_ray.envs import MPETask
-
             env = MPETask(self.task, reward_mode=self.reward_mode, max_cycles=self.episode_len)
             agents = list(env.possible_agents)
             info = {"agents": agents,
@@ -63,8 +84,6 @@ class TaskSettings:
         return cache[1]
 
     def validate_task_settings(self) -> None:
-        from rma3c_ray.envs import TASKS, check_budget, parse_perturb
-
         if self.task not in TASKS:
             raise UserError(f"unknown task {self.task!r}; set task to one of {', '.join(TASKS)}")
         if isinstance(self.d, bool):
@@ -74,7 +93,7 @@ class TaskSettings:
             raise UserError(f"episode_len must be a positive integer (paper: 25), got {self.episode_len}")
         self._validate_rllib_settings()
         spec = parse_perturb(self.train_perturb)
-        if getattr(self, "has_adversary", False) and spec.mode != "none":
+        if self.has_adversary and spec.mode != "none":
             raise UserError(f"{self.algo_name} trains its own adversary; set train_perturb to 'none' "
                             f"(got {self.train_perturb!r})")
         num = (int, float)
@@ -83,8 +102,6 @@ class TaskSettings:
                                          and self.noise_low < self.noise_high):
             raise UserError("noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")
         if spec.mode == "adversary":  # fail now, not in a worker: missing file or another task's chi*
-            from rma3c_ray.perturbation.chi_star import load_adversaries
-
             load_adversaries(spec.source, {"obs_dims": self.task_info()["obs_dims"]})
 
     def _validate_rllib_settings(self) -> None:
@@ -108,8 +125,6 @@ class TaskSettings:
 
 def unknown_setting(algo: str, key: str, allowed, hints: dict | None = None) -> str:
     """The one-line error for a setting ``algo`` does not have, with the nearest names it does have."""
-    import difflib
-
     if key in (hints or {}):
         return f"{algo} has no setting {key!r}: set {hints[key]}"
     near = [s for s in allowed if key in s or s in key] or difflib.get_close_matches(key, allowed, n=3, cutoff=0.75)

@@ -1,7 +1,8 @@
 """Pure tensor functions of the MADDPG / M3DDPG / RMA3C updates. Layout convention: agent dimension first.
 
-Equation references: paper = paper/state_adversarial_marl.tex (appendix "MADDPG", eqs. equ:critic_maddpg,
-equ:actor_maddpg; "GDA", eq. def_gda_update; Alg. alg:actor-critic), GUIDE = GUIDE.md sections 2-3.
+Equation numbers are those of the paper "What is the Solution for State-Adversarial Multi-Agent Reinforcement
+Learning?" (TMLR 2024): appendix "MADDPG", eqs. (61) actor and (62) critic; "GDA", eq. (64); Algorithm 1.
+docs/algorithms.md states them in words.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ UNIFORM_EPS = 1e-10
 
 
 def gumbel_softmax(logits: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """Soft Gumbel-softmax sample, temperature 1, no straight-through (GUIDE section 2 "Actions"; openai/maddpg's
+    """Soft Gumbel-softmax sample, temperature 1, no straight-through (docs/algorithms.md, Rollouts; openai/maddpg's
     SoftCategoricalPd.sample): softmax(logits - log(-log u)) over the last dim, u ~ U(0, 1) given explicitly."""
     return _softmax_last(logits - torch.log(-torch.log(u)))
 
@@ -46,34 +47,34 @@ def sample_gumbel_softmax(logits: torch.Tensor, generator: torch.Generator | Non
 
 
 def td_target(r: torch.Tensor, done: torch.Tensor, q_next: torch.Tensor, gamma: float) -> torch.Tensor:
-    """MADDPG critic target (paper eq. equ:critic_maddpg; GUIDE section 2 step 1):
-    y = r + gamma * (1 - done) * Q'(x', a'). The paper's equation has no done term; openai/maddpg and the GUIDE
-    multiply by (1 - done), which only matters at terminal transitions. Broadcasts; computed without grad."""
+    """MADDPG critic target (paper eq. (62); Algorithm 1, "MGD_Optimizer"):
+    y = r + gamma * (1 - done) * Q'(x', a'). The paper's equation has no done term; openai/maddpg multiplies by
+    (1 - done), which only matters at terminal transitions. Broadcasts; computed without grad."""
     return r + gamma * (1.0 - done) * q_next
 
 
 def critic_loss(q: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Bellman loss (paper eq. equ:critic_maddpg): per agent E[(y - Q_i(x, a))^2]. q, y: (n, B[, 1]) -> (n,).
+    """Bellman loss (paper eq. (62)): per agent E[(y - Q_i(x, a))^2]. q, y: (n, B[, 1]) -> (n,).
     Sum over agents before backward: the agents' parameters are disjoint, so each gets its own gradient."""
     return (q - y).pow(2).flatten(1).mean(dim=1)
 
 
 def actor_loss(q: torch.Tensor, logits: torch.Tensor, reg: float = 1e-3) -> torch.Tensor:
-    """Policy loss whose gradient is paper eq. equ:actor_maddpg (the deterministic policy gradient through the
-    Gumbel-softmax action) plus openai/maddpg's logits regulariser (GUIDE section 2 step 2):
+    """Policy loss whose gradient is paper eq. (61) (the deterministic policy gradient through the
+    Gumbel-softmax action) plus openai/maddpg's logits regulariser (Algorithm 1, "GDA_Optimizer", actor step):
     per agent -mean(Q_i) + reg * mean(logits_i^2). q: (n, B[, 1]) or batch means (n, 1, 1); logits: (n, B, A)
     -> (n,)."""
     return -q.flatten(1).mean(dim=1) + reg * logits.pow(2).flatten(1).mean(dim=1)
 
 
 def adversary_loss(q: torch.Tensor) -> torch.Tensor:
-    """Adversary loss (GUIDE section 2 step 2, paper eq. equ:maximin_objective min over chi): the adversary
-    minimises the agent's value, per agent +mean(Q_i). q: (n, B[, 1]) -> (n,)."""
+    """Adversary loss (Algorithm 1, "GDA_Optimizer", adversary step; the min over chi of the maximin problem
+    (58)): the adversary minimises the agent's value, per agent +mean(Q_i). q: (n, B[, 1]) -> (n,)."""
     return q.flatten(1).mean(dim=1)
 
 
 def replace_own_action(buffer_actions: torch.Tensor, new_actions: torch.Tensor) -> torch.Tensor:
-    """Joint action seen by critic i in the policy update (paper eq. equ:actor_maddpg: a_i = mu_i(o_i), a_-i
+    """Joint action seen by critic i in the policy update (paper eq. (61): a_i = mu_i(o_i), a_-i
     from the buffer): buffer_actions (B, n, A), new_actions (n, B, A) -> (n, B, n, A) with
     out[i, :, j] = new_actions[i] if j == i else buffer_actions[:, j]. Built with a fixed identity mask."""
     n = new_actions.shape[0]
@@ -82,8 +83,8 @@ def replace_own_action(buffer_actions: torch.Tensor, new_actions: torch.Tensor) 
 
 
 def m3ddpg_shift(actions: torch.Tensor, grad: torch.Tensor, rate: torch.Tensor) -> torch.Tensor:
-    """M3DDPG's one linearised worst-case step (Li et al. 2019, Multi-Agent Adversarial Learning; GUIDE section 3;
-    paper appendix "MADDPG": a_-i = argmin Q_i, approximated by one normalised gradient step):
+    """M3DDPG's one linearised worst-case step (Li et al., "Robust Multi-Agent Reinforcement Learning
+    via Minimax Deep Deterministic Policy Gradient", AAAI 2019; paper appendix "MADDPG": a_-i = argmin Q_i, approximated by one normalised gradient step):
     a_j <- a_j + rate[i, j] * g_ij / max(||g_ij||_2, 1e-12), g_ij = d(-Q_i)/d a_j (per sample, norm over the
     action dim). actions, grad: (n, B, n, A); rate (n, n) with rate[i, i] = 0 (agent i's own action stays).
     The caller passes a detached ``grad`` (the shift direction is a constant, tf.stop_gradient in their code).
@@ -96,7 +97,7 @@ def m3ddpg_shift(actions: torch.Tensor, grad: torch.Tensor, rate: torch.Tensor) 
 
 @torch.no_grad()
 def polyak_(target_params: Sequence[torch.Tensor], source_params: Sequence[torch.Tensor], tau: float) -> None:
-    """Soft target update (paper Alg. alg:actor-critic last line): theta' <- (1 - tau) theta' + tau theta."""
+    """Soft target update (paper Algorithm 1, last line): theta' <- (1 - tau) theta' + tau theta."""
     target_params, source_params = list(target_params), list(source_params)
     torch._foreach_mul_(target_params, 1.0 - tau)
     torch._foreach_add_(target_params, source_params, alpha=tau)
@@ -107,7 +108,7 @@ def clip_grad_norm_per_agent_(params: Iterable[torch.Tensor], max_norm: float) -
     """Per-agent ``torch.nn.utils.clip_grad_norm_`` for stacked parameters (first dim = agent): agent i's total
     L2 gradient norm over all given params is computed on its slices only, and its slices are scaled by
     min(1, max_norm / (norm_i + 1e-6)), exactly what clip_grad_norm_ does on agent i's own parameters.
-    Returns the per-agent norms before clipping (n,). GUIDE section 2: grad-norm clip 0.5. (openai/maddpg clips
+    Returns the per-agent norms before clipping (n,). Paper Table 3: grad-norm clip 0.5. (openai/maddpg clips
     each variable separately with tf.clip_by_norm; we clip each agent's network as a whole, as specified.)"""
     grads = [p.grad for p in params if p.grad is not None]
     if not grads:

@@ -1,7 +1,7 @@
 """Stacked per-agent networks: n independent MLPs evaluated with one batched matmul per layer.
 
 Every agent owns its own actor, centralized critic and (RMA3C) adversary, exactly as in openai/maddpg and the
-authors' "pmaddpg" trainer (GUIDE section 2); nothing is shared between agents. Instead of n small networks and a
+authors' "pmaddpg" trainer (docs/algorithms.md, RMA3C networks); nothing is shared between agents. Instead of n small networks and a
 Python loop, the n networks' parameters are stacked along a leading agent dimension and evaluated with
 ``torch.baddbmm`` on inputs of shape (n, B, in). The agents' parameters stay disjoint, so the gradient of a sum of
 per-agent losses is each agent's own gradient, and an element-wise optimizer (Adam) over the stacked tensors is
@@ -21,6 +21,8 @@ from typing import Sequence
 
 import torch
 from torch import nn
+
+from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
 __all__ = ["StackedMLP", "JointNets", "make_sequential"]
 
@@ -95,7 +97,7 @@ class StackedMLP(nn.Module):
 
     def forward_from(self, x: torch.Tensor, start: int, frozen: bool = False) -> torch.Tensor:
         """Layers ``start``.. only: x is the input of layer ``start`` (after its ReLU). Used when a first
-        layer's input is partly constant and its product is computed once (``update._OwnActionCritic``)."""
+        layer's input is partly constant and its product is computed once (``update.OwnActionCritic``)."""
         last = self.n_layers - 1
         for k in range(start, self.n_layers):
             w, b = self.weights[k], self.biases[k]
@@ -137,7 +139,7 @@ class StackedMLP(nn.Module):
 
 
 class JointNets(nn.Module):
-    """All networks of one MADDPG / M3DDPG / RMA3C learner (GUIDE sections 2-3), stacked over the n agents.
+    """All networks of one MADDPG / M3DDPG / RMA3C learner, stacked over the n agents.
 
     actors      pi_i : padded o_i (obs_max)               -> action logits (act_dim)
     critics     Q_i  : [o_1..o_n (true, unpadded), a_1..a_n] -> 1     (centralized, one per agent)
@@ -206,12 +208,12 @@ class JointNets(nn.Module):
         return flat if self._all_same else flat.index_select(1, self.flat_index)
 
     def perturb(self, obs: torch.Tensor, d: float, target: bool = False, frozen: bool = True) -> torch.Tensor:
-        """rho_i = o_i + d * tanh(chi_i(o_i)) (GUIDE section 2: the tanh keeps rho_i in the L-inf ball of
-        radius d around o_i, the admissible set P_i of paper Def. 3.1); the mask keeps padded dims at zero."""
+        """rho_i = o_i + d * tanh(chi_i(o_i)) with the (target) adversaries: ``perturb_obs``, the one formula
+        (the tanh keeps rho_i in the admissible L-inf ball of paper Def. 3.1); padded dims stay at zero."""
         if self.adversaries is None:
             raise ValueError("these JointNets were built with adversary=False")
         net = self.target_adversaries if target else self.adversaries
-        return obs + d * torch.tanh(net(obs, frozen=frozen)) * self.obs_mask
+        return perturb_obs(obs, net(obs, frozen=frozen), d, self.obs_mask)
 
     def critic_input(self, flat_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """flat_obs (B, sum(obs_dims)) and joint actions (n_critics, B, n, A) (or (B, n, A), the same joint

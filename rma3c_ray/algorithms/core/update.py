@@ -1,17 +1,16 @@
-"""One learner update round of MADDPG, M3DDPG and RMA3C, batched over the agent dimension (no per-agent loop).
+"""The steps of one learner round of the MADDPG family, batched over the agent dimension (no per-agent loop).
 
-Reading order (GUIDE section 2, "RMA3C as the authors ran it"; paper Alg. alg:actor-critic):
-  1. ``critic_step``      MGD_Optimizer: Bellman regression of every Q_i on a target built from target networks.
-  2. ``actor_step`` / ``adversary_step`` (alternating) or ``simultaneous_gda_step``: GDA_Optimizer, ``gda_steps``
-     iterations on the same minibatch (MADDPG / M3DDPG: one actor step, no adversary).
-  3. polyak averaging of every target network.
-
-One mechanism serves every variant: the observation an actor sees inside the update is produced by
-  * RMA3C: the learned adversary, rho_i = o_i + d tanh(chi_i(o_i)) (target adversary for the critic target);
-  * baselines: an optional ``perturber(nets, obs, target) -> obs'`` hook, e.g. "w/ N" or "w/ chi*"
-    (``FixedPerturber`` in perturbers.py); default: identity (plain
-    MADDPG/M3DDPG). Like the authors, the perturbed observation feeds the target actions and the policy-gradient
-    input; the critics always see the true observations.
+Pure torch. The update rules that compose these steps into a round are classes in the algorithms' folders
+(``maddpg/update_rule.py``: critic step, one actor step, polyak; ``m3ddpg/update_rule.py``: the minimax shift of
+the joint action; ``rma3c/update_rule.py``: the GDA loop); docs/algorithms.md has the equations. The steps:
+  * ``next_joint_action`` + ``critic_step``: Bellman regression of every Q_i on a target built from target
+    networks (paper Algorithm 1, "MGD_Optimizer");
+  * ``actor_step`` / ``adversary_step`` / ``simultaneous_gda_step``: one policy step of every actor / adversary
+    / both at once (Algorithm 1, "GDA_Optimizer");
+  * ``adversarial_joint_action``: M3DDPG's linearised worst case of the other agents' actions;
+  * ``polyak_pairs``: the soft update of every target network.
+A step gets what varies between algorithms as arguments: the observation the policies see (true, perturbed by
+a fixed perturber, or by RMA3C's adversary), the target joint action, the value the actor maximises.
 
 Networks that a step must not train are evaluated with ``frozen=True`` (detached weights): their weight gradients
 are never computed and their ``.grad`` stays untouched; gradients still flow through them to the inputs.
@@ -31,32 +30,35 @@ Differences from the authors' sequential per-agent TF code, all deliberate:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, NamedTuple, Optional, Sequence
+from typing import Callable, Iterable, Mapping, NamedTuple, Optional, Sequence
 
 import torch
+
+from rma3c_ray.perturbation.spec import check_budget
+from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
 from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip_grad_norm_per_tensor_,
                      critic_loss, gumbel_softmax, m3ddpg_shift, polyak_, replace_own_action, sample_uniform,
                      td_target)
-from .nets import JointNets
+from .nets import JointNets, StackedMLP
 
-__all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "critic_step", "actor_step",
-           "adversary_step", "simultaneous_gda_step", "update_round", "make_optimizers", "grad_reverse",
-           "adversary_diagnostics", "ALGORITHMS", "CLIPPERS"]
+__all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "OwnActionCritic", "next_joint_action",
+           "critic_step", "actor_step", "adversary_step", "simultaneous_gda_step", "adversarial_joint_action",
+           "polyak_pairs", "mean_metrics", "make_optimizers", "grad_reverse", "adversary_diagnostics", "CLIPPERS"]
 
-ALGORITHMS = ("maddpg", "m3ddpg", "rma3c")
 # UpdateConfig.grad_clip_per -> how a network's gradients are clipped (per agent network, or per tensor slice)
 CLIPPERS = {"network": clip_grad_norm_per_agent_, "tensor": clip_grad_norm_per_tensor_}
 
 # perturb(nets, obs (n, B, obs_max), target: bool) -> obs' (n, B, obs_max); called under torch.no_grad()
 Perturber = Callable[[JointNets, torch.Tensor, bool], torch.Tensor]
+Metrics = dict  # name -> 0-d tensor (a step's output); ``mean_metrics`` turns rows of them into floats
 
 
 @dataclass
 class UpdateConfig:
-    """Every hyperparameter of one update round (defaults: the paper's table / GUIDE section 2)."""
+    """Every hyperparameter of one update round (defaults: the paper's table); a rule reads what it needs.
+    Which algorithm runs is the update rule's class, not a field here."""
 
-    algorithm: str = "rma3c"          # "maddpg" | "m3ddpg" | "rma3c"
     gamma: float = 0.95               # discount
     tau: float = 0.01                 # polyak coefficient of every target network
     d: float = 1.0                    # L-inf perturbation radius of the RMA3C adversary
@@ -65,7 +67,7 @@ class UpdateConfig:
     grad_clip: Optional[float] = 0.5  # grad-norm clip of every network; None = off
     grad_clip_per: str = "network"    # "network": each agent's network as a whole; "tensor": each agent's slice
     #                                   of each weight/bias on its own (openai/maddpg and the authors' code)
-    simultaneous_gda: bool = False    # RMA3C: one forward/backward for both players (paper eq. def_gda_update)
+    simultaneous_gda: bool = False    # RMA3C: one forward/backward for both players (paper eq. (64))
     adv_eps: float = 1e-3             # M3DDPG step size: critic target (all other agents), actor (opponents)
     adv_eps_s: float = 1e-5           # M3DDPG step size for teammates in the actor loss
     teams: Optional[Sequence[int]] = field(default=None)  # team id per agent; None = one team
@@ -73,38 +75,17 @@ class UpdateConfig:
     #                                   adversary update against a FIXED policy (best response, Prop 4.1)
 
     def __post_init__(self):
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm must be one of {ALGORITHMS}, got {self.algorithm!r}")
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
         if not 0.0 <= self.tau <= 1.0:
             raise ValueError(f"tau must lie in [0, 1], got {self.tau}")
-        if self.d < 0:
-            raise ValueError(f"d must be >= 0, got {self.d}")
+        check_budget(self.d)
         if int(self.gda_steps) < 1:
             raise ValueError(f"gda_steps must be >= 1, got {self.gda_steps}")
         if self.grad_clip is not None and self.grad_clip <= 0:
             raise ValueError(f"grad_clip must be > 0 or None, got {self.grad_clip}")
         if self.grad_clip_per not in CLIPPERS:
             raise ValueError(f"grad_clip_per must be one of {tuple(CLIPPERS)}, got {self.grad_clip_per!r}")
-
-    @property
-    def has_adversary(self) -> bool:
-        return self.algorithm == "rma3c"
-
-    def critic_rate(self, n: int, device=None, dtype=None) -> torch.Tensor:
-        """M3DDPG critic-target rates: adv_eps for every other agent, 0 on the diagonal."""
-        eye = torch.eye(n, device=device, dtype=dtype)
-        return self.adv_eps * (1.0 - eye)
-
-    def actor_rate(self, n: int, device=None, dtype=None) -> torch.Tensor:
-        """M3DDPG actor rates: same team adv_eps_s, other team adv_eps, self 0 (Li et al.'s p_train)."""
-        teams = torch.as_tensor(list(self.teams) if self.teams is not None else [0] * n, device=device)
-        if teams.numel() != n:
-            raise ValueError(f"teams needs one entry per agent ({n}), got {teams.numel()}")
-        same = (teams.view(n, 1) == teams.view(1, n)).to(dtype or torch.get_default_dtype())
-        rate = self.adv_eps + (self.adv_eps_s - self.adv_eps) * same
-        return rate * (1.0 - torch.eye(n, device=device, dtype=rate.dtype))
 
 
 class PreparedBatch(NamedTuple):
@@ -147,49 +128,7 @@ def prepare_batch(nets: JointNets, batch: Mapping[str, torch.Tensor] | PreparedB
                          done)
 
 
-# ---- the observation each policy sees inside the update ----------------------------------------------------
-@torch.no_grad()
-def _policy_obs(nets: JointNets, obs: torch.Tensor, cfg: UpdateConfig, perturber: Perturber | None,
-                target: bool) -> torch.Tensor:
-    """RMA3C: o + d tanh(chi(o)) with the (target) adversary frozen; baselines: perturber or identity."""
-    if cfg.has_adversary:
-        return nets.perturb(obs, cfg.d, target=target, frozen=True)
-    return obs if perturber is None else perturber(nets, obs, target)
-
-
-def _check(nets: JointNets, cfg: UpdateConfig, perturber) -> None:
-    if cfg.has_adversary and nets.adversaries is None:
-        raise ValueError("algorithm 'rma3c' needs JointNets(..., adversary=True)")
-    if cfg.has_adversary and perturber is not None:
-        raise ValueError("rma3c perturbs with its learned adversary; pass perturber=None")
-
-
-def _noise(nets: JointNets, B: int, generator) -> torch.Tensor:
-    return sample_uniform((nets.n, B, nets.act_dim), device=nets.device, dtype=nets.dtype, generator=generator)
-
-
-def _zero_grad(net) -> None:
-    for p in net.parameters():  # = opt.zero_grad(set_to_none=True) for an optimizer over net, minus overhead
-        p.grad = None
-
-
-def _clip_and_step(opt, net, cfg: UpdateConfig) -> None:
-    if cfg.grad_clip is not None:
-        CLIPPERS[cfg.grad_clip_per](net.parameters(), cfg.grad_clip)
-    opt.step()
-
-
-def _m3ddpg_adversarial(nets: JointNets, critics, flat_obs: torch.Tensor, joint: torch.Tensor,
-                        rate: torch.Tensor) -> torch.Tensor:
-    """Shift the other agents' actions one normalised step along d(-Q_i)/d a_j (the shift is a constant)."""
-    probe = joint.detach().requires_grad_(True)
-    with torch.enable_grad():
-        q = critics(nets.critic_input(flat_obs, probe), frozen=True)
-        (g,) = torch.autograd.grad(-q.sum(), probe)
-    return m3ddpg_shift(joint, g, rate)
-
-
-class _OwnActionCritic:
+class OwnActionCritic:
     """Q_i(o, a_i, a_-i from the buffer) as a function of agent i's own action a_i alone, critic frozen.
 
     The critics' first layer is affine: [o, a_1..a_n] W_0 + b_0 = ([o, a_-i, 0 in slot i] W_0 + b_0) + a_i W_0^(i),
@@ -232,19 +171,48 @@ class _OwnActionCritic:
         return torch.baddbmm(b, h_mean, w)
 
 
+def _noise(nets: JointNets, B: int, generator) -> torch.Tensor:
+    return sample_uniform((nets.n, B, nets.act_dim), device=nets.device, dtype=nets.dtype, generator=generator)
+
+
+def _zero_grad(net) -> None:
+    for p in net.parameters():  # = opt.zero_grad(set_to_none=True) for an optimizer over net, minus overhead
+        p.grad = None
+
+
+def _clip_and_step(opt, net, cfg: UpdateConfig) -> None:
+    if cfg.grad_clip is not None:
+        CLIPPERS[cfg.grad_clip_per](net.parameters(), cfg.grad_clip)
+    opt.step()
+
+
+def adversarial_joint_action(critics: StackedMLP, nets: JointNets, flat_obs: torch.Tensor, joint: torch.Tensor,
+                             rate: torch.Tensor) -> torch.Tensor:
+    """M3DDPG (Li et al. 2019): the other agents' actions moved one normalised step along d(-Q_i)/d a_j of
+    ``critics`` (frozen); the shift is a constant (no gradient through its direction). joint (n, B, n, A)."""
+    probe = joint.detach().requires_grad_(True)
+    with torch.enable_grad():
+        q = critics(nets.critic_input(flat_obs, probe), frozen=True)
+        (g,) = torch.autograd.grad(-q.sum(), probe)
+    return m3ddpg_shift(joint, g, rate)
+
+
 # ---- 1. critic ---------------------------------------------------------------------------------------------
-def _critic_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, critic_rate=None):
-    n, B = nets.n, p.obs.shape[1]
+@torch.no_grad()
+def next_joint_action(nets: JointNets, seen_next: torch.Tensor, generator) -> torch.Tensor:
+    """a'_j = GS(pi'_j(seen_next_j)) for every agent, as every critic's joint action (n_critics, B, n, A).
+    ``seen_next``: the next observations as the target actors see them (RMA3C: o' + d tanh chi'(o'))."""
+    n, B = nets.n, seen_next.shape[1]
+    a_next = gumbel_softmax(nets.target_actors(seen_next, frozen=True), _noise(nets, B, generator))  # (n, B, A)
+    return a_next.transpose(0, 1).unsqueeze(0).expand(n, -1, -1, -1)
+
+
+def critic_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, joint_next: torch.Tensor) -> Metrics:
+    """One Bellman step of every critic Q_i: y = r + gamma (1 - done) Q'_i(o', joint_next) (``td_target``),
+    loss mean (y - Q_i(o, a))^2 with a the buffer's joint action (paper eq. (62))."""
     with torch.no_grad():
-        # a'_j = Gumbel(pi'_j(o'_j + d tanh chi'_j(o'_j)))  (GUIDE section 2 step 1; baselines: perturber)
-        nxt = _policy_obs(nets, p.next_obs, cfg, perturber, target=True)
-        a_next = gumbel_softmax(nets.target_actors(nxt, frozen=True), _noise(nets, B, generator))  # (n, B, A)
-        joint = a_next.transpose(0, 1).unsqueeze(0).expand(n, -1, -1, -1)  # (n_critics, B, n, A)
-        if cfg.algorithm == "m3ddpg":
-            rate = critic_rate if critic_rate is not None else cfg.critic_rate(n, nets.device, nets.dtype)
-            joint = _m3ddpg_adversarial(nets, nets.target_critics, p.flat_next, joint, rate)
-        q_next = nets.target_critics(nets.critic_input(p.flat_next, joint), frozen=True)
-        y = td_target(p.rewards, p.dones, q_next, cfg.gamma)  # paper eq. equ:critic_maddpg
+        q_next = nets.target_critics(nets.critic_input(p.flat_next, joint_next), frozen=True)
+        y = td_target(p.rewards, p.dones, q_next, cfg.gamma)
     q = nets.critics(nets.critic_input(p.flat_obs, p.actions))
     loss = critic_loss(q, y)
     _zero_grad(nets.critics)
@@ -254,22 +222,17 @@ def _critic_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, critic_
 
 
 # ---- 2. policies -------------------------------------------------------------------------------------------
-def _actor_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, actor_rate=None, own_critic=None,
-                o_pi=None):
-    B = p.obs.shape[1]
-    if o_pi is None:  # RMA3C: o + d tanh(chi(o)), adversary frozen (no grad at all); baselines: perturber
-        o_pi = _policy_obs(nets, p.obs, cfg, perturber, target=False)
+ActorValue = Callable[[torch.Tensor], torch.Tensor]  # agent i's fresh action (n, B, A) -> Q_i (n, B|1, 1)
+
+
+def actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, o_pi: torch.Tensor, value: ActorValue,
+               generator) -> Metrics:
+    """One policy step of every actor on ``o_pi`` (what the actors see; no gradient into it): a_i =
+    GS(pi_i(o_pi_i)), loss ``actor_loss(value(a), logits)``; ``value`` evaluates the frozen critic (paper
+    eq. (61); MADDPG: a_-i from the buffer, M3DDPG: a_-i shifted)."""
     logits = nets.actors(o_pi)
-    a = gumbel_softmax(logits, _noise(nets, B, generator))
-    if cfg.algorithm == "m3ddpg":
-        # a_i fresh, a_-i from the buffer (paper eq. equ:actor_maddpg), then a_-i shifted towards the worst case
-        # (Li et al.). Unlike the authors' code (adv_q computed, plain q used), the loss is evaluated at the
-        # shifted actions, as M3DDPG's objective says.
-        rate = actor_rate if actor_rate is not None else cfg.actor_rate(nets.n, nets.device, nets.dtype)
-        joint = _m3ddpg_adversarial(nets, nets.critics, p.flat_obs, replace_own_action(p.actions, a), rate)
-        q = nets.critics(nets.critic_input(p.flat_obs, joint), frozen=True)
-    else:  # Q_i(o, a_i = pi_i(rho_i), a_-i from the buffer), critic frozen
-        q = (own_critic or _OwnActionCritic(nets, p)).batch_mean(a)
+    a = gumbel_softmax(logits, _noise(nets, o_pi.shape[1], generator))
+    q = value(a)
     loss = actor_loss(q, logits, cfg.logits_reg)
     _zero_grad(nets.actors)
     loss.sum().backward()
@@ -277,13 +240,14 @@ def _actor_step(nets, opt, p: PreparedBatch, cfg, perturber, generator, actor_ra
     return {"actor_loss": loss.detach().mean(), "actor_q_mean": q.detach().mean()}
 
 
-def _adversary_step(nets, opt, p: PreparedBatch, cfg, generator, own_critic=None, rho=None):
-    B = p.obs.shape[1]
-    if rho is None:  # rho = o + d tanh(chi(o)) with chi live; actor and critic frozen (GUIDE section 2 step 2)
+def adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, own: OwnActionCritic, generator,
+                   rho: torch.Tensor | None = None) -> Metrics:
+    """One step of every RMA3C adversary chi_i descending mean Q_i(o, GS(pi_i(rho_i)), a_-i from the buffer),
+    actor and critic frozen, rho = o + d tanh(chi(o)) with chi live (``rho``: that tensor, already built)."""
+    if rho is None:
         rho = nets.perturb(p.obs, cfg.d, target=False, frozen=False)
-    a = gumbel_softmax(nets.actors(rho, frozen=True), _noise(nets, B, generator))
-    q = (own_critic or _OwnActionCritic(nets, p)).batch_mean(a)  # Q_i(o, a_i, a_-i from buffer), critic frozen
-    loss = adversary_loss(q)
+    a = gumbel_softmax(nets.actors(rho, frozen=True), _noise(nets, rho.shape[1], generator))
+    loss = adversary_loss(own.batch_mean(a))
     _zero_grad(nets.adversaries)
     loss.sum().backward()
     _clip_and_step(opt, nets.adversaries, cfg)
@@ -306,8 +270,9 @@ def grad_reverse(x: torch.Tensor) -> torch.Tensor:
     return _GradReverse.apply(x)
 
 
-def _simultaneous_gda_step(nets, opts, p: PreparedBatch, cfg, generator, own_critic=None):
-    """Simultaneous GDA (paper eq. def_gda_update): both players' gradients at the same (theta_t, phi_t).
+def simultaneous_gda_step(nets: JointNets, opts: Mapping, p: PreparedBatch, cfg: UpdateConfig,
+                          own: OwnActionCritic, generator) -> Metrics:
+    """Simultaneous GDA (paper eq. (64)): both players' gradients at the same (theta_t, phi_t).
 
     One objective L = -mean Q_i + reg * mean(logits_i^2) (the actor's loss). The perturbation d tanh(chi(o))
     passes through a gradient-reversal node, so a single backward gives the actor dL/dtheta (it descends L) and
@@ -316,12 +281,10 @@ def _simultaneous_gda_step(nets, opts, p: PreparedBatch, cfg, generator, own_cri
     adversary minimises Q alone. That term is the only difference in the objectives (besides the alternating
     version's adversary seeing the already-updated actor).
     """
-    B = p.obs.shape[1]
-    delta = cfg.d * torch.tanh(nets.adversaries(p.obs)) * nets.obs_mask
-    rho = p.obs + grad_reverse(delta)
+    rho = perturb_obs(p.obs, nets.adversaries(p.obs), cfg.d, nets.obs_mask, on_delta=grad_reverse)
     logits = nets.actors(rho)
-    a = gumbel_softmax(logits, _noise(nets, B, generator))
-    q = (own_critic or _OwnActionCritic(nets, p)).batch_mean(a)
+    a = gumbel_softmax(logits, _noise(nets, rho.shape[1], generator))
+    q = own.batch_mean(a)
     loss = actor_loss(q, logits, cfg.logits_reg)
     _zero_grad(nets.actors)
     _zero_grad(nets.adversaries)
@@ -330,6 +293,13 @@ def _simultaneous_gda_step(nets, opts, p: PreparedBatch, cfg, generator, own_cri
     _clip_and_step(opts["adversary"], nets.adversaries, cfg)
     qm = q.detach().flatten(1).mean(dim=1)
     return {"actor_loss": loss.detach().mean(), "actor_q_mean": qm.mean(), "adversary_loss": qm.mean()}
+
+
+# ---- 3. targets, metrics -----------------------------------------------------------------------------------
+def polyak_pairs(pairs: Iterable[tuple[StackedMLP, StackedMLP]], tau: float) -> None:
+    """theta' <- (1 - tau) theta' + tau theta for every (target, online) pair, in one foreach call."""
+    pairs = list(pairs)
+    polyak_([t for tn, _ in pairs for t in tn.parameters()], [s for _, sn in pairs for s in sn.parameters()], tau)
 
 
 @torch.no_grad()
@@ -354,72 +324,8 @@ def _floats(m: Mapping[str, torch.Tensor]) -> dict[str, float]:
     return dict(zip(keys, vals))
 
 
-def critic_step(nets: JointNets, critic_opt, batch, cfg: UpdateConfig, perturber: Perturber | None = None,
-                generator: torch.Generator | None = None) -> dict[str, float]:
-    """One Bellman step of every critic Q_i (GUIDE section 2 step 1; M3DDPG: adversarial target actions)."""
-    _check(nets, cfg, perturber)
-    return _floats(_critic_step(nets, critic_opt, prepare_batch(nets, batch), cfg, perturber, generator))
-
-
-def actor_step(nets: JointNets, actor_opt, batch, cfg: UpdateConfig, perturber: Perturber | None = None,
-               generator: torch.Generator | None = None) -> dict[str, float]:
-    """One policy step of every actor, critic frozen (RMA3C: on o + d tanh chi(o), adversary frozen)."""
-    _check(nets, cfg, perturber)
-    return _floats(_actor_step(nets, actor_opt, prepare_batch(nets, batch), cfg, perturber, generator))
-
-
-def adversary_step(nets: JointNets, adversary_opt, batch, cfg: UpdateConfig,
-                   generator: torch.Generator | None = None) -> dict[str, float]:
-    """One step of every RMA3C adversary chi_i minimising mean Q_i, actor and critic frozen."""
-    _check(nets, cfg, None)
-    return _floats(_adversary_step(nets, adversary_opt, prepare_batch(nets, batch), cfg, generator))
-
-
-def simultaneous_gda_step(nets: JointNets, opts: Mapping, batch, cfg: UpdateConfig,
-                          generator: torch.Generator | None = None) -> dict[str, float]:
-    """One simultaneous GDA step of actors and adversaries (one forward, one backward); see the helper's doc."""
-    _check(nets, cfg, None)
-    return _floats(_simultaneous_gda_step(nets, opts, prepare_batch(nets, batch), cfg, generator))
-
-
-def update_round(nets: JointNets, opts: Mapping, batch, cfg: UpdateConfig, perturber: Perturber | None = None,
-                 generator: torch.Generator | None = None) -> dict[str, float]:
-    """One learner round. MADDPG/M3DDPG: critic step, actor step, polyak. RMA3C: critic step, ``gda_steps`` x
-    (actor step then adversary step | simultaneous GDA step), polyak of actors, critics and adversaries.
-    opts: {"critic": ..., "actor": ..., "adversary": ...} (see ``make_optimizers``). Returns metrics averaged
-    over the steps that produced them."""
-    _check(nets, cfg, perturber)
-    p = prepare_batch(nets, batch)
-    n, dev, dt = nets.n, nets.device, nets.dtype
-    rows = [_critic_step(nets, opts["critic"], p, cfg, perturber, generator,
-                         critic_rate=cfg.critic_rate(n, dev, dt) if cfg.algorithm == "m3ddpg" else None)]
-    if not cfg.has_adversary:
-        if cfg.train_actors:
-            rows.append(_actor_step(nets, opts["actor"], p, cfg, perturber, generator,
-                                    actor_rate=cfg.actor_rate(n, dev, dt) if cfg.algorithm == "m3ddpg" else None))
-    else:
-        own = _OwnActionCritic(nets, p)  # the critics stay frozen for the whole GDA phase
-        for _ in range(int(cfg.gda_steps)):
-            if not cfg.train_actors:  # best response: only the adversary ascends, against the fixed actors
-                rows.append(_adversary_step(nets, opts["adversary"], p, cfg, generator, own_critic=own))
-            elif cfg.simultaneous_gda:
-                rows.append(_simultaneous_gda_step(nets, opts, p, cfg, generator, own_critic=own))
-            else:
-                # The actor step and the adversary step that follows it see the same adversary chi_t, so its
-                # forward pass is shared: the actor step gets rho detached (adversary frozen), the adversary step
-                # backpropagates through the same graph after the actor's update (identical values).
-                rho = nets.perturb(p.obs, cfg.d, target=False, frozen=False)
-                rows.append(_actor_step(nets, opts["actor"], p, cfg, None, generator, own_critic=own,
-                                        o_pi=rho.detach()))
-                rows.append(_adversary_step(nets, opts["adversary"], p, cfg, generator, own_critic=own, rho=rho))
-        rows.append(adversary_diagnostics(nets, p.obs))
-    pairs = [(nets.target_critics, nets.critics)]
-    if cfg.train_actors:
-        pairs.append((nets.target_actors, nets.actors))
-    if cfg.has_adversary:
-        pairs.append((nets.target_adversaries, nets.adversaries))
-    polyak_([t for tn, _ in pairs for t in tn.parameters()], [s for _, sn in pairs for s in sn.parameters()],
-            cfg.tau)
+def mean_metrics(rows: Iterable[Metrics]) -> dict[str, float]:
+    """Each metric averaged over the steps that produced it, as floats (one device sync)."""
     sums: dict[str, list[torch.Tensor]] = {}
     for r in rows:
         for k, v in r.items():
@@ -430,7 +336,7 @@ def update_round(nets: JointNets, opts: Mapping, batch, cfg: UpdateConfig, pertu
 def make_optimizers(nets: JointNets, lr_actor: float = 0.01, lr_critic: float = 0.01,
                     lr_adversary: float = 1e-3, **adam_kwargs) -> dict:
     """One Adam per network kind over the stacked parameters (Adam is element-wise, so this equals one Adam per
-    agent). Adversary lr defaults to the paper's 0.001 (the authors' code uses 0.01; GUIDE section 2)."""
+    agent). Adversary lr defaults to the paper's 0.001 (Table 3; the authors' code uses 0.01)."""
     if nets.device.type in ("cpu", "cuda"):
         adam_kwargs.setdefault("fused", True)  # one kernel per step; same update rule
     opts = {"actor": torch.optim.Adam(nets.actors.parameters(), lr=lr_actor, **adam_kwargs),

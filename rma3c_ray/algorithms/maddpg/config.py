@@ -1,13 +1,22 @@
 """MADDPG config: the paper's hyperparameter table (appendix, "Hyperparameters") as defaults.
-M3DDPG and RMA3C configs subclass this one and add only what they need."""
+M3DDPG and RMA3C configs subclass this one and add only what they need.
+
+Imports go one way: the config names its module, learner and env runner (none of them imports a config);
+the algorithm (``maddpg.py``) imports the config, and makes itself the config's default ``algo_class``
+(``common.family.FamilyAlgorithm``)."""
 
 from __future__ import annotations
 
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.util import log_once
 
+from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
 from rma3c_ray.algorithms.common.task_config import TaskSettings
+from rma3c_ray.algorithms.core.update import CLIPPERS
+from rma3c_ray.algorithms.maddpg.learner import MADDPGTorchLearner
+from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs
 from rma3c_ray.errors import UserError
 
 
@@ -28,11 +37,7 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
                 "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration")
 
     def __init__(self, algo_class=None):
-        if algo_class is None:
-            from rma3c_ray.algorithms.maddpg.maddpg import MADDPG
-
-            algo_class = MADDPG
-        super().__init__(algo_class=algo_class)
+        super().__init__(algo_class=algo_class or self.default_algo_class)
         self.init_task_settings()
         self.actor_lr = 0.01
         self.critic_lr = 0.01
@@ -55,15 +60,11 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         self.min_time_s_per_iteration = None
         self.min_sample_timesteps_per_iteration = 0
         self.min_train_timesteps_per_iteration = 0
-        from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
-
         self.env_runner_cls = JointEnvRunner
         self.merge_env_runner_states = False
         self.broadcast_env_runner_states = False
 
     def get_default_rl_module_spec(self):
-        from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs
-
         info = self.task_info()
         spec = RLModuleSpec(**module_spec_kwargs(info["obs_dims"], info["act_dim"], self.hidden,
                                                  self.has_adversary))
@@ -76,8 +77,6 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         return spec
 
     def get_default_learner_class(self):
-        from rma3c_ray.algorithms.maddpg.learner import MADDPGTorchLearner
-
         return MADDPGTorchLearner
 
     def update_kwargs(self) -> dict:
@@ -87,8 +86,6 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
                     teams=self.task_info()["teams"])
 
     def validate(self) -> None:
-        from ray.util import log_once
-
         log_once(f"{self.algo_class.__name__}_on_new_api_stack")  # new-stack only: RLlib's notice is noise
         super().validate()
         self.validate_task_settings()
@@ -106,8 +103,6 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         need(number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma!r}")
         need(number(self.tau) and 0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau!r}")
         need(number(self.grad_clip) and self.grad_clip > 0, f"grad_clip must be > 0 (paper: 0.5), got {self.grad_clip!r}")
-        from rma3c_ray.algorithms.core.update import CLIPPERS
-
         need(isinstance(self.grad_clip_per, str) and self.grad_clip_per in CLIPPERS,
              f"grad_clip_per must be 'network' (each agent's network as a whole) or 'tensor' (each weight and "
              f"bias on its own, as the authors' code), got {self.grad_clip_per!r}")

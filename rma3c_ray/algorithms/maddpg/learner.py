@@ -1,6 +1,7 @@
-"""The family's TorchLearner: one update round (critic step, actor step(s), adversary steps for RMA3C,
-polyak) per call, all agents batched. The math lives in ``rma3c_ray.algorithms.core`` (pure tensor
-functions, unit-tested); this class owns optimizers, devices and RLlib's bookkeeping."""
+"""The family's TorchLearner: one update round per call, all agents batched. The round is the learner's
+update rule (``UPDATE_RULE``, a class of the algorithm's ``update_rule.py``: MADDPG's here; M3DDPG's and
+RMA3C's learners name theirs); the math lives in ``rma3c_ray.algorithms.core`` (pure tensor functions,
+unit-tested). This class owns optimizers, devices and RLlib's bookkeeping."""
 
 from __future__ import annotations
 
@@ -9,12 +10,15 @@ import math
 import torch
 from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 
-from rma3c_ray.algorithms.core import UpdateConfig, update_round
+from rma3c_ray.algorithms.common.perturbers import build_perturber
+from rma3c_ray.algorithms.core import UpdateConfig
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID
+from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
 from rma3c_ray.errors import NumericalFault
 
 
 class MADDPGTorchLearner(TorchLearner):
+    UPDATE_RULE: type[MADDPGUpdate] = MADDPGUpdate  # the hook: a variant's learner names its rule class
     # optimizer name -> (attribute of JointNets, config attribute with its learning rate)
     OPTIMIZERS = {"critic": ("critics", "critic_lr"), "actor": ("actors", "actor_lr")}
 
@@ -33,18 +37,25 @@ class MADDPGTorchLearner(TorchLearner):
     def build(self) -> None:
         super().build()
         cfg = self.config
-        self.update_cfg = UpdateConfig(**cfg.update_kwargs())
-        self.perturber = self._make_perturber()
+        self.update_cfg = self._update_config()
+        self.update_rule = self.UPDATE_RULE(self.update_cfg)
+        self.perturber = build_perturber(cfg, self.module[MODULE_ID].nets, device=self._device)
         self.generator = torch.Generator(device=self._device)
         self.generator.manual_seed(int(cfg.seed or 0) + 7919)
         self._last_metrics: dict = {}
         self._num_updates = 0
 
-    def _make_perturber(self):
-        """The fixed training perturbation of a baseline ("w/ N", "w/ chi*"); None for RMA3C / none."""
-        from rma3c_ray.algorithms.common.perturbers import build_perturber
-
-        return build_perturber(self.config, self.module[MODULE_ID].nets, device=self._device)
+    def _update_config(self) -> UpdateConfig:
+        """The rule's hyperparameters from the config's ``update_kwargs()``. A config may still name its
+        algorithm there (``algorithm=``): the rule class decides, and a mismatch (a config whose learner runs
+        another algorithm's rule) is refused rather than trained."""
+        kwargs = dict(self.config.update_kwargs())
+        named = kwargs.pop("algorithm", None)
+        if named is not None and named != self.UPDATE_RULE.name:
+            raise ValueError(f"{type(self).__name__} runs {self.UPDATE_RULE.__name__} ({self.UPDATE_RULE.name!r}) "
+                             f"but the config is {named!r}: its get_default_learner_class must return the "
+                             f"learner whose UPDATE_RULE implements {named!r}")
+        return UpdateConfig(**kwargs)
 
     def compute_loss_for_module(self, *, module_id, config, batch, fwd_out):
         raise NotImplementedError("the family's losses are in core.losses; _update runs the whole round")
@@ -55,8 +66,7 @@ class MADDPGTorchLearner(TorchLearner):
         tensors = {k: data[k] for k in ("obs", "actions", "rewards", "next_obs")}
         tensors["dones"] = data["terminateds"]
         opts = {name: self.get_optimizer(MODULE_ID, name) for name in self.OPTIMIZERS}
-        metrics = update_round(nets, opts, tensors, self.update_cfg, perturber=self.perturber,
-                               generator=self.generator)
+        metrics = self.update_rule.round(nets, opts, tensors, perturber=self.perturber, generator=self.generator)
         bad = [k for k, v in metrics.items() if not math.isfinite(v)]
         if bad:
             raise NumericalFault(f"non-finite {', '.join(bad)} in update {self._num_updates + 1}")

@@ -11,40 +11,34 @@ training_step, in named phases:
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from ray.rllib.algorithms.algorithm import Algorithm
-from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
 from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
 
 from rma3c_ray.algorithms.common.buffer import JointReplayBuffer
-from rma3c_ray.perturbation.chi_star import POLICY_FILE, save_policy
+from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
+from rma3c_ray.algorithms.common.family import FamilyAlgorithm
 from rma3c_ray.algorithms.maddpg.config import MADDPGConfig
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID
-from rma3c_ray.checkpoints import verify, write_manifest
 
 BUFFER_FILE = "replay_buffer.npz"
-STATE_FILE = "family_state.json"
 
 
-class MADDPG(Algorithm):
-    @classmethod
-    def get_default_config(cls) -> MADDPGConfig:
-        return MADDPGConfig(cls)
+class MADDPG(FamilyAlgorithm, Algorithm):
+    config_class = MADDPGConfig
+    POLICY_MODULE_ID = MODULE_ID
 
     def setup(self, config):
         super().setup(config)
-        info = self.config.task_info()
-        self.task_info = info
+        self.setup_family(steps_since_update=0)
+        info = self.task_info
         self.buffer = JointReplayBuffer(self.config.buffer_size, len(info["agents"]), max(info["obs_dims"]),
                                         info["act_dim"])
         self.np_rng = np.random.default_rng(int(self.config.seed or 0) + 1)
-        self.counters = {"env_steps": 0, "episodes": 0, "updates": 0, "steps_since_update": 0,
-                         "env_runner_restarts": 0}
         self._sync_policy()
 
     # ----------------------------------------------------------------------------------- phases
@@ -70,17 +64,16 @@ class MADDPG(Algorithm):
         c["updates"] += n_updates
         return n_updates
 
-    def _sync_policy(self) -> None:
-        state = self.learner_group.get_state(components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE,
-                                             inference_only=True)[COMPONENT_LEARNER][COMPONENT_RL_MODULE]
-        weights = state[MODULE_ID]
-        self.env_runner_group.foreach_env_runner(lambda r: r.set_policy_state(weights), local_env_runner=True)
+    def _sync_policy(self, env_runner_group=None, remote_worker_ids=None) -> None:
+        """Actors (+ adversaries) to the env runners: all of them, or the given (restarted) remote ones."""
+        weights = self._module_state(MODULE_ID)
+        (env_runner_group or self.env_runner_group).foreach_env_runner(
+            lambda r: r.set_policy_state(weights), remote_worker_ids=remote_worker_ids,
+            local_env_runner=remote_worker_ids is None)
 
     def load_actors(self, state: dict) -> None:
         """Put a trained policy's actors (a ``policy.pt`` state dict) into the learner, targets included, and
         onto the env runners; used to train a best-response adversary against a frozen policy."""
-        import torch
-
         prefix = "nets.actors."
         actors = {k[len(prefix):]: torch.as_tensor(v) for k, v in state.items() if k.startswith(prefix)}
 
@@ -113,87 +106,37 @@ class MADDPG(Algorithm):
         n_updates = self._learn(steps)
         if n_updates:
             self._sync_policy()
-        dt = time.perf_counter() - t0
-        m = {"env_steps": steps, "env_steps_lifetime": self.counters["env_steps"],
-             "episodes_lifetime": self.counters["episodes"], "updates": n_updates,
-             "updates_lifetime": self.counters["updates"], "buffer_size": len(self.buffer),
-             "env_steps_per_s": steps / dt if dt > 0 else 0.0,
-             "sample_steps_per_s": steps / t_sample if t_sample > 0 else 0.0,
-             "env_runner_restarts": self.counters["env_runner_restarts"]}
-        if eps:
-            rets = np.array([e["return"] for e in eps])
-            m["episode_return_mean"] = float(rets.mean())
-            m["episode_return_std"] = float(rets.std())
-            m["episode_returns"] = rets.tolist()  # per episode, for exact windows (not an MLflow metric)
-            m["episodes"] = len(eps)
-            per_agent = np.array([e["agent_returns"] for e in eps]).mean(axis=0)
-            for a, v in zip(self.task_info["agents"], per_agent):
-                m[f"agent_return/{a}"] = float(v)
+        m = self._iteration_metrics(steps, n_updates, time.perf_counter() - t0, t_sample)
+        m["buffer_size"] = len(self.buffer)
+        m.update(self._episode_metrics([e["return"] for e in eps], [e["agent_returns"] for e in eps]))
         if n_updates:
             m.update({f"loss/{k}" if "loss" in k else k: v for k, v in self._learner_metrics().items()})
         self._family_metrics = m
 
-    def step(self):
-        result = super().step()
-        result["family"] = dict(getattr(self, "_family_metrics", {}))
-        return result
-
-    # ---------------------------------------------------------------------------- fault tolerance
-    def restore_env_runners(self, env_runner_group):
-        """Restart crashed env runners (RLlib probes them) and give the restarted ones the current weights.
-        The default restore syncs RLlib's own connector states, which this runner does not have."""
-        if env_runner_group is None:
-            return []
-        restored = env_runner_group.probe_unhealthy_env_runners()
-        if restored:
-            self.counters["env_runner_restarts"] += len(restored)
-            state = self.learner_group.get_state(components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE,
-                                                 inference_only=True)[COMPONENT_LEARNER][COMPONENT_RL_MODULE]
-            weights = state[MODULE_ID]
-            env_runner_group.foreach_env_runner(lambda r: r.set_policy_state(weights),
-                                                remote_worker_ids=restored, local_env_runner=False)
-        return restored
-
     # ------------------------------------------------------------------------------ checkpoints
-    def save_to_path(self, path=None, *args, **kwargs):
-        """RLlib's checkpoint (learner, modules, optimizers) plus what new-stack checkpoints leave out:
-        the replay buffer and the family's counters and sampling RNG."""
-        path = super().save_to_path(path, *args, **kwargs)
-        p = Path(path)
-        self.buffer.save(p / BUFFER_FILE)
-        state = {"counters": self.counters, "np_rng": self.np_rng.bit_generator.state,
-                 "iteration": self.iteration, "task": self.config.task, "algo": self.config.algo_name,
-                 "obs_dims": self.task_info["obs_dims"], "act_dim": self.task_info["act_dim"]}
-        tmp = p / (STATE_FILE + ".tmp")
-        tmp.write_text(json.dumps(state))
-        os.replace(tmp, p / STATE_FILE)
-        self._export_policy(p)
-        write_manifest(p)  # last: a checkpoint without a valid manifest is never loaded
-        return path
-
     def export_settings(self) -> dict:
-        """The settings that rebuild this run's networks and envs (for evaluation and w/ chi*)."""
         c = self.config
         return {"hidden": list(c.hidden), "d": c.d, "reward_mode": c.reward_mode, "episode_len": c.episode_len}
 
-    def _export_policy(self, path: Path) -> None:
-        state = self.learner_group.get_state(components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE,
-                                             inference_only=True)[COMPONENT_LEARNER][COMPONENT_RL_MODULE][MODULE_ID]
-        save_policy(path / POLICY_FILE, state,
-                    {"algo": self.config.algo_name, "task": self.config.task, "obs_dims": self.task_info["obs_dims"],
-                     "seed": self.config.seed, "iteration": self.iteration, "settings": self.export_settings()})
+    def _save_extra(self, path: Path) -> dict:
+        """The replay buffer and the sampling RNG, which new-stack checkpoints leave out."""
+        self.buffer.save(path / BUFFER_FILE)
+        return {"np_rng": self.np_rng.bit_generator.state}
 
-    def restore_from_path(self, path, *args, **kwargs):
-        p = Path(path)
-        verify(p)  # before anything is unpickled
-        state = json.loads((p / STATE_FILE).read_text())
-        if state["obs_dims"] != self.task_info["obs_dims"] or state["act_dim"] != self.task_info["act_dim"]:
-            from rma3c_ray.errors import UserError
-
-            raise UserError(f"checkpoint {path} is from task {state['task']!r} (observation sizes "
-                            f"{state['obs_dims']}), this run is on {self.config.task!r} ({self.task_info['obs_dims']})")
-        super().restore_from_path(path, *args, **kwargs)
-        self.buffer.load(p / BUFFER_FILE)
-        self.counters.update(state["counters"])
+    def _restore_extra(self, path: Path, state: dict) -> None:
+        self.buffer.load(path / BUFFER_FILE)
         self.np_rng.bit_generator.state = state["np_rng"]
-        self._sync_policy()
+
+    @classmethod
+    def policy_runner(cls, policy: dict, perturb: str = "none", *, seed: int = 0, d: float | None = None,
+                      num_envs: int = 8) -> JointEnvRunner:
+        """A local JointEnvRunner acting with the policy's actors under ``perturb``. The actors are the same
+        network in MADDPG, M3DDPG and RMA3C, so a MADDPG config builds it for all three (an RMA3C policy is
+        tested WITHOUT its own adversary unless that is the test perturbation)."""
+        meta = policy["meta"]
+        settings = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
+        settings["d"] = meta["settings"]["d"] if d is None else d
+        settings["num_envs_per_env_runner"] = num_envs
+        runner = JointEnvRunner(config=MADDPGConfig.for_task(meta["task"], seed, perturb, settings), worker_index=0)
+        runner.set_policy_state(policy["state_dict"])
+        return runner

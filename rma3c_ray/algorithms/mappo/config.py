@@ -29,17 +29,21 @@ from __future__ import annotations
 
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+from ray.util import log_once
 
 from rma3c_ray.algorithms.common.task_config import TaskSettings
-from rma3c_ray.envs import TASKS
+from rma3c_ray.algorithms.mappo.env_runner import MAPPOEnvRunner
+from rma3c_ray.algorithms.mappo.learner import MAPPOTorchLearner
+from rma3c_ray.algorithms.mappo.module import POLICY_ID, module_specs
+from rma3c_ray.algorithms.mappo.perturb import FrozenChiStar
+from rma3c_ray.envs import TASKS, MPETask, parse_perturb
+from rma3c_ray.envs.rllib_env import register
 from rma3c_ray.errors import UserError
 
 COOPERATIVE_TASKS = tuple(t for t, spec in TASKS.items() if spec.cooperative)
 
 
 def _mapping_fn(agent_id, episode=None, **kwargs):
-    from rma3c_ray.algorithms.mappo.module import POLICY_ID
-
     return POLICY_ID
 
 
@@ -75,11 +79,7 @@ class MAPPOConfig(TaskSettings, PPOConfig):
                 "huber_delta", "use_valuenorm", "value_norm_beta", "hidden", "layer_norm")
 
     def __init__(self, algo_class=None):
-        if algo_class is None:
-            from rma3c_ray.algorithms.mappo.mappo import MAPPO
-
-            algo_class = MAPPO
-        super().__init__(algo_class=algo_class)
+        super().__init__(algo_class=algo_class or self.default_algo_class)
         self.init_task_settings()  # task, reward_mode, episode_len, train_perturb, d, noise_* (TaskSettings)
         # sampling
         self.steps_per_iteration = 3200
@@ -87,8 +87,6 @@ class MAPPOConfig(TaskSettings, PPOConfig):
         self.num_envs_per_env_runner = 8
         self.rollout_fragment_length = "auto"
         self.batch_mode = "truncate_episodes"
-        from rma3c_ray.algorithms.mappo.env_runner import MAPPOEnvRunner
-
         self.env_runner_cls = MAPPOEnvRunner  # RLlib's MultiAgentEnvRunner on one torch thread
         # optimisation (marlbenchmark MPE)
         self.actor_lr = 7e-4
@@ -124,8 +122,6 @@ class MAPPOConfig(TaskSettings, PPOConfig):
         key = (self.task, self.reward_mode, self.episode_len)
         cache = getattr(self, "_task_info_cache", None)
         if cache is None or cache[0] != key:
-            from rma3c_ray.envs import MPETask
-
             env = MPETask(self.task, reward_mode=self.reward_mode, action_mode="discrete", max_cycles=self.episode_len)
             agents = list(env.possible_agents)
             info = {"agents": agents,
@@ -140,23 +136,17 @@ class MAPPOConfig(TaskSettings, PPOConfig):
 
     def env_config_for_task(self) -> dict:
         """``RLlibMPEEnv`` keyword arguments: the task, discrete actions and the training perturbation."""
-        from rma3c_ray.envs import parse_perturb
-
         cfg = {"task": self.task, "reward_mode": self.reward_mode, "max_cycles": self.episode_len,
                "action_mode": "discrete", "d": self.d}
         spec = parse_perturb(self.train_perturb)
         if spec.mode == "noise":
             cfg.update(perturb="noise", noise_std=self.noise_std, noise_low=self.noise_low, noise_high=self.noise_high)
         elif spec.mode == "adversary":
-            from rma3c_ray.algorithms.mappo.perturb import FrozenChiStar
-
             cfg.update(perturb="adversary", adversary=FrozenChiStar.from_checkpoint(spec.source, self.task_info(), self.d))
         return cfg
 
     def mappo_module_spec(self) -> MultiRLModuleSpec:
         """Both modules: the shared actor and the learner-only centralized value (see ``module.py``)."""
-        from rma3c_ray.algorithms.mappo.module import module_specs
-
         info = self.task_info()
         return MultiRLModuleSpec(rl_module_specs=module_specs(info["obs_dims"], info["act_dim"], self.hidden,
                                                               layer_norm=self.layer_norm,
@@ -165,21 +155,15 @@ class MAPPOConfig(TaskSettings, PPOConfig):
     def get_default_rl_module_spec(self):
         """The shared actor's spec; ``validate()`` installs the full two-module spec as the config's
         ``rl_module_spec``, from which RLlib drops the learner-only critic for every env runner."""
-        from rma3c_ray.algorithms.mappo.module import POLICY_ID
-
         return self.mappo_module_spec().rl_module_specs[POLICY_ID]
 
     def get_default_learner_class(self):
-        from rma3c_ray.algorithms.mappo.learner import MAPPOTorchLearner
-
         return MAPPOTorchLearner
 
     def _derive_rllib_settings(self) -> None:
         """The RLlib settings that follow from the family's own (env, batch)."""
         if getattr(self, "_is_frozen", False):
             return
-        from rma3c_ray.envs.rllib_env import register
-
         self.env = register()
         self.env_config = self.env_config_for_task()
         self.train_batch_size_per_learner = self.steps_per_iteration
@@ -187,8 +171,6 @@ class MAPPOConfig(TaskSettings, PPOConfig):
         self._rl_module_spec = self.mappo_module_spec()
 
     def validate(self) -> None:
-        from ray.util import log_once
-
         log_once(f"{self.algo_class.__name__}_on_new_api_stack")  # new-stack only: RLlib's notice is noise
         self.validate_task_settings()  # task, d, episode_len, perturbation (TaskSettings)
 

@@ -15,14 +15,10 @@ training_step, in named phases:
 
 from __future__ import annotations
 
-import json
-import os
 import time
-from pathlib import Path
 
 import numpy as np
 from ray.rllib.algorithms.ppo import PPO
-from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
 from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
 from ray.rllib.utils.metrics import (
     ALL_MODULES,
@@ -32,25 +28,28 @@ from ray.rllib.utils.metrics import (
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
 )
 
-from rma3c_ray.perturbation.chi_star import POLICY_FILE, save_policy
+from rma3c_ray.algorithms.common.family import FamilyAlgorithm
 from rma3c_ray.algorithms.mappo.config import MAPPOConfig
+from rma3c_ray.algorithms.mappo.env_runner import MAPPOEnvRunner
 from rma3c_ray.algorithms.mappo.module import CRITIC_ID, POLICY_ID
-from rma3c_ray.checkpoints import verify, write_manifest
 
-STATE_FILE = "family_state.json"
+# learner metric (module, RLlib key) -> family metric
+LOSS_METRICS = [(POLICY_ID, "policy_loss", "loss/policy_loss"), (POLICY_ID, "actor_loss", "loss/actor_loss"),
+                (CRITIC_ID, "vf_loss", "loss/value_loss"), (CRITIC_ID, "vf_loss", "loss/critic_loss"),
+                (POLICY_ID, "entropy", "entropy"), (POLICY_ID, "approx_kl", "approx_kl"),
+                (POLICY_ID, "clip_fraction", "clip_fraction"), (CRITIC_ID, "vf_explained_var", "vf_explained_var"),
+                (CRITIC_ID, "value_norm_mean", "value_norm_mean"), (CRITIC_ID, "value_norm_std", "value_norm_std"),
+                (CRITIC_ID, "value_mean", "value_mean")]
 
 
-class MAPPO(PPO):
-    @classmethod
-    def get_default_config(cls) -> MAPPOConfig:
-        return MAPPOConfig(cls)
+class MAPPO(FamilyAlgorithm, PPO):
+    config_class = MAPPOConfig
+    POLICY_MODULE_ID = POLICY_ID  # the exported policy: the shared actor (the critic is learner-only)
 
     def setup(self, config):
         super().setup(config)
-        self.task_info = self.config.task_info()
-        self.counters = {"env_steps": 0, "episodes": 0, "updates": 0, "env_runner_restarts": 0}
+        self.setup_family()
         self._partial: dict[str, np.ndarray] = {}  # episode id -> per-agent return so far (episode not done yet)
-        self._family_metrics: dict = {}
 
     # ----------------------------------------------------------------------------------- phases
     def _sample(self):
@@ -109,9 +108,7 @@ class MAPPO(PPO):
         episodes, runner_metrics = self._sample()
         c = self.counters
         if not episodes:  # every env runner failed this round (RLlib restarts them): nothing to learn from
-            self._family_metrics = {"env_steps": 0, "env_steps_lifetime": c["env_steps"], "updates": 0,
-                                    "episodes_lifetime": c["episodes"], "updates_lifetime": c["updates"],
-                                    "env_steps_per_s": 0.0, "env_runner_restarts": c["env_runner_restarts"]}
+            self._family_metrics = self._iteration_metrics(0, 0, 0.0, 0.0)
             return
         self.metrics.aggregate(runner_metrics, key=ENV_RUNNER_RESULTS)
         steps, finished = self._episode_stats(episodes)
@@ -125,99 +122,47 @@ class MAPPO(PPO):
         c["env_steps"] += steps
         c["episodes"] += len(finished)
         c["updates"] += n_updates
-        m = {"env_steps": steps, "env_steps_lifetime": c["env_steps"], "episodes_lifetime": c["episodes"],
-             "updates": n_updates, "updates_lifetime": c["updates"],
-             "env_steps_per_s": steps / dt if dt > 0 else 0.0,
-             "sample_steps_per_s": steps / t_sample if t_sample > 0 else 0.0,
-             "learn_s": dt - t_sample, "env_runner_restarts": c["env_runner_restarts"]}
+        m = self._iteration_metrics(steps, n_updates, dt, t_sample)
+        m["learn_s"] = dt - t_sample
         if finished:
             arr = np.array(finished)
-            rets = arr.sum(axis=1)
-            m["episodes"] = len(finished)
-            m["episode_return_mean"] = float(rets.mean())
-            m["episode_return_std"] = float(rets.std())
-            m["episode_returns"] = rets.tolist()  # per episode, for exact windows (not an MLflow metric)
-            for a, v in zip(self.task_info["agents"], arr.mean(axis=0)):
-                m[f"agent_return/{a}"] = float(v)
-        res = learner_results[0] if learner_results else {}
-
-        def val(mid, key):
-            s = res.get(mid, {}).get(key)
-            if s is None:
-                return None
-            v = s.peek() if hasattr(s, "peek") else s
-            return float(np.asarray(v))
-
-        for mid, key, name in [(POLICY_ID, "policy_loss", "loss/policy_loss"), (POLICY_ID, "actor_loss", "loss/actor_loss"),
-                               (CRITIC_ID, "vf_loss", "loss/value_loss"), (CRITIC_ID, "vf_loss", "loss/critic_loss"),
-                               (POLICY_ID, "entropy", "entropy"), (POLICY_ID, "approx_kl", "approx_kl"),
-                               (POLICY_ID, "clip_fraction", "clip_fraction"),
-                               (CRITIC_ID, "vf_explained_var", "vf_explained_var"),
-                               (CRITIC_ID, "value_norm_mean", "value_norm_mean"),
-                               (CRITIC_ID, "value_norm_std", "value_norm_std"), (CRITIC_ID, "value_mean", "value_mean")]:
-            v = val(mid, key)
-            if v is not None:
-                m[name] = v
+            m.update(self._episode_metrics(arr.sum(axis=1), arr))
+        m.update(self._loss_metrics(learner_results[0] if learner_results else {}))
         self._family_metrics = m
 
-    def step(self):
-        result = super().step()
-        result["family"] = dict(self._family_metrics)
-        return result
-
-    # ---------------------------------------------------------------------------- fault tolerance
-    def restore_env_runners(self, env_runner_group):
-        """Restarted env runners get the current actor (RLlib's default restore also sends connector states)."""
-        if env_runner_group is None:
-            return []
-        restored = env_runner_group.probe_unhealthy_env_runners()
-        if restored:
-            self.counters["env_runner_restarts"] += len(restored)
-            self._sync_policy(env_runner_group, remote_worker_ids=restored)
-        return restored
+    @staticmethod
+    def _loss_metrics(res: dict) -> dict:
+        out = {}
+        for mid, key, name in LOSS_METRICS:
+            s = res.get(mid, {}).get(key)
+            if s is not None:
+                out[name] = float(np.asarray(s.peek() if hasattr(s, "peek") else s))
+        return out
 
     # ------------------------------------------------------------------------------ checkpoints
     def export_settings(self) -> dict:
-        """The settings that rebuild this run's actor and envs (evaluation)."""
         c = self.config
         return {"hidden": list(c.hidden), "layer_norm": c.layer_norm, "d": c.d, "reward_mode": c.reward_mode,
                 "episode_len": c.episode_len, "action_mode": "discrete"}
 
-    def save_to_path(self, path=None, *args, **kwargs):
-        """RLlib's checkpoint (learner: both modules, value normaliser, optimizers) plus the family's counters, the
-        exported actor (``policy.pt``) and the integrity manifest (``rma3c_ray.checkpoints``)."""
-        path = super().save_to_path(path, *args, **kwargs)
-        p = Path(path)
-        state = {"counters": self.counters, "iteration": self.iteration, "task": self.config.task, "algo": self.config.algo_name,
-                 "obs_dims": self.task_info["obs_dims"], "act_dim": self.task_info["act_dim"]}
-        tmp = p / (STATE_FILE + ".tmp")
-        tmp.write_text(json.dumps(state))
-        os.replace(tmp, p / STATE_FILE)
-        actor = self.learner_group.get_state(components=f"{COMPONENT_LEARNER}/{COMPONENT_RL_MODULE}/{POLICY_ID}",
-                                             inference_only=True)[COMPONENT_LEARNER][COMPONENT_RL_MODULE][POLICY_ID]
-        save_policy(p / POLICY_FILE, actor,
-                    {"algo": self.config.algo_name, "task": self.config.task, "obs_dims": self.task_info["obs_dims"],
-                     "act_dim": self.task_info["act_dim"], "seed": self.config.seed, "iteration": self.iteration,
-                     "settings": self.export_settings()})
-        write_manifest(p)  # last: a checkpoint without a valid manifest is never loaded
-        return path
+    def policy_meta(self) -> dict:
+        return {**super().policy_meta(), "act_dim": self.task_info["act_dim"]}
 
-    def restore_from_path(self, path, *args, **kwargs):
-        p = Path(path)
-        verify(p)  # before anything is unpickled
-        f = p / STATE_FILE
-        if not f.is_file():
-            from rma3c_ray.errors import UserError
-
-            raise UserError(f"{path} is not a mappo checkpoint (no {STATE_FILE})")
-        state = json.loads(f.read_text())
-        if state["obs_dims"] != self.task_info["obs_dims"] or state["act_dim"] != self.task_info["act_dim"]:
-            from rma3c_ray.errors import UserError
-
-            raise UserError(f"checkpoint {path} is from task {state['task']!r} (observation sizes "
-                            f"{state['obs_dims']}), this run is on {self.config.task!r} ({self.task_info['obs_dims']})")
-        super().restore_from_path(path, *args, **kwargs)
-        self.counters.update(state["counters"])
+    def _restore_extra(self, path, state: dict) -> None:
         # the env runners' ongoing episodes are not in the checkpoint: only episodes started from here on count
         self._partial = {}
-        self._sync_policy()
+
+    @classmethod
+    def policy_runner(cls, policy: dict, perturb: str = "none", *, seed: int = 0, d: float | None = None,
+                      num_envs: int = 8) -> MAPPOEnvRunner:
+        """A local MAPPOEnvRunner (RLlib's MultiAgentEnvRunner) acting with the policy's shared actor under
+        ``perturb``: same envs and perturbation modes as training, actions sampled as in training."""
+        meta = policy["meta"]
+        s = meta["settings"]
+        episode_len = int(s["episode_len"])
+        settings = {"hidden": s["hidden"], "layer_norm": bool(s["layer_norm"]), "reward_mode": s["reward_mode"],
+                    "episode_len": episode_len, "d": float(s["d"] if d is None else d), "num_env_runners": 0,
+                    "num_envs_per_env_runner": int(num_envs), "steps_per_iteration": episode_len * int(num_envs)}
+        runner = MAPPOEnvRunner(config=MAPPOConfig.for_task(meta["task"], seed, perturb, settings), worker_index=0)
+        runner.module.set_state({POLICY_ID: {k: v.numpy() for k, v in policy["state_dict"].items()}})
+        return runner

@@ -3,48 +3,29 @@
 
 MAPPO samples with RLlib's stock MultiAgentEnvRunner, so the perturbation is applied inside the env
 (``PerturbedEnv``): the actor only ever receives the perturbed observation, while the true one stays in
-``info["true_obs"]`` for the centralized value function. The adversaries are a numpy copy of the checkpoint's
-``StackedMLP`` (agent i's slice, observation zero-padded to the largest observation size, padded outputs dropped),
-so the callable is small, picklable (it travels to remote env runners inside ``env_config``) and needs no torch
-call per step.
+``info["true_obs"]`` for the centralized value function. The callable is the family's torch perturber
+(``ChiStarPerturber``: the checkpoint's StackedMLP and the one formula ``perturb_obs``), in float32 like the
+learners; it is picklable, so it travels to remote env runners inside ``env_config``.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from rma3c_ray.algorithms.common.perturbers import adversary_network, chi_star_perturber
+from rma3c_ray.perturbation.chi_star import Resolver, load_adversaries
+from rma3c_ray.perturbation.torch_perturber import EnvSideChiStar
 
 
-class FrozenChiStar:
-    """chi*_i(o) of an RMA3C checkpoint: ReLU MLP slices of a StackedMLP state dict (weights.k: (n, in, out),
-    biases.k: (n, 1, out)); returns d * tanh(chi*_i(pad(o)))[:obs_dim_i]."""
+class FrozenChiStar(EnvSideChiStar):
+    """chi*_i of an RMA3C checkpoint's adversaries (their StackedMLP state dict) for agents ``agents``;
+    returns d * tanh(chi*_i(pad(o)))[:obs_dim_i] (float32, the shape of o)."""
 
     def __init__(self, state_dict: dict, agents, obs_dims, d: float):
-        n_layers = len([k for k in state_dict if k.startswith("weights.")])
-        self.weights = [np.asarray(state_dict[f"weights.{k}"], np.float64) for k in range(n_layers)]
-        self.biases = [np.asarray(state_dict[f"biases.{k}"], np.float64)[:, 0, :] for k in range(n_layers)]
-        self.index = {a: i for i, a in enumerate(agents)}
-        self.obs_dims = [int(x) for x in obs_dims]
-        self.obs_max = int(self.weights[0].shape[1])
-        self.d = float(d)
+        super().__init__(chi_star_perturber(adversary_network(state_dict, obs_dims), d), agents)
 
     @classmethod
-    def from_checkpoint(cls, source: str, task_info: dict, d: float) -> "FrozenChiStar":
-        from rma3c_ray.perturbation.chi_star import load_adversaries
-
-        blob = load_adversaries(source, {"obs_dims": task_info["obs_dims"]})
+    def from_checkpoint(cls, source: str, task_info: dict, d: float,
+                        resolve: Resolver | None = None) -> "FrozenChiStar":
+        """chi* of a checkpoint (``resolve``: see ``perturbation.chi_star.load_policy``), checked against the
+        task's observation sizes."""
+        blob = load_adversaries(source, {"obs_dims": task_info["obs_dims"]}, resolve)
         return cls(blob["state_dict"], task_info["agents"], task_info["obs_dims"], d)
-
-    def raw(self, agent: str, obs: np.ndarray) -> np.ndarray:
-        """chi*_i(o) before the tanh."""
-        i = self.index[agent]
-        x = np.zeros(self.obs_max)
-        x[: obs.size] = np.asarray(obs, np.float64).reshape(-1)
-        last = len(self.weights) - 1
-        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = x @ w[i] + b[i]
-            if k < last:
-                x = np.maximum(x, 0.0)
-        return x[: self.obs_dims[i]]
-
-    def __call__(self, agent: str, obs: np.ndarray) -> np.ndarray:
-        return (self.d * np.tanh(self.raw(agent, obs))).astype(np.float32).reshape(np.shape(obs))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from rma3c_ray.algorithms.maddpg.config import MADDPGConfig
+from rma3c_ray.algorithms.rma3c.learner import RMA3CTorchLearner
 from rma3c_ray.errors import UserError
 
 
@@ -17,10 +18,6 @@ class RMA3CConfig(MADDPGConfig):
     SETTINGS = MADDPGConfig.SETTINGS + ("adversary_lr", "gda_steps", "simultaneous_gda", "train_actors")
 
     def __init__(self, algo_class=None):
-        if algo_class is None:
-            from rma3c_ray.algorithms.rma3c.rma3c import RMA3C
-
-            algo_class = RMA3C
         super().__init__(algo_class=algo_class)
         self.adversary_lr = 0.001
         self.gda_steps = 20
@@ -28,8 +25,6 @@ class RMA3CConfig(MADDPGConfig):
         self.train_actors = True
 
     def get_default_learner_class(self):
-        from rma3c_ray.algorithms.rma3c.learner import RMA3CTorchLearner
-
         return RMA3CTorchLearner
 
     def update_kwargs(self) -> dict:

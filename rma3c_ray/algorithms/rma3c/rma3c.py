@@ -9,6 +9,4 @@ from rma3c_ray.algorithms.rma3c.config import RMA3CConfig
 
 
 class RMA3C(MADDPG):
-    @classmethod
-    def get_default_config(cls) -> RMA3CConfig:
-        return RMA3CConfig(cls)
+    config_class = RMA3CConfig

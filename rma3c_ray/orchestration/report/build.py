@@ -8,10 +8,12 @@ import math
 import os
 from pathlib import Path
 
+from rma3c_ray.envs.rollout import random_returns
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import plots, tables
 from rma3c_ray.orchestration.report.data import _one_line, open_client, read_curves, read_trials
 from rma3c_ray.orchestration.report.stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES
+from rma3c_ray.runs.rundir import ensure_writable
 
 ARTIFACT_PATH = "report"
 MAX_MISSING_LISTED = 50
@@ -44,8 +46,6 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     if not uri:
         raise UserError(f"sweep {sweep.get('name')!r} names no tracking_uri; pass --tracking-uri")
     out = Path(out_dir)
-    from rma3c_ray.runs.train import ensure_writable
-
     ensure_writable(out, "report directory")
 
     client = open_client(uri)
@@ -60,6 +60,34 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     random = random_reference(sweep)  # the slow part that can fail (episodes played), before any file is written
     grid = tables.Grid.build(trials)
     files: list[Path] = []
+    table_list, table_info = _write_tables(grid, out, files, log)
+    stat_rows, stat_files = _write_stats(grid, out, files, log)
+    if grid.cells:
+        _write(out / "results.csv", tables.results_csv(grid), files, log)
+    plot_files = _write_plots(grid, out, log)
+    files += plot_files
+
+    summary = _summary(sweep, uri, data, grid, trials, stat_rows, table_info, plot_files)
+    summary["random_policy"] = random
+    report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out)
+    report_md += _random_md(summary["random_policy"])
+    _write(out / "report.md", report_md, files, log)
+    summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
+    _write(out / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n", files, log)
+
+    parent_id = sweep["parent_run_id"]
+    try:
+        for p in files:
+            client.log_artifact(parent_id, str(p), ARTIFACT_PATH)
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"report written to {out} but not logged to MLflow run {parent_id}: {_one_line(e)}") from None
+    log(f"logged {len(files)} files to MLflow run {parent_id} under {ARTIFACT_PATH}/")
+    return {"files": [str(p) for p in files], "tables": table_info, "stats": summary["stats"],
+            "counts": c, "missing": data["missing"], "out_dir": str(out)}
+
+
+def _write_tables(grid, out: Path, files: list, log) -> tuple[list, dict]:
+    """The paper-style tables, each as Markdown, CSV and LaTeX; returns them and {name: title, files, rows}."""
     table_info = {}
     table_list = tables.build_tables(grid)
     for t in table_list:
@@ -71,7 +99,11 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
             paths.append(str(p))
         table_info[t.name] = {"title": t.title, "files": paths, "columns": tables.csv_header(t),
                               "rows": tables.table_rows_dicts(t)}
+    return table_list, table_info
 
+
+def _write_stats(grid, out: Path, files: list, log) -> tuple[list, list]:
+    """RMA3C against each baseline (when the grid has both), as Markdown, CSV and LaTeX."""
     stat_rows = tables.build_stats(grid)
     stat_files = []
     if stat_rows:
@@ -80,23 +112,27 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
             p = out / f"stats.{ext}"
             _write(p, text, files, log)
             stat_files.append(p)
-    if grid.cells:
-        _write(out / "results.csv", tables.results_csv(grid), files, log)
+    return stat_rows, stat_files
 
+
+def _write_plots(grid, out: Path, log) -> list:
     plot_files = []
-    for _, fn in (("training curves", plots.training_curves), ("robustness bars", plots.robustness_bars),
-                     ("budget plots", plots.budget_plots)):
+    for fn in (plots.training_curves, plots.robustness_bars, plots.budget_plots):
         made = fn(grid, out)
         for p in made:
             log(f"wrote {p}")
         plot_files += made
-    files += plot_files
+    return plot_files
 
-    summary = {
+
+def _summary(sweep: dict, uri: str, data: dict, grid, trials, stat_rows: list, table_info: dict,
+             plot_files: list) -> dict:
+    """summary.json: what the report holds, and the conventions behind its numbers."""
+    return {
         "sweep": sweep.get("name"), "experiment": sweep.get("experiment"), "experiment_id": data["experiment_id"],
         "parent_run_id": sweep.get("parent_run_id"), "tracking_uri": uri,
         "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "counts": c, "missing": data["missing"], "missing_tests": data["missing_tests"],
+        "counts": data["counts"], "missing": data["missing"], "missing_tests": data["missing_tests"],
         "adversary_collapsed": {t.key: t.adversary_collapsed for t in trials if t.adversary_collapsed},
         "conventions": {
             "cell": "mean over seeds; std_seeds = sample std (ddof=1) of the per-seed values",
@@ -120,22 +156,6 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
                    for k, v in table_info.items()},
         "plots": [str(p) for p in plot_files],
     }
-    summary["random_policy"] = random
-    report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out)
-    report_md += _random_md(summary["random_policy"])
-    _write(out / "report.md", report_md, files, log)
-    summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
-    _write(out / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n", files, log)
-
-    parent_id = sweep["parent_run_id"]
-    try:
-        for p in files:
-            client.log_artifact(parent_id, str(p), ARTIFACT_PATH)
-    except Exception as e:  # noqa: BLE001
-        raise UserError(f"report written to {out} but not logged to MLflow run {parent_id}: {_one_line(e)}") from None
-    log(f"logged {len(files)} files to MLflow run {parent_id} under {ARTIFACT_PATH}/")
-    return {"files": [str(p) for p in files], "tables": table_info, "stats": summary["stats"],
-            "counts": c, "missing": data["missing"], "out_dir": str(out)}
 
 
 RANDOM_EPISODES = 500
@@ -144,8 +164,6 @@ RANDOM_EPISODES = 500
 def random_reference(sweep: dict) -> dict:
     """A uniformly random policy's return per task (same reward mode as the trials, no perturbation): the floor
     a trained policy should clear."""
-    from rma3c_ray.envs.rollout import random_returns
-
     out = {}
     for t in sweep.get("trials", []):
         mode = (t.get("settings") or {}).get("reward_mode", "paper")

@@ -7,6 +7,9 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+import yaml
+
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY
 
@@ -65,8 +68,6 @@ def resolve_sweep(arg: str, sweeps_out: str = "sweeps_out") -> dict:
         if p.suffix.lower() == ".json":
             record = p
         else:
-            import yaml
-
             try:
                 spec = yaml.safe_load(p.read_text())
             except OSError as e:
@@ -154,6 +155,7 @@ def _check_store(uri: str) -> None:
 
 
 def open_client(uri: str):
+    # MLflow here, not at the top: the CLI imports this module to build its parser (seconds of start-up)
     from mlflow.tracking import MlflowClient
 
     _check_store(uri)
@@ -272,8 +274,6 @@ def _trial_from_run(run, key: str, spec: dict) -> Trial | None:
 
 def read_curves(client, trials: list[Trial]) -> int:
     """Fill each trial's training curve from the metric histories; returns how many have one."""
-    import numpy as np
-
     n = 0
     for t in trials:
         try:

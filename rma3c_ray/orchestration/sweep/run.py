@@ -21,8 +21,14 @@ import time
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.runs.train import absolute_uri, ensure_writable, lock_dir
 from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY, SweepSpec, Trial, load_spec, rma3c_key
+from rma3c_ray.runs.ray_utils import init_ray
+from rma3c_ray.runs.rundir import ensure_writable, lock_dir
+from rma3c_ray.runs.settings import TrainArgs
+from rma3c_ray.runs.tracking import DEFAULT_TRACKING_URI, absolute_uri, check_tracking_server, close_dead_runs
+
+# Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
+# the CLI imports this module to build its parser.
 
 DEFAULT_OUT = "sweeps_out"
 SWEEP_FILE = "sweep.json"
@@ -71,10 +77,12 @@ def _rma3c_checkpoint(sd: SweepDir, t: Trial) -> str:
 
 def train_job(config: dict, ctx: dict) -> None:
     """One training trial (a Tune function trainable): fresh, resumed, or skipped when already done."""
+    # deferred for start-up time: the training loop brings torch, RLlib and MLflow, which `sweep --check` and
+    # `--help` never need (this runs in the Tune worker)
+    import ray
     from ray import tune
 
-    import ray
-    from rma3c_ray.runs.train import TrainArgs, train
+    from rma3c_ray.runs.train import train
 
     sd = SweepDir(Path(ctx["dir"]))
     t = Trial(**{**ctx["trials"][config["key"]], "eval_modes": ()})
@@ -114,6 +122,7 @@ def train_job(config: dict, ctx: dict) -> None:
 def eval_job(config: dict, ctx: dict) -> None:
     """Evaluate one trained policy under each of its evaluation modes; each finished mode is logged to the
     trial's MLflow run and recorded in eval/<key>/<mode>.json (skipped when it exists)."""
+    # deferred for start-up time, as in train_job (evaluation brings torch and RLlib)
     from mlflow.tracking import MlflowClient
     from ray import tune
 
@@ -217,8 +226,6 @@ def _run_stage(stage: str, fn, keys: list[str], ctx: dict, spec: SweepSpec, quie
 def _mlflow_client(uri: str):
     from mlflow.tracking import MlflowClient
 
-    from rma3c_ray.runs.train import check_tracking_server
-
     check_tracking_server(uri)
     try:
         client = MlflowClient(uri)
@@ -286,9 +293,7 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
         tracking_uri = stored["tracking_uri"]
     elif stored is not None or (sd.root / "trials").exists():
         raise UserError(f"{sd.root} already holds sweep {spec.name!r}; use --resume, or another --out / name")
-    tracking_uri = absolute_uri(tracking_uri or "sqlite:///mlflow.db")
-    from rma3c_ray.runs.ray_utils import init_ray
-
+    tracking_uri = absolute_uri(tracking_uri or DEFAULT_TRACKING_URI)
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
@@ -303,51 +308,16 @@ def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | N
                       quiet: bool) -> dict:
     import ray
 
-    sweep_file = sd.root / SWEEP_FILE
-    if stored is None:
-        exp = client.get_experiment_by_name(spec.experiment)
-        exp_id = exp.experiment_id if exp else client.create_experiment(spec.experiment)
-        parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}",
-                                   tags={"rma3c.role": "sweep", "sweep": spec.name, "sweep_file": str(Path(path).resolve())})
-        parent_id = parent.info.run_id
-        client.log_batch(parent_id, params=_params(spec))
-        stored = {"name": spec.name, "experiment": spec.experiment, "experiment_id": exp_id,
-                  "tracking_uri": tracking_uri, "parent_run_id": parent_id,
-                  "spec": json.loads(json.dumps(spec.raw, default=str)),
-                  "trials": [t.to_dict() for t in spec.trials], "skipped": spec.skipped}
-        _write_json(sweep_file, stored)
-    else:
-        exp_id, parent_id = stored["experiment_id"], stored["parent_run_id"]
-        client.update_run(parent_id, status="RUNNING")
-        from rma3c_ray.runs.tracking import close_dead_runs
-
-        close_dead_runs(client, exp_id)  # the killed driver's trials: FAILED until their training resumes
-        stale = _close_stale_runs(client, sd, spec, parent_id, exp_id)
-        if stale and not quiet:
-            print(f"marked {stale} orphaned run(s) FAILED", flush=True)
+    exp_id, parent_id = _open_parent_run(spec, sd, path, stored, tracking_uri, client, quiet)
     ctx = {"dir": str(sd.root), "name": spec.name, "tracking_uri": tracking_uri, "experiment": spec.experiment,
            "parent_run_id": parent_id, "checkpoint_every": spec.checkpoint_every,
            "trials": {t.key: t.to_dict() for t in spec.trials}}
-    total_cpus = ray.cluster_resources().get("CPU", 0)
     if not quiet:
-        n_done = sum(sd.done(t.key) is not None for t in spec.trials)
-        print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done), "
-              f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs; "
-              f"MLflow {tracking_uri} experiment {spec.experiment!r}; output {sd.root}", flush=True)
-        for what, why in spec.skipped:
-            print(f"  skipped {what}: {why}", flush=True)
+        _print_plan(spec, sd, tracking_uri, ray.cluster_resources().get("CPU", 0))
     t0 = time.time()
     status = "FAILED"
     try:
-        first = [t.key for t in spec.trials if t.depends_on is None and sd.done(t.key) is None]
-        _run_stage("train", train_job, first, ctx, spec, quiet)
-        second = [t.key for t in spec.trials if t.depends_on is not None and sd.done(t.key) is None
-                  and sd.done(t.depends_on) is not None]
-        _run_stage("train-chi*", train_job, second, ctx, spec, quiet)
-        evals = [t.key for t in spec.trials if sd.done(t.key) is not None and not sd.evals_done(t)
-                 and all(sd.done(rma3c_key(t.group, t.task, t.seed, t.d)) is not None
-                         for m in t.eval_modes if m == "chi*")]
-        _run_stage("eval", eval_job, evals, ctx, spec, quiet)
+        _run_stages(spec, sd, ctx, quiet)
         summary = _summary(sd, spec, time.time() - t0)
         ok = summary["trainings_done"] == len(spec.trials) and summary["evaluations_done"] == len(spec.trials)
         status = "FINISHED" if ok else "FAILED"
@@ -365,6 +335,54 @@ def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | N
         raise
     finally:
         client.set_terminated(parent_id, status)
+
+
+def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
+                     quiet: bool) -> tuple[str, str]:
+    """(experiment id, parent run id): a new sweep makes its parent MLflow run and writes sweep.json; a resumed
+    one reopens its parent and closes what the killed driver left RUNNING."""
+    if stored is None:
+        exp = client.get_experiment_by_name(spec.experiment)
+        exp_id = exp.experiment_id if exp else client.create_experiment(spec.experiment)
+        parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}",
+                                   tags={"rma3c.role": "sweep", "sweep": spec.name, "sweep_file": str(Path(path).resolve())})
+        parent_id = parent.info.run_id
+        client.log_batch(parent_id, params=_params(spec))
+        _write_json(sd.root / SWEEP_FILE, {
+            "name": spec.name, "experiment": spec.experiment, "experiment_id": exp_id,
+            "tracking_uri": tracking_uri, "parent_run_id": parent_id,
+            "spec": json.loads(json.dumps(spec.raw, default=str)),
+            "trials": [t.to_dict() for t in spec.trials], "skipped": spec.skipped})
+        return exp_id, parent_id
+    exp_id, parent_id = stored["experiment_id"], stored["parent_run_id"]
+    client.update_run(parent_id, status="RUNNING")
+    close_dead_runs(client, exp_id)  # the killed driver's trials: FAILED until their training resumes
+    stale = _close_stale_runs(client, sd, spec, parent_id, exp_id)
+    if stale and not quiet:
+        print(f"marked {stale} orphaned run(s) FAILED", flush=True)
+    return exp_id, parent_id
+
+
+def _print_plan(spec: SweepSpec, sd: SweepDir, tracking_uri: str, total_cpus: float) -> None:
+    n_done = sum(sd.done(t.key) is not None for t in spec.trials)
+    print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done), "
+          f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs; "
+          f"MLflow {tracking_uri} experiment {spec.experiment!r}; output {sd.root}", flush=True)
+    for what, why in spec.skipped:
+        print(f"  skipped {what}: {why}", flush=True)
+
+
+def _run_stages(spec: SweepSpec, sd: SweepDir, ctx: dict, quiet: bool) -> None:
+    """The three stages of the module doc, each with the jobs still pending once the one before has run."""
+    first = [t.key for t in spec.trials if t.depends_on is None and sd.done(t.key) is None]
+    _run_stage("train", train_job, first, ctx, spec, quiet)
+    second = [t.key for t in spec.trials if t.depends_on is not None and sd.done(t.key) is None
+              and sd.done(t.depends_on) is not None]
+    _run_stage("train-chi*", train_job, second, ctx, spec, quiet)
+    evals = [t.key for t in spec.trials if sd.done(t.key) is not None and not sd.evals_done(t)
+             and all(sd.done(rma3c_key(t.group, t.task, t.seed, t.d)) is not None
+                     for m in t.eval_modes if m == "chi*")]
+    _run_stage("eval", eval_job, evals, ctx, spec, quiet)
 
 
 def _params(spec: SweepSpec) -> list:

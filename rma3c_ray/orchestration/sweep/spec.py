@@ -20,7 +20,9 @@ the top-level ones; any other key replaces the top-level value::
     groups: [{name: main}, {name: budget, d: [0.5, 1.0], train_modes: [none]}]
 
 ``chi*`` (train or test) is the RMA3C adversary of the same group, task, seed and d: it needs rma3c among the
-group's algorithms. MAPPO is skipped on competitive tasks (ka, pd), as in the paper.
+group's algorithms. The registry's flags shape the expansion: an algorithm that trains its own adversary
+(``has_adversary``) trains against nothing else; a ``cooperative_only`` one (MAPPO) is skipped on competitive
+tasks (ka, pd), as in the paper; a best-response test is left out where the registry says it does not apply.
 """
 
 from __future__ import annotations
@@ -32,7 +34,10 @@ from pathlib import Path
 
 import yaml
 
+from rma3c_ray.algorithms import ALGORITHMS
+from rma3c_ray.envs import TASKS, check_budget, get_task
 from rma3c_ray.errors import UserError
+from rma3c_ray.runs.settings import build_config
 
 MERGED_KEYS = ("settings", "eval", "resources")  # a group's mapping adds to the top-level one, key by key
 
@@ -188,8 +193,6 @@ def _seeds(w, field, v) -> list:
 
 
 def _budgets(w, field, v) -> list:
-    from rma3c_ray.envs import check_budget
-
     vals = v if isinstance(v, list) else [v]
     if not vals:
         w.fail(field, "must be a budget or a non-empty list of budgets")
@@ -246,10 +249,6 @@ def _eval(w, field, v, has_rma3c) -> dict:
 
 def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
     """Validate a sweep mapping and expand it into trials; UserError names the first bad field."""
-    from rma3c_ray.algorithms import ALGORITHMS
-    from rma3c_ray.envs import TASKS, get_task
-    from rma3c_ray.runs.train import build_config
-
     w = _Where(path)
     if not isinstance(data, dict):
         raise UserError(f"{path}: a sweep file must be a mapping of key: value")
@@ -294,60 +293,64 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
         if gname in seen_groups:
             w.fail(f"{gf}.name", f"group {gname!r} is defined twice")
         seen_groups.add(gname)
-        merged = _merge_group(defaults, g)
-
-        def field(k, gi=gi, g=g):
-            return f"groups[{gi}].{k}" if k in g else k
-
-        for req in ("algorithms", "tasks", "episodes"):
-            if req not in merged:
-                w.fail(field(req), "required")
-        algos = _names(w, field("algorithms"), merged["algorithms"], ALGORITHMS, "algorithms")
-        tasks = [get_task(t).name for t in _names(w, field("tasks"), merged["tasks"], TASKS, "tasks")]
-        seeds = _seeds(w, field("seeds"), merged.get("seeds", [0]))
-        modes = _names(w, field("train_modes"), merged.get("train_modes", ["none"]), TRAIN_MODES, "train modes")
-        budgets = _episodes(w, field("episodes"), merged["episodes"], algos)
-        ds = _budgets(w, field("d"), merged.get("d", 1.0))
-        common = _mapping(w, field("settings"), merged.get("settings"))
-        per_algo = _mapping(w, field("algo_settings"), merged.get("algo_settings"))
-        _check_keys(w, field("algo_settings"), per_algo, list(ALGORITHMS))
-        for a, s in per_algo.items():
-            _mapping(w, f"{field('algo_settings')}.{a}", s)
-        has_rma3c = "rma3c" in algos
-        if "chi*" in modes and not has_rma3c and any(a != "rma3c" for a in algos):
-            w.fail(field("train_modes"), "chi* trains against RMA3C's adversary: add rma3c to algorithms")
-        ev = _eval(w, field("eval"), merged.get("eval"), has_rma3c)
-        for a in algos:
-            for key in ("d", "seed", "task", "train_perturb"):
-                if key in common or key in per_algo.get(a, {}):
-                    w.fail(field("settings") if key in common else f"{field('algo_settings')}.{a}",
-                           f"{key!r} is set by the sweep itself (use the sweep's own field)")
-        for d in ds:
-            for task in tasks:
-                for a in algos:
-                    settings = {**common, **per_algo.get(a, {}), "d": d}
-                    try:  # every (algorithm, task) pair is validated before anything runs
-                        build_config(a, task, 0, "none", settings)
-                    except UserError as e:
-                        if "cooperative tasks only" in str(e):
-                            skipped.append((f"{gname}: {a} on {task}", "cooperative tasks only (as in the paper)"))
-                            continue
-                        w.fail(field("algo_settings") if a in per_algo else field("settings"), f"{a} on {task}: {e}")
-                    a_modes = ["none"] if a == "rma3c" else modes
-                    for seed in seeds:
-                        for m in a_modes:
-                            trials.append(Trial(
-                                key=trial_key(gname, a, task, seed, m, d), group=gname, algo=a, task=task,
-                                seed=seed, train_mode=m, d=d, episodes=budgets[a], settings=settings,
-                                eval_modes=tuple(x for x in ev["modes"] if not (a == "mappo" and x == "best-response")),
-                                eval_episodes=ev["episodes"], eval_runs=ev["runs"], br_episodes=ev["br_episodes"]))
-                    if a == "mappo" and "best-response" in ev["modes"]:
-                        skipped.append((f"{gname}: best-response test of mappo on {task}",
-                                        "not implemented for MAPPO's shared actor"))
+        _expand_group(w, gname, lambda k, gi=gi, g=g: f"groups[{gi}].{k}" if k in g else k,
+                      _merge_group(defaults, g), trials, skipped)
     if not trials:
         w.fail("groups", "the sweep expands to no trials")
     return SweepSpec(name=name, experiment=experiment, description=description, cpus_per_trial=float(cpus),
                      max_concurrent=max_conc, checkpoint_every=ckpt_every, trials=trials, skipped=skipped, raw=data)
+
+
+def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: list) -> None:
+    """Validate one group's effective fields (``field(k)`` names where a key came from) and append its trials,
+    and the combinations it leaves out on purpose, to ``trials`` / ``skipped``."""
+    for req in ("algorithms", "tasks", "episodes"):
+        if req not in merged:
+            w.fail(field(req), "required")
+    algos = _names(w, field("algorithms"), merged["algorithms"], ALGORITHMS, "algorithms")
+    tasks = [get_task(t).name for t in _names(w, field("tasks"), merged["tasks"], TASKS, "tasks")]
+    seeds = _seeds(w, field("seeds"), merged.get("seeds", [0]))
+    modes = _names(w, field("train_modes"), merged.get("train_modes", ["none"]), TRAIN_MODES, "train modes")
+    budgets = _episodes(w, field("episodes"), merged["episodes"], algos)
+    ds = _budgets(w, field("d"), merged.get("d", 1.0))
+    common = _mapping(w, field("settings"), merged.get("settings"))
+    per_algo = _mapping(w, field("algo_settings"), merged.get("algo_settings"))
+    _check_keys(w, field("algo_settings"), per_algo, list(ALGORITHMS))
+    for a, s in per_algo.items():
+        _mapping(w, f"{field('algo_settings')}.{a}", s)
+    has_rma3c = "rma3c" in algos
+    if "chi*" in modes and not has_rma3c and any(not ALGORITHMS[a].has_adversary for a in algos):
+        w.fail(field("train_modes"), "chi* trains against RMA3C's adversary: add rma3c to algorithms")
+    ev = _eval(w, field("eval"), merged.get("eval"), has_rma3c)
+    for a in algos:
+        for key in ("d", "seed", "task", "train_perturb"):
+            if key in common or key in per_algo.get(a, {}):
+                w.fail(field("settings") if key in common else f"{field('algo_settings')}.{a}",
+                       f"{key!r} is set by the sweep itself (use the sweep's own field)")
+    for d in ds:
+        for task in tasks:
+            for a in algos:
+                spec = ALGORITHMS[a]
+                if spec.cooperative_only and not TASKS[task].cooperative:
+                    skipped.append((f"{gname}: {a} on {task}", "cooperative tasks only (as in the paper)"))
+                    continue
+                settings = {**common, **per_algo.get(a, {}), "d": d}
+                try:  # every (algorithm, task) pair is validated before anything runs
+                    build_config(a, task, 0, "none", settings)
+                except UserError as e:
+                    w.fail(field("algo_settings") if a in per_algo else field("settings"), f"{a} on {task}: {e}")
+                a_modes = ["none"] if spec.has_adversary else modes  # it trains against its own adversary
+                a_eval = tuple(x for x in ev["modes"] if not (x == "best-response" and spec.no_best_response))
+                for seed in seeds:
+                    for m in a_modes:
+                        trials.append(Trial(
+                            key=trial_key(gname, a, task, seed, m, d), group=gname, algo=a, task=task,
+                            seed=seed, train_mode=m, d=d, episodes=budgets[a], settings=settings,
+                            eval_modes=a_eval, eval_episodes=ev["episodes"], eval_runs=ev["runs"],
+                            br_episodes=ev["br_episodes"]))
+                if len(a_eval) < len(ev["modes"]):
+                    skipped.append((f"{gname}: best-response test of {a} on {task}",
+                                    f"not available: {spec.no_best_response}"))
 
 
 def load_spec(path: str | Path) -> SweepSpec:

@@ -1,0 +1,63 @@
+"""``rma3c-ray train``: its parser and command; the run itself is ``runs.train.train``."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from rma3c_ray.algorithms import ALGORITHMS
+from rma3c_ray.argtypes import seed_type
+from rma3c_ray.envs import TASKS, parse_perturb
+from rma3c_ray.errors import NumericalFault
+from rma3c_ray.runs.settings import TrainArgs
+from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT, DEFAULT_TRACKING_URI
+
+
+def add_train_parser(sub) -> None:
+    p = sub.add_parser("train", help="train one algorithm on one task (local Ray, MLflow tracking)")
+    p.add_argument("--algo", required=True, help=f"one of {', '.join(ALGORITHMS)}")
+    p.add_argument("--env", required=True, help=f"task: one of {', '.join(TASKS)}")
+    p.add_argument("--episodes", type=int, required=True, help="training budget in episodes")
+    p.add_argument("--seed", type=seed_type, default=None, help="default 0; --resume: the run's own")
+    p.add_argument("--perturb", default=None, help="training perturbation: none (default) | noise | "
+                   "adversary:<RMA3C checkpoint, run directory or MLflow run id>; --resume: the run's own")
+    p.add_argument("--config", dest="config_file", help="YAML file of settings (see the algorithm's config)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one setting (repeatable), e.g. --set warmup_steps=5000")
+    p.add_argument("--tracking-uri", default=None,
+                   help=f"MLflow store (default {DEFAULT_TRACKING_URI}; --resume: the run's own)")
+    p.add_argument("--experiment", default=None,
+                   help=f"MLflow experiment (default {DEFAULT_EXPERIMENT}; --resume: the run's own)")
+    p.add_argument("--out", default="runs", help="parent of the run directory (checkpoints, run.json)")
+    p.add_argument("--name", help="run directory name (default algo-task-sSEED-mode)")
+    p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in the run directory (its seed, perturbation and settings come from "
+                        "run.json; --episodes may raise its budget)")
+    p.add_argument("--num-cpus", type=int, default=None)
+    p.add_argument("--address", default=None, help="Ray address (default: start a local cluster)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(a) -> int:
+    # deferred for start-up time: both bring torch (and the loop MLflow), and every command builds this parser
+    from rma3c_ray.runs.resolve import resolve_perturb
+    from rma3c_ray.runs.train import train
+
+    if a.resume:  # seed and perturbation: the run's own (a different one given is refused); a malformed one errs
+        seed, perturb = a.seed, (None if a.perturb is None else str(parse_perturb(a.perturb)))
+    else:  # a run directory or MLflow run id as chi*'s source: its checkpoint, fixed once for every env runner
+        seed, perturb = (0 if a.seed is None else a.seed), resolve_perturb(a.perturb or "none", a.tracking_uri)
+    args = TrainArgs(algo=a.algo, env=a.env, episodes=a.episodes, seed=seed, perturb=perturb,
+                     config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
+                     experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,
+                     resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet)
+    try:
+        summary = train(args)
+    except NumericalFault as e:
+        print(f"rma3c-ray: error: numerical fault, run stopped (marked FAILED in MLflow; last good checkpoint "
+              f"kept): {e}", file=sys.stderr)
+        return 1
+    print(json.dumps(summary), file=sys.stdout)
+    return 0
