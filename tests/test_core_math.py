@@ -435,6 +435,25 @@ def test_frozen_networks_get_no_gradients():
                 assert all(not p.requires_grad and p.grad is None for p in t.parameters())
 
 
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_best_response_round_leaves_the_actors_alone(algorithm):
+    """train_actors=False (the best-response adversary trained against a frozen policy, Prop. 4.1): actors and
+    their targets stay bit-identical; the critics (and RMA3C's adversaries) and their targets move."""
+    nets = small_nets(adversary=algorithm == "rma3c")
+    before = {k: v.clone() for k, v in nets.state_dict().items()}
+    rule(algorithm, gda_steps=3, train_actors=False).round(nets, make_optimizers(nets), small_batch(nets),
+                                                           generator=gen(0))
+    after = nets.state_dict()
+    kinds = {"actors": False, "target_actors": False, "critics": True, "target_critics": True}
+    if algorithm == "rma3c":
+        kinds.update(adversaries=True, target_adversaries=True)
+    for kind, moves in kinds.items():
+        keys = [k for k in before if k.split(".")[0] == kind]
+        assert keys, kind
+        changed = any(not torch.equal(before[k], after[k]) for k in keys)
+        assert changed == moves, (kind, changed)
+
+
 def test_m3ddpg_actor_step_frozen_critic():
     nets = small_nets(adversary=False)
     opts = make_optimizers(nets)

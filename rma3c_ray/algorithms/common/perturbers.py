@@ -21,7 +21,8 @@ def adversary_network(state_dict: dict, obs_dims: Sequence[int]) -> StackedMLP:
     n_layers = len([k for k in state_dict if k.startswith("weights.")])
     obs_max = max(obs_dims)
     hidden = tuple(int(state_dict[f"weights.{k}"].shape[-1]) for k in range(n_layers - 1))
-    net = StackedMLP(len(obs_dims), obs_max, obs_max, hidden, in_dims=obs_dims, out_dims=obs_dims)
+    with torch.random.fork_rng(devices=[]):  # its random init is overwritten at once: the seeded stream stays as it was
+        net = StackedMLP(len(obs_dims), obs_max, obs_max, hidden, in_dims=obs_dims, out_dims=obs_dims)
     net.load_state_dict({k: torch.as_tensor(v) for k, v in state_dict.items()})
     return net
 

@@ -331,10 +331,14 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
         for task in tasks:
             for a in algos:
                 spec = ALGORITHMS[a]
+                settings = {**common, **per_algo.get(a, {}), "d": d}
                 if spec.cooperative_only and not TASKS[task].cooperative:
+                    try:  # skipped, but a typo in its settings is still an error of the file
+                        spec.make_config().settings(**settings)
+                    except UserError as e:
+                        w.fail(field("algo_settings") if a in per_algo else field("settings"), f"{a}: {e}")
                     skipped.append((f"{gname}: {a} on {task}", "cooperative tasks only (as in the paper)"))
                     continue
-                settings = {**common, **per_algo.get(a, {}), "d": d}
                 try:  # every (algorithm, task) pair is validated before anything runs
                     build_config(a, task, 0, "none", settings)
                 except UserError as e:
