@@ -1,4 +1,4 @@
-# Issue #14's evidence on cn at the paper's budget d = 1: is RMA3C both good and robust? (README, "RMA3C at d = 1")
+# Issue #14's evidence on cn at the paper's budget d = 1: is RMA3C both good and robust? (README, "RMA3C at the paper's d = 1")
 # Every row trains 30k episodes (the same budget for each; the paper trains 100k) over 5 seeds, is tested
 # 2000 episodes x 10 runs clean, under N, under chi* (for RMA3C: its own co-trained adversary; for MADDPG: the
 # paper-RMA3C adversary of the same seed) and under its own best-response adversary (a fresh RMA3C adversary

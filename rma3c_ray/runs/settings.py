@@ -106,13 +106,7 @@ def build_config(algo: str, task: str, seed: int, perturb: str = "none", setting
     cfg.settings(**(settings or {}))  # the config's declared user settings; anything else is refused
     if spec.cooperative_only and not cfg.task_info()["cooperative"]:
         raise UserError(f"{algo} supports cooperative tasks only (cn, cn4, cn6, et), as in the paper; got {task!r}")
-    try:
-        cfg.validate()
-    except UserError:
-        raise
-    except (ValueError, TypeError) as e:  # RLlib's own validation
-        raise UserError(f"invalid {algo} config: {str(e).strip().splitlines()[0]}") from None
-    return cfg
+    return cfg.checked()
 
 
 def config_params(cfg) -> dict:

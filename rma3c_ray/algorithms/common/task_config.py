@@ -39,13 +39,18 @@ class TaskSettings:
         cfg = cls()
         cfg.task, cfg.seed, cfg.train_perturb = task, seed, perturb
         cfg.settings(**(settings or {}))
+        cfg.checked()
+        return cfg
+
+    def checked(self):
+        """``validate()`` with RLlib's own ValueError / TypeError turned into our one-line UserError."""
         try:
-            cfg.validate()
+            self.validate()
         except UserError:
             raise
         except (ValueError, TypeError) as e:  # RLlib's own validation
-            raise UserError(f"invalid {cfg.algo_name} config: {str(e).strip().splitlines()[0]}") from None
-        return cfg
+            raise UserError(f"invalid {self.algo_name} config: {str(e).strip().splitlines()[0]}") from None
+        return self
 
     @classmethod
     def user_settings(cls) -> tuple:
