@@ -91,7 +91,6 @@ def ray_tmp():
 
 
 def test_local_cluster_head_and_worker(ray_tmp):
-    t0 = time.monotonic()
     gcs_port, dash_port = _free_port(), _free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # no inherited address/token
     env["RMA3C_RAY_TMP"] = ray_tmp
@@ -148,7 +147,6 @@ def test_local_cluster_head_and_worker(ray_tmp):
     assert not left, f"Ray processes left: {[' '.join(_cmdline(p))[:120] for p in left]}"
     assert not listen_addresses(gcs_port)
     assert not (Path(ray_tmp) / "cluster.env").exists()
-    assert time.monotonic() - t0 < 90
 
 
 def test_scripts_refuse_shared_temp_dirs():

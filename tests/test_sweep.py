@@ -315,29 +315,44 @@ def test_sweep_on_two_node_cluster(tmp_path):
         cluster.shutdown()
 
 
+def _side_by_side(cmds: list[list[str]], cwd: Path, timeout: float) -> list[tuple[subprocess.CompletedProcess, float]]:
+    """Commands that are refused before they write anything, run at once (each is mostly the CLI's start-up, on
+    one core); per command its result and the seconds until it was seen to end (an upper bound)."""
+    t0 = time.time()
+    procs = [subprocess.Popen(c, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+    done = []
+    try:
+        for c, p in zip(cmds, procs):
+            out, err = p.communicate(timeout=max(1.0, timeout - (time.time() - t0)))
+            done.append((subprocess.CompletedProcess(c, p.returncode, out, err), time.time() - t0))
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    return done
+
+
 def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
     f = _write_sweep(tmp_path, name="unreach")
-    t0 = time.time()
-    r = subprocess.run(CLI + ["sweep", str(f), "--address", "127.0.0.1:9"], cwd=tmp_path, capture_output=True,
-                       text=True, timeout=120)
-    assert r.returncode == 2 and time.time() - t0 < 60
+    cmd = CLI + ["sweep", str(f), "--address", "127.0.0.1:9"]
+    # the second: --num-cpus with --address used to be dropped without a word
+    (r, seconds), (r2, _) = _side_by_side([cmd, cmd + ["--num-cpus", "2"]], tmp_path, 120)
+    assert r.returncode == 2 and seconds < 60
     assert "cannot reach Ray at '127.0.0.1:9'" in r.stderr and "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0
+    assert r2.returncode == 2 and "--num-cpus sizes the local cluster" in r2.stderr and r2.stderr.count("\n") == 1
     assert not (tmp_path / "sweeps_out").exists() and not (tmp_path / "mlflow.db").exists()
-    # --num-cpus with --address used to be dropped without a word
-    r = subprocess.run(CLI + ["sweep", str(f), "--address", "127.0.0.1:9", "--num-cpus", "2"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "--num-cpus sizes the local cluster" in r.stderr and r.stderr.count("\n") == 1
 
 
 def test_unusable_tracking_uri_is_one_line_and_writes_nothing(tmp_path):
     f = _write_sweep(tmp_path, name="badtrack")
-    for uri in ("bogus://x", "http://127.0.0.1:9"):  # no such store; a server that is not there
-        t0 = time.time()
-        r = subprocess.run(CLI + ["sweep", str(f), "--num-cpus", "1", "--tracking-uri", uri],
-                           cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    uris = ("bogus://x", "http://127.0.0.1:9")  # no such store; a server that is not there
+    cmds = [CLI + ["sweep", str(f), "--num-cpus", "1", "--tracking-uri", uri] for uri in uris]
+    for r, seconds in _side_by_side(cmds, tmp_path, 180):
         assert r.returncode == 2 and "MLflow tracking URI" in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
-        assert time.time() - t0 < 90 and not (tmp_path / "sweeps_out").exists()
+        assert seconds < 90
+    assert not (tmp_path / "sweeps_out").exists()
 
 
 def test_resume_needs_the_same_file_and_a_sweep(tmp_path):
