@@ -1,22 +1,28 @@
 # Issue #14's evidence on cn at the paper's budget d = 1: is RMA3C both good and robust? (README, "RMA3C at the paper's d = 1")
-# Every row trains 30k episodes (the same budget for each; the paper trains 100k) over 5 seeds, is tested
-# 2000 episodes x 10 runs clean, under N, under chi* (for RMA3C: its own co-trained adversary; for MADDPG: the
-# paper-RMA3C adversary of the same seed) and under its own best-response adversary (a fresh RMA3C adversary
-# trained 5000 episodes against the frozen policy).
-# Rows that need no new code: MADDPG and RMA3C as in the paper (config defaults = the paper's table).
-# Rows still to add (issue #14): RMA3C with the authors' preset, the robust variants.
+# Every row trains 30k episodes (the same budget for each; the paper trains 100k) over 5 seeds and is tested
+# 2000 episodes x 10 runs: clean, under N, under its own adversary (RMA3C rows; with N first: the authors'
+# "RMA3C w/ N"), under chi* = the adversary of the paper-RMA3C run of the same seed, and under its own
+# best-response adversary (a fresh RMA3C adversary trained 5000 episodes against the frozen policy).
+# Rows: MADDPG and RMA3C as in the paper (config defaults = the paper's table), RMA3C with the authors' preset,
+# and the robust variant. The variant's settings are the first candidate of sweeps/screen.yaml; replace them by
+# the screen's winner before the final run (the README says which one the committed table used).
 name: robust
-description: RMA3C vs MADDPG on cn at d = 1, 5 seeds, 30k episodes, best response
-algorithms: [maddpg, rma3c]
+description: MADDPG and RMA3C (paper, authors' preset, robust variant) on cn at d = 1, 5 seeds, 30k episodes
+algorithms: [rma3c]
 tasks: [cn]
 seeds: 5
 train_modes: [none]
 episodes: 30000
 d: 1.0
+chi_group: paper
 eval:
-  modes: [none, noise, chi*, best-response]
+  modes: [none, noise, own, noise+own, chi*, best-response]
   episodes: 2000
   runs: 10
   br_episodes: 5000
 resources: {cpus_per_trial: 1}
 checkpoint_every: 20
+groups:
+  - {name: paper, algorithms: [maddpg, rma3c]}
+  - {name: authors, settings: {preset: authors}}
+  - {name: variant, algo_settings: {rma3c: {clean_anchor: 0.5}}}

@@ -78,6 +78,12 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     assert ev.returncode == 0, ev.stderr[-1500:]
     res = json.loads(ev.stdout[ev.stdout.index("{"):])
     assert res["perturb"] == f"adversary:{second['checkpoint']}"
+    # the authors' "RMA3C w/ N": noise, then the policy's own adversary; logged as test/noise_own
+    ev = run(["evaluate", "--run-dir", "runs/rma3c-cn-s2-none", "--perturb", "noise+own", "--episodes", "4",
+              "--runs", "1", "--json"], tmp_path)
+    assert ev.returncode == 0, ev.stderr[-1500:]
+    own = json.loads(ev.stdout[ev.stdout.index("{"):])
+    assert own["perturb"] == "noise+own" and own["checkpoint"] == second["checkpoint"]
 
     from mlflow.tracking import MlflowClient
 
@@ -91,6 +97,8 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     assert r.data.tags["task"] == "cn" and r.data.tags["train_mode"] == "none"
     hist = client.get_metric_history(r.info.run_id, "episode_return_mean")
     assert [m.step for m in hist] == list(range(1, second["iterations"] + 1))  # no gap, no duplicate
+    assert r.data.metrics["test/noise_own/mean"] == pytest.approx(own["mean"])
+    assert r.data.tags["test/noise_own/protocol"] == "1x4"
     for key in ("loss/critic_loss", "loss/actor_loss", "loss/adversary_loss", "env_steps_per_s",
                 "agent_return/agent_0", "adversary_saturation", "adversary_spread"):
         assert key in r.data.metrics, key

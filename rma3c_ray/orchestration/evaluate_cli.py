@@ -13,6 +13,8 @@ from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import RunDir
 from rma3c_ray.runs.tracking import checkpoint_of_run
 
+OWN = {"own": "adversary", "noise+own": "noise+adversary"}  # an RMA3C policy's own co-trained adversary
+
 # This module is imported for the parser of ``rma3c-ray --help``: the imports that load torch, Ray or MLflow
 # (chi_star, resolve, evaluation, mlflow) are deferred into the command that needs them.
 
@@ -24,8 +26,9 @@ def add_evaluate_parser(sub) -> None:
     src.add_argument("--run-dir", help="run directory of rma3c-ray train (its latest checkpoint is used)")
     src.add_argument("--run-id", help="MLflow run id of a finished training (its final checkpoint is used)")
     p.add_argument("--perturb", default="none",
-                   help="none | noise | adversary:<RMA3C checkpoint, run directory or MLflow run id> | "
-                        "best-response")
+                   help="none | noise | adversary:<RMA3C checkpoint, run directory, MLflow run id or random[:seed]> "
+                        "| noise+adversary:<same> (noise, then the adversary: the authors' 'RMA3C w/ N') | own | "
+                        "noise+own (an RMA3C policy's own adversary: 'RMA3C w/ chi*', 'w/ N') | best-response")
     p.add_argument("--episodes", type=int, default=2000)
     p.add_argument("--runs", type=int, default=10)
     p.add_argument("--seed", type=seed_type, default=0)
@@ -45,7 +48,7 @@ def _cmd_evaluate(a) -> int:
                         f"got {a.br_episodes}")
     if a.d is not None:
         check_budget(a.d)
-    if a.perturb != "best-response":
+    if a.perturb not in ("best-response", *OWN):
         parse_perturb(a.perturb)  # before any file is read: a malformed spec is the first thing reported
     meta = None
     if a.run_id:
@@ -65,10 +68,16 @@ def _cmd_evaluate(a) -> int:
         rd_meta = ckpt.parent.parent / "run.json"
         if rd_meta.is_file():
             meta = json.loads(rd_meta.read_text())
-    from rma3c_ray.perturbation.chi_star import load_policy  # deferred: start-up time (torch)
+    from rma3c_ray.perturbation.chi_star import ADVERSARY_PREFIX, load_policy  # deferred: start-up time (torch)
     from rma3c_ray.runs.resolve import resolve_perturb  # deferred: start-up time (torch)
 
     policy = load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
+    own = a.perturb if a.perturb in OWN else None  # reported as "own" / "noise+own" (its source is the checkpoint)
+    if a.perturb in OWN:
+        if not any(k.startswith(ADVERSARY_PREFIX) for k in policy["state_dict"]):
+            raise UserError(f"--perturb {a.perturb}: the policy at {ckpt} ({policy['meta'].get('algo')}) has no "
+                            f"adversary of its own (only RMA3C policies do)")
+        a.perturb = f"{OWN[a.perturb]}:{ckpt}"
     if a.perturb != "best-response":
         a.perturb = resolve_perturb(a.perturb, a.tracking_uri, obs_dims=policy.get("meta", {}).get("obs_dims"))
     init_ray()
@@ -85,15 +94,16 @@ def _cmd_evaluate(a) -> int:
                             progress=lambda f: say(f"  best response: episodes {f['episodes_lifetime']}, "
                                                    f"return {f.get('episode_return_mean', float('nan')):.1f}"))
         perturb = f"adversary:{br_dir}"
-    say(f"evaluating {ckpt} under {a.perturb}: {a.runs} runs x {a.episodes} episodes ...")
+    asked = own or a.perturb  # other sources: as resolved (which checkpoint was used)
+    say(f"evaluating {ckpt} under {asked}: {a.runs} runs x {a.episodes} episodes ...")
     res = evaluate_protocol(str(ckpt), perturb, episodes=a.episodes, runs=a.runs, seed=a.seed, d=a.d,
                             progress=lambda k, n, m: say(f"  run {k}/{n} done: mean {m:.2f}"))
-    res["perturb"] = a.perturb
+    res["perturb"] = asked
     res["checkpoint"] = str(ckpt)
     if a.json:  # the result first: if MLflow refuses it below, it is still on the screen
         print(json.dumps(res, indent=2), flush=True)
     else:
-        print(f"{a.perturb}: mean {res['mean']:.2f} +- {res['std_episodes']:.2f} over episodes, "
+        print(f"{asked}: mean {res['mean']:.2f} +- {res['std_episodes']:.2f} over episodes, "
               f"+- {res['std_runs']:.2f} over {a.runs} runs", flush=True)
     if meta is not None:
         _log_to_mlflow(meta, a, res)
@@ -106,7 +116,10 @@ def _log_to_mlflow(meta: dict, a, res: dict) -> None:
     from rma3c_ray.orchestration.evaluation import result_metrics  # deferred: start-up time (torch, Ray)
 
     uri = a.tracking_uri or meta.get("tracking_uri")
-    tag, _, source = a.perturb.partition(":")
+    mode, _, source = a.perturb.partition(":")
+    tag = mode.replace("+", "_")  # MLflow metric names take no '+'
+    if source and source == res.get("checkpoint"):  # the policy's own adversary: test/own, test/noise_own
+        tag, source = {"adversary": "own", "noise+adversary": "noise_own"}[mode], ""
     # what makes two results comparable: the sweep's "10x2000", plus the budget and the adversary when not default
     proto = (f"{res['runs']}x{res['episodes']}" + (f" d={a.d:g}" if a.d is not None else "")
              + (f" source={source}" if source else "") + (f" br_episodes={a.br_episodes}" if tag == "best-response"

@@ -11,9 +11,9 @@ chi_star:        the exported policy file and the loader of a trained adversary 
 from rma3c_ray.perturbation.env_side import (AdversaryPerturbation, NoisePerturbation, Perturbation,
                                              make_perturbation)
 from rma3c_ray.perturbation.noise import TruncatedNormal
-from rma3c_ray.perturbation.spec import (MAX_BUDGET, PERTURB_MODES, PerturbSpec, check_budget, is_admissible,
-                                         parse_perturb, project_linf)
+from rma3c_ray.perturbation.spec import (ADVERSARY_MODES, MAX_BUDGET, PERTURB_MODES, PerturbSpec, check_budget,
+                                         is_admissible, parse_perturb, project_linf, ramped_budget)
 
-__all__ = ["AdversaryPerturbation", "NoisePerturbation", "Perturbation", "make_perturbation", "MAX_BUDGET",
+__all__ = ["ADVERSARY_MODES", "AdversaryPerturbation", "NoisePerturbation", "Perturbation", "make_perturbation", "MAX_BUDGET",
            "PERTURB_MODES", "PerturbSpec", "TruncatedNormal", "check_budget", "is_admissible", "parse_perturb",
-           "project_linf"]
+           "project_linf", "ramped_budget"]

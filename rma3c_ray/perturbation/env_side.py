@@ -10,7 +10,7 @@ from scipy.special import ndtri
 
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation.noise import TruncatedNormal
-from rma3c_ray.perturbation.spec import PERTURB_MODES, check_budget, project_linf
+from rma3c_ray.perturbation.spec import check_budget, project_linf
 
 
 class Perturbation:
@@ -106,4 +106,4 @@ def make_perturbation(mode: str = "none", *, d: float = 1.0, std: float = 0.5, l
         if adversary is None:
             raise UserError("perturbation 'adversary' needs an adversary callable")
         return AdversaryPerturbation(adversary, d=d)
-    raise UserError(f"unknown perturbation mode {mode!r}; choose one of: {', '.join(PERTURB_MODES)}")
+    raise UserError(f"unknown env-side perturbation mode {mode!r}; choose one of: none, noise, adversary")

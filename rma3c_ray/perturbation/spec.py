@@ -46,9 +46,18 @@ def check_budget(d) -> float:
     return d
 
 
+def ramped_budget(d: float, episodes: int, ramp_episodes: int) -> float:
+    """A budget ramp (RMA3C's ``d_ramp_episodes``): d_t = d * min(1, episodes / ramp_episodes), so the
+    adversary's admissible ball grows from {o} to its full radius; ramp_episodes <= 0: d from the start."""
+    if ramp_episodes <= 0:
+        return float(d)
+    return float(d) * min(1.0, max(0, episodes) / ramp_episodes)
+
+
 @dataclass(frozen=True)
 class PerturbSpec:
-    """A parsed ``--perturb`` value: mode ``none`` / ``noise`` / ``adversary`` (+ a checkpoint reference)."""
+    """A parsed ``--perturb`` value: mode ``none`` / ``noise`` / ``adversary`` / ``noise+adversary`` (the last two
+    with a chi* source: a checkpoint reference, or ``random[:seed]``)."""
 
     mode: str
     source: str | None = None
@@ -56,19 +65,42 @@ class PerturbSpec:
     def __str__(self) -> str:
         return self.mode if self.source is None else f"{self.mode}:{self.source}"
 
+    @property
+    def uses_adversary(self) -> bool:
+        return self.mode in ADVERSARY_MODES
 
-PERTURB_MODES = ("none", "noise", "adversary")
+    @property
+    def random_seed(self) -> int | None:
+        """The seed of ``adversary:random[:seed]`` (a freshly initialised, frozen adversary); None otherwise."""
+        if not self.uses_adversary or not (self.source == RANDOM or self.source.startswith(RANDOM + ":")):
+            return None
+        return int(self.source.partition(":")[2] or 0)
+
+
+# noise+adversary: noise first, then the adversary on the noised observation (the authors' "RMA3C w/ N":
+# their action() adds the truncated-normal noise and then applies the agent's own adversary to the result)
+PERTURB_MODES = ("none", "noise", "adversary", "noise+adversary")
+ADVERSARY_MODES = ("adversary", "noise+adversary")
+RANDOM = "random"  # adversary:random[:seed]: what the authors' "w/ chi*" baselines most likely faced (GUIDE.md)
 
 
 def parse_perturb(text: str) -> PerturbSpec:
-    """Parse ``none``, ``noise`` or ``adversary:<checkpoint or run>``."""
+    """Parse ``none``, ``noise``, ``adversary:<source>`` or ``noise+adversary:<source>``; a source is a checkpoint
+    or run reference, or ``random[:seed]`` (seed an integer >= 0; a checkpoint directory named "random" is
+    given as ``./random``)."""
     if not isinstance(text, str):
         raise UserError(f"perturbation must be a string, got {text!r}")
     mode, _, source = text.partition(":")
     if mode not in PERTURB_MODES:
-        raise UserError(f"unknown perturbation {text!r}; use none, noise or adversary:<checkpoint>")
-    if mode == "adversary" and not source:
-        raise UserError("perturbation 'adversary' needs a source: adversary:<RMA3C checkpoint or run id>")
-    if mode != "adversary" and source:
+        raise UserError(f"unknown perturbation {text!r}; use none, noise, adversary:<checkpoint> or "
+                        f"noise+adversary:<checkpoint> (a checkpoint may be random[:seed])")
+    if mode in ADVERSARY_MODES and not source:
+        raise UserError(f"perturbation {mode!r} needs a source: {mode}:<RMA3C checkpoint or run id> or "
+                        f"{mode}:random[:seed]")
+    if mode not in ADVERSARY_MODES and source:
         raise UserError(f"perturbation {mode!r} takes no argument, got {text!r}")
+    if source == RANDOM or source.startswith(RANDOM + ":"):
+        seed = source.partition(":")[2]
+        if seed and not (seed.isascii() and seed.isdigit() and int(seed) < 2**32):
+            raise UserError(f"{mode}:random:<seed> needs an integer seed in [0, 2**32), got {seed!r}")
     return PerturbSpec(mode, source or None)

@@ -92,6 +92,21 @@ class ChiStarPerturber(TorchPerturber):
         return perturb_obs(obs, self.adversary(obs), self.d, self.obs_mask)
 
 
+class NoiseThenPerturber(TorchPerturber):
+    """``noise+adversary``: the noise first, then the adversary on the noised observation,
+    rho = o~ + d tanh(chi(o~)) * mask with o~ = o + d eps * mask. That is the authors' RMA3C ``action()`` with
+    noise enabled (their "RMA3C w/ N"): |rho - o| can reach 2d, outside the ball of Def. 3.1, as in their code."""
+
+    mode = "noise+adversary"
+
+    def __init__(self, noise: NoisePerturber, adversary: ChiStarPerturber):
+        super().__init__(adversary.d, adversary.obs_mask)
+        self.noise, self.adversary = noise, adversary
+
+    def forward(self, nets, obs, target=False, generator=None):
+        return self.adversary(nets, self.noise(nets, obs, target, generator), target, generator)
+
+
 class EnvSideChiStar:
     """chi* as an env-side adversary for ``AdversaryPerturbation`` (MAPPO, which perturbs inside the env): a thin
     wrapper of ``ChiStarPerturber`` (same network, same formula, float32). ``deltas`` perturbs all agents of one

@@ -18,7 +18,7 @@ def resolve_perturb(perturb: str, tracking_uri: str | None, obs_dims=None) -> st
     checkpoint that run recorded. The adversaries are then loaded and checked, so a bad source is one line
     before any Ray task starts. Other (valid) perturbations are returned as they are."""
     spec = parse_perturb(perturb)  # a malformed spec: one-line UserError
-    if spec.mode != "adversary":
+    if not spec.uses_adversary or spec.random_seed is not None:
         return perturb
     src = spec.source
     p = Path(src)
@@ -30,7 +30,7 @@ def resolve_perturb(perturb: str, tracking_uri: str | None, obs_dims=None) -> st
     elif not p.exists() and _looks_like_run_id(src):
         src = checkpoint_of_run(src, tracking_uri)
     load_adversaries(src, None if obs_dims is None else {"obs_dims": obs_dims})  # complete, right task
-    return f"adversary:{src}"
+    return f"{spec.mode}:{src}"
 
 
 def _looks_like_run_id(text: str) -> bool:

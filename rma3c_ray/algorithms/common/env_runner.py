@@ -43,9 +43,12 @@ class JointEnvRunner(EnvRunner, Checkpointable):
         self._np_rng = np.random.default_rng(seed + 31)
         (self.module_id, spec), = cfg.get_multi_rl_module_spec(inference_only=True).rl_module_specs.items()
         self.module = spec.build()
-        self.perturber = build_perturber(cfg, self.module.nets)
+        self.perturber = build_perturber(cfg, self.module.nets, rollouts=True)
         self.use_own_adversary = bool(cfg.has_adversary)  # evaluation switches it off
         self.d = float(cfg.d)
+        # RMA3C's adversary_env_fraction: only the first k env copies act under the own adversary, the rest clean
+        k = cfg.adversary_envs() if self.use_own_adversary else self.num_envs
+        self.own_mask = None if k >= self.num_envs else (torch.arange(self.num_envs) < k).view(1, -1, 1)
         self._obs = None
         self._ep_returns = np.zeros((self.num_envs, self.n))
         self._ep_len = 0
@@ -89,7 +92,8 @@ class JointEnvRunner(EnvRunner, Checkpointable):
             else:
                 x = torch.from_numpy(obs).transpose(0, 1)  # (n, E, obs_max)
                 a, _ = self.module.act(x, d=self.d, perturber=self.perturber, explore=explore,
-                                       use_own_adversary=self.use_own_adversary, generator=self.generator)
+                                       use_own_adversary=self.use_own_adversary, generator=self.generator,
+                                       own_mask=self.own_mask)
                 acts = a.transpose(0, 1).numpy()
             next_obs, rew = [], np.empty((E, n), np.float32)
             done = False
@@ -140,6 +144,11 @@ class JointEnvRunner(EnvRunner, Checkpointable):
     def set_policy_state(self, state: dict) -> None:
         """Load actor (+ adversary) weights, numpy or torch, keyed like the learner module's state dict."""
         self.module.set_state(state)
+
+    def set_budget(self, d: float) -> bool:
+        """The budget d of the own adversary from now on (RMA3C's budget ramp)."""
+        self.d = float(d)
+        return True
 
     def get_pid(self) -> int:
         return os.getpid()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import difflib
 
+from rma3c_ray.algorithms.common.presets import PRESETS
 from rma3c_ray.envs import TASKS, MPETask
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation import check_budget, parse_perturb
@@ -13,16 +14,20 @@ from rma3c_ray.perturbation.chi_star import load_adversaries
 
 class TaskSettings:
     """task, reward_mode ("paper"), episode_len (25): the env (``rma3c_ray.envs``);
-    train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint>`` (baselines "w/ N", "w/ chi*");
+    train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint | random[:seed]>`` (baselines "w/ N",
+    "w/ chi*") | ``noise+adversary:<...>`` (noise, then chi*: the authors' "RMA3C w/ N", a test perturbation);
     d 1.0: the L-inf budget of every perturbation; noise_std / noise_low / noise_high: the truncated normal
-    of "w/ N" (lambda 0.5, [-1, 1]).
+    of "w/ N" (lambda 0.5, [-1, 1]); noise_in_rollouts true: a "w/ N" baseline also acts on noised observations
+    (false: only its updates see the noise, as the authors' code); preset "none": a named bundle of these
+    settings (``common.presets``: "authors" is the authors' code), applied before the other settings given.
 
     What a user may set (``--set``, ``--config``, sweep files, Optuna spaces) is declared once per config class:
     ``TASK_SETTINGS`` + ``RLLIB_SETTINGS`` + the algorithm's own ``SETTINGS``. Every other attribute (RLlib's
     generic ``lr``, derived or internal fields) is refused rather than silently ignored. ``task``, ``seed`` and
     ``train_perturb`` have their own flags."""
 
-    TASK_SETTINGS = ("reward_mode", "episode_len", "d", "noise_std", "noise_low", "noise_high")
+    TASK_SETTINGS = ("preset", "reward_mode", "episode_len", "d", "noise_std", "noise_low", "noise_high",
+                     "noise_in_rollouts")
     # RLlib's own settings that these algorithms do read: resources, sampling, fault tolerance
     RLLIB_SETTINGS = ("num_env_runners", "num_envs_per_env_runner", "num_gpus_per_learner", "num_learners",
                       "restart_failed_env_runners")
@@ -63,9 +68,18 @@ class TaskSettings:
         self.train_perturb = "none"
         self.d = 1.0
         self.noise_std, self.noise_low, self.noise_high = 0.5, -1.0, 1.0
+        self.noise_in_rollouts = True
+        self.preset = "none"
 
     def settings(self, **kwargs):
-        """Set user settings by name (``user_settings()``); an unknown name is a UserError."""
+        """Set user settings by name (``user_settings()``); an unknown name is a UserError. A ``preset`` is applied
+        first (the settings it holds that this algorithm has), then the other settings over it."""
+        if "preset" in kwargs:
+            name = kwargs["preset"]
+            if not isinstance(name, str) or name not in PRESETS:
+                raise UserError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}")
+            own = {k: v for k, v in PRESETS[name].items() if k in self.user_settings() and k not in kwargs}
+            kwargs = {"preset": name, **own, **{k: v for k, v in kwargs.items() if k != "preset"}}
         for k, v in kwargs.items():
             if k not in self.user_settings():
                 raise UserError(unknown_setting(self.algo_name, k, self.user_settings(), self.SETTING_HINTS))
@@ -97,16 +111,18 @@ class TaskSettings:
         if not (isinstance(self.episode_len, int) and not isinstance(self.episode_len, bool) and self.episode_len >= 1):
             raise UserError(f"episode_len must be a positive integer (paper: 25), got {self.episode_len}")
         self._validate_rllib_settings()
+        if not isinstance(self.noise_in_rollouts, bool):
+            raise UserError(f"noise_in_rollouts must be true or false, got {self.noise_in_rollouts!r}")
         spec = parse_perturb(self.train_perturb)
         if self.has_adversary and spec.mode != "none":
             raise UserError(f"{self.algo_name} trains its own adversary; set train_perturb to 'none' "
                             f"(got {self.train_perturb!r})")
         num = (int, float)
-        if spec.mode == "noise" and not (isinstance(self.noise_std, num) and isinstance(self.noise_low, num)
-                                         and isinstance(self.noise_high, num) and self.noise_std > 0
-                                         and self.noise_low < self.noise_high):
+        noisy = spec.mode in ("noise", "noise+adversary")
+        if noisy and not (isinstance(self.noise_std, num) and isinstance(self.noise_low, num)
+                          and isinstance(self.noise_high, num) and self.noise_std > 0 and self.noise_low < self.noise_high):
             raise UserError("noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")
-        if spec.mode == "adversary":  # fail now, not in a worker: missing file or another task's chi*
+        if spec.uses_adversary and spec.random_seed is None:  # fail now, not in a worker: a missing or wrong chi*
             load_adversaries(spec.source, {"obs_dims": self.task_info()["obs_dims"]})
 
     def _validate_rllib_settings(self) -> None:

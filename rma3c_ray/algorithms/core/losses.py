@@ -13,7 +13,8 @@ import torch
 
 __all__ = ["gumbel_softmax", "sample_gumbel_softmax", "sample_uniform", "td_target", "critic_loss", "actor_loss",
            "adversary_loss", "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_",
-           "clip_grad_norm_per_tensor_", "UNIFORM_EPS"]
+           "clip_grad_norm_per_tensor_", "anchored_actor_loss", "smoothness_penalty", "saturation_penalty",
+           "UNIFORM_EPS"]
 
 UNIFORM_EPS = 1e-10
 
@@ -71,6 +72,34 @@ def adversary_loss(q: torch.Tensor) -> torch.Tensor:
     """Adversary loss (Algorithm 1, "GDA_Optimizer", adversary step; the min over chi of the maximin problem
     (58)): the adversary minimises the agent's value, per agent +mean(Q_i). q: (n, B[, 1]) -> (n,)."""
     return q.flatten(1).mean(dim=1)
+
+
+# ---- robust variants of RMA3C (issue #14; off by default: with zero weights each reduces to the paper's loss) -----
+def anchored_actor_loss(q_pert: torch.Tensor, q_clean: torch.Tensor, logits_pert: torch.Tensor,
+                        logits_clean: torch.Tensor, k: float, reg: float = 1e-3) -> torch.Tensor:
+    """The clean-anchored actor objective: the paper's actor loss (``actor_loss``) on the perturbed observation
+    rho, mixed with the same loss on the true observation o,
+        (1 - k) * actor_loss(Q_i(o, pi_i(rho_i)), logits(rho)) + k * actor_loss(Q_i(o, pi_i(o_i)), logits(o)).
+    k = 0 is RMA3C's actor (max over pi of the worst case only), k = 1 is MADDPG's; in between the actor keeps
+    a reason to act well on what it really sees. q_*: (n, B[, 1]) or (n, 1, 1); logits_*: (n, B, A) -> (n,)."""
+    return (1.0 - k) * actor_loss(q_pert, logits_pert, reg) + k * actor_loss(q_clean, logits_clean, reg)
+
+
+def smoothness_penalty(logits_clean: torch.Tensor, logits_pert: torch.Tensor) -> torch.Tensor:
+    """SA-DDPG's smoothness regulariser (Zhang et al., "Robust Deep Reinforcement Learning against Adversarial
+    Perturbations on State Observations", NeurIPS 2020) with the action probabilities of the soft policy:
+    per agent mean_b || softmax(pi_i(o_b)) - softmax(pi_i(rho_b)) ||_2^2. (n, B, A) twice -> (n,)."""
+    diff = torch.softmax(logits_clean, dim=-1) - torch.softmax(logits_pert, dim=-1)
+    return diff.pow(2).sum(dim=-1).mean(dim=-1)
+
+
+def saturation_penalty(chi_out: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The adversary's anti-saturation term: per agent the mean of chi_i(o)^2, the tanh's pre-activation, over
+    the batch and the agent's real coordinates (``mask`` (n, 1, obs_max)). Added to the adversary's loss with a
+    weight, it keeps |chi| where tanh still has a gradient, so the adversary cannot freeze into a constant +-d
+    shift (docs/algorithms.md, "Why d = 1 is hard"). chi_out (n, B, obs_max) -> (n,)."""
+    per_coord = chi_out.pow(2) * mask
+    return per_coord.sum(dim=(1, 2)) / (mask.sum(dim=(1, 2)) * chi_out.shape[1])
 
 
 def replace_own_action(buffer_actions: torch.Tensor, new_actions: torch.Tensor) -> torch.Tensor:

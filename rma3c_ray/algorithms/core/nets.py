@@ -24,7 +24,11 @@ from torch import nn
 
 from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
-__all__ = ["StackedMLP", "JointNets", "make_sequential"]
+__all__ = ["StackedMLP", "JointNets", "make_sequential", "INITS"]
+
+# "torch": nn.Linear's default; "glorot": TF's glorot_uniform weights and zero biases, the initialisation of
+# openai/maddpg and of the authors' RMA3C code (tf.contrib.layers.fully_connected's defaults)
+INITS = ("torch", "glorot")
 
 
 def make_sequential(in_dim: int, out_dim: int, hidden: Sequence[int] = (64, 64)) -> nn.Sequential:
@@ -48,8 +52,11 @@ class StackedMLP(nn.Module):
 
     def __init__(self, n: int, in_dim: int, out_dim: int, hidden: Sequence[int] = (64, 64), *,
                  in_dims: Sequence[int] | None = None, out_dims: Sequence[int] | None = None,
-                 generator: torch.Generator | None = None, device=None, dtype=None):
+                 generator: torch.Generator | None = None, device=None, dtype=None, init: str = "torch"):
         super().__init__()
+        if init not in INITS:
+            raise ValueError(f"init must be one of {INITS}, got {init!r}")
+        self.init = init
         self.n, self.in_dim, self.out_dim, self.hidden = int(n), int(in_dim), int(out_dim), tuple(hidden)
         self.in_dims = [int(k) for k in (in_dims if in_dims is not None else [in_dim] * n)]
         self.out_dims = [int(k) for k in (out_dims if out_dims is not None else [out_dim] * n)]
@@ -76,7 +83,10 @@ class StackedMLP(nn.Module):
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
         """Per agent (agent 0 first), per layer: weight then bias, drawn like ``nn.Linear.reset_parameters``
         (kaiming-uniform a=sqrt(5) => U(+-1/sqrt(fan_in)), bias U(+-1/sqrt(fan_in))). With the global RNG and the
-        same seed, this draws the same numbers as building ``make_sequential`` n times in a row."""
+        same seed, this draws the same numbers as building ``make_sequential`` n times in a row.
+        ``init="glorot"``: weights U(+-sqrt(6 / (fan_in + fan_out))) on the real sizes, biases 0 (TF's default).
+        For the adversary that makes the initial |chi(o)| about 3x larger than torch's default, so its tanh
+        saturates sooner (docs/algorithms.md)."""
         for p in self.parameters():
             p.zero_()
         for i in range(self.n):
@@ -84,9 +94,13 @@ class StackedMLP(nn.Module):
             for k in range(self.n_layers):
                 fan_in, fan_out = sz[k], sz[k + 1]
                 w = torch.empty(fan_out, fan_in, dtype=self.weights[k].dtype)  # nn.Linear layout (out, in)
-                nn.init.kaiming_uniform_(w, a=math.sqrt(5), generator=generator)
-                bound = 1.0 / math.sqrt(fan_in)
-                b = torch.empty(fan_out, dtype=self.biases[k].dtype).uniform_(-bound, bound, generator=generator)
+                b = torch.zeros(fan_out, dtype=self.biases[k].dtype)
+                if self.init == "glorot":
+                    nn.init.xavier_uniform_(w, generator=generator)
+                else:
+                    nn.init.kaiming_uniform_(w, a=math.sqrt(5), generator=generator)
+                    bound = 1.0 / math.sqrt(fan_in)
+                    b.uniform_(-bound, bound, generator=generator)
                 self.weights[k][i, :fan_in, :fan_out] = w.t().to(self.weights[k].device)
                 self.biases[k][i, 0, :fan_out] = b.to(self.biases[k].device)
 
@@ -148,7 +162,8 @@ class JointNets(nn.Module):
     """
 
     def __init__(self, obs_dims: Sequence[int], act_dim: int, hidden: Sequence[int] = (64, 64), *,
-                 adversary: bool = False, generator: torch.Generator | None = None, device=None, dtype=None):
+                 adversary: bool = False, generator: torch.Generator | None = None, device=None, dtype=None,
+                 init: str = "torch"):
         super().__init__()
         self.obs_dims = [int(k) for k in obs_dims]
         self.n = len(self.obs_dims)
@@ -159,7 +174,7 @@ class JointNets(nn.Module):
         self.obs_max = max(self.obs_dims)
         self.obs_total = sum(self.obs_dims)
         self.has_adversary = bool(adversary)
-        n, kw = self.n, dict(generator=generator, device=device, dtype=dtype)
+        n, kw = self.n, dict(generator=generator, device=device, dtype=dtype, init=init)
         self.actors = StackedMLP(n, self.obs_max, self.act_dim, self.hidden, in_dims=self.obs_dims, **kw)
         self.critics = StackedMLP(n, self.obs_total + n * self.act_dim, 1, self.hidden, **kw)
         self.adversaries = (StackedMLP(n, self.obs_max, self.obs_max, self.hidden, in_dims=self.obs_dims,

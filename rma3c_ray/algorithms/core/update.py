@@ -37,13 +37,14 @@ import torch
 from rma3c_ray.perturbation.spec import check_budget
 from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
-from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip_grad_norm_per_tensor_,
-                     critic_loss, gumbel_softmax, m3ddpg_shift, polyak_, replace_own_action, sample_uniform,
-                     td_target)
+from .losses import (actor_loss, adversary_loss, anchored_actor_loss, clip_grad_norm_per_agent_,
+                     clip_grad_norm_per_tensor_, critic_loss, gumbel_softmax, m3ddpg_shift, polyak_,
+                     replace_own_action, sample_uniform, saturation_penalty, smoothness_penalty, td_target)
 from .nets import JointNets, StackedMLP
 
 __all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "OwnActionCritic", "next_joint_action",
-           "critic_step", "actor_step", "adversary_step", "simultaneous_gda_step", "adversarial_joint_action",
+           "critic_step", "actor_step", "adversary_step", "simultaneous_gda_step",
+           "robust_actor_step", "penalised_adversary_step", "adversarial_joint_action",
            "polyak_pairs", "mean_metrics", "make_optimizers", "grad_reverse", "adversary_diagnostics", "CLIPPERS"]
 
 # UpdateConfig.grad_clip_per -> how a network's gradients are clipped (per agent network, or per tensor slice)
@@ -73,6 +74,10 @@ class UpdateConfig:
     teams: Optional[Sequence[int]] = field(default=None)  # team id per agent; None = one team
     train_actors: bool = True         # False: actors frozen, only critics (+ adversaries) learn, i.e. RMA3C's
     #                                   adversary update against a FIXED policy (best response, Prop 4.1)
+    # robust variants of RMA3C (issue #14; 0 = off, the paper's losses): see the RMA3C config
+    clean_anchor: float = 0.0         # k of ``anchored_actor_loss``: weight of the actor's clean-observation loss
+    smooth_weight: float = 0.0        # weight of ``smoothness_penalty`` ||pi(o) - pi(rho)||^2 in the actor loss
+    saturation_weight: float = 0.0    # weight of ``saturation_penalty`` mean chi(o)^2 in the adversary loss
 
     def __post_init__(self):
         if not 0.0 <= self.gamma <= 1.0:
@@ -86,6 +91,10 @@ class UpdateConfig:
             raise ValueError(f"grad_clip must be > 0 or None, got {self.grad_clip}")
         if self.grad_clip_per not in CLIPPERS:
             raise ValueError(f"grad_clip_per must be one of {tuple(CLIPPERS)}, got {self.grad_clip_per!r}")
+        if not 0.0 <= self.clean_anchor <= 1.0:
+            raise ValueError(f"clean_anchor must lie in [0, 1], got {self.clean_anchor}")
+        if self.smooth_weight < 0 or self.saturation_weight < 0:
+            raise ValueError("smooth_weight and saturation_weight must be >= 0")
 
 
 class PreparedBatch(NamedTuple):
@@ -252,6 +261,48 @@ def adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, ow
     loss.sum().backward()
     _clip_and_step(opt, nets.adversaries, cfg)
     return {"adversary_loss": loss.detach().mean()}
+
+
+def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, rho: torch.Tensor,
+                      own: OwnActionCritic, generator) -> Metrics:
+    """One step of every actor with the robust terms of RMA3C's variants (rho: the adversary's perturbed
+    observation, no gradient into it):
+        (1 - k) L(Q(o, GS(pi(rho)))) + k L(Q(o, GS(pi(o)))) + w_s mean_b ||softmax pi(o) - softmax pi(rho)||^2,
+    L the paper's actor loss (``anchored_actor_loss``, ``smoothness_penalty``; k = ``clean_anchor``, w_s =
+    ``smooth_weight``). The Gumbel draws: rho's first (as ``actor_step``), then o's (only when k > 0)."""
+    k, w_s = float(cfg.clean_anchor), float(cfg.smooth_weight)
+    logits_r = nets.actors(rho)
+    q_r = own.batch_mean(gumbel_softmax(logits_r, _noise(nets, rho.shape[1], generator)))
+    logits_c = nets.actors(p.obs) if (k > 0 or w_s > 0) else None
+    out: Metrics = {}
+    if k > 0:
+        q_c = own.batch_mean(gumbel_softmax(logits_c, _noise(nets, rho.shape[1], generator)))
+        loss = anchored_actor_loss(q_r, q_c, logits_r, logits_c, k, cfg.logits_reg)
+        out["actor_clean_q_mean"] = q_c.detach().mean()
+    else:
+        loss = actor_loss(q_r, logits_r, cfg.logits_reg)
+    if w_s > 0:
+        smooth = smoothness_penalty(logits_c, logits_r)
+        loss = loss + w_s * smooth
+        out["actor_smoothness"] = smooth.detach().mean()
+    _zero_grad(nets.actors)
+    loss.sum().backward()
+    _clip_and_step(opt, nets.actors, cfg)
+    return {"actor_loss": loss.detach().mean(), "actor_q_mean": q_r.detach().mean(), **out}
+
+
+def penalised_adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, own: OwnActionCritic,
+                             generator, chi: torch.Tensor) -> Metrics:
+    """``adversary_step`` plus the anti-saturation term: loss = mean Q_i(o, GS(pi_i(rho_i)), a_-i) +
+    w chi^2 (``saturation_penalty``, w = ``saturation_weight``), chi = chi(o) live, rho built from it."""
+    rho = perturb_obs(p.obs, chi, cfg.d, nets.obs_mask)
+    a = gumbel_softmax(nets.actors(rho, frozen=True), _noise(nets, rho.shape[1], generator))
+    pen = saturation_penalty(chi, nets.obs_mask)
+    loss = adversary_loss(own.batch_mean(a)) + float(cfg.saturation_weight) * pen
+    _zero_grad(nets.adversaries)
+    loss.sum().backward()
+    _clip_and_step(opt, nets.adversaries, cfg)
+    return {"adversary_loss": loss.detach().mean(), "adversary_preact_sq": pen.detach().mean()}
 
 
 class _GradReverse(torch.autograd.Function):

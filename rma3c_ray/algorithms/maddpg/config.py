@@ -14,6 +14,7 @@ from ray.util import log_once
 
 from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
 from rma3c_ray.algorithms.common.task_config import TaskSettings
+from rma3c_ray.algorithms.core.nets import INITS
 from rma3c_ray.algorithms.core.update import CLIPPERS
 from rma3c_ray.algorithms.maddpg.learner import MADDPGTorchLearner
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs
@@ -27,14 +28,15 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
     (``train_batch_size_per_learner``), buffer_size 1e6, warmup_steps 1024*25 transitions before the first
     update, train_every 100 env steps per update round, grad_clip 0.5 (per agent, per network;
     grad_clip_per "tensor" clips each weight and bias on its own, as openai/maddpg and the authors' code do),
-    logits_reg 1e-3 (actor logits regulariser).
+    logits_reg 1e-3 (actor logits regulariser), init "torch" (nn.Linear's default; "glorot": TF's glorot-uniform
+    weights and zero biases, as openai/maddpg and the authors' code).
     steps_per_iteration: env steps sampled per ``train()`` iteration (1000 = 40 episodes).
     """
 
     algo_name = "maddpg"
     has_adversary = False
     SETTINGS = ("actor_lr", "critic_lr", "gamma", "tau", "hidden", "train_batch_size_per_learner", "buffer_size",
-                "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration")
+                "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration", "init")
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or self.default_algo_class)
@@ -53,6 +55,7 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         self.grad_clip_per = "network"
         self.logits_reg = 1e-3
         self.steps_per_iteration = 1000
+        self.init = "torch"
         # sampling: one local env runner with 4 vectorized env copies; remote runners via env_runners()
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 4
@@ -67,7 +70,7 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
     def get_default_rl_module_spec(self):
         info = self.task_info()
         spec = RLModuleSpec(**module_spec_kwargs(info["obs_dims"], info["act_dim"], self.hidden,
-                                                 self.has_adversary))
+                                                 self.has_adversary, self.init))
         return MultiRLModuleSpec(rl_module_specs={MODULE_ID: spec})
 
     def get_multi_rl_module_spec(self, *, env=None, spaces=None, inference_only=False):
@@ -106,6 +109,9 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         need(isinstance(self.grad_clip_per, str) and self.grad_clip_per in CLIPPERS,
              f"grad_clip_per must be 'network' (each agent's network as a whole) or 'tensor' (each weight and "
              f"bias on its own, as the authors' code), got {self.grad_clip_per!r}")
+        need(isinstance(self.init, str) and self.init in INITS,
+             f"init must be one of {', '.join(INITS)} (torch: nn.Linear's default; glorot: the authors' TF init), "
+             f"got {self.init!r}")
         need(number(self.logits_reg) and self.logits_reg >= 0,
              f"logits_reg must be >= 0 (paper: 1e-3), got {self.logits_reg!r}")
         b = self.train_batch_size_per_learner

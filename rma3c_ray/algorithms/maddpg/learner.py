@@ -38,12 +38,21 @@ class MADDPGTorchLearner(TorchLearner):
         super().build()
         cfg = self.config
         self.update_cfg = self._update_config()
-        self.update_rule = self.UPDATE_RULE(self.update_cfg)
+        self.update_rule = self.rule_class()(self.update_cfg)
         self.perturber = build_perturber(cfg, self.module[MODULE_ID].nets, device=self._device)
         self.generator = torch.Generator(device=self._device)
         self.generator.manual_seed(int(cfg.seed or 0) + 7919)
         self._last_metrics: dict = {}
         self._num_updates = 0
+
+    def rule_class(self) -> type[MADDPGUpdate]:
+        """hook: the rule class this learner runs for its config (``UPDATE_RULE``, or a variant of it)."""
+        return self.UPDATE_RULE
+
+    def set_budget(self, d: float) -> bool:
+        """The budget d of the rule's perturbation from now on (RMA3C's budget ramp)."""
+        self.update_cfg.d = float(d)
+        return True
 
     def _update_config(self) -> UpdateConfig:
         """The rule's hyperparameters from the config's ``update_kwargs()``. A config may still name its

@@ -116,7 +116,8 @@ class MADDPG(FamilyAlgorithm, Algorithm):
     # ------------------------------------------------------------------------------ checkpoints
     def export_settings(self) -> dict:
         c = self.config
-        return {"hidden": list(c.hidden), "d": c.d, "reward_mode": c.reward_mode, "episode_len": c.episode_len}
+        return {"hidden": list(c.hidden), "d": c.d, "reward_mode": c.reward_mode, "episode_len": c.episode_len,
+                "noise_std": c.noise_std, "noise_low": c.noise_low, "noise_high": c.noise_high}
 
     def _save_extra(self, path: Path) -> dict:
         """The replay buffer and the sampling RNG, which new-stack checkpoints leave out."""
@@ -134,7 +135,9 @@ class MADDPG(FamilyAlgorithm, Algorithm):
         network in MADDPG, M3DDPG and RMA3C, so a MADDPG config builds it for all three (an RMA3C policy is
         tested WITHOUT its own adversary unless that is the test perturbation)."""
         meta = policy["meta"]
-        settings = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
+        # the test noise is the training run's (the authors' preset: std 1.0); older policies: the defaults
+        settings = {k: v for k, v in meta["settings"].items()
+                    if k in ("hidden", "reward_mode", "episode_len", "noise_std", "noise_low", "noise_high")}
         settings["d"] = meta["settings"]["d"] if d is None else d
         settings["num_envs_per_env_runner"] = num_envs
         runner = JointEnvRunner(config=MADDPGConfig.for_task(meta["task"], seed, perturb, settings), worker_index=0)

@@ -17,12 +17,12 @@ LEARNER_ONLY = ("nets.critics", "nets.target_actors", "nets.target_critics", "ne
 
 
 class JointModule(TorchRLModule, InferenceOnlyAPI):
-    """model_config: obs_dims (list), act_dim, hidden (list), adversary (bool)."""
+    """model_config: obs_dims (list), act_dim, hidden (list), adversary (bool), init ("torch" | "glorot")."""
 
     def setup(self):
         cfg = self.model_config
         self.nets = JointNets(list(cfg["obs_dims"]), int(cfg["act_dim"]), hidden=tuple(cfg["hidden"]),
-                              adversary=bool(cfg["adversary"]))
+                              adversary=bool(cfg["adversary"]), init=cfg.get("init", "torch"))
         if self.inference_only:
             for attr in LEARNER_ONLY:
                 name = attr.split(".", 1)[1]
@@ -37,13 +37,16 @@ class JointModule(TorchRLModule, InferenceOnlyAPI):
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, *, d: float, perturber=None, use_own_adversary: bool = True,
-            explore: bool = True, generator=None):
+            explore: bool = True, generator=None, own_mask: torch.Tensor | None = None):
         """obs (n, E, obs_max) TRUE observations -> (soft actions (n, E, act_dim), perturbed obs).
         The agent sees o + d*tanh(chi(o)) with its own adversary (RMA3C training) or the fixed perturber
-        (baselines; any policy at evaluation)."""
+        (baselines; any policy at evaluation). ``own_mask`` (1, E, 1) bool: the env copies that act under the
+        own adversary (the others see o; None: all)."""
         nets = self.nets
         if use_own_adversary and nets.adversaries is not None:
             seen = nets.perturb(obs, d)
+            if own_mask is not None:
+                seen = torch.where(own_mask, seen, obs)
         elif perturber is not None:
             seen = perturber(nets, obs, target=False, generator=generator)
         else:
@@ -54,7 +57,7 @@ class JointModule(TorchRLModule, InferenceOnlyAPI):
         return torch.softmax(logits, dim=-1), seen
 
 
-def module_spec_kwargs(obs_dims, act_dim, hidden, adversary) -> dict:
+def module_spec_kwargs(obs_dims, act_dim, hidden, adversary, init: str = "torch") -> dict:
     """Arguments for an RLModuleSpec of JointModule (spaces are informational: the module reads model_config)."""
     total = int(np.sum(obs_dims))
     return dict(
@@ -62,5 +65,5 @@ def module_spec_kwargs(obs_dims, act_dim, hidden, adversary) -> dict:
         observation_space=gym.spaces.Box(-np.inf, np.inf, (total,), np.float32),
         action_space=gym.spaces.Box(0.0, 1.0, (len(obs_dims) * act_dim,), np.float32),
         model_config={"obs_dims": list(map(int, obs_dims)), "act_dim": int(act_dim), "hidden": list(hidden),
-                      "adversary": bool(adversary)},
+                      "adversary": bool(adversary), "init": init},
     )

@@ -139,8 +139,14 @@ class MAPPOConfig(TaskSettings, PPOConfig):
         cfg = {"task": self.task, "reward_mode": self.reward_mode, "max_cycles": self.episode_len,
                "action_mode": "discrete", "d": self.d}
         spec = parse_perturb(self.train_perturb)
+        if spec.mode == "noise" and not self.noise_in_rollouts:
+            raise UserError("mappo perturbs inside the env, so its updates see what its rollouts saw; "
+                            "noise_in_rollouts false is for the MADDPG family")
         if spec.mode == "noise":
             cfg.update(perturb="noise", noise_std=self.noise_std, noise_low=self.noise_low, noise_high=self.noise_high)
+        elif spec.mode == "noise+adversary":
+            raise UserError("mappo perturbs inside the env, where noise+adversary is not built; test it under "
+                            "noise or adversary:<chi*>")
         elif spec.mode == "adversary":
             cfg.update(perturb="adversary", adversary=FrozenChiStar.from_checkpoint(spec.source, self.task_info(), self.d))
         return cfg

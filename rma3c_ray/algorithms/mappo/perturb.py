@@ -10,8 +10,8 @@ learners; it is picklable, so it travels to remote env runners inside ``env_conf
 
 from __future__ import annotations
 
-from rma3c_ray.algorithms.common.perturbers import adversary_network, chi_star_perturber
-from rma3c_ray.perturbation.chi_star import Resolver, load_adversaries
+from rma3c_ray.algorithms.common.perturbers import adversary_network, chi_star_perturber, chi_star_state
+from rma3c_ray.perturbation.chi_star import Resolver
 from rma3c_ray.perturbation.torch_perturber import EnvSideChiStar
 
 
@@ -26,6 +26,5 @@ class FrozenChiStar(EnvSideChiStar):
     def from_checkpoint(cls, source: str, task_info: dict, d: float,
                         resolve: Resolver | None = None) -> "FrozenChiStar":
         """chi* of a checkpoint (``resolve``: see ``perturbation.chi_star.load_policy``), checked against the
-        task's observation sizes."""
-        blob = load_adversaries(source, {"obs_dims": task_info["obs_dims"]}, resolve)
-        return cls(blob["state_dict"], task_info["agents"], task_info["obs_dims"], d)
+        task's observation sizes, or of ``random[:seed]``."""
+        return cls(chi_star_state(source, task_info, resolve), task_info["agents"], task_info["obs_dims"], d)

@@ -14,6 +14,7 @@ from rma3c_ray.algorithms.core.nets import JointNets, StackedMLP
 from rma3c_ray.algorithms.core.update import (Metrics, OwnActionCritic, Perturber, PreparedBatch,
                                               adversary_diagnostics, adversary_step, simultaneous_gda_step)
 from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
+from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
 
 class RMA3CUpdate(MADDPGUpdate):
@@ -68,9 +69,21 @@ class RMA3CUpdate(MADDPGUpdate):
         # The actor step and the adversary step that follows it see the same adversary chi_t, so its forward
         # pass is shared: the actor step gets rho detached (adversary frozen), the adversary step
         # backpropagates through the same graph after the actor's update (identical values).
-        rho = nets.perturb(p.obs, cfg.d, target=False, frozen=False)
-        return [self.actor_update(nets, opts["actor"], p, None, generator, own=own, o_pi=rho.detach()),
-                adversary_step(nets, opts["adversary"], p, cfg, own, generator, rho=rho)]
+        chi = nets.adversaries(p.obs)
+        rho = perturb_obs(p.obs, chi, cfg.d, nets.obs_mask)
+        return [self.actor_gda(nets, opts["actor"], p, own, rho.detach(), generator),
+                self.adversary_gda(nets, opts["adversary"], p, own, rho, chi, generator)]
+
+    # ---- hooks of the alternating GDA iteration (the robust variants override them: ``robust.py``) ----------
+    def actor_gda(self, nets: JointNets, opt, p: PreparedBatch, own: OwnActionCritic, rho: torch.Tensor,
+                  generator) -> Metrics:
+        """The actor's descent step on rho (detached): the paper's actor loss."""
+        return self.actor_update(nets, opt, p, None, generator, own=own, o_pi=rho)
+
+    def adversary_gda(self, nets: JointNets, opt, p: PreparedBatch, own: OwnActionCritic, rho: torch.Tensor,
+                      chi: torch.Tensor, generator) -> Metrics:
+        """The adversary's ascent step; rho = o + d tanh(chi) with chi = chi(o) live (its graph is reused)."""
+        return adversary_step(nets, opt, p, self.cfg, own, generator, rho=rho)
 
     def target_pairs(self, nets: JointNets) -> list[tuple[StackedMLP, StackedMLP]]:
         return super().target_pairs(nets) + [(nets.target_adversaries, nets.adversaries)]

@@ -61,15 +61,19 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     grid = tables.Grid.build(trials)
     files: list[Path] = []
     table_list, table_info = _write_tables(grid, out, files, log)
+    robust_md = tables.robustness_md(grid)
+    if robust_md:
+        for ext, text in (("md", robust_md), ("csv", tables.robustness_csv(grid))):
+            _write(out / f"{tables.ROBUSTNESS_NAME}.{ext}", text, files, log)
     stat_rows, stat_files = _write_stats(grid, out, files, log)
     if grid.cells:
         _write(out / "results.csv", tables.results_csv(grid), files, log)
-    plot_files = _write_plots(grid, out, log)
+    plot_files = _write_plots(grid, out, log, {v["task"]: v["mean"] for v in random.values()})
     files += plot_files
 
     summary = _summary(sweep, uri, data, grid, trials, stat_rows, table_info, plot_files)
     summary["random_policy"] = random
-    report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out)
+    report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out, robust_md)
     report_md += _random_md(summary["random_policy"])
     _write(out / "report.md", report_md, files, log)
     summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
@@ -115,10 +119,11 @@ def _write_stats(grid, out: Path, files: list, log) -> tuple[list, list]:
     return stat_rows, stat_files
 
 
-def _write_plots(grid, out: Path, log) -> list:
+def _write_plots(grid, out: Path, log, random: dict | None = None) -> list:
+    """Every plot, each with the random policy's return per task (``random``) as a reference line."""
     plot_files = []
-    for fn in (plots.training_curves, plots.robustness_bars, plots.budget_plots):
-        made = fn(grid, out)
+    for fn in (plots.training_curves, plots.robustness_bars, plots.budget_plots, plots.robustness_frontier):
+        made = fn(grid, out, random=random)
         for p in made:
             log(f"wrote {p}")
         plot_files += made
@@ -185,7 +190,8 @@ def _random_md(ref: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out: Path) -> str:
+def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out: Path,
+               robust_md: str = "") -> str:
     c = data["counts"]
     L = [f"# Sweep report: {sweep.get('name')}", "",
          f"- MLflow experiment: `{sweep.get('experiment')}` (id {data['experiment_id']}), parent run "
@@ -239,6 +245,8 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
             L.append(tables.table_md(t, grid))
             L += [f"Files: [{t.name}.csv]({t.name}.csv), [{t.name}.tex]({t.name}.tex), "
                   f"all cells with CIs in [results.csv](results.csv)", ""]
+    if robust_md:
+        L += [robust_md, f"Files: [{tables.ROBUSTNESS_NAME}.csv]({tables.ROBUSTNESS_NAME}.csv)", ""]
     if stat_rows:
         L += [tables.stats_md(stat_rows, grid).replace("### ", "## ", 1),
               "Files: " + ", ".join(f"[{p.name}]({p.name})" for p in stat_files), ""]

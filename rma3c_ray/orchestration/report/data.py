@@ -13,7 +13,8 @@ import yaml
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY
 
-TEST_MODES = ("none", "noise", "chistar", "best_response")
+# test modes as MLflow metric keys (``sweep.spec.EVAL_METRIC_KEY``), in table order
+TEST_MODES = ("none", "noise", "own", "noise_own", "chistar", "noise_chistar", "chistar_random", "best_response")
 TEST_FIELDS = ("mean", "std_episodes", "std_runs", "episodes", "runs")
 TRAIN_METRIC = "train/return_last1000"
 TRAIN_EPISODES_METRIC = "train/episodes_last1000"
@@ -21,7 +22,7 @@ CURVE_Y = "episode_return_mean"
 CURVE_X = "episodes_lifetime"
 ALGO_LABELS = {"rma3c": "RMA3C", "maddpg": "MADDPG", "m3ddpg": "M3DDPG", "mappo": "MAPPO"}
 ALGO_ORDER = ("rma3c", "maddpg", "m3ddpg", "mappo")
-MODE_ORDER = ("none", "noise", "chi*")
+MODE_ORDER = ("none", "noise", "chi*", "random chi*")
 RMA3C = "RMA3C"
 
 
@@ -119,6 +120,8 @@ class Trial:
 
 def mode_kind(train_mode: str) -> str:
     m = (train_mode or "none").lower()
+    if m in ("chi*-random", "adversary:random") or m.startswith("adversary:random:"):
+        return "random chi*"
     if m.startswith("chi") or m.startswith("adversary"):  # the sweep tags "chi*"; plain train runs "adversary:..."
         return "chi*"
     if m.startswith("noise"):
@@ -133,7 +136,7 @@ def method_label(algo: str, train_mode: str, style: str = "ascii") -> str:
     if kind == "none":
         return name
     if style == "tex":
-        suffix = {"noise": r"$\mathcal{N}$", "chi*": r"$\chi^*$"}.get(kind, kind)
+        suffix = {"noise": r"$\mathcal{N}$", "chi*": r"$\chi^*$", "random chi*": r"random $\chi^*$"}.get(kind, kind)
     else:
         suffix = {"noise": "N", "chi*": "chi*"}.get(kind, kind)
     return f"{name} w/ {suffix}"

@@ -58,6 +58,13 @@ def _row_slug(grid: Grid, rk) -> str:
     return slug(group if len(grid.groups) > 1 else "", task, f"d{_fmt_d(d)}" if len(grid.d_values) > 1 else "")
 
 
+def _random_line(ax, random: dict | None, task: str, axis: str = "y") -> None:
+    """The uniformly random policy's return on ``task`` as a dashed reference line (the floor to clear)."""
+    if random and task in random:
+        (ax.axhline if axis == "y" else ax.axvline)(random[task], color="gray", ls="--", lw=1.0,
+                                                    label="random policy" if axis == "y" else None)
+
+
 def common_grid_curves(curves: list[tuple], points: int = GRID_POINTS):
     """Interpolate each seed's (episodes, return) curve onto one episode grid spanning the range every seed
     covers; returns (grid, values [seeds x points]) or None when the seeds share no range."""
@@ -69,7 +76,7 @@ def common_grid_curves(curves: list[tuple], points: int = GRID_POINTS):
     return g, np.vstack([np.interp(g, x, y) for x, y in curves])
 
 
-def training_curves(grid: Grid, out: Path, log=print) -> list[Path]:
+def training_curves(grid: Grid, out: Path, log=print, random: dict | None = None) -> list[Path]:
     files = []
     for rk in grid.rows:
         per_method = {}
@@ -97,6 +104,7 @@ def training_curves(grid: Grid, out: Path, log=print) -> list[Path]:
             drawn += 1
         if not drawn:
             continue
+        _random_line(ax, random, rk[1])
         ax.set_xlabel("training episodes")
         ax.set_ylabel("mean episode return")
         ax.set_title(f"Training: {_row_title(grid, rk)} (mean over seeds, 95% t-interval)", fontsize=9)
@@ -106,7 +114,7 @@ def training_curves(grid: Grid, out: Path, log=print) -> list[Path]:
     return files
 
 
-def robustness_bars(grid: Grid, out: Path) -> list[Path]:
+def robustness_bars(grid: Grid, out: Path, random: dict | None = None) -> list[Path]:
     files = []
     for rk in grid.rows:
         modes = [e for e in TEST_MODES if any(grid.get(rk, m, e) for m in grid.methods)]
@@ -129,6 +137,7 @@ def robustness_bars(grid: Grid, out: Path) -> list[Path]:
         ax.set_ylabel("mean test episode return")
         ax.set_title(f"Robustness: {_row_title(grid, rk)} (error bar: std across seeds)", fontsize=9)
         ax.axhline(0, color="black", lw=0.6)
+        _random_line(ax, random, rk[1])
         ax.grid(axis="y", alpha=0.3)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=min(len(methods), 4),
                   frameon=False)
@@ -136,7 +145,7 @@ def robustness_bars(grid: Grid, out: Path) -> list[Path]:
     return files
 
 
-def budget_plots(grid: Grid, out: Path) -> list[Path]:
+def budget_plots(grid: Grid, out: Path, random: dict | None = None) -> list[Path]:
     """Test return against the budget d, per task, where some method was run with more than one d."""
     files = []
     for task in sorted({rk[1] for rk in grid.rows}, key=task_sort_key):
@@ -166,10 +175,55 @@ def budget_plots(grid: Grid, out: Path) -> list[Path]:
                 ax.errorbar([p[0] for p in pts], [p[1].mean for p in pts],
                             yerr=[p[1].std_seeds if p[1].n >= 2 else 0.0 for p in pts], marker="o", capsize=3,
                             label=_label(label), color=_color(grid, m), ls=style)
+            _random_line(ax, random, task)
             ax.set_xlabel("perturbation budget d")
             ax.set_ylabel("mean test episode return")
             ax.set_title(f"{TASK_LABELS.get(task, task)}: test under {_label(EVAL_LABELS[e])}", fontsize=9)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
         files.append(_save(fig, out / f"budget_{slug(task)}.png"))
+    return files
+
+
+def robustness_frontier(grid: Grid, out: Path, random: dict | None = None) -> list[Path]:
+    """Clean test return (x) against best-response test return (y), per task: one small point per seed, and per
+    (group, method) the mean with its 95% bootstrap CI on both axes. Up and to the right is better; the random
+    policy's return is drawn on both axes. The robustness frontier at a glance (issue #14)."""
+    files = []
+    for task in sorted({rk[1] for rk in grid.rows}, key=task_sort_key):
+        rows = [rk for rk in grid.rows if rk[1] == task]
+        series = []
+        for rk in rows:
+            for m in grid.methods:
+                t_by_seed = {t.seed: t for t in grid.trials if (t.group, t.task, t.d) == rk and t.method == m}
+                pts = [(t.test("none")["mean"], t.test("best_response")["mean"]) for t in t_by_seed.values()
+                       if t.test("none") and t.test("best_response")]
+                if pts:
+                    series.append((rk, m, np.array(pts)))
+        if not series:
+            continue
+        fig = _figure(6.4, 5.0)
+        ax = fig.add_subplot(111)
+        markers = "osD^vP*X"
+        many_rows = len({s[0] for s in series}) > 1  # groups (variants) or budgets: one colour per series
+        for i, (rk, m, pts) in enumerate(series):
+            where = [rk[0]] if len(grid.groups) > 1 else []
+            where += [f"d = {_fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
+            label = _label(m) + (f" [{', '.join(where)}]" if where else "") + f" (n={len(pts)})"
+            color, marker = (f"C{i % 10}" if many_rows else _color(grid, m)), markers[i % len(markers)]
+            ax.scatter(pts[:, 0], pts[:, 1], s=12, color=color, alpha=0.45, marker=marker, lw=0)
+            mx, my = pts.mean(axis=0)
+            cx, cy = stats.bootstrap_mean_ci(pts[:, 0]), stats.bootstrap_mean_ci(pts[:, 1])
+            xerr = None if cx is None else [[mx - cx[0]], [cx[1] - mx]]
+            yerr = None if cy is None else [[my - cy[0]], [cy[1] - my]]
+            ax.errorbar([mx], [my], xerr=xerr, yerr=yerr, color=color, marker=marker, ms=7, capsize=3, label=label)
+        _random_line(ax, random, task, "y")
+        _random_line(ax, random, task, "x")
+        ax.set_xlabel("clean test return")
+        ax.set_ylabel("test return under the policy's own best response")
+        ax.set_title(f"Robustness frontier: {TASK_LABELS.get(task, task)} (mean, 95% bootstrap CI; dots: seeds)",
+                     fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        files.append(_save(fig, out / f"frontier_{slug(task)}.png"))
     return files

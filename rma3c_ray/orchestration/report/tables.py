@@ -13,10 +13,12 @@ from rma3c_ray.orchestration.report.data import RMA3C, TEST_MODES, TRAIN_METRIC,
 TASK_ORDER = ("cn", "cn4", "cn6", "et", "ka", "pd")
 TASK_LABELS = {"cn": "CN", "cn4": "CN (4 agents)", "cn6": "CN (6 agents)", "et": "ET", "ka": "KA", "pd": "PD"}
 EVALUATIONS = ("train",) + TEST_MODES
-EVAL_LABELS = {"train": "train (last 1000 ep.)", "none": "clean", "noise": "N", "chistar": "chi*",
-               "best_response": "best response"}
-EVAL_LABELS_MD = dict(EVAL_LABELS, chistar="χ\\*")
-EVAL_LABELS_TEX = dict(EVAL_LABELS, noise=r"$\mathcal{N}$", chistar=r"$\chi^*$")
+EVAL_LABELS = {"train": "train (last 1000 ep.)", "none": "clean", "noise": "N", "own": "own adversary",
+               "noise_own": "N + own adversary", "chistar": "chi*", "noise_chistar": "N + chi*",
+               "chistar_random": "random chi*", "best_response": "best response"}
+EVAL_LABELS_MD = dict(EVAL_LABELS, chistar="χ\\*", noise_chistar="N + χ\\*", chistar_random="random χ\\*")
+EVAL_LABELS_TEX = dict(EVAL_LABELS, noise=r"$\mathcal{N}$", chistar=r"$\chi^*$", noise_own=r"$\mathcal{N}$ + own adversary",
+                       noise_chistar=r"$\mathcal{N}$ + $\chi^*$", chistar_random=r"random $\chi^*$")
 
 
 @dataclass
@@ -466,6 +468,57 @@ def stats_tex(rows: list[dict], grid: Grid) -> str:
         lines.append(" & ".join(vals) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}}", r"\end{table}", ""]
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ robustness
+
+ROBUSTNESS_NAME = "table7_robustness"
+
+
+def robustness_rows(grid: Grid) -> tuple[list, list]:
+    """The robustness table, one row per (group, task, d, method), one column per test evaluation, as issue #14's
+    evidence (and the authors' Tables 1-2) lays it out: clean, N, own adversary, N + own, chi*, N + chi*, random
+    chi*, best response. Returns (evaluations with data, [(row key, method, {evaluation: Cell})]); empty without
+    an own-adversary or best-response result (then the per-evaluation tables say it all)."""
+    if not any(k[2] in ("own", "noise_own", "best_response", "chistar_random") for k in grid.cells):
+        return [], []
+    evals = [e for e in TEST_MODES if any(k[2] == e for k in grid.cells)]
+    rows = []
+    for rk in grid.rows:
+        for m in grid.methods:
+            cells = {e: grid.get(rk, m, e) for e in evals if grid.get(rk, m, e) is not None}
+            if cells:
+                rows.append((rk, m, cells))
+    return evals, rows
+
+
+def robustness_md(grid: Grid) -> str:
+    evals, rows = robustness_rows(grid)
+    if not rows:
+        return ""
+    head = ["group", "task", "d", "method"] + [EVAL_LABELS_MD[e] for e in evals]
+    lines = ["### Robustness: every test of every method (one row each; RMA3C's own adversary in its own columns)",
+             "", "| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
+    for rk, m, cells in rows:
+        vals = [_md_escape(rk[0]), TASK_LABELS.get(rk[1], rk[1]), _fmt_d(rk[2]), md_method(m)]
+        lines.append("| " + " | ".join(vals + [cell_md(cells.get(e), False) for e in evals]) + " |")
+    lines += ["", LEGEND + LEGEND_TEST + ".", ""]
+    return "\n".join(lines)
+
+
+def robustness_csv(grid: Grid) -> str:
+    evals, rows = robustness_rows(grid)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["group", "task", "d", "method"] + [f"{e} {f}" for e in evals for f in ("mean", "std_seeds", "n",
+                                                                                      "ci95_low", "ci95_high")])
+    for rk, m, cells in rows:
+        row = [rk[0], rk[1], _fmt_d(rk[2]), m]
+        for e in evals:
+            c = cells.get(e)
+            row += ["", "", "", "", ""] if c is None else [_num(c.mean), _num(c.std_seeds), str(c.n), *_ci_cells(c.ci)]
+        w.writerow(row)
+    return buf.getvalue()
 
 
 # ------------------------------------------------------------------------------------------------ long form

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY, SweepSpec, Trial, load_spec, rma3c_key
+from rma3c_ray.orchestration.sweep.spec import CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import ensure_writable, lock_dir
 from rma3c_ray.runs.settings import TrainArgs
@@ -68,7 +68,7 @@ class SweepDir:
 
 # ------------------------------------------------------------------------------------------ jobs (in Tune)
 def _rma3c_checkpoint(sd: SweepDir, t: Trial) -> str:
-    key = rma3c_key(t.group, t.task, t.seed, t.d)
+    key = t.chi_key
     done = sd.done(key)
     if done is None:
         raise RuntimeError(f"{t.key} needs the adversary of {key}, which has not finished")
@@ -89,7 +89,8 @@ def train_job(config: dict, ctx: dict) -> None:
     if sd.done(t.key):
         tune.report({"episodes": t.episodes, "skipped": 1})
         return
-    perturb = {"none": "none", "noise": "noise"}.get(t.train_mode) or f"adversary:{_rma3c_checkpoint(sd, t)}"
+    perturb = {"none": "none", "noise": "noise", "chi*-random": f"adversary:random:{t.seed}"}.get(t.train_mode) \
+        or f"adversary:{_rma3c_checkpoint(sd, t)}"
     run_dir = sd.trial_dir(t.key)
     started = time.time()
     last_report = [0.0]
@@ -141,8 +142,12 @@ def eval_job(config: dict, ctx: dict) -> None:
             continue
         if mode in ("none", "noise"):
             perturb = mode
-        elif mode == "chi*":
-            perturb = f"adversary:{_rma3c_checkpoint(sd, t)}"
+        elif mode in ("chi*", "noise+chi*"):  # the chi group's RMA3C adversary (for RMA3C in its own group: its own)
+            perturb = f"{mode.replace('chi*', 'adversary')}:{_rma3c_checkpoint(sd, t)}"
+        elif mode in ("own", "noise+own"):  # the policy's own co-trained adversary (the authors' RMA3C columns)
+            perturb = f"{mode.replace('own', 'adversary')}:{done['checkpoint']}"
+        elif mode == "chi*-random":  # a fresh, frozen adversary: what the authors' "w/ chi*" baselines faced
+            perturb = f"adversary:random:{t.seed}"
         else:  # best-response: a fresh adversary trained against this frozen policy (Prop 4.1's MDP)
             br_dir = out.parent / "best_response_adversary"
             train_best_response(done["checkpoint"], str(br_dir), episodes=t.br_episodes, seed=t.seed)
@@ -380,8 +385,7 @@ def _run_stages(spec: SweepSpec, sd: SweepDir, ctx: dict, quiet: bool) -> None:
               and sd.done(t.depends_on) is not None]
     _run_stage("train-chi*", train_job, second, ctx, spec, quiet)
     evals = [t.key for t in spec.trials if sd.done(t.key) is not None and not sd.evals_done(t)
-             and all(sd.done(rma3c_key(t.group, t.task, t.seed, t.d)) is not None
-                     for m in t.eval_modes if m == "chi*")]
+             and all(sd.done(t.chi_key) is not None for m in t.eval_modes if m in CHI_MODES)]
     _run_stage("eval", eval_job, evals, ctx, spec, quiet)
 
 

@@ -56,15 +56,18 @@ def _merge_group(defaults: dict, g: dict) -> dict:
     return out
 
 GROUP_KEYS = ("name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
-              "eval")
+              "eval", "chi_group")
 TOP_KEYS = GROUP_KEYS + ("description", "experiment", "groups", "resources", "checkpoint_every")
 EVAL_KEYS = ("modes", "episodes", "runs", "br_episodes")
 RESOURCE_KEYS = ("cpus_per_trial", "max_concurrent")
-TRAIN_MODES = ("none", "noise", "chi*")
-EVAL_MODES = ("none", "noise", "chi*", "best-response")
-# MLflow metric names allow no '*': test/<metric key>/...
-EVAL_METRIC_KEY = {"none": "none", "noise": "noise", "chi*": "chistar", "best-response": "best_response"}
-MODE_TAG = {"none": "none", "noise": "noise", "chi*": "chistar"}
+TRAIN_MODES = ("none", "noise", "chi*", "chi*-random")
+EVAL_MODES = ("none", "noise", "chi*", "noise+chi*", "own", "noise+own", "chi*-random", "best-response")
+CHI_MODES = ("chi*", "noise+chi*")  # the eval modes that need the chi group's RMA3C adversary
+OWN_MODES = ("own", "noise+own")    # the policy's own co-trained adversary: algorithms with has_adversary only
+# MLflow metric names allow no '*' or '+': test/<metric key>/...
+EVAL_METRIC_KEY = {"none": "none", "noise": "noise", "chi*": "chistar", "noise+chi*": "noise_chistar", "own": "own",
+                   "noise+own": "noise_own", "chi*-random": "chistar_random", "best-response": "best_response"}
+MODE_TAG = {"none": "none", "noise": "noise", "chi*": "chistar", "chi*-random": "chirandom"}
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 PAPER_EVAL = {"modes": ["none", "noise", "chi*"], "episodes": 2000, "runs": 10, "br_episodes": 2000}
 
@@ -86,11 +89,21 @@ class Trial:
     eval_episodes: int
     eval_runs: int
     br_episodes: int
+    chi_group: str = ""  # the group whose RMA3C trial is this trial's chi* ("": its own group)
+
+    @property
+    def chi_key(self) -> str:
+        """Key of the RMA3C trial whose adversary is this trial's chi* (train mode chi*, eval chi*, noise+chi*)."""
+        return rma3c_key(self.chi_group or self.group, self.task, self.seed, self.d)
+
+    @property
+    def needs_chi(self) -> bool:
+        return self.train_mode == "chi*" or any(m in CHI_MODES for m in self.eval_modes)
 
     @property
     def depends_on(self) -> str | None:
         """Key of the RMA3C trial whose adversary this trial trains against (chi*), if any."""
-        return rma3c_key(self.group, self.task, self.seed, self.d) if self.train_mode == "chi*" else None
+        return self.chi_key if self.train_mode == "chi*" else None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -242,8 +255,6 @@ def _eval(w, field, v, has_rma3c) -> dict:
     out["modes"] = _names(w, f"{field}.modes", out["modes"], EVAL_MODES, "evaluation modes")
     for k in ("episodes", "runs", "br_episodes"):
         _pos_int(w, f"{field}.{k}", out[k])
-    if "chi*" in out["modes"] and not has_rma3c:
-        w.fail(f"{field}.modes", "chi* tests against RMA3C's adversary: add rma3c to algorithms")
     return out
 
 
@@ -297,6 +308,13 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
                       _merge_group(defaults, g), trials, skipped)
     if not trials:
         w.fail("groups", "the sweep expands to no trials")
+    keys = {t.key for t in trials}
+    for t in trials:  # chi* comes from an RMA3C trial of the chi group with the same task, seed and d
+        if t.needs_chi and t.chi_key not in keys:
+            where = next((f"groups[{i}]" for i, g in enumerate(groups) if g.get("name", "main") == t.group), "")
+            field = f"{where}.chi_group" if t.chi_group else f"{where}.algorithms".lstrip(".")
+            w.fail(field, f"{t.key} tests or trains against chi*, the adversary of {t.chi_key}, which the sweep "
+                          f"does not train: add rma3c to group {t.chi_group or t.group!r}")
     return SweepSpec(name=name, experiment=experiment, description=description, cpus_per_trial=float(cpus),
                      max_concurrent=max_conc, checkpoint_every=ckpt_every, trials=trials, skipped=skipped, raw=data)
 
@@ -318,10 +336,16 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
     _check_keys(w, field("algo_settings"), per_algo, list(ALGORITHMS))
     for a, s in per_algo.items():
         _mapping(w, f"{field('algo_settings')}.{a}", s)
-    has_rma3c = "rma3c" in algos
+    chi_group = merged.get("chi_group", "")
+    if chi_group and (not isinstance(chi_group, str) or not NAME_RE.match(chi_group)):
+        w.fail(field("chi_group"), f"must name a group of this sweep, got {chi_group!r}")
+    has_rma3c = "rma3c" in algos or bool(chi_group)
     if "chi*" in modes and not has_rma3c and any(not ALGORITHMS[a].has_adversary for a in algos):
         w.fail(field("train_modes"), "chi* trains against RMA3C's adversary: add rma3c to algorithms")
     ev = _eval(w, field("eval"), merged.get("eval"), has_rma3c)
+    if any(m in CHI_MODES for m in ev["modes"]) and not has_rma3c:
+        w.fail(f"{field('eval')}.modes", "chi* tests against RMA3C's adversary: add rma3c to algorithms "
+                                         "(or name a chi_group)")
     for a in algos:
         for key in ("d", "seed", "task", "train_perturb"):
             if key in common or key in per_algo.get(a, {}):
@@ -344,17 +368,20 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
                 except UserError as e:
                     w.fail(field("algo_settings") if a in per_algo else field("settings"), f"{a} on {task}: {e}")
                 a_modes = ["none"] if spec.has_adversary else modes  # it trains against its own adversary
-                a_eval = tuple(x for x in ev["modes"] if not (x == "best-response" and spec.no_best_response))
+                a_eval = tuple(x for x in ev["modes"] if not (x == "best-response" and spec.no_best_response)
+                               and not (x in OWN_MODES and not spec.has_adversary))
                 for seed in seeds:
                     for m in a_modes:
                         trials.append(Trial(
                             key=trial_key(gname, a, task, seed, m, d), group=gname, algo=a, task=task,
                             seed=seed, train_mode=m, d=d, episodes=budgets[a], settings=settings,
                             eval_modes=a_eval, eval_episodes=ev["episodes"], eval_runs=ev["runs"],
-                            br_episodes=ev["br_episodes"]))
-                if len(a_eval) < len(ev["modes"]):
+                            br_episodes=ev["br_episodes"], chi_group=chi_group))
+                if "best-response" in ev["modes"] and "best-response" not in a_eval:
                     skipped.append((f"{gname}: best-response test of {a} on {task}",
                                     f"not available: {spec.no_best_response}"))
+                if any(m in OWN_MODES for m in ev["modes"]) and not spec.has_adversary:
+                    skipped.append((f"{gname}: own-adversary tests of {a} on {task}", "it has no adversary of its own"))
 
 
 def load_spec(path: str | Path) -> SweepSpec:

@@ -1,0 +1,23 @@
+# The authors' CN comparison (the paper's Tables 1-2) with the authors' protocol (docs/algorithms.md, "The
+# authors' protocol"): every run uses the authors' preset (adversary lr 0.01, per-tensor clipping, Glorot init,
+# noise std 1.0, "w/ N" noise in the updates only); the baselines "w/ chi*" train and test against a freshly
+# initialised, frozen adversary (adversary:random:<seed>), what their script most likely gave them; RMA3C is
+# tested as they report it: "w/ N" = noise then its own adversary, "w/ chi*" = its own adversary. Clean tests
+# and the best response are added (the paper reports neither). 5 seeds x 30k episodes (the paper: 100k).
+# Paper, CN: RMA3C w/ chi* -400.82, w/ N -390.20; MADDPG w/ chi* -537.56, w/ N -487.67.
+name: authors
+description: the paper's CN table with the authors' protocol (preset authors, random chi* baselines)
+algorithms: [rma3c, maddpg, m3ddpg]
+tasks: [cn]
+seeds: 5
+train_modes: [none, noise, chi*-random]
+episodes: 30000
+d: 1.0
+settings: {preset: authors}
+eval:
+  modes: [none, noise, own, noise+own, chi*-random, best-response]
+  episodes: 2000
+  runs: 10
+  br_episodes: 5000
+resources: {cpus_per_trial: 1}
+checkpoint_every: 20
