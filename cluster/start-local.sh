@@ -72,6 +72,8 @@ esac
 [ ${#TMPD} -le 60 ] || die "temp dir '$TMPD' is too long (${#TMPD} > 60 chars; Ray's socket paths would overflow)"
 mkdir -p "$TMPD"
 chmod 700 "$TMPD"
+# the marker stop-local.sh requires before it stops or deletes anything under DIR
+echo "rma3c-ray local cluster dir, made by cluster/start-local.sh on $(date -u +%FT%TZ)" > "$TMPD/.rma3c-ray-cluster"
 
 if [ -z "${RAY:-}" ]; then
   if [ -x "$repo/.venv/bin/ray" ]; then RAY=$repo/.venv/bin/ray; else RAY=$(command -v ray || true); fi

@@ -7,7 +7,9 @@
 # projects' `ray.init()` sessions). This script stops only the processes of THIS cluster: those recorded at
 # start (DIR/pids) and any whose command line points into DIR (Ray passes its session dir to each of them:
 # GCS, raylets, dashboard, agents; workers as the raylets' children). SIGTERM in Ray's order (raylets, the rest,
-# the GCS), SIGKILL for what is left after 8 s. --purge also deletes DIR.
+# the GCS), SIGKILL for what is left after 8 s. --purge also deletes DIR. It acts only on a DIR that
+# start-local.sh made (its marker file DIR/.rma3c-ray-cluster): any other directory is refused, so a mistyped
+# --temp-dir (/usr, a home directory) can neither kill the processes using it nor be deleted.
 set -euo pipefail
 
 TMPD=${RMA3C_RAY_TMP:-/tmp/rma3c-ray-$(id -u)}
@@ -27,6 +29,8 @@ TMPD=${TMPD%/}
 case "$TMPD" in
   ""|/|/tmp|/tmp/ray|/tmp/ray/*) die "refusing temp dir '$TMPD' (not a private cluster dir)" ;;
 esac
+[ -d "$TMPD" ] && [ ! -L "$TMPD" ] && [ -f "$TMPD/.rma3c-ray-cluster" ] ||
+  die "refusing temp dir '$TMPD': cluster/start-local.sh did not make it (no $TMPD/.rma3c-ray-cluster)"
 
 # This shell and its ancestors may carry DIR on their command line (e.g. `bash stop-local.sh --temp-dir=DIR`).
 self_and_parents=" $$ "

@@ -3,6 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import re
+
+# a name that becomes a path component (run directories, sweep and group names, Optuna studies): letters, digits,
+# '_', '-', '.', not starting with '.' (no "..", no hidden files), checked with fullmatch ("x\n" is no name)
+SAFE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
+
+
+def safe_name(value) -> str | None:
+    """``value`` if it is a SAFE_NAME, else None (the caller says which field, in its own words)."""
+    return value if isinstance(value, str) and SAFE_NAME.fullmatch(value) else None
 
 
 def positive_int(text: str) -> int:

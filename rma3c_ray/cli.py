@@ -11,6 +11,7 @@ import sys
 import threading
 import warnings
 
+from rma3c_ray import __version__
 from rma3c_ray.argtypes import positive_int, seed_type
 from rma3c_ray.errors import UserError
 
@@ -97,6 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.envs import ACTION_MODES, REWARD_MODES, TASKS
 
     p = _Parser(prog="rma3c-ray", description="Robust multi-agent RL under adversarial state perturbations.")
+    p.add_argument("--version", action="version", version=f"rma3c-ray {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     t = sub.add_parser("toy", help="exact solution of the paper's two-agent two-state toy game")

@@ -138,3 +138,10 @@ def test_sigterm_stops_any_command_like_ctrl_c():
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130 and err == "rma3c-ray: interrupted\n", err
+
+
+def test_version_is_the_packages():
+    from importlib.metadata import version
+
+    r = run("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"rma3c-ray {version('rma3c-ray')}"

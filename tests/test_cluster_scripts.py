@@ -160,6 +160,23 @@ def test_scripts_refuse_shared_temp_dirs():
     assert r.returncode == 2 and "--workers" in r.stderr
 
 
+def test_stop_refuses_a_directory_start_did_not_make(tmp_path):
+    """``--temp-dir /usr --purge`` used to kill every process with an argument under /usr, then rm -rf it."""
+    victim = tmp_path / "data"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("mine")
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)", str(victim / "keep.txt")])
+    try:
+        for target in (victim, tmp_path / "missing"):
+            r = subprocess.run(["bash", str(CLUSTER / "stop-local.sh"), "--temp-dir", str(target), "--purge"],
+                               capture_output=True, text=True, timeout=30)
+            assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+            assert "cluster/start-local.sh did not make it" in r.stderr
+        assert (victim / "keep.txt").read_text() == "mine" and sleeper.poll() is None
+    finally:
+        sleeper.kill()
+
+
 # ----------------------------------------------------------------------------------- manifests
 
 def _walk(node, path=""):

@@ -59,7 +59,7 @@ def test_export_of_a_study_with_a_fixed_budget_d_is_a_valid_sweep(tmp_path):
     from rma3c_ray.orchestration.search import export_sweep
     from rma3c_ray.orchestration.sweep.spec import load_spec
 
-    path = export_sweep(str(tmp_path / "best.yaml"), "rma3c", "cn", 100, {"d": 0.5, "actor_lr": 0.02}, "st")
+    path = export_sweep(str(tmp_path / "best.yaml"), "rma3c", "cn", 1100, {"d": 0.5, "actor_lr": 0.02}, "st")
     spec = load_spec(path)
     assert {t.d for t in spec.trials} == {0.5} and spec.trials[0].settings["actor_lr"] == 0.02
 
@@ -117,11 +117,27 @@ def test_tune_study_runs_continues_and_exports(tmp_path):
     (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--storage", "sqlite:////nonexistent/dir/o.db"],
      "Optuna storage"),
     (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--storage", "nosuchdb://x"], "Optuna storage"),
+    (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--study", "../up"], "--study must be"),
+    # two configurations used to "complete" with the random policy's identical value
+    (["--algo", "maddpg", "--env", "cn", "--trials", "2", "--episodes", "200"],
+     "--episodes: maddpg trains nothing in 200 episodes: its first update comes after the replay warm-up of 25600 "
+     "transitions (1024 episodes of 25 steps)"),
 ])
 def test_tune_bad_input_one_line(tmp_path, args, msg):
     r = subprocess.run(CLI + ["tune"] + args, cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert msg in r.stderr and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0
+
+
+def test_tune_uses_only_public_optuna_apis():
+    """Private pieces (``optuna.Trial(study, id)``, ``study._storage``, ``trial._trial_id``) break on Optuna
+    upgrades; the search asks, tells and reports through the public API only."""
+    import re
+    from pathlib import Path
+
+    src = (Path(__file__).resolve().parents[1] / "rma3c_ray/orchestration/search.py").read_text()
+    private = re.findall(r"\._(?:storage|trial_id|study_id|cached_frozen_trial)\b|optuna\.(?:trial\.)?Trial\(", src)
+    assert private == []
 
 
 def _running_trial(st, owner=None):
@@ -139,10 +155,9 @@ def test_abandoned_trials_fail_and_live_drivers_keep_theirs(tmp_path):
     import socket
     import time
 
-    from rma3c_ray.orchestration.search import GRACE_S, fail_abandoned_trials
+    from rma3c_ray.orchestration.search import BEAT_ATTR, GRACE_S, fail_abandoned_trials
 
-    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'o.db'}", heartbeat_interval=1, grace_period=2)
-    st = optuna.create_study(study_name="s", storage=storage)
+    st = optuna.create_study(study_name="s", storage=f"sqlite:///{tmp_path / 'o.db'}")
     host = socket.gethostname()
     dead = subprocess.Popen(["true"])
     dead.wait()
@@ -153,11 +168,12 @@ def test_abandoned_trials_fail_and_live_drivers_keep_theirs(tmp_path):
         t_remote = _running_trial(st, "another-host:4242")  # liveness known from its heartbeat only
         t_stale = _running_trial(st, "another-host:4243")
         t_orphan = _running_trial(st)  # a driver killed between ask() and recording itself
-        storage.record_heartbeat(t_stale._trial_id)
-        time.sleep(3)  # t_stale's heartbeat is now older than the grace period
+        t_stale.set_user_attr(BEAT_ATTR, time.time() - GRACE_S - 1)  # its last heartbeat: older than the grace
         for t in (t_live, t_remote):
-            storage.record_heartbeat(t._trial_id)
+            t.set_user_attr(BEAT_ATTR, time.time())
         assert fail_abandoned_trials(st) == sorted([t_dead.number, t_stale.number])
+        for t in (t_live, t_remote):  # their drivers keep beating
+            t.set_user_attr(BEAT_ATTR, time.time() + GRACE_S + 1)
         assert fail_abandoned_trials(st, now=time.time() + GRACE_S + 1) == [t_orphan.number]
         state = {t.number: t.state for t in st.get_trials()}
         assert state[t_live.number] == state[t_remote.number] == optuna.trial.TrialState.RUNNING

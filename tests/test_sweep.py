@@ -28,7 +28,7 @@ TINY = {"warmup_steps": 256, "buffer_size": 5000, "train_batch_size_per_learner"
 
 def base(**over) -> dict:
     d = {"name": "t", "algorithms": ["rma3c", "maddpg"], "tasks": ["cn"], "seeds": 2,
-         "train_modes": ["none", "chi*"], "episodes": 20}
+         "train_modes": ["none", "chi*"], "episodes": 1100}  # past the default replay warm-up (1024 episodes)
     d.update(over)
     return d
 
@@ -56,6 +56,8 @@ def base(**over) -> dict:
     ({"eval": {"episode": 5}}, "eval: unknown key 'episode' (did you mean 'episodes'?)"),
     ({"resources": {"cpus_per_trial": 0}}, "resources.cpus_per_trial: must be a number in (0, 1024]"),
     ({"name": "a b"}, "name: required, letters/digits"),
+    ({"name": "smoke\n"}, "name: required, letters/digits"),  # re.match(...$) let the newline through
+    ({"groups": [{"name": "g\n"}]}, "groups[0].name: required, letters/digits"),
     ({"groups": [{"name": "g", "tasks": ["xx"]}]}, "groups[0].tasks[0]: unknown task 'xx'"),
     ({"groups": [{"name": "g"}, {"name": "g"}]}, "groups[1].name: group 'g' is defined twice"),
     ({"groups": [None]}, "groups[0]: must be a mapping, got null"),
@@ -92,13 +94,28 @@ def test_expansion_and_dependencies():
     assert {t.train_mode for t in spec.trials if t.algo == "rma3c"} == {"none"}
 
 
+@pytest.mark.parametrize("over, field, needle", [
+    ({"episodes": 200}, "episodes", "rma3c trains nothing in 200 episodes: its first update comes after the replay "
+                                    "warm-up of 25600 transitions (1024 episodes of 25 steps)"),
+    ({"episodes": 1100, "settings": {"warmup_steps": 30000}}, "episodes", "(1200 episodes of 25 steps)"),
+    ({"eval": {"modes": ["best-response"], "br_episodes": 500}}, "eval.br_episodes",
+     "a best-response adversary trained 500 episodes is untrained"),
+])
+def test_a_budget_inside_the_replay_warm_up_is_refused(over, field, needle):
+    """It used to run and report the untrained policy's return (the random policy's) as a result."""
+    with pytest.raises(UserError) as e:
+        parse_spec(base(**over), "s.yaml")
+    msg = str(e.value)
+    assert msg.startswith(f"s.yaml: {field}: ") and needle in msg and "\n" not in msg, msg
+
+
 def test_a_group_adds_to_the_top_level_mappings_instead_of_replacing_them():
     """A group with its own ``settings``/``eval`` used to drop the top-level ones silently (here: hidden and
     warmup_steps, so the groups' networks differed; the eval modes and br_episodes fell back to defaults)."""
     spec = parse_spec(base(algorithms=["rma3c", "maddpg"], train_modes=["none"], seeds=1,
                            settings={"warmup_steps": 5000, "hidden": [32, 32]},
                            algo_settings={"rma3c": {"gda_steps": 3}},
-                           eval={"modes": ["none", "best-response"], "br_episodes": 50},
+                           eval={"modes": ["none", "best-response"], "br_episodes": 1100},
                            groups=[{"name": "g", "settings": {"buffer_size": 200000}, "eval": {"runs": 2},
                                     "algo_settings": {"rma3c": {"adversary_lr": 0.01}}},
                                    {"name": "h", "settings": {"hidden": [8]}, "eval": {"modes": ["none"]}}]))
@@ -106,7 +123,7 @@ def test_a_group_adds_to_the_top_level_mappings_instead_of_replacing_them():
     g = by["g", "rma3c"]
     assert g.settings == {"warmup_steps": 5000, "hidden": [32, 32], "buffer_size": 200000, "gda_steps": 3,
                           "adversary_lr": 0.01, "d": 1.0}
-    assert (g.eval_modes, g.eval_runs, g.br_episodes) == (("none", "best-response"), 2, 50)
+    assert (g.eval_modes, g.eval_runs, g.br_episodes) == (("none", "best-response"), 2, 1100)
     assert by["g", "maddpg"].settings == {"warmup_steps": 5000, "hidden": [32, 32], "buffer_size": 200000, "d": 1.0}
     h = by["h", "rma3c"]  # a key the group names replaces the top-level value
     assert h.settings["hidden"] == [8] and h.settings["warmup_steps"] == 5000 and h.eval_modes == ("none",)
@@ -152,6 +169,8 @@ def _runs(db: Path, experiment: str):
     import mlflow
 
     mlflow.set_tracking_uri(f"sqlite:///{db}")
+    kind = mlflow.get_experiment_by_name(experiment).tags.get("mlflow.experimentKind")
+    assert kind == "custom_model_development"  # MLflow's UI opens the sweep's experiment on its runs
     return mlflow.search_runs(experiment_names=[experiment])
 
 

@@ -42,6 +42,11 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
            "--perturb", "adversary:runs/rma3c-cn-s2-none"]
     b = run(chi, tmp_path)
     assert b.returncode == 0, b.stderr[-1500:]
+    assert "warning" not in b.stderr  # 16 episodes pass the 256-step warm-up (11 episodes)
+    short = run([*chi[:6], "8", *chi[7:-2], "--name", "short"], tmp_path)  # ends inside the warm-up: said, allowed
+    assert short.returncode == 0, short.stderr[-1500:]
+    assert ("rma3c-ray: warning: maddpg trains nothing in 8 episodes: its first update comes after the replay "
+            "warm-up of 256 transitions (11 episodes of 25 steps)") in short.stderr
     base_dir = tmp_path / "runs/maddpg-cn-s0-adversary"
     meta = json.loads((base_dir / "run.json").read_text())
     assert meta["perturb"] == f"adversary:{base_dir / 'chi_star'}"
@@ -89,6 +94,7 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
 
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name("rma3c-ray")
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"  # the UI opens it on its runs
     runs = client.search_runs([exp.experiment_id], "tags.algo = 'rma3c'")
     assert len(runs) == 1
     r = runs[0]
@@ -132,6 +138,8 @@ def test_adversary_collapse_note():
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--resume"], "nothing to resume"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--tracking-uri", "bogus://x"], "tracking URI"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--out", "/dev/null/x"], "cannot write"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--name", "../escape"], "--name must be"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--name", "x\n"], "--name must be"),
 ])
 def test_train_bad_input(tmp_path, args, needle):
     (tmp_path / "keys.yaml").write_text("yes: 1\n")

@@ -36,7 +36,7 @@ class AlgoSpec:
 
     def algo_class(self):
         """The RLlib Algorithm the config builds (``common.family.FamilyAlgorithm``)."""
-        return self.config_class().default_algo_class
+        return self.config_class().default_algo()
 
     def policy_runner(self, policy: dict, perturb: str = "none", *, seed: int = 0, d: float | None = None,
                       num_envs: int = 8):

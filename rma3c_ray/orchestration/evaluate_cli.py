@@ -78,7 +78,9 @@ def _cmd_evaluate(a) -> int:
             raise UserError(f"--perturb {a.perturb}: the policy at {ckpt} ({policy['meta'].get('algo')}) has no "
                             f"adversary of its own (only RMA3C policies do)")
         a.perturb = f"{OWN[a.perturb]}:{ckpt}"
-    if a.perturb != "best-response":
+    if a.perturb == "best-response":
+        _check_best_response_budget(a.br_episodes, policy["meta"].get("settings", {}))
+    else:
         a.perturb = resolve_perturb(a.perturb, a.tracking_uri, obs_dims=policy.get("meta", {}).get("obs_dims"))
     init_ray()
     from rma3c_ray.orchestration.evaluation import evaluate_protocol, train_best_response  # deferred: torch, Ray
@@ -108,6 +110,18 @@ def _cmd_evaluate(a) -> int:
     if meta is not None:
         _log_to_mlflow(meta, a, res)
     return 0
+
+
+def _check_best_response_budget(br_episodes: int, policy_settings: dict) -> None:
+    """The adversary trains with RMA3C's default replay warm-up: fewer episodes would leave it untrained."""
+    from rma3c_ray.algorithms import get_algorithm  # deferred: start-up time (the config loads RLlib)
+
+    cfg = get_algorithm("rma3c").make_config()
+    cfg.episode_len = policy_settings.get("episode_len", cfg.episode_len)
+    if cfg.no_update_reason(br_episodes):
+        raise UserError(f"--br-episodes {br_episodes}: the best-response adversary would be untrained (its replay "
+                        f"warm-up is {cfg.warmup_steps} transitions, {cfg.warmup_episodes()} episodes); give at "
+                        f"least {cfg.warmup_episodes()}")
 
 
 def _log_to_mlflow(meta: dict, a, res: dict) -> None:

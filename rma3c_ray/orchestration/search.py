@@ -2,10 +2,13 @@
 
 - Storage: any Optuna RDB URL (``sqlite:///optuna.db`` by default, PostgreSQL/MySQL for a cluster). Rerunning
   the same ``--study`` continues it (trials are added, never rerun). Several drivers may share one study (e.g.
-  one per machine on a PostgreSQL storage): each records its host and pid on its trials and an Optuna heartbeat
-  every ``HEARTBEAT_S`` while they run. A trial left RUNNING by a killed driver is marked FAIL by the next driver:
-  at once when its driver was on the same host and is gone, else once its heartbeat is ``GRACE_S`` old. A live
-  driver's trials are never touched.
+  one per machine on a PostgreSQL storage): each records its host and pid on its trials and a heartbeat (a user
+  attribute with the time) every ``HEARTBEAT_S`` while they run. A trial left RUNNING by a killed driver is marked
+  FAIL by the next driver: at once when its driver was on the same host and is gone, else once its heartbeat is
+  ``GRACE_S`` old. A live driver's trials are never touched.
+- Only Optuna's public API: the driver asks and tells (``Study.ask`` / ``Study.tell``, a trial number for trials
+  of other drivers); a trial's intermediate returns travel from its Ray task to the driver through a small actor
+  (``_Board``), and the driver reports them to its own ``Trial`` and sends the pruner's decision back.
 - Fairness: a study records its algorithm, task and budget (episodes) and refuses another; the default budget is
   the same for every algorithm. The search space of each algorithm is declared once, in the registry.
 - Objective: the mean training return of the last fifth of the trial's episodes (paper units), maximised.
@@ -31,7 +34,7 @@ from pathlib import Path
 import yaml
 
 from rma3c_ray.algorithms import get_algorithm
-from rma3c_ray.argtypes import seed_type
+from rma3c_ray.argtypes import safe_name, seed_type
 from rma3c_ray.envs import get_task
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.spec import parse_spec
@@ -48,6 +51,7 @@ HEARTBEAT_S = 10   # a driver records a heartbeat for each of its running trials
 POLL_S = 1.0       # the driver's loop wakes this often (finished trials, interrupts)
 GRACE_S = 60       # a RUNNING trial whose heartbeat is this old lost its driver
 DRIVER_ATTR = "rma3c_driver"  # "host:pid" of the driver that asked the trial
+BEAT_ATTR = "rma3c_heartbeat"  # unix time of the driver's latest heartbeat for the trial
 
 
 def suggest(trial, space) -> dict:
@@ -83,24 +87,21 @@ def open_study(name: str, storage, seed: int, episodes: int):
     return st
 
 
-def _objective(ctx: dict, trial_id: int, number: int, params: dict) -> dict:
-    """One trial (a Ray task): train with ``params``, report intermediate returns, obey the pruner."""
+def _objective(ctx: dict, number: int, params: dict, board) -> dict:
+    """One trial (a Ray task): train with ``params``; after every iteration the mean of the latest returns goes
+    to the driver (``board``), which answers whether the pruner stops the trial."""
     # deferred for start-up time: the training loop brings torch, RLlib and MLflow (this runs in the Ray task)
     import optuna
+    import ray
 
     from rma3c_ray.runs.train import train
 
-    storage = optuna.storages.RDBStorage(ctx["storage"])
-    study = optuna.load_study(study_name=ctx["study"], storage=storage)
-    trial = optuna.Trial(study, trial_id)
     tail: deque = deque(maxlen=max(1, ctx["episodes"] // 5))
 
     def report(fam):
         tail.extend(fam.get("episode_returns", ()))
-        if tail:
-            trial.report(sum(tail) / len(tail), step=int(fam["episodes_lifetime"]))
-            if trial.should_prune():
-                raise optuna.TrialPruned(f"pruned at {fam['episodes_lifetime']} episodes")
+        if tail and ray.get(board.report.remote(number, int(fam["episodes_lifetime"]), sum(tail) / len(tail))):
+            raise optuna.TrialPruned(f"pruned at {fam['episodes_lifetime']} episodes")
 
     args = TrainArgs(algo=ctx["algo"], env=ctx["env"], episodes=ctx["episodes"], seed=ctx["seed"],
                      settings={**ctx["settings"], **params}, tracking_uri=ctx["tracking_uri"],
@@ -115,26 +116,33 @@ def _objective(ctx: dict, trial_id: int, number: int, params: dict) -> dict:
     return {"state": "complete", "value": sum(tail) / len(tail)}
 
 
+class _Board:
+    """A Ray actor between the trials' tasks and the driver: intermediate values in, prune decisions out."""
+
+    def __init__(self):
+        self.values: dict = {}
+        self.pruned: set = set()
+
+    def report(self, number: int, step: int, value: float) -> bool:
+        self.values.setdefault(number, []).append((step, value))
+        return number in self.pruned
+
+    def take(self) -> dict:
+        out, self.values = self.values, {}
+        return out
+
+    def prune(self, number: int) -> None:
+        self.pruned.add(number)
+
+
 def _storage(url: str):
     import optuna
 
     url = absolute_uri(url)
-    _quiet_heartbeat_warnings()
     try:
-        return url, optuna.storages.RDBStorage(url, heartbeat_interval=HEARTBEAT_S, grace_period=GRACE_S)
+        return url, optuna.storages.RDBStorage(url)
     except Exception as e:  # noqa: BLE001 - bad URL, unreachable server, unwritable path
         raise UserError(f"Optuna storage {url!r} is not usable: {str(e).strip().splitlines()[0][:200]}") from None
-
-
-def _quiet_heartbeat_warnings() -> None:
-    """Optuna warns that heartbeats are meant for Study.optimize and that fail_stale_trials is experimental;
-    with ask/tell the driver records the heartbeats itself (``run_search``), so both are noise here."""
-    import optuna
-
-    warnings.filterwarnings("ignore", message="Heartbeat of storage is supposed to be used", category=UserWarning)
-    for what in ("fail_stale_trials", "heartbeat_interval", "grace_period"):
-        warnings.filterwarnings("ignore", message=f".*{what}.* is (an )?experimental",
-                                category=optuna.exceptions.ExperimentalWarning)
 
 
 def _driver_id() -> str:
@@ -171,29 +179,29 @@ class _Interrupts:
 
 def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
     """Mark FAIL the RUNNING trials of ``st`` whose driver is gone (see the module doc); returns their numbers.
-    Same host: the recorded pid no longer exists. Any host: the Optuna heartbeat is ``GRACE_S`` old, or (a driver
+    Same host: the recorded pid no longer exists. Any host: the heartbeat is ``GRACE_S`` old, or (a driver
     killed between asking a trial and recording its owner) no owner was recorded ``GRACE_S`` after the start."""
     import optuna
 
-    _quiet_heartbeat_warnings()
-    host, me = _driver_id().rsplit(":", 1)
-    before = {t.number for t in st.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))}
-    optuna.storages.fail_stale_trials(st)  # heartbeat older than the grace period
+    me = _driver_id()
+    host = me.rsplit(":", 1)[0]
     now = time.time() if now is None else now
+    gone = []
     for t in st.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
-        owner = t.user_attrs.get(DRIVER_ATTR)
+        owner, beat = t.user_attrs.get(DRIVER_ATTR), t.user_attrs.get(BEAT_ATTR)
         if owner is None:
             dead = t.datetime_start is not None and now - t.datetime_start.timestamp() > GRACE_S
         else:
             h, _, pid = str(owner).rpartition(":")
-            dead = h == host and pid.isdigit() and pid != me and not pid_alive(int(pid))
+            dead = h == host and pid.isdigit() and owner != me and not pid_alive(int(pid))
+        dead = dead or (isinstance(beat, (int, float)) and now - beat > GRACE_S and owner != me)
         if dead:
             try:
-                st._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
-            except optuna.exceptions.UpdateFinishedTrialError:  # another driver got there first
+                st.tell(t.number, state=optuna.trial.TrialState.FAIL)
+                gone.append(t.number)
+            except (ValueError, RuntimeError):  # another driver got there first
                 pass
-    after = {t.number for t in st.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))}
-    return sorted(before - after)
+    return sorted(gone)
 
 
 def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPISODES, storage: str = DEFAULT_STORAGE,
@@ -209,6 +217,8 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     settings = dict(settings or {})
     _check_request(spec, algo, env, trials, episodes, seed, parallel, settings)
     study_name = study or f"{algo}-{env}"
+    if safe_name(study_name) is None:  # it names the trials' directory under --out and the MLflow experiment
+        raise UserError(f"--study must be letters, digits, '_', '-' or '.' (not first), at most 128, got {study!r}")
     url, rdb = _storage(storage)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     st = open_study(study_name, rdb, seed, episodes)
@@ -232,7 +242,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     interrupted = _Interrupts()
     try:
         if trials:
-            _run_trials(st, rdb, spec.search_space, ctx, trials, width, reap, interrupted, quiet)
+            _run_trials(st, spec.search_space, ctx, trials, width, reap, interrupted, quiet)
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"
@@ -260,7 +270,10 @@ def _check_request(spec, algo: str, env: str, trials, episodes, seed, parallel, 
     clash = sorted(set(settings) & {n for n, *_ in spec.search_space})
     if clash:
         raise UserError(f"--set {clash[0]} is searched by tune; fix it only outside the search")
-    build_config(algo, env, seed, "none", settings)  # validates the fixed settings
+    cfg = build_config(algo, env, seed, "none", settings)  # validates the fixed settings
+    reason = cfg.no_update_reason(episodes)
+    if reason:  # every trial would score the random policy's return: a search over nothing
+        raise UserError(f"--episodes: {reason}")
 
 
 def _pin_study(st, study_name: str, attrs: dict, want: dict) -> None:
@@ -304,14 +317,16 @@ def _parent_run(client, exp_id: str, st, attrs: dict, study_name: str, url: str,
     return parent_id
 
 
-def _run_trials(st, rdb, space, ctx: dict, trials: int, width: int, reap, interrupted, quiet: bool) -> None:
-    """Ask ``trials`` new trials, run them as Ray tasks ``width`` at once and tell Optuna each result, recording
-    heartbeats of ours (and reaping others') every ``HEARTBEAT_S``. On an interrupt the running ones are told
-    FAIL (their Ray tasks end with this driver)."""
+def _run_trials(st, space, ctx: dict, trials: int, width: int, reap, interrupted, quiet: bool) -> None:
+    """Ask ``trials`` new trials, run them as Ray tasks ``width`` at once and tell Optuna each result: their
+    intermediate values reach the pruner through the board, and a heartbeat is recorded on each running trial
+    every ``HEARTBEAT_S`` (others' trials are reaped then). On an interrupt the running ones are told FAIL (their
+    Ray tasks end with this driver)."""
     import optuna
     import ray
 
     task = ray.remote(num_cpus=1, max_retries=0)(_objective)
+    board = ray.remote(num_cpus=0)(_Board).remote()
     running: dict = {}
     asked = 0
     last_beat = time.time()
@@ -320,15 +335,16 @@ def _run_trials(st, rdb, space, ctx: dict, trials: int, width: int, reap, interr
             if interrupted():
                 raise KeyboardInterrupt
             while asked < trials and len(running) < width:
-                tr, params = _ask(st, rdb, space, ctx["study"], quiet)
-                running[task.remote(ctx, tr._trial_id, tr.number, params)] = tr
+                tr, params = _ask(st, space, ctx["study"], quiet)
+                running[task.remote(ctx, tr.number, params, board)] = tr
                 asked += 1
             ready, _ = ray.wait(list(running), num_returns=1, timeout=POLL_S)
             if interrupted():
                 raise KeyboardInterrupt
+            _to_pruner(board, {t.number: t for t in running.values()})
             if time.time() - last_beat >= HEARTBEAT_S:  # our trials are alive; others' may not be
                 for t in running.values():
-                    rdb.record_heartbeat(t._trial_id)
+                    t.set_user_attr(BEAT_ATTR, time.time())
                 last_beat = time.time()
                 reap()
             if ready:
@@ -342,11 +358,25 @@ def _run_trials(st, rdb, space, ctx: dict, trials: int, width: int, reap, interr
         raise
 
 
-def _ask(st, rdb, space, study_name: str, quiet: bool):
+def _to_pruner(board, trials: dict) -> None:
+    """The running trials' new intermediate values to Optuna (step = episodes so far); the pruner's stops back."""
+    import ray
+
+    for number, values in ray.get(board.take.remote()).items():
+        tr = trials.get(number)
+        if tr is None:
+            continue
+        for step, value in values:
+            tr.report(value, step=step)
+        if tr.should_prune():
+            board.prune.remote(number)
+
+
+def _ask(st, space, study_name: str, quiet: bool):
     """A new trial, owned by this driver (its record and a first heartbeat), and its suggested parameters."""
     tr = st.ask()
     tr.set_user_attr(DRIVER_ATTR, _driver_id())
-    rdb.record_heartbeat(tr._trial_id)
+    tr.set_user_attr(BEAT_ATTR, time.time())
     params = suggest(tr, space)
     if not quiet:
         print(f"[tune {study_name}] trial {tr.number} started: "

@@ -148,6 +148,11 @@ def _train_and_finish(args: TrainArgs, run_dir: RunDir, algo, log: MetricLog, wi
     status = "FAILED"
     try:
         t_start = time.time()
+        reason = algo.config.no_update_reason(args.episodes)
+        if reason:  # allowed (a pipeline check), but said: its "final return" is an untrained policy's
+            mlflow.set_tag("untrained", reason)
+            if not args.quiet:
+                print(f"rma3c-ray: warning: {reason}", file=sys.stderr, flush=True)
         last = _iterate(args, run_dir, algo, log, window, collapsed)
         final = _finish(args, run_dir, algo, log, window)
         status = "FINISHED"

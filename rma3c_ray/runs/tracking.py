@@ -42,6 +42,19 @@ def check_tracking_server(uri: str) -> None:
             raise UserError(f"MLflow tracking URI {uri!r} is not usable: {e.strerror or e}") from None
 
 
+# MLflow 3's UI opens an experiment without this tag in its GenAI view ("send your first trace"); with it, on
+# its runs (the UI's own tag and value for a model-training experiment)
+EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
+
+
+def get_or_create_experiment(client, name: str) -> str:
+    """The id of experiment ``name``, made (as a model-training experiment) when missing."""
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    return client.create_experiment(name, tags=EXPERIMENT_KIND)
+
+
 def open_experiment(uri: str, name: str):
     """(client, experiment id) of experiment ``name`` in the store ``uri``, made when missing; an unreachable
     or invalid store is a one-line UserError."""
@@ -50,8 +63,7 @@ def open_experiment(uri: str, name: str):
     check_tracking_server(uri)
     try:
         client = MlflowClient(uri)
-        exp = client.get_experiment_by_name(name)
-        return client, (exp.experiment_id if exp else client.create_experiment(name))
+        return client, get_or_create_experiment(client, name)
     except Exception as e:  # noqa: BLE001 - an unreachable or invalid store is bad input
         raise UserError(f"MLflow tracking URI {uri!r} is not usable: "
                         f"{str(e).strip().splitlines()[0][:200]}") from None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rma3c_ray.argtypes import safe_name
 from rma3c_ray.errors import UserError
 from rma3c_ray.runs.loop import run_training
 from rma3c_ray.runs.resume import refuse_changes_on_resume
@@ -27,6 +28,8 @@ def train(args: TrainArgs) -> dict:
         raise UserError(f"--episodes must be a positive integer, got {args.episodes!r}")
     if args.checkpoint_every < 1:
         raise UserError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    if args.name is not None and safe_name(args.name) is None:  # it becomes a directory under --out
+        raise UserError(f"--name must be letters, digits, '_', '-' or '.' (not first), at most 128, got {args.name!r}")
     run_dir = RunDir(Path(args.out).resolve() / args.run_name())
     if args.resume:
         meta = _take_the_runs_own(args, run_dir)

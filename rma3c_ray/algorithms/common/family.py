@@ -16,6 +16,8 @@ from typing import Protocol
 
 import numpy as np
 from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
+from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, EPISODE_RETURN_MEAN, NUM_ENV_STEPS_SAMPLED_LIFETIME,
+                                     NUM_EPISODES)
 
 from rma3c_ray.checkpoints import verify, write_manifest
 from rma3c_ray.errors import UserError
@@ -45,7 +47,7 @@ class FamilyAlgorithm:
         # here, when the algorithm that declares it is defined (importing a config's package defines both).
         super().__init_subclass__(**kwargs)
         if "config_class" in cls.__dict__:
-            cls.config_class.default_algo_class = cls
+            cls.config_class._default_algo = (cls,)
 
     @classmethod
     def get_default_config(cls):
@@ -102,7 +104,16 @@ class FamilyAlgorithm:
 
     def step(self):
         result = super().step()
-        result["family"] = dict(self._family_metrics)
+        fam = dict(self._family_metrics)
+        result["family"] = fam
+        # RLlib's usual keys, where RLlib's own env-runner metrics leave them empty (the MADDPG family's runners
+        # report through ``family``): Tune stoppers and schedulers read "env_runners/episode_return_mean"
+        runners = result.setdefault(ENV_RUNNER_RESULTS, {})
+        if EPISODE_RETURN_MEAN not in runners and "episode_return_mean" in fam:
+            runners[EPISODE_RETURN_MEAN] = fam["episode_return_mean"]
+            runners[NUM_EPISODES] = fam.get("episodes", 0)
+        runners.setdefault(NUM_ENV_STEPS_SAMPLED_LIFETIME, self.counters["env_steps"])
+        runners.setdefault("num_episodes_lifetime", self.counters["episodes"])
         return result
 
     # ---------------------------------------------------------------------------- fault tolerance

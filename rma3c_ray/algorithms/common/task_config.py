@@ -4,6 +4,9 @@ One home for them (and for their validation), mixed into each algorithm's Algori
 from __future__ import annotations
 
 import difflib
+import inspect
+
+from ray.rllib.algorithms.algorithm_config import NotProvided
 
 from rma3c_ray.algorithms.common.presets import PRESETS
 from rma3c_ray.envs import TASKS, MPETask
@@ -35,8 +38,15 @@ class TaskSettings:
     SETTING_HINTS: dict = {}  # a name users try that the config derives or lacks -> what to set instead
     algo_name: str
     has_adversary = False  # trains its own adversary (RMA3C): then no fixed training perturbation
-    # the algorithm a config builds when none is given; set by that algorithm's class (common.family)
-    default_algo_class = None
+    # the algorithm a config builds when none is given, set by that algorithm's class (common.family). Held in a
+    # tuple: a class attribute holding the class itself makes Ray's actor export (dis.dis over the Algorithm's
+    # class attributes, when Tune runs it as a trainable) recurse algorithm -> config -> algorithm forever
+    _default_algo: tuple = ()
+
+    @classmethod
+    def default_algo(cls):
+        """The RLlib Algorithm class this config builds by default (None before its module is imported)."""
+        return cls._default_algo[0] if cls._default_algo else None
 
     @classmethod
     def for_task(cls, task: str, seed: int = 0, perturb: str = "none", settings: dict | None = None):
@@ -56,6 +66,19 @@ class TaskSettings:
         except (ValueError, TypeError) as e:  # RLlib's own validation
             raise UserError(f"invalid {self.algo_name} config: {str(e).strip().splitlines()[0]}") from None
         return self
+
+    def warmup_episodes(self) -> int:
+        """Training episodes before the first update can happen (0: from the first iteration, on-policy)."""
+        return 0
+
+    def no_update_reason(self, episodes: int) -> str | None:
+        """Why a budget of ``episodes`` trains nothing (it ends inside the warm-up), or None."""
+        w = self.warmup_episodes()
+        if episodes >= w:
+            return None
+        return (f"{self.algo_name} trains nothing in {episodes} episodes: its first update comes after the replay "
+                f"warm-up of {self.warmup_steps} transitions ({w} episodes of {self.episode_len} steps); give at "
+                f"least {w} episodes or lower warmup_steps")
 
     @classmethod
     def user_settings(cls) -> tuple:
@@ -85,6 +108,42 @@ class TaskSettings:
                 raise UserError(unknown_setting(self.algo_name, k, self.user_settings(), self.SETTING_HINTS))
             setattr(self, k, tuple(v) if k == "hidden" and isinstance(v, list) else v)
         return self
+
+    # ---- RLlib's builder methods, made to speak the declared settings (the Python API: README, "Python API") ----
+    def environment(self, env=NotProvided, *, env_config=NotProvided, **kwargs):
+        """``.environment("cn4")`` selects the task (one of ``rma3c_ray.envs.TASKS``); anything else is a
+        UserError rather than an env these algorithms would ignore. ``env_config`` may name the task,
+        ``reward_mode`` and ``episode_len`` too; RLlib's other environment options pass through."""
+        if env is not NotProvided and env is not None:
+            if not isinstance(env, str) or env not in TASKS:
+                raise UserError(f"{self.algo_name} runs the paper's tasks: environment(env=...) takes one of "
+                                f"{', '.join(TASKS)}, got {env!r}")
+            self.task = env
+        if env_config is not NotProvided and env_config:
+            if not isinstance(env_config, dict):
+                raise UserError(f"env_config must be a dict, got {env_config!r}")
+            if "task" in env_config:
+                if env_config["task"] not in TASKS:
+                    raise UserError(f"env_config task must be one of {', '.join(TASKS)}, got {env_config['task']!r}")
+                self.task = env_config["task"]
+            self.settings(**{k: env_config[k] for k in ("reward_mode", "episode_len") if k in env_config})
+            kwargs["env_config"] = env_config
+        return super().environment(**kwargs) if kwargs else self
+
+    def training(self, **kwargs):
+        """``.training(actor_lr=..., gda_steps=...)``: the declared settings (``user_settings()``) are set as
+        ``--set`` would set them; RLlib's own training options pass through to RLlib."""
+        ours = {k: v for k, v in kwargs.items() if k in self.user_settings()}
+        self.settings(**ours)
+        rest = {k: v for k, v in kwargs.items() if k not in ours}
+        if not rest:
+            return self
+        try:
+            return super().training(**rest)
+        except TypeError:  # a name neither we nor RLlib know: the same one line as --set's
+            known = inspect.signature(super().training).parameters
+            bad = next(k for k in rest if k not in known)
+            raise UserError(unknown_setting(self.algo_name, bad, self.user_settings(), self.SETTING_HINTS)) from None
 
     def task_info(self) -> dict:
         """agents, obs_dims, act_dim, teams and cooperative flag of the configured task (built once, cached)."""

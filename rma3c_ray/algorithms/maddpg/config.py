@@ -39,7 +39,7 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
                 "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration", "init")
 
     def __init__(self, algo_class=None):
-        super().__init__(algo_class=algo_class or self.default_algo_class)
+        super().__init__(algo_class=algo_class or self.default_algo())
         self.init_task_settings()
         self.actor_lr = 0.01
         self.critic_lr = 0.01
@@ -81,6 +81,10 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
 
     def get_default_learner_class(self):
         return MADDPGTorchLearner
+
+    def warmup_episodes(self) -> int:
+        """Episodes before the replay buffer holds ``warmup_steps`` transitions (one per env step)."""
+        return -(-int(self.warmup_steps) // int(self.episode_len))
 
     def update_kwargs(self) -> dict:
         """Arguments of the learner core's UpdateConfig."""

@@ -79,7 +79,7 @@ class MAPPOConfig(TaskSettings, PPOConfig):
                 "huber_delta", "use_valuenorm", "value_norm_beta", "hidden", "layer_norm")
 
     def __init__(self, algo_class=None):
-        super().__init__(algo_class=algo_class or self.default_algo_class)
+        super().__init__(algo_class=algo_class or self.default_algo())
         self.init_task_settings()  # task, reward_mode, episode_len, train_perturb, d, noise_* (TaskSettings)
         # sampling
         self.steps_per_iteration = 3200

@@ -25,7 +25,8 @@ from rma3c_ray.orchestration.sweep.spec import CHI_MODES, EVAL_METRIC_KEY, Sweep
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import ensure_writable, lock_dir
 from rma3c_ray.runs.settings import TrainArgs
-from rma3c_ray.runs.tracking import DEFAULT_TRACKING_URI, absolute_uri, check_tracking_server, close_dead_runs
+from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, absolute_uri, check_tracking_server, close_dead_runs,
+                                    get_or_create_experiment)
 
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
 # the CLI imports this module to build its parser.
@@ -347,8 +348,7 @@ def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | No
     """(experiment id, parent run id): a new sweep makes its parent MLflow run and writes sweep.json; a resumed
     one reopens its parent and closes what the killed driver left RUNNING."""
     if stored is None:
-        exp = client.get_experiment_by_name(spec.experiment)
-        exp_id = exp.experiment_id if exp else client.create_experiment(spec.experiment)
+        exp_id = get_or_create_experiment(client, spec.experiment)
         parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}",
                                    tags={"rma3c.role": "sweep", "sweep": spec.name, "sweep_file": str(Path(path).resolve())})
         parent_id = parent.info.run_id

@@ -68,7 +68,7 @@ OWN_MODES = ("own", "noise+own")    # the policy's own co-trained adversary: alg
 EVAL_METRIC_KEY = {"none": "none", "noise": "noise", "chi*": "chistar", "noise+chi*": "noise_chistar", "own": "own",
                    "noise+own": "noise_own", "chi*-random": "chistar_random", "best-response": "best_response"}
 MODE_TAG = {"none": "none", "noise": "noise", "chi*": "chistar", "chi*-random": "chirandom"}
-NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")  # used with fullmatch: re.match(...$) accepted a trailing newline
 PAPER_EVAL = {"modes": ["none", "noise", "chi*"], "episodes": 2000, "runs": 10, "br_episodes": 2000}
 
 
@@ -265,7 +265,7 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
         raise UserError(f"{path}: a sweep file must be a mapping of key: value")
     _check_keys(w, "", data, TOP_KEYS)
     name = data.get("name")
-    if not isinstance(name, str) or not NAME_RE.match(name):
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         w.fail("name", f"required, letters/digits/_/- only (1-64), got {name!r}")
     experiment = data.get("experiment", f"sweep-{name}")
     if not isinstance(experiment, str) or not experiment.strip():
@@ -299,7 +299,7 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
             w.fail(gf, f"must be a mapping, got {_kind(g)}")
         _check_keys(w, gf, g, GROUP_KEYS)
         gname = g.get("name", "main" if len(groups) == 1 else None)
-        if not isinstance(gname, str) or not NAME_RE.match(gname):
+        if not isinstance(gname, str) or not NAME_RE.fullmatch(gname):
             w.fail(f"{gf}.name", f"required, letters/digits/_/- only, got {gname!r}")
         if gname in seen_groups:
             w.fail(f"{gf}.name", f"group {gname!r} is defined twice")
@@ -337,7 +337,7 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
     for a, s in per_algo.items():
         _mapping(w, f"{field('algo_settings')}.{a}", s)
     chi_group = merged.get("chi_group", "")
-    if chi_group and (not isinstance(chi_group, str) or not NAME_RE.match(chi_group)):
+    if chi_group and (not isinstance(chi_group, str) or not NAME_RE.fullmatch(chi_group)):
         w.fail(field("chi_group"), f"must name a group of this sweep, got {chi_group!r}")
     has_rma3c = "rma3c" in algos or bool(chi_group)
     if "chi*" in modes and not has_rma3c and any(not ALGORITHMS[a].has_adversary for a in algos):
@@ -364,9 +364,14 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
                     skipped.append((f"{gname}: {a} on {task}", "cooperative tasks only (as in the paper)"))
                     continue
                 try:  # every (algorithm, task) pair is validated before anything runs
-                    build_config(a, task, 0, "none", settings)
+                    cfg = build_config(a, task, 0, "none", settings)
                 except UserError as e:
                     w.fail(field("algo_settings") if a in per_algo else field("settings"), f"{a} on {task}: {e}")
+                reason = cfg.no_update_reason(budgets[a])
+                if reason:  # it would finish with an untrained policy and report its return as a result
+                    w.fail(field("episodes"), reason)
+                if "best-response" in ev["modes"] and not spec.no_best_response:
+                    _check_best_response_budget(w, field("eval"), ev["br_episodes"], settings)
                 a_modes = ["none"] if spec.has_adversary else modes  # it trains against its own adversary
                 a_eval = tuple(x for x in ev["modes"] if not (x == "best-response" and spec.no_best_response)
                                and not (x in OWN_MODES and not spec.has_adversary))
@@ -382,6 +387,18 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
                                     f"not available: {spec.no_best_response}"))
                 if any(m in OWN_MODES for m in ev["modes"]) and not spec.has_adversary:
                     skipped.append((f"{gname}: own-adversary tests of {a} on {task}", "it has no adversary of its own"))
+
+
+def _check_best_response_budget(w, field: str, br_episodes: int, settings: dict) -> None:
+    """The best-response adversary is trained with RMA3C's default replay settings on the trial's episode length
+    (``evaluation.train_best_response``): a budget inside that warm-up would test against an untrained adversary."""
+    cfg = ALGORITHMS["rma3c"].make_config()
+    cfg.episode_len = settings.get("episode_len", cfg.episode_len)
+    if cfg.no_update_reason(br_episodes):
+        need = cfg.warmup_episodes()
+        w.fail(f"{field}.br_episodes", f"a best-response adversary trained {br_episodes} episodes is untrained: its "
+                                       f"replay warm-up is {cfg.warmup_steps} transitions ({need} episodes); give "
+                                       f"br_episodes >= {need}")
 
 
 def load_spec(path: str | Path) -> SweepSpec:
