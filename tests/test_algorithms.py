@@ -256,6 +256,7 @@ def test_corrupted_or_incomplete_checkpoints_are_refused_before_loading(tmp_path
             ("truncated", lambda p: _truncate(p / "replay_buffer.npz")),
             ("no_manifest", lambda p: (p / "MANIFEST.json").unlink()),
             ("missing_file", lambda p: (p / "policy.pt").unlink()),
+            ("planted", lambda p: (p / "learner_group" / "planted.pkl").write_bytes(b"cos\nsystem\n(S'id'\ntR.")),
         ]:
             bad = tmp_path / name
             shutil.copytree(good, bad)

@@ -21,11 +21,13 @@ METHOD = {("rma3c", "none"): "RMA3C", ("maddpg", "noise"): "MADDPG w/ N", ("madd
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
+    """As the README states it: the installed console script, on its default paths (./sweeps_out, MLflow in
+    sqlite:///mlflow.db), in a scratch working directory."""
     d = tmp_path_factory.mktemp("demo")
+    exe = Path(sys.executable).parent / "rma3c-ray"
+    assert exe.is_file(), f"the console script is not installed next to {sys.executable}"
     t0 = time.time()
-    r = subprocess.run([sys.executable, "-m", "rma3c_ray.cli", "demo", "--out", str(d / "sweeps_out"),
-                        "--tracking-uri", f"sqlite:///{d / 'mlflow.db'}"], cwd=d, capture_output=True, text=True,
-                       timeout=1200)
+    r = subprocess.run([str(exe), "demo"], cwd=d, capture_output=True, text=True, timeout=1200)
     return {"dir": d, "proc": r, "seconds": time.time() - t0, "uri": f"sqlite:///{d / 'mlflow.db'}",
             "sweep": d / "sweeps_out" / "demo"}
 

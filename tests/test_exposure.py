@@ -36,14 +36,37 @@ def test_local_cluster_keeps_token_authentication():
         ray.shutdown()
 
 
-def test_no_code_of_ours_disables_ray_auth():
+# an assignment of "disabled" to RAY_AUTH_MODE in any form a file of ours could write it: VAR=disabled,
+# os.environ["VAR"] = "disabled", {"VAR": "disabled"}, setdefault("VAR", "disabled"), dict(VAR="disabled")
+TURN_OFF = r"RAY_AUTH_MODE[\"']?\]?\s*(?:=|:|,)\s*(?:value:\s*)?[\"']?disabled"
+
+
+def test_the_auth_scan_catches_every_way_of_turning_it_off():
     import re
+
+    for text in ('RAY_AUTH_MODE=disabled', 'export RAY_AUTH_MODE="disabled"', 'os.environ["RAY_AUTH_MODE"] = "disabled"',
+                 "env = {'RAY_AUTH_MODE': 'disabled'}", 'os.environ.setdefault("RAY_AUTH_MODE", "disabled")',
+                 'dict(RAY_AUTH_MODE="disabled")', '- {name: RAY_AUTH_MODE, value: disabled}'):
+        assert re.search(TURN_OFF, text), text
+    assert not re.search(TURN_OFF, 'os.environ["RAY_AUTH_MODE"] = "token"')
+
+
+def test_no_code_of_ours_disables_ray_auth():
+    """Every Python file of the repository (the package, tests, benchmarks, tools), the CI scripts and the cluster
+    scripts and manifests."""
+    import re
+    import subprocess
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    turn_off = re.compile(r"RAY_AUTH_MODE[\"']?\s*[=:]\s*[\"']?disabled")
-    files = [f for f in (root / "rma3c_ray").rglob("*.py")] + [root / ".ci" / "run", root / ".ci" / "setup"]
-    files += [f for f in (root / "cluster").rglob("*") if f.suffix in (".sh", ".yaml", ".yml")]
-    assert len(files) > 10
+    tracked = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=root,
+                             capture_output=True, text=True)
+    names = tracked.stdout.split() if tracked.returncode == 0 else [str(p.relative_to(root)) for p in root.rglob("*")
+                                                                  if ".venv" not in p.parts]
+    files = [root / n for n in names if n.endswith((".py", ".sh", ".yaml", ".yml")) or n.startswith(".ci/")]
+    files = [f for f in files if f != Path(__file__).resolve()]  # this file holds the forms it looks for
+    assert sum(f.suffix == ".py" and f.parts[-2] == "tests" for f in files) > 10 and len(files) > 60
+    assert any("benchmarks" in f.parts for f in files)
     for f in files:
-        assert not turn_off.search(f.read_text()), f"{f} turns Ray's token authentication off"
+        if f.is_file():
+            assert not re.search(TURN_OFF, f.read_text(errors="replace")), f"{f} turns Ray's token authentication off"

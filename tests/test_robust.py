@@ -252,7 +252,7 @@ def test_every_variant_on_trains_and_the_budget_ramps():
 def _spec(**top):
     from rma3c_ray.orchestration.sweep.spec import parse_spec
 
-    data = {"name": "x", "algorithms": ["rma3c"], "tasks": ["cn"], "seeds": 2, "episodes": 100, **top}
+    data = {"name": "x", "algorithms": ["rma3c"], "tasks": ["cn"], "seeds": 2, "episodes": 1100, **top}
     return parse_spec(data, "x.yaml")
 
 

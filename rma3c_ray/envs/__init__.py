@@ -37,6 +37,7 @@ def make_env(name: str = "cn", *, reward_mode: str = "paper", action_mode: str =
     env = MPETask(name, reward_mode=reward_mode, action_mode=action_mode, max_cycles=max_cycles,
                   n_agents=n_agents, physics=physics, **mpe2_options)
     if not isinstance(perturb, Perturbation):
+        check_budget(d)  # also with perturb="none": a budget that is no budget is bad input, not ignored
         perturb = make_perturbation(perturb, d=d, std=noise_std, low=noise_low, high=noise_high,
                                     adversary=adversary)
     return PerturbedEnv(env, perturb, perturbed_agents)

@@ -106,4 +106,4 @@ def make_perturbation(mode: str = "none", *, d: float = 1.0, std: float = 0.5, l
         if adversary is None:
             raise UserError("perturbation 'adversary' needs an adversary callable")
         return AdversaryPerturbation(adversary, d=d)
-    raise UserError(f"unknown env-side perturbation mode {mode!r}; choose one of: none, noise, adversary")
+    raise UserError(f"unknown perturbation mode {mode!r} inside an env; choose one of: none, noise, adversary")

@@ -15,7 +15,8 @@ import re
 import shutil
 from pathlib import Path
 
-from rma3c_ray.errors import UserError
+from rma3c_ray.checkpoints import write_manifest
+from rma3c_ray.errors import CheckpointError, UserError
 
 CKPT_NAME = re.compile(r"ckpt_\d{6}")  # RunDir.save's checkpoint directories
 CHI_STAR_DIR = "chi_star"  # a "w/ chi*" run's copy of the adversaries it trains against
@@ -90,10 +91,15 @@ class RunDir:
                                    f"this run; wait for it to end or stop it, then --resume")
 
     def latest(self) -> Path | None:
+        """The newest complete checkpoint, as ``latest`` names it: one of this run's own checkpoint directories
+        (``ckpt_NNNNNN`` directly under checkpoints/, not a link); a pointer to anything else is refused."""
         f = self.root / "latest"
         if not f.exists():
             return None
-        p = self.ckpts / f.read_text().strip()
+        name = f.read_text().strip()
+        p = self.ckpts / name
+        if not CKPT_NAME.fullmatch(name) or p.is_symlink() or (p.exists() and not p.is_dir()):
+            raise CheckpointError(f"{f} names {name!r}, which is not a checkpoint directory of this run: refused")
         if p.is_dir():
             return p
         old = p.with_name(p.name + ".old")  # a re-save of the same iteration was cut off before its rename
@@ -110,6 +116,8 @@ class RunDir:
             algo.save_to_path(str(tmp))
             for fname, obj in (extra or {}).items():  # driver-side state (e.g. the training-return window)
                 (tmp / fname).write_text(json.dumps(obj))
+            if extra:
+                write_manifest(tmp)  # the manifest lists exactly the files: these too
             old = final.with_name(name + ".old")
             if final.exists():  # the same iteration again: set the complete one aside (``latest`` finds it)
                 shutil.rmtree(old, ignore_errors=True)
