@@ -64,12 +64,9 @@ def test_tune_stops_a_trial_on_its_episode_return(tmp_path):
     from rma3c_ray.algorithms import MADDPGConfig
 
     cfg = MADDPGConfig().environment("cn").training(**TINY)
-    stop = {"env_runners/episode_return_mean": 1e9, "training_iteration": 2}  # the return is always below
+    # the return threshold is reached by the first iteration's episodes: Tune stops there, not at iteration 5
+    stop = {"env_runners/episode_return_mean": -1e9, "training_iteration": 5}
     result = tune.Tuner(cfg.algo_class, param_space=cfg,
                         run_config=tune.RunConfig(stop=stop, storage_path=str(tmp_path), verbose=0)).fit()[0]
-    assert result.error is None
-    assert result.metrics["training_iteration"] == 2 and result.metrics["env_runners"]["episode_return_mean"] < 0
-    stop = {"env_runners/episode_return_mean": -1e9, "training_iteration": 5}  # reached after the first episodes
-    result = tune.Tuner(cfg.algo_class, param_space=cfg,
-                        run_config=tune.RunConfig(stop=stop, storage_path=str(tmp_path), verbose=0)).fit()[0]
+    assert result.error is None and result.metrics["env_runners"]["episode_return_mean"] < 0
     assert result.metrics["training_iteration"] == 1

@@ -306,3 +306,20 @@ def test_robustness_table_and_frontier_plot_with_the_random_reference(tmp_path):
     assert csv_text.splitlines()[0].startswith("group,task,d,method,none mean,none std_seeds,none n")
     files = robustness_frontier(grid, tmp_path, random={"cn": -684.0})
     assert [f.name for f in files] == ["frontier_cn.png"] and files[0].stat().st_size > 5000
+
+
+def test_the_report_keeps_only_the_sweeps_own_tests(tmp_path):
+    """A test logged by hand on a trial's run (``evaluate``, 50 episodes) used to land in the sweep's tables next
+    to the sweep's own 2 x 400-episode tests."""
+    from mlflow.tracking import MlflowClient
+
+    from rma3c_ray.orchestration.report.data import _trial_from_run
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'm.db'}")
+    exp = client.create_experiment("e")
+    run = client.create_run(exp, tags={"algo": "rma3c", "task": "cn", "seed": "0", "d": "1", "group": "g"})
+    for k, v in (("test/none/mean", -600.0), ("test/noise_own/mean", -650.0), ("train/return_last1000", -640.0)):
+        client.log_metric(run.info.run_id, k, v)
+    t = _trial_from_run(client.get_run(run.info.run_id), "g.rma3c", {"eval_modes": ["none", "best-response"]})
+    assert t.test("none")["mean"] == -600.0 and t.test("noise_own") is None
+    assert t.metrics["train/return_last1000"] == -640.0

@@ -270,9 +270,13 @@ def _trial_from_run(run, key: str, spec: dict) -> Trial | None:
         return None
     if algo in ("none", "") or task in ("none", ""):
         return None
+    metrics = {k: float(v) for k, v in run.data.metrics.items()}
+    planned = spec.get("eval_modes")
+    if planned is not None:  # only the sweep's own tests: one logged by hand (``evaluate``, another protocol) is left out
+        keep = {EVAL_METRIC_KEY.get(m, m) for m in planned}
+        metrics = {k: v for k, v in metrics.items() if not k.startswith("test/") or k.split("/")[1] in keep}
     return Trial(key=key, run_id=run.info.run_id, group=group, algo=algo, task=task, seed=seed,
-                 train_mode=train_mode, d=d, metrics={k: float(v) for k, v in run.data.metrics.items()},
-                 adversary_collapsed=tags.get("adversary_collapsed"))
+                 train_mode=train_mode, d=d, metrics=metrics, adversary_collapsed=tags.get("adversary_collapsed"))
 
 
 def read_curves(client, trials: list[Trial]) -> int:
