@@ -233,7 +233,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     parent_id = _parent_run(client, exp_id, st, attrs, study_name, url, tracking_uri)
     if trials:
         init_ray(address, num_cpus)
-    ctx = {"storage": url, "study": study_name, "algo": algo, "env": env, "episodes": episodes, "seed": seed,
+    ctx = {"study": study_name, "algo": algo, "env": env, "episodes": episodes, "seed": seed,
            "settings": settings, "tracking_uri": tracking_uri, "experiment": experiment,
            "out": str(Path(out).resolve() / study_name), "parent_run_id": parent_id}
     width = parallel or max(1, int(ray.cluster_resources().get("CPU", 1))) if trials else 1
