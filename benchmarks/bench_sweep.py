@@ -2,7 +2,10 @@
 processes), run one after the other from this process. Prints wall times, the ratio, and the largest number
 of trainings / evaluations that ran at once (from the sweep's own summary: trial start/end times).
 
-    python benchmarks/bench_sweep.py [--sweep sweeps/smoke.yaml] [--cpus 1 2] [--quick]
+    python benchmarks/bench_sweep.py [--sweep sweeps/smoke.yaml] [--cpus 1 2] [--quick] [--reuse]
+
+``--reuse``: instead, the sweep on the largest --cpus with Tune's trial actors reused (the default) and with a
+fresh process per job (RMA3C_RAY_TUNE_REUSE_ACTORS=0), one after the other; the ratio is fresh / reused.
 
 ``--quick``: a two-trial sweep (MADDPG, 1 seed, tiny budgets) on 1 CPU: a check that it runs, not a measurement.
 """
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -30,12 +34,13 @@ eval: {modes: [none], episodes: 4, runs: 1}
 """
 
 
-def run(sweep: Path, cpus: int) -> dict:
+def run(sweep: Path, cpus: int, reuse: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
+        env = {**os.environ, "RMA3C_RAY_TUNE_REUSE_ACTORS": "1" if reuse else "0"}
         r = subprocess.run([sys.executable, "-m", "rma3c_ray.cli", "sweep", str(sweep), "--num-cpus", str(cpus),
                             "--out", d, "--tracking-uri", f"sqlite:///{d}/mlflow.db", "--quiet"],
-                           capture_output=True, text=True, cwd=d)
+                           capture_output=True, text=True, cwd=d, env=env)
         wall = time.perf_counter() - t0
         if r.returncode:
             sys.exit(f"sweep failed with {cpus} CPUs: {r.stderr.strip().splitlines()[-1:]}")
@@ -50,12 +55,20 @@ def main() -> None:
     ap.add_argument("--sweep", default=str(ROOT / "sweeps" / "smoke.yaml"))
     ap.add_argument("--cpus", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--quick", action="store_true", help="a two-trial sweep on 1 CPU: check that it runs")
+    ap.add_argument("--reuse", action="store_true", help="reused trial actors vs a fresh process per job")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         sweep = Path(a.sweep).resolve()
         if a.quick:
             sweep, a.cpus = Path(d) / "quick.yaml", [1]
             sweep.write_text(QUICK_SWEEP)
+        if a.reuse:
+            rows = [run(sweep, max(a.cpus), reuse) for reuse in (False, True)]
+            fresh, reused = rows[0]["wall_s"], rows[1]["wall_s"]
+            print(f"fresh process per job {fresh:.1f} s, reused trial actors {reused:.1f} s: "
+                  f"fresh / reused = {fresh / reused:.2f}")
+            print(json.dumps(rows))
+            return
         rows = [run(sweep, c) for c in a.cpus]
     base = rows[0]["wall_s"]
     print(f"{'CPUs':>4} {'wall s':>8} {'sweep s':>8} {'speed-up':>8} {'trainings at once':>18} {'evals at once':>14}")

@@ -10,7 +10,12 @@
 # Before `ray up`: set region/AMI/subnets/instance types for your account, create the EFS file system mounted on
 # /shared (sweep output dirs and checkpoints must be on a filesystem every node sees; cluster/README.md), and run
 # the shared MLflow server (and the Optuna database) somewhere the nodes reach. Token authentication is ON
-# (RAY_AUTH_MODE=token on every node); the GCS/raylet ports are open only inside the cluster's security group.
+# (RAY_AUTH_MODE=token on every node).
+# Network: no node has a public IP (use_internal_ips, private subnets: run `ray up` from a machine in the VPC,
+# over a VPN or through a bastion), and every node is in one security group made beforehand by
+#   cluster/aws-security-group.sh VPC_ID SSH_CIDR     (e.g. 10.0.0.0/16: where `ray up` runs from)
+# which admits SSH from SSH_CIDR only and everything else only from the group itself. (The launcher's own
+# group, made when SecurityGroupIds is absent, opens SSH to 0.0.0.0/0.)
 cluster_name: rma3c
 
 max_workers: 8
@@ -22,6 +27,7 @@ provider:
   region: us-west-2
   availability_zone: us-west-2a
   cache_stopped_nodes: false  # terminate, don't stop: no stale disks with checkpoints left behind
+  use_internal_ips: true      # private IPs only; the launcher connects to them (VPN / bastion / in-VPC host)
 
 auth:
   ssh_user: ubuntu
@@ -33,6 +39,8 @@ available_node_types:
     node_config:
       InstanceType: m7i.xlarge
       ImageId: ami-0aff18ec83b712f05  # Ubuntu 22.04 LTS, us-west-2: replace with a current image of your region
+      SubnetIds: [subnet-PRIVATE]     # a private subnet (no public IP mapping) of the VPC
+      SecurityGroupIds: [sg-RMA3C]    # printed by cluster/aws-security-group.sh
       BlockDeviceMappings:
         - DeviceName: /dev/sda1
           Ebs: {VolumeSize: 100, VolumeType: gp3, Encrypted: true}
@@ -43,6 +51,8 @@ available_node_types:
     node_config:
       InstanceType: c7i.4xlarge
       ImageId: ami-0aff18ec83b712f05
+      SubnetIds: [subnet-PRIVATE]
+      SecurityGroupIds: [sg-RMA3C]
       BlockDeviceMappings:
         - DeviceName: /dev/sda1
           Ebs: {VolumeSize: 100, VolumeType: gp3, Encrypted: true}

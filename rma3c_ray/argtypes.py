@@ -41,3 +41,24 @@ def seed_type(text: str) -> int:
     if not 0 <= v < 2**32:
         raise argparse.ArgumentTypeError(f"a seed must lie in [0, 2**32), got {v}")
     return v
+
+
+def seed_list(text: str) -> list[int]:
+    """argparse type of a comma-separated list of seeds (``0,2,4``): distinct, each a valid seed."""
+    parts = [x.strip() for x in text.split(",")]
+    if not text.strip() or any(not x for x in parts):
+        raise argparse.ArgumentTypeError(f"expected comma-separated seeds such as 0,1,2, got {text!r}")
+    seeds = [seed_type(x) for x in parts]
+    if len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"a seed is listed twice in {text!r}")
+    return sorted(seeds)
+
+
+def name_list(text: str) -> list[str]:
+    """argparse type of a comma-separated list of distinct names (``paper,authors``)."""
+    parts = [x.strip() for x in text.split(",")]
+    if not text.strip() or any(not x for x in parts):
+        raise argparse.ArgumentTypeError(f"expected comma-separated names such as a,b, got {text!r}")
+    if len(set(parts)) != len(parts):
+        raise argparse.ArgumentTypeError(f"a name is listed twice in {text!r}")
+    return parts

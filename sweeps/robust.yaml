@@ -4,8 +4,12 @@
 # "RMA3C w/ N"), under chi* = the adversary of the paper-RMA3C run of the same seed, and under its own
 # best-response adversary (a fresh RMA3C adversary trained 5000 episodes against the frozen policy).
 # Rows: MADDPG and RMA3C as in the paper (config defaults = the paper's table), RMA3C with the authors' preset,
-# and the robust variant. The variant's settings are the first candidate of sweeps/screen.yaml; replace them by
-# the screen's winner before the final run (the README says which one the committed table used).
+# and the robust variant: the screen's most robust RMA3C row (sweeps/screen.yaml, "anchorsmooth": the best
+# best-response return of the RMA3C variants over 3 seeds, README).
+# A seed takes about 3 h on 2 cores: run it in chunks of seeds, one chunk per sitting, and merge their reports:
+#   rma3c-ray sweep sweeps/robust.yaml --seeds 0 --out sweeps_out/robust_s0
+#   rma3c-ray report sweeps_out/robust_s0/robust --out docs/results/robust/s0
+#   rma3c-ray report --merge docs/results/robust/s*/trials.json --out docs/results/robust
 name: robust
 description: MADDPG and RMA3C (paper, authors' preset, robust variant) on cn at d = 1, 5 seeds, 30k episodes
 algorithms: [rma3c]
@@ -25,4 +29,4 @@ checkpoint_every: 20
 groups:
   - {name: paper, algorithms: [maddpg, rma3c]}
   - {name: authors, settings: {preset: authors}}
-  - {name: variant, algo_settings: {rma3c: {clean_anchor: 0.5}}}
+  - {name: variant, algo_settings: {rma3c: {clean_anchor: 0.5, smooth_weight: 5.0}}}

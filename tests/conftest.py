@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import time
+from pathlib import Path
 
 import pytest
 
@@ -13,6 +16,18 @@ os.environ.setdefault("PYTHONWARNINGS", "ignore::DeprecationWarning")
 TINY = {"warmup_steps": 256, "buffer_size": 5000, "train_batch_size_per_learner": 64, "steps_per_iteration": 200,
         "train_every": 50, "gda_steps": 2, "num_envs_per_env_runner": 2, "hidden": (16, 16)}
 TINY_ON_POLICY = {"steps_per_iteration": 200, "num_epochs": 2, "hidden": (16,)}
+
+
+@pytest.fixture(autouse=True)
+def _no_store_from_the_environment():
+    """The commands default to $MLFLOW_TRACKING_URI / $OPTUNA_STORAGE, and ``mlflow.set_tracking_uri`` (called
+    by tests reading a store back) sets the first in this process, which every later subprocess inherits: each
+    test starts without them, so a CLI call without --tracking-uri uses its own default as the README states."""
+    for k in ("MLFLOW_TRACKING_URI", "OPTUNA_STORAGE"):
+        os.environ.pop(k, None)
+    yield
+    for k in ("MLFLOW_TRACKING_URI", "OPTUNA_STORAGE"):
+        os.environ.pop(k, None)
 
 
 @pytest.fixture(scope="module")
@@ -35,3 +50,24 @@ def tiny_config(algo: str, task: str = "cn", seed: int = 0, perturb: str = "none
         settings.pop("gda_steps", None)
     settings.update(extra)
     return build_config(algo, task, seed, perturb, settings)
+
+
+def side_by_side(cmds: list[list[str]], cwd, timeout: float) -> list[tuple[subprocess.CompletedProcess, float]]:
+    """Commands that are refused before they start any work, run at once (each is mostly the CLI's start-up, on
+    one core); per command its result and the seconds until it was seen to end (an upper bound). ``cwd``: one
+    directory for all, or one per command."""
+    cwds = list(cwd) if isinstance(cwd, (list, tuple)) else [cwd] * len(cmds)
+    t0 = time.time()
+    procs = [subprocess.Popen(c, cwd=Path(d), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for c, d in zip(cmds, cwds)]
+    done = []
+    try:
+        for c, p in zip(cmds, procs):
+            out, err = p.communicate(timeout=max(1.0, timeout - (time.time() - t0)))
+            done.append((subprocess.CompletedProcess(c, p.returncode, out, err), time.time() - t0))
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    return done

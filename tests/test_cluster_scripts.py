@@ -226,7 +226,7 @@ def test_kuberay_manifests():
     assert job["apiVersion"] == "ray.io/v1"
     entry = job["spec"]["entrypoint"]
     assert f"rma3c-ray sweep {sweep}" in entry and "--address auto" in entry
-    assert "--tracking-uri http://mlflow:5000" in entry
+    assert "--tracking-uri http://mlflow.rma3c-mlflow:5000" in entry
     assert job["spec"]["rayClusterSpec"]["authOptions"]["mode"] == "token"
     # the submitter reaches a loopback-bound dashboard only from inside the head pod
     assert job["spec"]["submissionMode"] == "SidecarMode"
@@ -236,12 +236,30 @@ def test_kuberay_manifests():
     assert any("OPTUNA" in n or "POSTGRES" in n for n in refs), refs
     for doc in jobs:
         _no_plaintext_secrets(doc)
+    assert rc["metadata"]["namespace"] == job["metadata"]["namespace"] == "rma3c"
+    policies = {}
     for doc in yaml.safe_load_all((CLUSTER / "kuberay" / "mlflow.yaml").read_text()):
         _no_plaintext_secrets(doc)
+        assert doc["metadata"]["namespace"] == "rma3c-mlflow"
         if doc["kind"] == "Deployment":
             c = doc["spec"]["template"]["spec"]["containers"][0]
             assert not any("postgres" in a for a in c.get("args", [])), "backend URI (password) in the args"
-            assert any(a.startswith("--allowed-hosts") for a in c["args"])
+            hosts = next(a for a in c["args"] if a.startswith("--allowed-hosts")).split("=", 1)[1].split(",")
+            assert "mlflow.rma3c-mlflow:5000" in hosts  # the name the Ray pods use
+        if doc["kind"] == "NetworkPolicy":
+            policies[doc["metadata"]["name"]] = doc
+    # MLflow admits the Ray pods by their namespace's name label (set by the API server), not by a pod label
+    # alone, which anyone who may create a pod can put on it
+    (src,) = policies["mlflow-from-ray"]["spec"]["ingress"][0]["from"]
+    assert src["namespaceSelector"] == {"matchLabels": {"kubernetes.io/metadata.name": "rma3c"}}
+    assert "podSelector" in src
+    ns = list(yaml.safe_load_all((CLUSTER / "kuberay" / "namespaces.yaml").read_text()))
+    assert {d["metadata"]["name"] for d in ns if d["kind"] == "Namespace"} == {"rma3c", "rma3c-mlflow"}
+    (ray_pol,) = [d for d in ns if d["kind"] == "NetworkPolicy"]
+    ray_pods = {"matchExpressions": [{"key": "ray.io/cluster", "operator": "Exists"}]}
+    assert ray_pol["metadata"]["namespace"] == "rma3c" and ray_pol["spec"]["podSelector"] == ray_pods
+    assert ray_pol["spec"]["policyTypes"] == ["Ingress"]
+    assert ray_pol["spec"]["ingress"] == [{"from": [{"podSelector": ray_pods}]}]  # only Ray pods of rma3c
 
 
 def test_cluster_launcher_config():
@@ -257,3 +275,20 @@ def test_cluster_launcher_config():
     assert "--dashboard-host 127.0.0.1" in head or "--dashboard-host=127.0.0.1" in head
     assert "RAY_AUTH_MODE=" + "disabled" not in yaml.safe_dump(cfg)  # split: the repository-wide scan finds literals
     _no_plaintext_secrets(cfg)
+    # no public IPs, and every node in the pre-made group (the launcher's own group opens SSH to 0.0.0.0/0)
+    assert cfg["provider"]["use_internal_ips"] is True
+    for name, nt in cfg["available_node_types"].items():
+        assert nt["node_config"]["SecurityGroupIds"] and nt["node_config"]["SubnetIds"], name
+    assert "0.0.0.0/0" not in yaml.safe_dump(cfg)
+
+
+def test_security_group_script_admits_ssh_from_one_network_only():
+    script = CLUSTER / "aws-security-group.sh"
+    text = script.read_text()
+    assert "FromPort=22,ToPort=22,IpRanges=[{CidrIp=$cidr" in text and "UserIdGroupPairs=[{GroupId=$sg" in text
+    assert text.count("authorize-security-group-ingress") == 2  # SSH from the CIDR, all ports within the group
+    for args, needle in ((["vpc-0abc1234", "0.0.0.0/0"], "whole internet"), (["vpc-0abc1234", "10.0.0.0/33"], "0..32"),
+                         (["vpc-0abc1234", "10.0.0.300/16"], "above 255"), (["vpcx", "10.0.0.0/16"], "VPC_ID"),
+                         (["vpc-0abc1234", "10.0.0.0"], "IPv4 CIDR"), (["vpc-0abc1234"], "usage")):
+        r = subprocess.run(["bash", str(script), *args], capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, (args, r.stderr)

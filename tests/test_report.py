@@ -393,3 +393,46 @@ def test_bad_sweep_argument_is_one_line_user_error(store, tmp_path, capsys):
     else:
         with pytest.raises(UserError):
             _run_report(["report", str(tmp_path / "nope")])
+
+
+def test_chunk_records_merge_into_the_whole_sweeps_report(report, tmp_path, capsys):
+    """trials.json carries what a report needs without the MLflow store: the report of the union of chunk
+    records (here the sweep's records split by seed, as ``sweep --seeds 0`` and ``--seeds 1,2,3,4`` reports
+    would write them) equals the whole sweep's report, cell for cell."""
+    from rma3c_ray.cli import main
+
+    whole = json.loads((report["out"] / "trials.json").read_text())
+    assert whole["format"] == "rma3c-ray trial records 1" and len(whole["runs"]) == 15
+    chunks = []
+    for name, keep in (("s0", lambda s: s == 0), ("rest", lambda s: s != 0)):
+        part = dict(whole, runs=[r for r in whole["runs"] if keep(r["seed"])],
+                    planned=[t for t in whole["planned"] if keep(t["seed"])],
+                    missing=[m for m in whole["missing"] if keep(int(m["key"].rsplit("-s", 1)[1]))],
+                    missing_tests=[m for m in whole["missing_tests"] if keep(int(m["key"].rsplit("-s", 1)[1]))])
+        part["counts"] = dict(whole["counts"], finished_used=len(part["runs"]))
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "trials.json").write_text(json.dumps(part))
+        chunks.append(str(tmp_path / name))  # a report directory names its trials.json
+    out = tmp_path / "merged"
+    assert main(["report", "--merge", *chunks, "--out", str(out)]) == 0
+    assert _read_csv(out / "results.csv") == _read_csv(report["out"] / "results.csv")
+    for t in ("table3_test_chistar", "table6_best_response"):
+        assert _read_csv(out / f"{t}.csv") == _read_csv(report["out"] / f"{t}.csv")
+    md = (out / "report.md").read_text()
+    assert "merged from 2 chunk report(s)" in md and "missing or unfinished (not used): **3**" in md
+    merged = json.loads((out / "trials.json").read_text())
+    assert sorted(r["key"] for r in merged["runs"]) == sorted(r["key"] for r in whole["runs"])
+    capsys.readouterr()
+    # refused in one line: a chunk given twice, chunks of two sweeps, a file that is no trials.json, no --out
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(dict(whole, sweep="another")))
+    junk = tmp_path / "junk.json"
+    junk.write_text('{"runs": []}')
+    for argv, needle in (([chunks[0], chunks[0]], "merge each chunk once"),
+                         ([chunks[0], str(other)], "chunks of one sweep"),
+                         ([str(junk)], "is not a trials.json"), ([str(tmp_path / "absent.json")], "cannot read")):
+        assert main(["report", "--merge", *argv, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert needle in err and "\n" not in err, err
+    assert main(["report", "--merge", chunks[0]]) == 2 and "needs --out" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

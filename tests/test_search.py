@@ -9,6 +9,8 @@ import sys
 import optuna
 import pytest
 
+from conftest import side_by_side
+
 from rma3c_ray.algorithms import ALGORITHMS
 from rma3c_ray.orchestration.search import suggest
 
@@ -108,7 +110,7 @@ def test_tune_study_runs_continues_and_exports(tmp_path):
     assert r.returncode == 2 and "episodes" in r.stderr and r.stderr.strip().count("\n") == 0
 
 
-@pytest.mark.parametrize("args, msg", [
+BAD_TUNE_INPUT = [
     (["--algo", "ppo", "--env", "cn", "--trials", "1"], "unknown algorithm 'ppo'"),
     (["--algo", "maddpg", "--env", "zz", "--trials", "1"], "unknown task"),
     (["--algo", "maddpg", "--env", "cn", "--trials", "-1"], "--trials must be a non-negative integer"),
@@ -122,11 +124,18 @@ def test_tune_study_runs_continues_and_exports(tmp_path):
     (["--algo", "maddpg", "--env", "cn", "--trials", "2", "--episodes", "200"],
      "--episodes: maddpg trains nothing in 200 episodes: its first update comes after the replay warm-up of 25600 "
      "transitions (1024 episodes of 25 steps)"),
-])
-def test_tune_bad_input_one_line(tmp_path, args, msg):
-    r = subprocess.run(CLI + ["tune"] + args, cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2, r.stderr
-    assert msg in r.stderr and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0
+]
+
+
+def test_tune_bad_input_one_line(tmp_path):
+    """Side by side: each case is the CLI's start-up and a one-line refusal."""
+    dirs = [tmp_path / f"c{i}" for i in range(len(BAD_TUNE_INPUT))]
+    for d in dirs:
+        d.mkdir()
+    for (args, msg), (r, _) in zip(BAD_TUNE_INPUT, side_by_side([CLI + ["tune"] + a for a, _ in BAD_TUNE_INPUT],
+                                                                dirs, 240)):
+        assert r.returncode == 2, (args, r.stderr)
+        assert msg in r.stderr and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0, (args, r.stderr)
 
 
 def test_tune_uses_only_public_optuna_apis():

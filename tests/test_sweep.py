@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import side_by_side
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.spec import load_spec, parse_spec
 
@@ -318,38 +319,30 @@ def test_sweep_on_two_node_cluster(tmp_path):
     try:
         cluster.add_node(num_cpus=1)
         cluster.wait_for_nodes()
-        f = _write_sweep(tmp_path, name="two", seeds=[0], train_modes=["none"], algorithms=["rma3c", "maddpg", "m3ddpg"],
-                         eval={"modes": ["none"], "episodes": 4, "runs": 1})
-        r = subprocess.run(CLI + ["sweep", str(f), "--out", str(tmp_path / "out"), "--address", cluster.address],
-                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        # a chunk of a two-seed file (--seeds 1): only seed 1's trials run, and sweep.json records the chunk
+        f = _write_sweep(tmp_path, name="two", seeds=[0, 1], train_modes=["none"],
+                         algorithms=["rma3c", "maddpg", "m3ddpg"], eval={"modes": ["none"], "episodes": 4, "runs": 1})
+        r = subprocess.run(CLI + ["sweep", str(f), "--out", str(tmp_path / "out"), "--address", cluster.address,
+                                  "--seeds", "1"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
         summary = json.loads(r.stdout.strip().splitlines()[-1])
         assert summary["status"] == "FINISHED" and summary["trainings_done"] == 3
         assert summary["max_concurrent_trainings"] == 2  # capacity 2 CPUs, 3 trainings: two at once, one queued
         df = _trial_runs(_runs(tmp_path / "mlflow.db", "sweep-two"))
-        assert len(df) == 3 and set(df["status"]) == {"FINISHED"}
+        assert len(df) == 3 and set(df["status"]) == {"FINISHED"} and set(df["tags.seed"]) == {"1"}
+        meta = json.loads((tmp_path / "out" / "two" / "sweep.json").read_text())
+        assert meta["seeds"] == [1] and {t["seed"] for t in meta["trials"]} == {1}
+        # a resume keeps its chunk: another --seeds is refused in one line, before Ray starts
+        r = subprocess.run(CLI + ["sweep", str(f), "--out", str(tmp_path / "out"), "--resume", "--seeds", "0"],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and "runs seeds 1; --seeds 0 differs" in r.stderr and r.stderr.count("\n") == 1
         nodes = {n.node_id for n in cluster.list_all_nodes()}
         assert set(df["tags.node_id"]) <= nodes and len(set(df["tags.node_id"])) == 2
     finally:
         cluster.shutdown()
 
 
-def _side_by_side(cmds: list[list[str]], cwd: Path, timeout: float) -> list[tuple[subprocess.CompletedProcess, float]]:
-    """Commands that are refused before they write anything, run at once (each is mostly the CLI's start-up, on
-    one core); per command its result and the seconds until it was seen to end (an upper bound)."""
-    t0 = time.time()
-    procs = [subprocess.Popen(c, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
-    done = []
-    try:
-        for c, p in zip(cmds, procs):
-            out, err = p.communicate(timeout=max(1.0, timeout - (time.time() - t0)))
-            done.append((subprocess.CompletedProcess(c, p.returncode, out, err), time.time() - t0))
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-    return done
+_side_by_side = side_by_side
 
 
 def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
@@ -372,6 +365,27 @@ def test_unusable_tracking_uri_is_one_line_and_writes_nothing(tmp_path):
         assert r.returncode == 2 and "MLflow tracking URI" in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
         assert seconds < 90
     assert not (tmp_path / "sweeps_out").exists()
+
+
+def test_seeds_select_a_chunk_of_the_file(tmp_path, capsys):
+    from rma3c_ray.cli import main
+
+    f = _write_sweep(tmp_path, name="chunk", seeds=3)
+    assert main(["sweep", str(f), "--check", "--seeds", "0,2"]) == 0
+    listed = [line.split(":")[0] for line in capsys.readouterr().out.splitlines() if line.startswith("main.")]
+    assert listed == [t.key for t in load_spec(f).trials if t.seed in (0, 2)] and len(listed) == 4
+    # groups too; a chunk keeps the group its chi* tests need (robust.yaml's chi_group: paper)
+    robust = str(ROOT / "sweeps" / "robust.yaml")
+    assert main(["sweep", robust, "--check", "--seeds", "0", "--groups", "paper,authors"]) == 0
+    listed = [line.split(":")[0] for line in capsys.readouterr().out.splitlines() if "-s0-" in line]
+    assert listed == ["paper.maddpg-cn-s0-none-d1", "paper.rma3c-cn-s0-none-d1", "authors.rma3c-cn-s0-none-d1"]
+    assert main(["sweep", robust, "--check", "--groups", "authors"]) == 2
+    assert "chi* tests need group(s) paper in the same chunk" in capsys.readouterr().err
+    bad = {"5": "--seeds 5: not in sweep 'chunk' (it has: 0,1,2)", "1,1": "listed twice",
+           "0,": "comma-separated seeds", "-1": "a seed must lie in"}
+    runs = _side_by_side([CLI + ["sweep", str(f), "--check", "--seeds", b] for b in bad], tmp_path, 120)
+    for (value, needle), (r, _) in zip(bad.items(), runs):
+        assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, (value, r.stderr)
 
 
 def test_resume_needs_the_same_file_and_a_sweep(tmp_path):

@@ -9,7 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from conftest import side_by_side
 from rma3c_ray.algorithms import ALGORITHMS
+
+CLI = [sys.executable, "-m", "rma3c_ray.cli"]
 
 TINY_SETS = ["--set", "warmup_steps=256", "--set", "buffer_size=5000", "--set", "train_batch_size_per_learner=64",
              "--set", "steps_per_iteration=200", "--set", "train_every=50", "--set", "gda_steps=2",
@@ -28,14 +31,6 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert "iter 1 | episodes 8/40" in out.stdout  # progress lines
     first = json.loads(out.stdout.strip().splitlines()[-1])
-    # a resume that would change the run (it used to drop --set / --config / --algo silently): one line, untouched
-    run_json = (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text()
-    bad = run([*args[:6], "80", *args[7:], "--set", "actor_lr=0.5", "--resume"], tmp_path)
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
-    assert "cannot change actor_lr=0.5 (the run: its default)" in bad.stderr
-    assert (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text() == run_json
-    bad = run([*args[:6], "80", *args[7:], "--resume", "--experiment", "other"], tmp_path)
-    assert bad.returncode == 2 and "cannot change --experiment other (the run: rma3c-ray)" in bad.stderr, bad.stderr
     # a baseline w/ chi* from this run's directory trains against a copy in its own run directory: the RMA3C
     # run resumed below rotates away the checkpoint it started from, and the baseline still resumes
     chi = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "16", "--num-cpus", "2", *TINY_SETS[:10],
@@ -67,13 +62,18 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     assert b.returncode == 0, b.stderr[-1500:]
     assert json.loads(b.stdout.strip().splitlines()[-1])["episodes"] == 24
     assert (base_dir / "chi_star/policy.pt").read_bytes() == copied
+    # a resume that would change the run (each used to be dropped silently): one line each, the run untouched
     resume80 = [*args[:6], "80", *args[7:], "--resume", "--name", "rma3c-cn-s2-none"]  # the run's own, budget 80
     assert resume80[7:9] == ["--seed", "2"]
-    for changed, needle in [([*resume80[:8], "3", *resume80[9:]], "--seed 3 (the run: 2)"),
-                            ([*resume80, "--perturb", "noise"], "--perturb noise (the run: none)"),
-                            ([*args, "--resume"], "--episodes 40 (the run: 80; a resume may raise the budget)")]:
-        bad = run(changed, tmp_path)  # these were dropped silently
-        assert bad.returncode == 2 and needle in bad.stderr and bad.stderr.count("\n") == 1, bad.stderr
+    run_json = (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text()
+    changes = [([*resume80, "--set", "actor_lr=0.5"], "cannot change actor_lr=0.5 (the run: its default)"),
+               ([*resume80, "--experiment", "other"], "cannot change --experiment other (the run: rma3c-ray)"),
+               ([*resume80[:8], "3", *resume80[9:]], "--seed 3 (the run: 2)"),
+               ([*resume80, "--perturb", "noise"], "--perturb noise (the run: none)"),
+               ([*args, "--resume"], "--episodes 40 (the run: 80; a resume may raise the budget)")]
+    for (changed, needle), (bad, _) in zip(changes, side_by_side([CLI + c for c, _ in changes], tmp_path, 240)):
+        assert bad.returncode == 2 and needle in bad.stderr and bad.stderr.count("\n") == 1, (changed, bad.stderr)
+    assert (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text() == run_json
     second = json.loads(out2.stdout.strip().splitlines()[-1])
     assert second["run_id"] == first["run_id"] and second["resumed_from"]
     assert second["iterations"] == 2 * first["iterations"]
@@ -122,7 +122,7 @@ def test_adversary_collapse_note():
     assert "constant shift" in note and "100% of coordinates saturated" in note and "\n" not in note
 
 
-@pytest.mark.parametrize("args, needle", [
+BAD_TRAIN_INPUT = [
     (["train", "--algo", "dqn", "--env", "cn", "--episodes", "5"], "unknown algorithm"),
     (["train", "--algo", "maddpg", "--env", "zz", "--episodes", "5"], "unknown task"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "0"], "--episodes"),
@@ -140,14 +140,23 @@ def test_adversary_collapse_note():
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--out", "/dev/null/x"], "cannot write"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--name", "../escape"], "--name must be"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--name", "x\n"], "--name must be"),
-])
-def test_train_bad_input(tmp_path, args, needle):
-    (tmp_path / "keys.yaml").write_text("yes: 1\n")
-    out = run(args, tmp_path, timeout=120)
-    assert out.returncode == 2, out.stderr[-1500:]
-    lines = out.stderr.strip().splitlines()
-    assert "Traceback" not in out.stderr and len(lines) == 1 and needle in lines[0], out.stderr[-1500:]
-    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("run.json"))
+]
+
+
+def test_train_bad_input(tmp_path):
+    """Each bad input: one line naming it, exit 2, no run written. The cases run side by side (each is the CLI's
+    start-up and a refusal), each in its own directory."""
+    cases, dirs = BAD_TRAIN_INPUT, []
+    for i in range(len(cases)):
+        (tmp_path / f"c{i}").mkdir()
+        (tmp_path / f"c{i}" / "keys.yaml").write_text("yes: 1\n")
+        dirs.append(tmp_path / f"c{i}")
+    results = side_by_side([CLI + args for args, _ in cases], dirs, 240)
+    for (args, needle), (out, _), d in zip(cases, results, dirs):
+        assert out.returncode == 2, (args, out.stderr[-1500:])
+        lines = out.stderr.strip().splitlines()
+        assert "Traceback" not in out.stderr and len(lines) == 1 and needle in lines[0], (args, out.stderr[-1500:])
+        assert not (d / "runs").exists() or not any((d / "runs").rglob("run.json")), args
 
 
 def test_train_bad_yaml_config(tmp_path):
@@ -205,6 +214,9 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     bad = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "best-response", "--br-episodes",
                "0"], tmp_path)
     assert bad.returncode == 2 and "--br-episodes must be positive" in bad.stderr, bad.stderr
+    bad = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "best-response", "--br-episodes",
+               "500"], tmp_path)  # inside the adversary's replay warm-up: it would test against an untrained one
+    assert bad.returncode == 2 and "a best-response adversary trained 500 episodes is untrained" in bad.stderr
     bad = run(["evaluate", "--checkpoint", str(tmp_path / "nope")], tmp_path)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     # a store that does not hold the run: one line, exit 2, and the result is still printed (it was lost)

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -102,11 +103,17 @@ def _wait_gone(pids: set[int], timeout: float = 20) -> set[int]:
     return left
 
 
-def _get(url: str, data: bytes | None = None, timeout: float = 30) -> tuple[int, bytes]:
-    req = urllib.request.Request(url, data=data, headers={"Content-Type": "application/json"} if data else {})
+def _get(url: str, data: bytes | None = None, timeout: float = 30, host: str | None = None) -> tuple[int, bytes]:
+    headers = {"Content-Type": "application/json"} if data else {}
+    if host is not None:  # a browser sends the name it resolved: a rebinding DNS name, say
+        headers["Host"] = host
+    req = urllib.request.Request(url, data=data, headers=headers)
     opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
-    with opener.open(req, timeout=timeout) as r:
-        return r.status, r.read()
+    try:
+        with opener.open(req, timeout=timeout) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
 
 
 def _keep(png: Path) -> None:
@@ -225,6 +232,12 @@ def test_optuna_dashboard(optuna_storage, tmp_path):
         assert optuna_storage["study"] in [s["study_name"] for s in json.loads(body)["study_summaries"]]
         status, body = _get(url + "dashboard")
         assert status == 200 and b"<html" in body.lower()
+        # DNS rebinding: a page on attacker.example whose name now resolves to 127.0.0.1 is refused (it could
+        # delete studies); the loopback names pass, as in the MLflow UI
+        for host, want in ((f"attacker.example:{port}", 403), ("attacker.example", 403), (f"localhost:{port}", 200),
+                           (f"[::1]:{port}", 200)):
+            status, _ = _get(url + "api/studies", host=host)
+            assert status == want, (host, status)
         servers = _descendants(proc.pid)
     finally:
         if proc.poll() is None:
@@ -334,10 +347,12 @@ def test_add_ui_parser_and_exposed_command():
     add_ui_parser(p.add_subparsers(dest="command", required=True))
     a = p.parse_args(["ui", "--expose", "--host", "0.0.0.0", "--allowed-hosts", "mlflow.example.org"])
     assert a.func is _cmd_ui and a.expose and a.port is None and a.tracking_uri is None
-    cmd = _server_command("mlflow", "sqlite:////data/mlflow.db", Path("/data/mlflow.db"), "0.0.0.0", 5000,
-                          allowed_hosts=["mlflow.example.org", "localhost:5000"], artifacts_destination=None,
-                          workers=1)
+    cmd, env = _server_command("mlflow", "sqlite:////data/mlflow.db", Path("/data/mlflow.db"), "0.0.0.0", 5000,
+                               allowed_hosts=["mlflow.example.org", "localhost:5000"], artifacts_destination=None,
+                               workers=1)
     assert cmd[:4] == [sys.executable, "-m", "mlflow", "server"]
+    # the store travels in the environment: a password in it would show in ps on the command line
+    assert env == {"MLFLOW_BACKEND_STORE_URI": "sqlite:////data/mlflow.db"} and "sqlite:////data/mlflow.db" not in cmd
     assert cmd[cmd.index("--allowed-hosts") + 1] == "mlflow.example.org,localhost:5000"
     assert cmd[cmd.index("--default-artifact-root") + 1] == "/data/mlruns"
     assert cmd[cmd.index("--host") + 1] == "0.0.0.0"

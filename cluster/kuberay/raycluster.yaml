@@ -1,19 +1,20 @@
 # KubeRay RayCluster for rma3c-ray sweeps (KubeRay >= 1.5.1, Ray 2.60.0). Long-lived: run sweeps on it with
-#   kubectl exec -it $(kubectl get pod -l ray.io/node-type=head,ray.io/cluster=rma3c -o name) -- \
+#   kubectl -n rma3c exec -it $(kubectl -n rma3c get pod -l ray.io/node-type=head,ray.io/cluster=rma3c -o name) -- \
 #     bash -lc 'cd /home/ray/rma3c-ray && rma3c-ray sweep sweeps/paper.yaml --address auto \
-#               --tracking-uri http://mlflow:5000 --out /shared/sweeps_out'
+#               --tracking-uri http://mlflow.rma3c-mlflow:5000 --out /shared/sweeps_out'
 # Ray dashboard: bound to the head pod's 127.0.0.1 only; reach it with
-#   kubectl port-forward $(kubectl get pod -l ray.io/node-type=head,ray.io/cluster=rma3c -o name) 8265:8265
+#   kubectl -n rma3c port-forward $(kubectl -n rma3c get pod -l ray.io/node-type=head,ray.io/cluster=rma3c -o name) 8265:8265
 # (port-forward connects inside the pod, so a loopback-bound dashboard works); the dashboard asks for the token:
-#   kubectl get secret rma3c -o jsonpath='{.data.auth_token}' | base64 -d   (the Secret KubeRay generated; see
-#   `kubectl get secrets -l ray.io/cluster=rma3c` if your KubeRay version names it differently)
+#   kubectl -n rma3c get secret rma3c -o jsonpath='{.data.auth_token}' | base64 -d   (the Secret KubeRay generated; see
+#   `kubectl -n rma3c get secrets -l ray.io/cluster=rma3c` if your KubeRay version names it differently)
 # Prerequisites (cluster/README.md): the image (cluster/Dockerfile), the shared volume (shared-pvc.yaml), the
 # MLflow server (mlflow.yaml) and the Optuna database secret:
-#   kubectl create secret generic rma3c-optuna-db --from-literal=url='postgresql+psycopg2://optuna:PASSWORD@postgres:5432/optuna'
+#   kubectl -n rma3c create secret generic rma3c-optuna-db --from-literal=url='postgresql+psycopg2://optuna:PASSWORD@postgres:5432/optuna'
 apiVersion: ray.io/v1
 kind: RayCluster
 metadata:
   name: rma3c
+  namespace: rma3c   # namespaces.yaml: MLflow admits this namespace only (a pod cannot claim another's)
   labels: {app.kubernetes.io/name: rma3c-ray}
 spec:
   rayVersion: "2.60.0"
@@ -36,8 +37,8 @@ spec:
             image: ghcr.io/your-org/rma3c-ray:0.1.0   # docker build -f cluster/Dockerfile . (see cluster/README.md)
             env: &rma3c-env
               - name: MLFLOW_TRACKING_URI
-                value: http://mlflow:5000
-              - name: OPTUNA_STORAGE          # rma3c-ray tune ... --storage "$OPTUNA_STORAGE"
+                value: http://mlflow.rma3c-mlflow:5000
+              - name: OPTUNA_STORAGE          # rma3c-ray tune reads it (no --storage: ps would show the password)
                 valueFrom:
                   secretKeyRef: {name: rma3c-optuna-db, key: url}
               - name: MLFLOW_TRACKING_USERNAME   # only if the MLflow server runs with --app-name basic-auth

@@ -1,5 +1,5 @@
 # KubeRay RayJob: a cluster for one sweep, torn down when the sweep ends (KubeRay >= 1.5.1, Ray 2.60.0).
-#   kubectl apply -f cluster/kuberay/rayjob.yaml && kubectl logs -f -l ray.io/cluster -c ray-job-submitter
+#   kubectl apply -f cluster/kuberay/rayjob.yaml && kubectl -n rma3c logs -f -l ray.io/cluster -c ray-job-submitter
 # The entrypoint runs the paper sweep against the shared MLflow server (Service "mlflow", mlflow.yaml) and keeps
 # its output (checkpoints, sweep.json) on the shared volume, so a resubmitted RayJob continues it (--resume).
 # Prerequisites: the same as raycluster.yaml (image, shared-pvc.yaml, mlflow.yaml, Secret rma3c-optuna-db).
@@ -7,12 +7,13 @@ apiVersion: ray.io/v1
 kind: RayJob
 metadata:
   name: rma3c-paper-sweep
+  namespace: rma3c
   labels: {app.kubernetes.io/name: rma3c-ray}
 spec:
   entrypoint: >-
     cd /home/ray/rma3c-ray &&
     if [ -f /shared/sweeps_out/paper/sweep.json ]; then RESUME=--resume; else RESUME=; fi &&
-    rma3c-ray sweep sweeps/paper.yaml --address auto --tracking-uri http://mlflow:5000
+    rma3c-ray sweep sweeps/paper.yaml --address auto --tracking-uri http://mlflow.rma3c-mlflow:5000
     --out /shared/sweeps_out $RESUME
   # The submitter runs as a sidecar of the head pod and reaches the dashboard on localhost: the dashboard can
   # stay bound to 127.0.0.1 (no submitter pod talking to it over the network).
@@ -40,8 +41,8 @@ spec:
               image: ghcr.io/your-org/rma3c-ray:0.1.0
               env: &rma3c-env
                 - name: MLFLOW_TRACKING_URI
-                  value: http://mlflow:5000
-                - name: OPTUNA_STORAGE          # for `rma3c-ray tune ... --storage "$OPTUNA_STORAGE"` entrypoints
+                  value: http://mlflow.rma3c-mlflow:5000
+                - name: OPTUNA_STORAGE          # `rma3c-ray tune` entrypoints read it (no --storage: ps shows it)
                   valueFrom:
                     secretKeyRef: {name: rma3c-optuna-db, key: url}
                 - name: POSTGRES_PASSWORD       # if a tool needs the password alone (never as a plain value)

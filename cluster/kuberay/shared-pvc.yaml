@@ -4,6 +4,7 @@ apiVersion: v1
 kind: PersistentVolumeClaim
 metadata:
   name: rma3c-shared
+  namespace: rma3c
   labels: {app.kubernetes.io/name: rma3c-ray}
 spec:
   accessModes: [ReadWriteMany]

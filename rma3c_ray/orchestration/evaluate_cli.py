@@ -11,7 +11,7 @@ from rma3c_ray.envs import check_budget, parse_perturb
 from rma3c_ray.errors import UserError
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import RunDir
-from rma3c_ray.runs.tracking import checkpoint_of_run
+from rma3c_ray.runs.tracking import checkpoint_of_run, default_tracking_uri, reveal
 
 OWN = {"own": "adversary", "noise+own": "noise+adversary"}  # an RMA3C policy's own co-trained adversary
 
@@ -113,15 +113,11 @@ def _cmd_evaluate(a) -> int:
 
 
 def _check_best_response_budget(br_episodes: int, policy_settings: dict) -> None:
-    """The adversary trains with RMA3C's default replay warm-up: fewer episodes would leave it untrained."""
-    from rma3c_ray.algorithms import get_algorithm  # deferred: start-up time (the config loads RLlib)
+    from rma3c_ray.orchestration.evaluation import best_response_untrained  # deferred: start-up time (Ray, torch)
 
-    cfg = get_algorithm("rma3c").make_config()
-    cfg.episode_len = policy_settings.get("episode_len", cfg.episode_len)
-    if cfg.no_update_reason(br_episodes):
-        raise UserError(f"--br-episodes {br_episodes}: the best-response adversary would be untrained (its replay "
-                        f"warm-up is {cfg.warmup_steps} transitions, {cfg.warmup_episodes()} episodes); give at "
-                        f"least {cfg.warmup_episodes()}")
+    reason = best_response_untrained(br_episodes, policy_settings)
+    if reason:
+        raise UserError(f"--br-episodes {br_episodes}: {reason}")
 
 
 def _log_to_mlflow(meta: dict, a, res: dict) -> None:
@@ -129,7 +125,7 @@ def _log_to_mlflow(meta: dict, a, res: dict) -> None:
 
     from rma3c_ray.orchestration.evaluation import result_metrics  # deferred: start-up time (torch, Ray)
 
-    uri = a.tracking_uri or meta.get("tracking_uri")
+    uri = a.tracking_uri or (reveal(meta["tracking_uri"]) if meta.get("tracking_uri") else default_tracking_uri())
     mode, _, source = a.perturb.partition(":")
     tag = mode.replace("+", "_")  # MLflow metric names take no '+'
     if source and source == res.get("checkpoint"):  # the policy's own adversary: test/own, test/noise_own

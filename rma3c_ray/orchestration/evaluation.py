@@ -38,6 +38,19 @@ def evaluate(checkpoint: str, perturb: str = "none", episodes: int = 100, *, see
         runner.stop()
 
 
+def best_response_untrained(br_episodes: int, policy_settings: dict) -> str | None:
+    """Why a best-response adversary trained ``br_episodes`` episodes against a policy with ``policy_settings``
+    would still be untrained (inside the replay warm-up of RMA3C's defaults, which ``train_best_response`` uses,
+    on the policy's episode length), or None. The sweep and ``evaluate`` refuse such a budget up front."""
+    cfg = get_algorithm("rma3c").make_config()
+    cfg.episode_len = policy_settings.get("episode_len", cfg.episode_len)
+    if not cfg.no_update_reason(br_episodes):
+        return None
+    need = cfg.warmup_episodes()
+    return (f"a best-response adversary trained {br_episodes} episodes is untrained: its replay warm-up is "
+            f"{cfg.warmup_steps} transitions ({need} episodes); give at least {need}")
+
+
 def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, seed: int = 0,
                         d: float | None = None, settings: dict | None = None, progress=None) -> str:
     """Train a fresh RMA3C adversary against the FROZEN policy of ``checkpoint`` (the adversaries' MDP of
@@ -50,6 +63,9 @@ def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, 
     if spec.no_best_response:
         raise UserError(f"best-response is not available for {spec.name.upper()}: {spec.no_best_response}; "
                         f"test it under noise or adversary:<RMA3C checkpoint>")
+    reason = best_response_untrained(episodes, meta["settings"])
+    if reason:
+        raise UserError(reason)
     s = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
     s["d"] = meta["settings"]["d"] if d is None else d
     s.update(settings or {})

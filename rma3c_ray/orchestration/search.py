@@ -40,7 +40,9 @@ from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.spec import parse_spec
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.settings import TrainArgs, build_config, parse_overrides
-from rma3c_ray.runs.tracking import HOST_TAG, PID_TAG, absolute_uri, open_experiment, owner_tags, pid_alive
+from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, HOST_TAG, OPTUNA_ENV, PID_TAG, TRACKING_ENV, absolute_uri,
+                                    default_tracking_uri, export_secret, open_experiment, owner_tags, pid_alive,
+                                    redact, reveal)
 
 # Optuna, Ray and the training module (MLflow, torch) are imported inside the functions that use them: the
 # CLI imports this module to build its parser.
@@ -104,7 +106,7 @@ def _objective(ctx: dict, number: int, params: dict, board) -> dict:
             raise optuna.TrialPruned(f"pruned at {fam['episodes_lifetime']} episodes")
 
     args = TrainArgs(algo=ctx["algo"], env=ctx["env"], episodes=ctx["episodes"], seed=ctx["seed"],
-                     settings={**ctx["settings"], **params}, tracking_uri=ctx["tracking_uri"],
+                     settings={**ctx["settings"], **params}, tracking_uri=reveal(ctx["tracking_uri"]),
                      experiment=ctx["experiment"], out=ctx["out"], name=f"trial{number:04d}",
                      checkpoint_every=10_000, quiet=True, parent_run_id=ctx["parent_run_id"],
                      tags={"rma3c.role": "optuna-trial", "optuna_study": ctx["study"], "optuna_trial": str(number)},
@@ -204,11 +206,13 @@ def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
     return sorted(gone)
 
 
-def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPISODES, storage: str = DEFAULT_STORAGE,
+def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPISODES, storage: str | None = None,
                study: str | None = None, seed: int = 0, parallel: int | None = None, settings: dict | None = None,
-               tracking_uri: str = "sqlite:///mlflow.db", out: str = "tune_out", address: str | None = None,
+               tracking_uri: str | None = None, out: str = "tune_out", address: str | None = None,
                num_cpus: int | None = None, export: str | None = None, quiet: bool = False) -> dict:
-    """Run ``trials`` new trials of the study (default ALGO-ENV), then report it; see the module doc."""
+    """Run ``trials`` new trials of the study (default ALGO-ENV), then report it; see the module doc.
+    ``storage`` / ``tracking_uri`` default to $OPTUNA_STORAGE / $MLFLOW_TRACKING_URI, else the local sqlite files;
+    what is printed or recorded carries them without their passwords."""
     import optuna
     import ray
 
@@ -219,7 +223,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     study_name = study or f"{algo}-{env}"
     if safe_name(study_name) is None:  # it names the trials' directory under --out and the MLflow experiment
         raise UserError(f"--study must be letters, digits, '_', '-' or '.' (not first), at most 128, got {study!r}")
-    url, rdb = _storage(storage)
+    url, rdb = _storage(storage or os.environ.get(OPTUNA_ENV) or DEFAULT_STORAGE)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     st = open_study(study_name, rdb, seed, episodes)
     attrs = st.user_attrs
@@ -227,14 +231,15 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
                                        "settings": json.dumps(settings, sort_keys=True)})
     reap = _reaper(st, study_name, quiet)
     reap()
-    tracking_uri = absolute_uri(tracking_uri)
+    tracking_uri = absolute_uri(tracking_uri or default_tracking_uri())
+    export_secret(tracking_uri)  # the trials (Ray tasks) get it redacted and reveal it from their environment
     experiment = f"tune-{study_name}"
     client, exp_id = open_experiment(tracking_uri, experiment)
     parent_id = _parent_run(client, exp_id, st, attrs, study_name, url, tracking_uri)
     if trials:
         init_ray(address, num_cpus)
     ctx = {"study": study_name, "algo": algo, "env": env, "episodes": episodes, "seed": seed,
-           "settings": settings, "tracking_uri": tracking_uri, "experiment": experiment,
+           "settings": settings, "tracking_uri": redact(tracking_uri), "experiment": experiment,
            "out": str(Path(out).resolve() / study_name), "parent_run_id": parent_id}
     width = parallel or max(1, int(ray.cluster_resources().get("CPU", 1))) if trials else 1
     t0 = time.time()
@@ -305,7 +310,7 @@ def _parent_run(client, exp_id: str, st, attrs: dict, study_name: str, url: str,
     if parent_id is None:
         parent_id = client.create_run(exp_id, run_name=f"study-{study_name}",
                                       tags={"rma3c.role": "optuna-study", "optuna_study": study_name,
-                                            "optuna_storage": url}).info.run_id
+                                            "optuna_storage": redact(url)}).info.run_id
         st.set_user_attr("mlflow_parent_run_id", parent_id)
         return parent_id
     try:
@@ -411,7 +416,7 @@ def _study_summary(st, client, parent_id: str, url: str, seconds: float) -> dict
     import optuna
 
     done = [t for t in st.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
-    summary = {"study": st.study_name, "storage": url, "trials": len(st.trials), "complete": len(done),
+    summary = {"study": st.study_name, "storage": redact(url), "trials": len(st.trials), "complete": len(done),
                "pruned": sum(t.state == optuna.trial.TrialState.PRUNED for t in st.trials),
                "failed": sum(t.state == optuna.trial.TrialState.FAIL for t in st.trials),
                "seconds": seconds, "parent_run_id": parent_id}
@@ -449,13 +454,18 @@ def add_tune_parser(sub) -> None:
     p.add_argument("--trials", type=int, required=True, help="new trials to run (0: only report / export)")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES,
                    help=f"training budget of every trial, the same for every algorithm (default {DEFAULT_EPISODES})")
-    p.add_argument("--storage", default=DEFAULT_STORAGE, help="Optuna storage URL (sqlite for one machine, an RDB for a cluster)")
+    p.add_argument("--storage", default=None,
+                   help=f"Optuna storage URL (sqlite for one machine, an RDB for a cluster; default ${OPTUNA_ENV}, "
+                        f"else {DEFAULT_STORAGE}); one with a password: give it in ${OPTUNA_ENV}, not here, where ps "
+                        f"shows it")
     p.add_argument("--study", default=None, help="study name (default ALGO-ENV); an existing study continues")
     p.add_argument("--seed", type=seed_type, default=0)
     p.add_argument("--parallel", type=int, default=None, help="trials at once (default: the cluster's CPUs)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="fixed setting for every trial (repeatable)")
-    p.add_argument("--tracking-uri", default="sqlite:///mlflow.db")
+    p.add_argument("--tracking-uri", default=None,
+                   help=f"MLflow store (default ${TRACKING_ENV}, else {DEFAULT_TRACKING_URI}; one with a password: in "
+                        f"${TRACKING_ENV})")
     p.add_argument("--out", default="tune_out", help="parent of the trials' run directories")
     p.add_argument("--address", default=None)
     p.add_argument("--num-cpus", type=int, default=None)

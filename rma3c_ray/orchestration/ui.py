@@ -33,7 +33,8 @@ from pathlib import Path
 
 from rma3c_ray.argtypes import positive_int
 from rma3c_ray.errors import UserError
-from rma3c_ray.runs.tracking import DEFAULT_TRACKING_URI
+from rma3c_ray.orchestration.dashboard_server import STORE_ENV
+from rma3c_ray.runs.tracking import DEFAULT_TRACKING_URI, OPTUNA_ENV, TRACKING_ENV, default_tracking_uri, redact
 
 DEFAULT_OPTUNA_STORAGE = "sqlite:///optuna.db"
 DEFAULT_HOST = "127.0.0.1"
@@ -217,10 +218,12 @@ def first_error_line(text: str) -> str:
 # ---------------------------------------------------------------------------------------------- start / stop
 
 def _server_command(kind: str, uri: str, db: Path | None, host: str, port: int, *, allowed_hosts: list[str],
-                    artifacts_destination: str | None, workers: int) -> list[str]:
+                    artifacts_destination: str | None, workers: int) -> tuple[list[str], dict]:
+    """(command, environment it adds): the store's URL goes through the environment, never the command line,
+    where ``ps`` shows it with any password it holds."""
     if kind == "mlflow":
-        cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", uri, "--host", host,
-               "--port", str(port), "--workers", str(workers)]
+        cmd = [sys.executable, "-m", "mlflow", "server", "--host", host, "--port", str(port), "--workers",
+               str(workers)]
         if db is not None:
             # Runs logged straight to a sqlite store (rma3c-ray train/sweep) record the absolute artifact
             # location they wrote to (./mlruns of where they ran); the server serves those files from there.
@@ -230,10 +233,11 @@ def _server_command(kind: str, uri: str, db: Path | None, host: str, port: int, 
         cmd += ["--artifacts-destination", artifacts_destination or str(root / "mlartifacts")]
         if allowed_hosts:
             cmd += ["--allowed-hosts", ",".join(allowed_hosts)]
-        return cmd
-    script = ("import sys; from optuna_dashboard._cli import main; sys.argv[0] = 'optuna-dashboard'; "
-              "sys.exit(main())")
-    return [sys.executable, "-c", script, "--host", host, "--port", str(port), uri]
+        return cmd, {"MLFLOW_BACKEND_STORE_URI": uri}
+    # optuna-dashboard itself has no Host check: this wrapper adds the MLflow UI's rule
+    cmd = [sys.executable, "-m", "rma3c_ray.orchestration.dashboard_server", "--host", host, "--port", str(port),
+           "--allowed-hosts", ",".join(allowed_hosts)]
+    return cmd, {STORE_ENV: uri}
 
 
 def _die_with_parent() -> None:  # preexec_fn: SIGTERM to the server if the process that started it dies
@@ -329,9 +333,9 @@ def start_ui(tracking_uri: str | None = None, host: str = DEFAULT_HOST, port: in
     url = f"http://{_url_host(host)}:{port}/"
     if allowed_hosts:
         allowed_hosts += [h for p in ("localhost", "127.0.0.1") for h in (p, f"{p}:{port}") if h not in allowed_hosts]
-    cmd = _server_command(kind, uri, db, host, port, allowed_hosts=allowed_hosts,
-                          artifacts_destination=artifacts_destination, workers=workers)
-    proc, log_path = _spawn(cmd, env, log, kind, name)
+    cmd, store_env = _server_command(kind, uri, db, host, port, allowed_hosts=allowed_hosts,
+                                     artifacts_destination=artifacts_destination, workers=workers)
+    proc, log_path = _spawn(cmd, {**(os.environ if env is None else env), **store_env}, log, kind, name)
     proc.ui_kind, proc.ui_url, proc.ui_log, proc.ui_store = kind, url, log_path, uri
     proc.ui_log_is_temp = log is None
     try:
@@ -358,8 +362,6 @@ def _check_request(kind: str, host: str, port: int, expose: bool, allowed_hosts,
     if isinstance(allowed_hosts, str):
         allowed_hosts = [h.strip() for h in allowed_hosts.split(",") if h.strip()]
     allowed_hosts = list(allowed_hosts or [])
-    if allowed_hosts and kind != "mlflow":
-        raise UserError("--allowed-hosts applies to the MLflow UI only (optuna-dashboard has no Host check)")
     if not isinstance(port, int) or not 0 <= port <= 65535:
         raise UserError(f"port must be in 0..65535, got {port!r}")
     if workers < 1:
@@ -493,15 +495,18 @@ def add_ui_parser(sub) -> None:
 
 def _add_ui_arguments(p) -> None:
     p.add_argument("--optuna", action="store_true", help="start optuna-dashboard on --storage instead")
-    p.add_argument("--tracking-uri", default=None, help=f"MLflow backend store (default {DEFAULT_TRACKING_URI})")
-    p.add_argument("--storage", default=None, help=f"Optuna storage, with --optuna (default {DEFAULT_OPTUNA_STORAGE})")
+    p.add_argument("--tracking-uri", default=None,
+                   help=f"MLflow backend store (default ${TRACKING_ENV}, else {DEFAULT_TRACKING_URI})")
+    p.add_argument("--storage", default=None,
+                   help=f"Optuna storage, with --optuna (default ${OPTUNA_ENV}, else {DEFAULT_OPTUNA_STORAGE})")
     p.add_argument("--host", default=DEFAULT_HOST,
                    help="address to bind (default 127.0.0.1; any other address needs --expose)")
     p.add_argument("--port", type=_port, default=None, help="port (default 5000; 8080 with --optuna; 0: any free)")
     p.add_argument("--expose", action="store_true",
                    help="allow a non-loopback --host (no authentication: put it behind an authenticating proxy)")
     p.add_argument("--allowed-hosts", default=None, metavar="H[:PORT],...",
-                   help="MLflow's Host-header allow list (names clients use to reach it; wildcards allowed)")
+                   help="Host-header allow list (names clients use to reach the UI; wildcards allowed); loopback "
+                        "names and private IPs always pass")
     p.add_argument("--artifacts-destination", default=None, metavar="URI",
                    help="where the MLflow server stores proxied artifacts (default <store dir>/mlartifacts)")
     p.add_argument("--workers", type=positive_int, default=1, help="MLflow server worker processes (default 1)")
@@ -535,7 +540,7 @@ def _cmd_ui(a) -> int:
     if a.optuna and a.artifacts_destination is not None:
         raise UserError("--artifacts-destination applies to the MLflow UI only")
     store = a.storage if a.optuna else a.tracking_uri
-    store = store or (DEFAULT_OPTUNA_STORAGE if a.optuna else DEFAULT_TRACKING_URI)
+    store = store or (os.environ.get(OPTUNA_ENV) or DEFAULT_OPTUNA_STORAGE if a.optuna else default_tracking_uri())
     port = DEFAULT_PORTS[kind] if a.port is None else a.port
     name = _NAMES[kind]
     if not is_loopback(a.host) and not a.expose:
@@ -545,12 +550,13 @@ def _cmd_ui(a) -> int:
         print(f"note: {note}", flush=True)
     if not is_loopback(a.host):
         print(f"WARNING: the {name} will listen on {a.host}:{port} WITHOUT authentication; anyone who can reach "
-              f"it can read (and change) everything in {uri}. Put it behind a reverse proxy with authentication.",
+              f"it can read (and change) everything in {redact(uri)}. Put it behind a reverse proxy with "
+              f"authentication.",
               file=sys.stderr, flush=True)
         if kind == "mlflow" and not a.allowed_hosts:
             print("WARNING: no --allowed-hosts: MLflow accepts only localhost and private-IP Host headers",
                   file=sys.stderr, flush=True)
-    print(f"starting the {name} on {uri} ...", flush=True)
+    print(f"starting the {name} on {redact(uri)} ...", flush=True)
     old_term = signal.signal(signal.SIGTERM, _on_sigterm)
     proc = None
     try:

@@ -10,7 +10,7 @@ from rma3c_ray.argtypes import seed_type
 from rma3c_ray.envs import TASKS, parse_perturb
 from rma3c_ray.errors import NumericalFault
 from rma3c_ray.runs.settings import TrainArgs
-from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT, DEFAULT_TRACKING_URI
+from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT, DEFAULT_TRACKING_URI, TRACKING_ENV
 
 
 def add_train_parser(sub) -> None:
@@ -25,7 +25,8 @@ def add_train_parser(sub) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one setting (repeatable), e.g. --set warmup_steps=5000")
     p.add_argument("--tracking-uri", default=None,
-                   help=f"MLflow store (default {DEFAULT_TRACKING_URI}; --resume: the run's own)")
+                   help=f"MLflow store (default ${TRACKING_ENV}, else {DEFAULT_TRACKING_URI}; --resume: the run's own; "
+                        f"a store with a password: give it in ${TRACKING_ENV}, not here, where ps shows it)")
     p.add_argument("--experiment", default=None,
                    help=f"MLflow experiment (default {DEFAULT_EXPERIMENT}; --resume: the run's own)")
     p.add_argument("--out", default="runs", help="parent of the run directory (checkpoints, run.json)")

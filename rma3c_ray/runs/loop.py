@@ -22,7 +22,7 @@ from rma3c_ray.runs.metrics import PENDING_FILE, WINDOW, WINDOW_FILE, MetricLog,
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import CHI_STAR_DIR, RunDir
 from rma3c_ray.runs.settings import TrainArgs, config_params
-from rma3c_ray.runs.tracking import close_dead_runs, open_experiment, owner_tags
+from rma3c_ray.runs.tracking import close_dead_runs, open_experiment, owner_tags, redact
 
 # RMA3C: the adversary counts as collapsed to a constant +-d shift when its perturbation barely varies over the
 # batch while nearly every coordinate sits in the flat part of the tanh (see core.update.adversary_diagnostics)
@@ -136,7 +136,7 @@ def _start_mlflow_run(args: TrainArgs, run_dir: RunDir, exp_id: str, settings: d
     run_dir.write_meta({"algo": args.algo, "env": args.env, "seed": args.seed, "perturb": args.perturb,
                         **({"perturb_source": source} if source else {}),
                         "episodes": args.episodes, "settings": settings,
-                        "mlflow_run_id": run.info.run_id, "tracking_uri": args.tracking_uri,
+                        "mlflow_run_id": run.info.run_id, "tracking_uri": redact(args.tracking_uri),
                         "experiment": args.experiment})
 
 

@@ -9,7 +9,7 @@ from rma3c_ray.envs import parse_perturb
 from rma3c_ray.errors import UserError
 from rma3c_ray.runs.resolve import resolve_perturb
 from rma3c_ray.runs.settings import TrainArgs, given_settings
-from rma3c_ray.runs.tracking import absolute_uri
+from rma3c_ray.runs.tracking import absolute_uri, redact
 
 
 def refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
@@ -26,7 +26,7 @@ def refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
         changed.append(f"--perturb {args.perturb} (the run: {meta['perturb']})")
     if args.episodes < meta["episodes"]:
         changed.append(f"--episodes {args.episodes} (the run: {meta['episodes']}; a resume may raise the budget)")
-    given_uri = absolute_uri(args.tracking_uri) if args.tracking_uri is not None else None
+    given_uri = redact(absolute_uri(args.tracking_uri)) if args.tracking_uri is not None else None  # run.json: redacted
     changed += [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in
                 (("tracking-uri", given_uri, meta.get("tracking_uri")), ("experiment", args.experiment,
                                                                          meta.get("experiment")))

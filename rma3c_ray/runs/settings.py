@@ -10,7 +10,7 @@ import yaml
 from rma3c_ray.algorithms import get_algorithm
 from rma3c_ray.envs import get_task, parse_perturb
 from rma3c_ray.errors import UserError
-from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT, DEFAULT_TRACKING_URI
+from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT
 
 
 @dataclass
@@ -23,7 +23,7 @@ class TrainArgs:
     config_file: str | None = None
     overrides: list[str] = field(default_factory=list)
     settings: dict = field(default_factory=dict)  # programmatic settings (sweeps), below --set overrides
-    tracking_uri: str | None = DEFAULT_TRACKING_URI  # None: the default, or on resume the run's own
+    tracking_uri: str | None = None  # None: $MLFLOW_TRACKING_URI or sqlite:///mlflow.db, or on resume the run's own
     experiment: str | None = DEFAULT_EXPERIMENT
     out: str = "runs"
     name: str | None = None

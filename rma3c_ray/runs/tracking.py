@@ -15,11 +15,39 @@ import socket
 from pathlib import Path
 from urllib.parse import urlparse
 
-from rma3c_ray.errors import UserError
+from rma3c_ray.errors import REDACTED, UserError, redact
 
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
 DEFAULT_EXPERIMENT = "rma3c-ray"
 HOST_TAG, PID_TAG = "rma3c.host", "rma3c.pid"
+
+
+TRACKING_ENV, OPTUNA_ENV = "MLFLOW_TRACKING_URI", "OPTUNA_STORAGE"  # where a URL with a password is given
+
+
+def reveal(shown: str, env: str = TRACKING_ENV, what: str = "the MLflow store") -> str:
+    """The real URL behind ``shown`` as it was written down: ``shown`` itself when nothing was redacted, else
+    the value of the environment variable ``env`` (which must redact to ``shown``). Secrets travel to processes
+    through the environment, never through arguments or files."""
+    if f":{REDACTED}@" not in shown:
+        return shown
+    real = os.environ.get(env, "")
+    if real and redact(real) == shown:
+        return real
+    raise UserError(f"{what} is {shown}: its password is not stored; set {env} to that URL (with its password)")
+
+
+def default_tracking_uri() -> str:
+    """``$MLFLOW_TRACKING_URI`` (MLflow's own variable; the way to give a store with a password without it
+    showing in ``ps``), else sqlite:///mlflow.db."""
+    return os.environ.get(TRACKING_ENV) or DEFAULT_TRACKING_URI
+
+
+def export_secret(uri: str, env: str = TRACKING_ENV) -> None:
+    """A URL with a password, given as an argument: put it in this process's environment too, so that the Ray
+    workers it starts (they inherit it) can ``reveal`` the redacted form they are handed."""
+    if redact(uri) != uri:
+        os.environ[env] = uri
 
 
 def absolute_uri(uri: str) -> str:
@@ -105,7 +133,7 @@ def checkpoint_of_run(run_id: str, tracking_uri: str | None) -> str:
     """The final checkpoint a finished ``rma3c-ray train`` run recorded in its ``checkpoint_path`` tag."""
     from mlflow.tracking import MlflowClient
 
-    uri = absolute_uri(tracking_uri or DEFAULT_TRACKING_URI)
+    uri = absolute_uri(tracking_uri or default_tracking_uri())
     try:
         run = MlflowClient(uri).get_run(run_id)
     except Exception as e:  # noqa: BLE001 - unknown id, unusable store

@@ -15,7 +15,7 @@ from rma3c_ray.runs.loop import run_training
 from rma3c_ray.runs.resume import refuse_changes_on_resume
 from rma3c_ray.runs.rundir import RunDir, ensure_writable
 from rma3c_ray.runs.settings import TrainArgs, build_config, given_settings, parse_overrides
-from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT, DEFAULT_TRACKING_URI, absolute_uri
+from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT, absolute_uri, default_tracking_uri, export_secret, reveal
 
 # Still imported from here by modules outside the runs layer; their home is runs.settings / runs.rundir.
 _parse_overrides = parse_overrides
@@ -36,7 +36,8 @@ def train(args: TrainArgs) -> dict:
         settings = meta["settings"]
     else:
         meta, settings = None, _start_new(args, run_dir)
-    args.tracking_uri = absolute_uri(args.tracking_uri or DEFAULT_TRACKING_URI)
+    args.tracking_uri = absolute_uri(args.tracking_uri or default_tracking_uri())
+    export_secret(args.tracking_uri)  # the env runners and learners (Ray workers) inherit it
     args.experiment = args.experiment or DEFAULT_EXPERIMENT
     cfg = build_config(args.algo, args.env, args.seed, args.perturb, settings)
 
@@ -54,7 +55,7 @@ def _take_the_runs_own(args: TrainArgs, run_dir: RunDir) -> dict:
     refuse_changes_on_resume(args, meta, run_dir.root.name)
     args.algo, args.env, args.seed, args.perturb = meta["algo"], meta["env"], meta["seed"], meta["perturb"]
     # the run's own MLflow store and experiment (a resume from elsewhere used to open ./mlflow.db)
-    args.tracking_uri = meta.get("tracking_uri") or args.tracking_uri
+    args.tracking_uri = reveal(meta["tracking_uri"]) if meta.get("tracking_uri") else args.tracking_uri
     args.experiment = meta.get("experiment") or args.experiment
     args.episodes = max(args.episodes, meta["episodes"]) if args.episodes else meta["episodes"]
     return meta

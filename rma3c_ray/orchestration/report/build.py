@@ -11,9 +11,11 @@ from pathlib import Path
 from rma3c_ray.envs.rollout import random_returns
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import plots, tables
-from rma3c_ray.orchestration.report.data import _one_line, open_client, read_curves, read_trials
+from rma3c_ray.orchestration.report.data import (RECORDS_FILE, _one_line, merge_records, open_client, read_curves,
+                                                 read_trials, trial_records)
 from rma3c_ray.orchestration.report.stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES
 from rma3c_ray.runs.rundir import ensure_writable
+from rma3c_ray.runs.tracking import redact, reveal
 
 ARTIFACT_PATH = "report"
 MAX_MISSING_LISTED = 50
@@ -45,18 +47,43 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     uri = tracking_uri or sweep.get("tracking_uri")
     if not uri:
         raise UserError(f"sweep {sweep.get('name')!r} names no tracking_uri; pass --tracking-uri")
+    uri = reveal(uri)  # sweep.json holds a store's URL without its password
     out = Path(out_dir)
     ensure_writable(out, "report directory")
 
     client = open_client(uri)
     data = read_trials(client, sweep, log=log)
+    n_curves = read_curves(client, data["trials"])
+    log(f"read training curves of {n_curves} runs")
+    result = _write_report(sweep, redact(uri), data, out, log)
+
+    parent_id = sweep["parent_run_id"]
+    try:
+        for p in result["files"]:
+            client.log_artifact(parent_id, p, ARTIFACT_PATH)
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"report written to {out} but not logged to MLflow run {parent_id}: {_one_line(e)}") from None
+    log(f"logged {len(result['files'])} files to MLflow run {parent_id} under {ARTIFACT_PATH}/")
+    return result
+
+
+def build_merged_report(paths: list[str], out_dir: str | Path, log=print) -> dict:
+    """The report of the union of several chunks of one sweep (their reports' trials.json), e.g. seeds run on
+    different machines. Nothing is read from or logged to MLflow: the records are the source."""
+    sweep, data = merge_records(paths)
+    out = Path(out_dir)
+    ensure_writable(out, "report directory")
+    log(f"merging {len(data['trials'])} trial records of sweep {sweep['name']!r} from {len(paths)} file(s)")
+    return _write_report(sweep, "", data, out, log)
+
+
+def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
+    """Every file of a report (tables, robustness table, statistics, plots, report.md, trials.json,
+    summary.json) from the trials in ``data``."""
     trials = data["trials"]
     c = data["counts"]
     log(f"using {c['finished_used']} FINISHED trial runs; {c['missing_or_unfinished']} of the trials missing or "
         f"unfinished; {c['tests_missing']} test evaluation(s) of used trials missing")
-    n_curves = read_curves(client, trials)
-    log(f"read training curves of {n_curves} runs")
-
     random = random_reference(sweep)  # the slow part that can fail (episodes played), before any file is written
     grid = tables.Grid.build(trials)
     files: list[Path] = []
@@ -76,16 +103,10 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out, robust_md)
     report_md += _random_md(summary["random_policy"])
     _write(out / "report.md", report_md, files, log)
+    records = trial_records(sweep, uri, data)
+    _write(out / RECORDS_FILE, json.dumps(_jsonable(records)) + "\n", files, log)
     summary["files"] = [str(p) for p in files] + [str(out / "summary.json")]
     _write(out / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n", files, log)
-
-    parent_id = sweep["parent_run_id"]
-    try:
-        for p in files:
-            client.log_artifact(parent_id, str(p), ARTIFACT_PATH)
-    except Exception as e:  # noqa: BLE001
-        raise UserError(f"report written to {out} but not logged to MLflow run {parent_id}: {_one_line(e)}") from None
-    log(f"logged {len(files)} files to MLflow run {parent_id} under {ARTIFACT_PATH}/")
     return {"files": [str(p) for p in files], "tables": table_info, "stats": summary["stats"],
             "counts": c, "missing": data["missing"], "out_dir": str(out)}
 
@@ -160,6 +181,7 @@ def _summary(sweep: dict, uri: str, data: dict, grid, trials, stat_rows: list, t
         "tables": {k: {"title": v["title"], "files": v["files"], "columns": v["columns"]}
                    for k, v in table_info.items()},
         "plots": [str(p) for p in plot_files],
+        **({"merged_from": data["sources"]} if data.get("sources") else {}),
     }
 
 
@@ -190,13 +212,22 @@ def _random_md(ref: dict) -> str:
     return "\n".join(L) + "\n"
 
 
+def _seeds(seeds) -> str:
+    return "all" if seeds is None else ",".join(map(str, seeds))
+
+
 def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out: Path,
                robust_md: str = "") -> str:
     c = data["counts"]
-    L = [f"# Sweep report: {sweep.get('name')}", "",
-         f"- MLflow experiment: `{sweep.get('experiment')}` (id {data['experiment_id']}), parent run "
-         f"`{sweep.get('parent_run_id')}`", f"- tracking URI: `{uri}`",
-         f"- generated: {_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}", "",
+    L = [f"# Sweep report: {sweep.get('name')}", ""]
+    if data.get("sources"):  # a merged report: its trials come from earlier reports' records
+        L += [f"- merged from {len(data['sources'])} chunk report(s) of the sweep (their `{RECORDS_FILE}`):"]
+        L += [f"  - `{s['path']}`: {s['trials']} trials, seeds {_seeds(s['seeds'])}, parent run "
+              f"`{s['parent_run_id']}`" for s in data["sources"]]
+    else:
+        L += [f"- MLflow experiment: `{sweep.get('experiment')}` (id {data['experiment_id']}), parent run "
+              f"`{sweep.get('parent_run_id')}`", f"- tracking URI: `{uri}`"]
+    L += [f"- generated: {_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}", "",
          "## Trials", "",
          f"- trials in sweep.json: {c['expected']}; trial runs found in MLflow: {c['runs_found']}",
          f"- used (FINISHED): **{c['finished_used']}**; missing or unfinished (not used): "

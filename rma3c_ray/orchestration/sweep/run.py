@@ -20,13 +20,16 @@ import sys
 import time
 from pathlib import Path
 
+from rma3c_ray.argtypes import name_list, seed_list
 from rma3c_ray.errors import UserError
-from rma3c_ray.orchestration.sweep.spec import CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec
+from rma3c_ray.orchestration.sweep.spec import (CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec,
+                                                select_chunk)
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import ensure_writable, lock_dir
 from rma3c_ray.runs.settings import TrainArgs
-from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, absolute_uri, check_tracking_server, close_dead_runs,
-                                    get_or_create_experiment)
+from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, TRACKING_ENV, absolute_uri, check_tracking_server,
+                                    close_dead_runs, default_tracking_uri, export_secret, get_or_create_experiment,
+                                    redact, reveal)
 
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
 # the CLI imports this module to build its parser.
@@ -107,7 +110,7 @@ def train_job(config: dict, ctx: dict) -> None:
 
     node = ray.get_runtime_context().get_node_id()
     args = TrainArgs(algo=t.algo, env=t.task, episodes=t.episodes, seed=t.seed, perturb=perturb,
-                     settings=dict(t.settings), tracking_uri=ctx["tracking_uri"], experiment=ctx["experiment"],
+                     settings=dict(t.settings), tracking_uri=reveal(ctx["tracking_uri"]), experiment=ctx["experiment"],
                      out=str(run_dir.parent), name=t.key, checkpoint_every=ctx["checkpoint_every"],
                      resume=(run_dir / "run.json").is_file(), quiet=True, parent_run_id=ctx["parent_run_id"],
                      tags={"rma3c.role": "trial", "group": t.group, "trial": t.key, "train_mode": t.train_mode,
@@ -135,7 +138,7 @@ def eval_job(config: dict, ctx: dict) -> None:
     done = sd.done(t.key)
     if done is None:
         raise RuntimeError(f"{t.key} has no finished training to evaluate")
-    client = MlflowClient(ctx["tracking_uri"])
+    client = MlflowClient(reveal(ctx["tracking_uri"]))
     started = time.time()
     for i, mode in enumerate(t.eval_modes):
         out = sd.eval_file(t.key, mode)
@@ -218,10 +221,14 @@ def _run_stage(stage: str, fn, keys: list[str], ctx: dict, spec: SweepSpec, quie
     if not quiet:
         print(f"[{stage}] {len(keys)} job(s)", flush=True)
     trainable = tune.with_resources(tune.with_parameters(fn, ctx=ctx), {"cpu": spec.cpus_per_trial})
+    # A finished job's actor runs the next one: each trial process would otherwise import torch and RLlib again
+    # (the demo: 269 s -> 168 s, identical results). RMA3C_RAY_TUNE_REUSE_ACTORS=0: a fresh process per job
+    # (benchmarks/bench_sweep.py --reuse compares the two).
+    reuse = os.environ.get("RMA3C_RAY_TUNE_REUSE_ACTORS", "1") != "0"
     tuner = tune.Tuner(
         trainable,
         param_space={"key": tune.grid_search(keys)},
-        tune_config=tune.TuneConfig(max_concurrent_trials=spec.max_concurrent or 0, reuse_actors=False),
+        tune_config=tune.TuneConfig(max_concurrent_trials=spec.max_concurrent or 0, reuse_actors=reuse),
         run_config=tune.RunConfig(
             name=f"{stage}-{int(time.time())}", storage_path=str(Path(ctx["dir"]) / "tune"), verbose=0,
             failure_config=tune.FailureConfig(max_failures=1),  # a retry resumes from the trial's checkpoint
@@ -280,9 +287,11 @@ def concurrency(intervals: list[tuple[float, float]]) -> int:
 
 
 def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, resume: bool = False,
-              tracking_uri: str | None = None, num_cpus: int | None = None, quiet: bool = False) -> dict:
+              tracking_uri: str | None = None, num_cpus: int | None = None, quiet: bool = False,
+              seeds: list[int] | None = None, groups: list[str] | None = None) -> dict:
     """Run (or with ``resume`` continue) a sweep file. ``tracking_uri``: default sqlite:///mlflow.db; a resumed
-    sweep stays in its own store (another one given is an error)."""
+    sweep stays in its own store (another one given is an error). ``seeds`` / ``groups``: run only the trials of
+    these seeds and groups (a chunk of the sweep; a resume keeps the chunk it started with)."""
     spec = load_spec(path)
     sd = SweepDir(Path(out).resolve() / spec.name)
     sweep_file = sd.root / SWEEP_FILE
@@ -293,13 +302,20 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
         if stored["spec"] != json.loads(json.dumps(spec.raw, default=str)):
             raise UserError(f"{path} changed since the sweep in {sd.root} started; resume with the same file, "
                             "or start a new sweep (another name or --out)")
-        if tracking_uri is not None and absolute_uri(tracking_uri) != stored["tracking_uri"]:
+        for flag, given in (("seeds", seeds), ("groups", groups)):
+            if given is not None and given != stored.get(flag):
+                raise UserError(f"the sweep in {sd.root} runs {flag} {_chunk_text(stored.get(flag))}; --{flag} "
+                                f"{_chunk_text(given)} differs (leave it out to resume the same chunk)")
+        seeds, groups = stored.get("seeds"), stored.get("groups")
+        if tracking_uri is not None and redact(absolute_uri(tracking_uri)) != stored["tracking_uri"]:
             raise UserError(f"the sweep in {sd.root} is tracked in {stored['tracking_uri']}; --tracking-uri "
                             f"{tracking_uri} differs (leave it out to resume there)")
-        tracking_uri = stored["tracking_uri"]
+        tracking_uri = tracking_uri or reveal(stored["tracking_uri"])  # sweep.json holds no password
     elif stored is not None or (sd.root / "trials").exists():
         raise UserError(f"{sd.root} already holds sweep {spec.name!r}; use --resume, or another --out / name")
-    tracking_uri = absolute_uri(tracking_uri or DEFAULT_TRACKING_URI)
+    spec = select_chunk(spec, seeds, groups)
+    tracking_uri = absolute_uri(tracking_uri or default_tracking_uri())
+    export_secret(tracking_uri)  # the trials get the redacted URI and reveal it from their inherited environment
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
     init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
@@ -307,15 +323,20 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     ensure_writable(sd.root, "sweep directory")
     with lock_dir(sd.root, f"{sd.root} is in use: another rma3c-ray sweep is running it; wait for it to end or "
                            f"stop it, then --resume"):
-        return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet)
+        return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet,
+                                 {"seeds": seeds, "groups": groups})
+
+
+def _chunk_text(values: list | None) -> str:
+    return "all" if values is None else ",".join(map(str, values))
 
 
 def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
-                      quiet: bool) -> dict:
+                      quiet: bool, chunk: dict | None = None) -> dict:
     import ray
 
-    exp_id, parent_id = _open_parent_run(spec, sd, path, stored, tracking_uri, client, quiet)
-    ctx = {"dir": str(sd.root), "name": spec.name, "tracking_uri": tracking_uri, "experiment": spec.experiment,
+    exp_id, parent_id = _open_parent_run(spec, sd, path, stored, tracking_uri, client, quiet, chunk or {})
+    ctx = {"dir": str(sd.root), "name": spec.name, "tracking_uri": redact(tracking_uri), "experiment": spec.experiment,
            "parent_run_id": parent_id, "checkpoint_every": spec.checkpoint_every,
            "trials": {t.key: t.to_dict() for t in spec.trials}}
     if not quiet:
@@ -332,7 +353,7 @@ def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | N
             client.set_tag(parent_id, "failure_reason", f"{summary['trainings_failed']} training(s) and "
                            f"{summary['evaluations_missing']} evaluation(s) unfinished; rerun with --resume")
         summary.update({"status": status, "dir": str(sd.root), "parent_run_id": parent_id,
-                        "experiment": spec.experiment, "tracking_uri": tracking_uri})
+                        "experiment": spec.experiment, "tracking_uri": redact(tracking_uri)})
         _write_json(sd.root / "summary.json", summary)
         return summary
     except KeyboardInterrupt:
@@ -344,19 +365,22 @@ def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | N
 
 
 def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
-                     quiet: bool) -> tuple[str, str]:
+                     quiet: bool, chunk: dict | None = None) -> tuple[str, str]:
     """(experiment id, parent run id): a new sweep makes its parent MLflow run and writes sweep.json; a resumed
     one reopens its parent and closes what the killed driver left RUNNING."""
     if stored is None:
         exp_id = get_or_create_experiment(client, spec.experiment)
-        parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}",
-                                   tags={"rma3c.role": "sweep", "sweep": spec.name, "sweep_file": str(Path(path).resolve())})
+        tags = {"rma3c.role": "sweep", "sweep": spec.name, "sweep_file": str(Path(path).resolve())}
+        chunk = chunk or {}
+        tags.update({k: _chunk_text(v) for k, v in chunk.items() if v is not None})
+        parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}", tags=tags)
         parent_id = parent.info.run_id
         client.log_batch(parent_id, params=_params(spec))
         _write_json(sd.root / SWEEP_FILE, {
             "name": spec.name, "experiment": spec.experiment, "experiment_id": exp_id,
-            "tracking_uri": tracking_uri, "parent_run_id": parent_id,
-            "spec": json.loads(json.dumps(spec.raw, default=str)),
+            "tracking_uri": redact(tracking_uri), "parent_run_id": parent_id,
+            "spec": json.loads(json.dumps(spec.raw, default=str)), "seeds": chunk.get("seeds"),
+            "groups": chunk.get("groups"),
             "trials": [t.to_dict() for t in spec.trials], "skipped": spec.skipped})
         return exp_id, parent_id
     exp_id, parent_id = stored["experiment_id"], stored["parent_run_id"]
@@ -372,7 +396,7 @@ def _print_plan(spec: SweepSpec, sd: SweepDir, tracking_uri: str, total_cpus: fl
     n_done = sum(sd.done(t.key) is not None for t in spec.trials)
     print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done), "
           f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs; "
-          f"MLflow {tracking_uri} experiment {spec.experiment!r}; output {sd.root}", flush=True)
+          f"MLflow {redact(tracking_uri)} experiment {spec.experiment!r}; output {sd.root}", flush=True)
     for what, why in spec.skipped:
         print(f"  skipped {what}: {why}", flush=True)
 
@@ -431,8 +455,14 @@ def add_sweep_parser(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep (finished jobs are kept)")
     p.add_argument("--out", default=DEFAULT_OUT, help=f"parent of the sweep's output directory (default {DEFAULT_OUT})")
     p.add_argument("--tracking-uri", default=None,
-                   help="MLflow store (default sqlite:///mlflow.db; --resume: the sweep's own)")
+                   help=f"MLflow store (default ${TRACKING_ENV}, else {DEFAULT_TRACKING_URI}; --resume: the sweep's "
+                        f"own; one with a password: give it in ${TRACKING_ENV}, not here, where ps shows it)")
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local cluster (default: all)")
+    p.add_argument("--seeds", type=seed_list, default=None, metavar="S,S,...",
+                   help="run only these seeds of the file: a chunk of a sweep too long for one sitting; the chunks' "
+                        "reports combine with 'rma3c-ray report --merge' (a --resume keeps the chunk)")
+    p.add_argument("--groups", type=name_list, default=None, metavar="G,G,...",
+                   help="run only these groups of the file (a chunk, as --seeds; with its chi* tests' chi_group)")
     p.add_argument("--check", action="store_true", help="validate the file and list its trials; run nothing")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_sweep)
@@ -442,7 +472,7 @@ def _cmd_sweep(a) -> int:
     if a.num_cpus is not None and a.num_cpus < 1:
         raise UserError(f"--num-cpus must be >= 1, got {a.num_cpus}")
     if a.check:
-        spec = load_spec(a.file)
+        spec = select_chunk(load_spec(a.file), a.seeds, a.groups)
         for t in spec.trials:
             print(f"{t.key}: {t.episodes} episodes, eval {', '.join(t.eval_modes)}")
         for what, why in spec.skipped:
@@ -450,7 +480,7 @@ def _cmd_sweep(a) -> int:
         print(f"{len(spec.trials)} trainings")
         return 0
     summary = run_sweep(a.file, out=a.out, address=a.address, resume=a.resume, tracking_uri=a.tracking_uri,
-                        num_cpus=a.num_cpus, quiet=a.quiet)
+                        num_cpus=a.num_cpus, quiet=a.quiet, seeds=a.seeds, groups=a.groups)
     print(json.dumps(summary), flush=True)
     if summary["status"] != "FINISHED":
         print(f"rma3c-ray: error: sweep unfinished: {summary['trainings_failed']} training(s), "

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import difflib
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import yaml
@@ -390,15 +390,30 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
 
 
 def _check_best_response_budget(w, field: str, br_episodes: int, settings: dict) -> None:
-    """The best-response adversary is trained with RMA3C's default replay settings on the trial's episode length
-    (``evaluation.train_best_response``): a budget inside that warm-up would test against an untrained adversary."""
-    cfg = ALGORITHMS["rma3c"].make_config()
-    cfg.episode_len = settings.get("episode_len", cfg.episode_len)
-    if cfg.no_update_reason(br_episodes):
-        need = cfg.warmup_episodes()
-        w.fail(f"{field}.br_episodes", f"a best-response adversary trained {br_episodes} episodes is untrained: its "
-                                       f"replay warm-up is {cfg.warmup_steps} transitions ({need} episodes); give "
-                                       f"br_episodes >= {need}")
+    from rma3c_ray.orchestration.evaluation import best_response_untrained  # deferred: the CLI imports this module
+
+    reason = best_response_untrained(br_episodes, settings)
+    if reason:
+        w.fail(f"{field}.br_episodes", reason)
+
+
+def select_chunk(spec: SweepSpec, seeds: list[int] | None = None, groups: list[str] | None = None) -> SweepSpec:
+    """The sweep restricted to ``seeds`` and ``groups`` (a chunk of a sweep too long for one sitting; the trial
+    keys stay those of the whole sweep, so the chunks' reports merge into its table: ``report --merge``). A
+    chunk must hold the chi group of its chi* tests (they need that group's RMA3C run of the same seed)."""
+    trials = spec.trials
+    for flag, want, have in (("--seeds", seeds, sorted({t.seed for t in trials})),
+                             ("--groups", groups, sorted({t.group for t in trials}, key=str))):
+        unknown = [x for x in want or () if x not in have]
+        if unknown:
+            raise UserError(f"{flag} {','.join(map(str, unknown))}: not in sweep {spec.name!r} "
+                            f"(it has: {','.join(map(str, have))})")
+    trials = [t for t in trials if (seeds is None or t.seed in seeds) and (groups is None or t.group in groups)]
+    keys = {t.key for t in trials}
+    lacking = sorted({t.chi_group or t.group for t in trials if t.needs_chi and t.chi_key not in keys})
+    if lacking:
+        raise UserError(f"--groups: the chunk's chi* tests need group(s) {','.join(lacking)} in the same chunk")
+    return replace(spec, trials=trials)
 
 
 def load_spec(path: str | Path) -> SweepSpec:
