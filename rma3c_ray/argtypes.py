@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import json
 import re
+import sys
 
 # a name that becomes a path component (run directories, sweep and group names, Optuna studies): letters, digits,
 # '_', '-', '.', not starting with '.' (no "..", no hidden files), checked with fullmatch ("x\n" is no name)
@@ -62,3 +64,17 @@ def name_list(text: str) -> list[str]:
     if len(set(parts)) != len(parts):
         raise argparse.ArgumentTypeError(f"a name is listed twice in {text!r}")
     return parts
+
+
+# --json: the command's result alone on stdout (progress goes to stderr); cli.main sets where results go
+_RESULTS = {"out": None}
+
+
+def add_json_flag(p) -> None:
+    p.add_argument("--json", action="store_true",
+                   help="stdout holds only the final JSON result; progress and notes go to stderr")
+
+
+def print_result(obj) -> None:
+    """The command's final JSON result: on the real stdout even while ``--json`` sends progress to stderr."""
+    print(json.dumps(obj, default=str), file=_RESULTS["out"] or sys.stdout, flush=True)

@@ -3,21 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import signal
 import sys
 import threading
+import traceback
 import warnings
 
 from rma3c_ray import __version__
-from rma3c_ray.argtypes import positive_int, seed_type
-from rma3c_ray.errors import UserError
+from rma3c_ray.argtypes import _RESULTS, positive_int, seed_type
+from rma3c_ray.errors import UserError, redact, redact_log_records
 
 # The commands' modules are imported inside build_parser and the _cmd_* functions, not here: importing this
 # module stays cheap, and Ray, MLflow, Optuna and torch (seconds of start-up) load only for a command using them.
 EXIT_USAGE = 2
+JSON_RESULT_COMMANDS = ("train", "sweep", "tune")  # evaluate --json routes its own progress
 
 
 class _Parser(argparse.ArgumentParser):
@@ -142,6 +145,10 @@ def _quiet_libraries() -> None:
     """Keep stderr for our own one-line errors: RLlib / Ray / MLflow warnings go to ERROR level."""
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
     os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")  # also for Ray workers (they inherit the env)
+    # MLflow prints "View run ... at: <tracking URI>" to stdout at every run end: with an http store that URL
+    # may hold a password (it is no logger message, so redact_log_records cannot catch it)
+    os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+    redact_log_records()
     warnings.filterwarnings("ignore", category=DeprecationWarning)
     for name in ("ray", "ray.rllib", "ray.tune", "mlflow", "alembic", "urllib3"):
         logging.getLogger(name).setLevel(logging.ERROR)
@@ -170,8 +177,19 @@ def main(argv: list[str] | None = None) -> int:
     _quiet_libraries()
     try:
         args = build_parser().parse_args(argv)
+        if any(redact(x) != x for x in (sys.argv[1:] if argv is None else argv)):
+            print("rma3c-ray: warning: a URL with a password on the command line shows in ps (and in Ray's job "
+                  "list): give it in $MLFLOW_TRACKING_URI / $OPTUNA_STORAGE instead", file=sys.stderr)
         if threading.current_thread() is threading.main_thread():
             _sigterm_as_interrupt()  # every command: SIGTERM stops it like Ctrl-C (ui installs its own)
+        if getattr(args, "json", False) and args.command in JSON_RESULT_COMMANDS:
+            # progress lines (theirs and the libraries') go to stderr; print_result writes the real stdout
+            _RESULTS["out"] = sys.stdout
+            try:
+                with contextlib.redirect_stdout(sys.stderr):
+                    return args.func(args)
+            finally:
+                _RESULTS["out"] = None
         return args.func(args)
     except UserError as e:
         # raised in a Ray task, it arrives as a RayTaskError that is also a UserError, and its text is the remote
@@ -185,7 +203,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except OSError as e:  # a file system problem we did not anticipate: still one line, no traceback
         where = f" ({e.filename})" if getattr(e, "filename", None) else ""
-        print(f"rma3c-ray: error: {e.strerror or e}{where}", file=sys.stderr)
+        print(redact(f"rma3c-ray: error: {e.strerror or e}{where}"), file=sys.stderr)
+        return 1
+    except Exception:  # a bug or a library failure: the traceback is for the report, with any password masked
+        print(redact(traceback.format_exc()), file=sys.stderr, end="")
         return 1
 
 

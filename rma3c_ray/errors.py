@@ -2,16 +2,41 @@
 
 import re
 
-# scheme://user:password@host...: the password part, wherever such a URL appears in a text
-_URL_PASSWORD = re.compile(r"(?P<head>\b[A-Za-z][A-Za-z0-9+.-]*://[^\s/:@]*):(?P<pw>[^\s/@]+)@")
+# scheme://user:password@host...: the password part, wherever such a URL appears in a text (SQLAlchemy takes any
+# password without '@', '/' included); and a password given as a query parameter (?password=...)
+_URL_PASSWORD = re.compile(r"(?P<head>\b[A-Za-z][A-Za-z0-9+.-]*://[^\s/:@]*):(?P<pw>[^\s@]+)@")
+_QUERY_PASSWORD = re.compile(r"(?i)(?P<key>[?&;](?:password|passwd|pwd)=)[^&\s]+")
 REDACTED = "***"
 
 
 def redact(text):
     """``text`` with the password of every URL in it replaced by ``***`` (postgresql://u:pw@h/db ->
-    postgresql://u:***@h/db): for everything written down (run.json, sweep.json, tags, summaries) or printed
-    (progress, errors). Anything but a string is returned as it is."""
-    return _URL_PASSWORD.sub(rf"\g<head>:{REDACTED}@", text) if isinstance(text, str) else text
+    postgresql://u:***@h/db; ...?password=pw -> ...?password=***): for everything written down (run.json,
+    sweep.json, tags, summaries) or printed (progress, errors, log records). Anything but a string is returned
+    as it is."""
+    if not isinstance(text, str):
+        return text
+    return _QUERY_PASSWORD.sub(rf"\g<key>{REDACTED}", _URL_PASSWORD.sub(rf"\g<head>:{REDACTED}@", text))
+
+
+def redact_log_records() -> None:
+    """Every log record made in this process from now on carries redacted text (library messages quote URLs:
+    MLflow's REST errors, Tune's trial tracebacks). Called by the CLI and by the Ray tasks that train."""
+    import logging
+
+    make = logging.getLogRecordFactory()
+    if getattr(make, "redacts", False):
+        return
+
+    def factory(*args, **kwargs):
+        record = make(*args, **kwargs)
+        msg = record.getMessage()
+        if redact(msg) != msg:
+            record.msg, record.args = redact(msg), None
+        return record
+
+    factory.redacts = True
+    logging.setLogRecordFactory(factory)
 
 
 class UserError(ValueError):

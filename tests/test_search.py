@@ -70,10 +70,11 @@ def test_export_of_a_study_with_a_fixed_budget_d_is_a_valid_sweep(tmp_path):
 def test_tune_study_runs_continues_and_exports(tmp_path):
     storage = f"sqlite:///{tmp_path / 'optuna.db'}"
     base = CLI + ["tune", "--algo", "maddpg", "--env", "cn", "--episodes", "48", "--storage", storage,
-                  "--num-cpus", "2", "--quiet"] + FIXED
-    r = subprocess.run(base + ["--trials", "3", "--export", str(tmp_path / "best.yaml")], cwd=tmp_path,
+                  "--num-cpus", "2"] + FIXED
+    r = subprocess.run(base + ["--trials", "3", "--export", str(tmp_path / "best.yaml"), "--json"], cwd=tmp_path,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert len(r.stdout.strip().splitlines()) == 1 and "[tune maddpg-cn] trial" in r.stderr  # --json: result alone
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     study = optuna.load_study(study_name="maddpg-cn", storage=storage)
     assert len(study.trials) == 3 == summary["trials"]

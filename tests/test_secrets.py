@@ -30,8 +30,17 @@ PW = f"planted-{secrets.token_hex(6)}"
 def test_redact_and_reveal_hand_values(monkeypatch):
     assert redact("postgresql+psycopg2://u:s3cr3t@h:5432/db") == "postgresql+psycopg2://u:***@h:5432/db"
     assert redact("a http://x:y@h/p and mysql://r:z@h/d.") == "a http://x:***@h/p and mysql://r:***@h/d."
+    assert redact("postgresql://u:a/b@h/db") == "postgresql://u:***@h/db"  # SQLAlchemy takes '/' in a password
+    assert redact("mysql://h/db?user=u&Password=zz&x=1") == "mysql://h/db?user=u&Password=***&x=1"
     for same in ("sqlite:////tmp/m.db", "postgresql://u@h/db", "http://h:5000", "git@github.com:o/r", "x:y@z"):
         assert redact(same) == same
+    import logging
+
+    from rma3c_ray.errors import redact_log_records
+
+    redact_log_records()
+    record = logging.getLogRecordFactory()("x", logging.ERROR, __file__, 1, "cannot reach %s", ("http://a:b@h",), None)
+    assert record.getMessage() == "cannot reach http://a:***@h"
     shown = "postgresql://u:***@h/db"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "postgresql://u:pw@h/db")
     assert reveal(shown) == "postgresql://u:pw@h/db" and reveal("sqlite:////x.db") == "sqlite:////x.db"

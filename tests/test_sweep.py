@@ -323,9 +323,10 @@ def test_sweep_on_two_node_cluster(tmp_path):
         f = _write_sweep(tmp_path, name="two", seeds=[0, 1], train_modes=["none"],
                          algorithms=["rma3c", "maddpg", "m3ddpg"], eval={"modes": ["none"], "episodes": 4, "runs": 1})
         r = subprocess.run(CLI + ["sweep", str(f), "--out", str(tmp_path / "out"), "--address", cluster.address,
-                                  "--seeds", "1"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+                                  "--seeds", "1", "--json"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-        summary = json.loads(r.stdout.strip().splitlines()[-1])
+        summary = json.loads(r.stdout)  # --json: the summary alone on stdout; the progress went to stderr
+        assert "[train] 3 job(s)" in r.stderr
         assert summary["status"] == "FINISHED" and summary["trainings_done"] == 3
         assert summary["max_concurrent_trainings"] == 2  # capacity 2 CPUs, 3 trainings: two at once, one queued
         df = _trial_runs(_runs(tmp_path / "mlflow.db", "sweep-two"))

@@ -35,8 +35,11 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     # run resumed below rotates away the checkpoint it started from, and the baseline still resumes
     chi = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "16", "--num-cpus", "2", *TINY_SETS[:10],
            "--perturb", "adversary:runs/rma3c-cn-s2-none"]
-    b = run(chi, tmp_path)
+    b = run([*chi, "--json"], tmp_path)
     assert b.returncode == 0, b.stderr[-1500:]
+    # --json: stdout is the result alone, the progress lines go to stderr
+    assert len(b.stdout.strip().splitlines()) == 1 and json.loads(b.stdout)["episodes"] == 16, b.stdout[-1500:]
+    assert "| episodes 16/16" in b.stderr
     assert "warning" not in b.stderr  # 16 episodes pass the 256-step warm-up (11 episodes)
     short = run([*chi[:6], "8", *chi[7:-2], "--name", "short"], tmp_path)  # ends inside the warm-up: said, allowed
     assert short.returncode == 0, short.stderr[-1500:]

@@ -23,7 +23,6 @@ import json
 import os
 import signal
 import socket
-import sys
 import threading
 import time
 import warnings
@@ -34,9 +33,9 @@ from pathlib import Path
 import yaml
 
 from rma3c_ray.algorithms import get_algorithm
-from rma3c_ray.argtypes import safe_name, seed_type
+from rma3c_ray.argtypes import add_json_flag, print_result, safe_name, seed_type
 from rma3c_ray.envs import get_task
-from rma3c_ray.errors import UserError
+from rma3c_ray.errors import UserError, redact_log_records
 from rma3c_ray.orchestration.sweep.spec import parse_spec
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.settings import TrainArgs, build_config, parse_overrides
@@ -92,6 +91,7 @@ def open_study(name: str, storage, seed: int, episodes: int):
 def _objective(ctx: dict, number: int, params: dict, board) -> dict:
     """One trial (a Ray task): train with ``params``; after every iteration the mean of the latest returns goes
     to the driver (``board``), which answers whether the pruner stops the trial."""
+    redact_log_records()  # this Ray worker's log records, as the driver's
     # deferred for start-up time: the training loop brings torch, RLlib and MLflow (this runs in the Ray task)
     import optuna
     import ray
@@ -399,7 +399,8 @@ def _tell(st, tr, ref, study_name: str, quiet: bool) -> None:
         res = ray.get(ref)
     except Exception as e:  # noqa: BLE001 - a crashed trial is recorded, the search goes on
         st.tell(tr, state=optuna.trial.TrialState.FAIL)
-        print(f"[tune {study_name}] trial {tr.number} FAILED: {str(e).strip().splitlines()[-1][:200]}", flush=True)
+        print(redact(f"[tune {study_name}] trial {tr.number} FAILED: {str(e).strip().splitlines()[-1][:200]}"),
+              flush=True)
         return
     if res["state"] == "pruned":
         st.tell(tr, state=optuna.trial.TrialState.PRUNED)
@@ -471,6 +472,7 @@ def add_tune_parser(sub) -> None:
     p.add_argument("--num-cpus", type=int, default=None)
     p.add_argument("--export", default=None, metavar="SWEEP.yaml", help="write the best configuration as a sweep file")
     p.add_argument("--quiet", action="store_true")
+    add_json_flag(p)
     p.set_defaults(func=_cmd_tune)
 
 
@@ -478,5 +480,5 @@ def _cmd_tune(a) -> int:
     summary = run_search(a.algo, a.env, a.trials, episodes=a.episodes, storage=a.storage, study=a.study, seed=a.seed,
                          parallel=a.parallel, settings=parse_overrides(a.overrides), tracking_uri=a.tracking_uri,
                          out=a.out, address=a.address, num_cpus=a.num_cpus, export=a.export, quiet=a.quiet)
-    print(json.dumps(summary, default=str), file=sys.stdout)
+    print_result(summary)
     return 0

@@ -34,7 +34,8 @@ from pathlib import Path
 from rma3c_ray.argtypes import positive_int
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.dashboard_server import STORE_ENV
-from rma3c_ray.runs.tracking import DEFAULT_TRACKING_URI, OPTUNA_ENV, TRACKING_ENV, default_tracking_uri, redact
+from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, OPTUNA_ENV, TRACKING_ENV, default_tracking_uri, redact,
+                                    reveal)
 
 DEFAULT_OPTUNA_STORAGE = "sqlite:///optuna.db"
 DEFAULT_HOST = "127.0.0.1"
@@ -541,6 +542,7 @@ def _cmd_ui(a) -> int:
         raise UserError("--artifacts-destination applies to the MLflow UI only")
     store = a.storage if a.optuna else a.tracking_uri
     store = store or (os.environ.get(OPTUNA_ENV) or DEFAULT_OPTUNA_STORAGE if a.optuna else default_tracking_uri())
+    store = reveal(store, OPTUNA_ENV if a.optuna else TRACKING_ENV)  # as printed by demo / summaries: user:***@
     port = DEFAULT_PORTS[kind] if a.port is None else a.port
     name = _NAMES[kind]
     if not is_loopback(a.host) and not a.expose:
@@ -573,8 +575,8 @@ def _cmd_ui(a) -> int:
                 break
             except subprocess.TimeoutExpired:
                 continue
-        print(f"rma3c-ray: error: the {name} stopped on its own (exit code {code}): "
-              f"{first_error_line(_read_log(proc))} (log: {proc.ui_log})", file=sys.stderr)
+        print(redact(f"rma3c-ray: error: the {name} stopped on its own (exit code {code}): "
+                     f"{first_error_line(_read_log(proc))} (log: {proc.ui_log})"), file=sys.stderr)
         proc.ui_log_is_temp = False  # keep it
         return 1
     except KeyboardInterrupt:

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 from rma3c_ray.algorithms import ALGORITHMS
-from rma3c_ray.argtypes import seed_type
+from rma3c_ray.argtypes import add_json_flag, print_result, seed_type
 from rma3c_ray.envs import TASKS, parse_perturb
 from rma3c_ray.errors import NumericalFault
 from rma3c_ray.runs.settings import TrainArgs
@@ -38,6 +37,7 @@ def add_train_parser(sub) -> None:
     p.add_argument("--num-cpus", type=int, default=None)
     p.add_argument("--address", default=None, help="Ray address (default: start a local cluster)")
     p.add_argument("--quiet", action="store_true")
+    add_json_flag(p)
     p.set_defaults(func=_cmd_train)
 
 
@@ -60,5 +60,5 @@ def _cmd_train(a) -> int:
         print(f"rma3c-ray: error: numerical fault, run stopped (marked FAILED in MLflow; last good checkpoint "
               f"kept): {e}", file=sys.stderr)
         return 1
-    print(json.dumps(summary), file=sys.stdout)
+    print_result(summary)
     return 0

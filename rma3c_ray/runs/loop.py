@@ -243,5 +243,5 @@ def _tag_failure(e: Exception, pending: list) -> str:
     if type(e).__name__ == "TrialPruned":  # stopped by Optuna's pruner: not a failure
         mlflow.set_tag("optuna_pruned", str(e)[:200] or "true")
         return "KILLED"
-    mlflow.set_tag("failure_reason", f"{type(e).__name__}: {str(e).strip()[:400]}")
+    mlflow.set_tag("failure_reason", redact(f"{type(e).__name__}: {str(e).strip()[:400]}"))
     return "FAILED"

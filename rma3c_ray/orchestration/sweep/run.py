@@ -20,8 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-from rma3c_ray.argtypes import name_list, seed_list
-from rma3c_ray.errors import UserError
+from rma3c_ray.argtypes import add_json_flag, name_list, print_result, seed_list
+from rma3c_ray.errors import UserError, redact_log_records
 from rma3c_ray.orchestration.sweep.spec import (CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec,
                                                 select_chunk)
 from rma3c_ray.runs.ray_utils import init_ray
@@ -81,6 +81,7 @@ def _rma3c_checkpoint(sd: SweepDir, t: Trial) -> str:
 
 def train_job(config: dict, ctx: dict) -> None:
     """One training trial (a Tune function trainable): fresh, resumed, or skipped when already done."""
+    redact_log_records()  # this Ray worker's log records, as the driver's
     # deferred for start-up time: the training loop brings torch, RLlib and MLflow, which `sweep --check` and
     # `--help` never need (this runs in the Tune worker)
     import ray
@@ -127,6 +128,7 @@ def train_job(config: dict, ctx: dict) -> None:
 def eval_job(config: dict, ctx: dict) -> None:
     """Evaluate one trained policy under each of its evaluation modes; each finished mode is logged to the
     trial's MLflow run and recorded in eval/<key>/<mode>.json (skipped when it exists)."""
+    redact_log_records()  # this Ray worker's log records, as the driver's
     # deferred for start-up time, as in train_job (evaluation brings torch and RLlib)
     from mlflow.tracking import MlflowClient
     from ray import tune
@@ -465,6 +467,7 @@ def add_sweep_parser(sub) -> None:
                    help="run only these groups of the file (a chunk, as --seeds; with its chi* tests' chi_group)")
     p.add_argument("--check", action="store_true", help="validate the file and list its trials; run nothing")
     p.add_argument("--quiet", action="store_true")
+    add_json_flag(p)
     p.set_defaults(func=_cmd_sweep)
 
 
@@ -481,7 +484,7 @@ def _cmd_sweep(a) -> int:
         return 0
     summary = run_sweep(a.file, out=a.out, address=a.address, resume=a.resume, tracking_uri=a.tracking_uri,
                         num_cpus=a.num_cpus, quiet=a.quiet, seeds=a.seeds, groups=a.groups)
-    print(json.dumps(summary), flush=True)
+    print_result(summary)
     if summary["status"] != "FINISHED":
         print(f"rma3c-ray: error: sweep unfinished: {summary['trainings_failed']} training(s), "
               f"{summary['evaluations_missing']} evaluation(s) missing; rerun with --resume", file=sys.stderr)
