@@ -346,6 +346,30 @@ def test_sweep_on_two_node_cluster(tmp_path):
 _side_by_side = side_by_side
 
 
+@pytest.mark.slow
+def test_env_runner_actors_are_inside_each_jobs_reservation(tmp_path):
+    """Each training with num_env_runners: 1 starts an env-runner actor (1 CPU) besides its own process. Tune
+    used to reserve the process only: on 2 CPUs two trainings started, their env runners found no CPU, and the
+    sweep waited forever. Now a training's placement group holds both: one at a time, and it finishes."""
+    from rma3c_ray.orchestration.sweep.run import job_bundles
+
+    settings = {k: v for k, v in TINY.items() if k != "gda_steps"} | {"num_env_runners": 1}
+    f = _write_sweep(tmp_path, name="pg", algorithms=["maddpg"], seeds=2, train_modes=["none"], episodes=16,
+                     settings=settings, algo_settings={}, eval={"modes": ["none"], "episodes": 4, "runs": 1})
+    t = load_spec(f).trials[0]
+    assert job_bundles(t, 1, training=True) == [{"CPU": 1}, {"CPU": 1}]
+    assert job_bundles(t, 1, training=False) == [{"CPU": 1}]
+    r = subprocess.run(CLI + ["sweep", str(f), "--num-cpus", "2", "--json"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=400)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    summary = json.loads(r.stdout)
+    assert summary["trainings_done"] == 2 and summary["evaluations_done"] == 2
+    assert summary["max_concurrent_trainings"] == 1  # what fits: 2 CPUs per training on 2 CPUs
+    assert summary["max_concurrent_evaluations"] == 2  # evaluations run in their process alone
+
+
+
+
 def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
     f = _write_sweep(tmp_path, name="unreach")
     cmd = CLI + ["sweep", str(f), "--address", "127.0.0.1:9"]

@@ -26,7 +26,7 @@ from rma3c_ray.orchestration.sweep.spec import (CHI_MODES, EVAL_METRIC_KEY, Swee
                                                 select_chunk)
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import ensure_writable, lock_dir
-from rma3c_ray.runs.settings import TrainArgs
+from rma3c_ray.runs.settings import TrainArgs, build_config
 from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, TRACKING_ENV, absolute_uri, check_tracking_server,
                                     close_dead_runs, default_tracking_uri, export_secret, get_or_create_experiment,
                                     redact, reveal)
@@ -215,6 +215,19 @@ class _Progress:
         return Progress()
 
 
+def job_bundles(t: Trial, cpus: float, training: bool) -> list[dict]:
+    """What Tune reserves for one job, as placement-group bundles: the job's own process, and for a training
+    every env-runner and learner actor its algorithm config starts (RLlib's defaults: 1 CPU each). Reserving
+    only the first, a full cluster never fits the actors the jobs start, and waits forever."""
+    bundles = [{"CPU": cpus}]
+    if training:
+        cfg = build_config(t.algo, t.task, t.seed, "none", dict(t.settings))
+        per_learner = 1 if cfg.num_cpus_per_learner == "auto" else cfg.num_cpus_per_learner
+        bundles += [{"CPU": cfg.num_cpus_per_env_runner}] * cfg.num_env_runners
+        bundles += [{"CPU": per_learner}] * cfg.num_learners
+    return bundles
+
+
 def _run_stage(stage: str, fn, keys: list[str], ctx: dict, spec: SweepSpec, quiet: bool) -> None:
     from ray import tune
 
@@ -222,7 +235,9 @@ def _run_stage(stage: str, fn, keys: list[str], ctx: dict, spec: SweepSpec, quie
         return
     if not quiet:
         print(f"[{stage}] {len(keys)} job(s)", flush=True)
-    trainable = tune.with_resources(tune.with_parameters(fn, ctx=ctx), {"cpu": spec.cpus_per_trial})
+    bundles = {k: job_bundles(spec.trial(k), spec.cpus_per_trial, training=fn is train_job) for k in keys}
+    trainable = tune.with_resources(tune.with_parameters(fn, ctx=ctx),
+                                    lambda config: tune.PlacementGroupFactory(bundles[config["key"]]))
     # A finished job's actor runs the next one: each trial process would otherwise import torch and RLlib again
     # (the demo: 269 s -> 168 s, identical results). RMA3C_RAY_TUNE_REUSE_ACTORS=0: a fresh process per job
     # (benchmarks/bench_sweep.py --reuse compares the two).
