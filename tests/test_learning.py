@@ -5,16 +5,19 @@ Budgets and margins, stated once here:
     error is about 7);
   * MADDPG, paper settings, 8000 episodes (200k env steps): beats random by >= 80 (training return of the
     last 400 episodes, and 400 clean test episodes);
-  * RMA3C, paper settings but d = 0.25 and 10 GDA steps (CI time), 4000 episodes, trained under its own
+  * RMA3C, paper settings but d = 0.25 and 5 GDA steps (CI time), 4000 episodes, trained under its own
     adversary: beats random by >= 40 on its training return and by >= 60 tested clean;
   * a fresh RMA3C adversary trained for 2000 episodes against the FROZEN MADDPG policy (d = 1.0) lowers that
     policy's return by >= 50 compared with no perturbation and with random noise of the same budget.
 
 RMA3C's budget (6000 episodes before): measured train / clean return, seeds 0, 1, 2, random -684.3, so the
 thresholds are train >= -644.3 and clean >= -624.3; the worst seed clears them by >= 22 (3 standard errors) at
-each budget, and gains little past 4000 episodes:
+each budget, and gains little past 4000 episodes (10 GDA steps):
   4000 eps: -604/-587, -596/-602, -615/-595;  5000 eps: -601/-579, -606/-580, -618/-600;
   6000 eps: -590/-573, -596/-577, -613/-595.
+With 5 GDA steps (the test's setting since: half the learner's work; 83 s for the 4000 episodes on one core of
+an idle machine) at 4000 episodes: -592/-584, -597/-596, -607/-591; the worst seed clears the thresholds by 37
+(train) and 28 (clean). Measured with ``python tests/measure_learning_margins.py SEED 5 4000``.
 
 The two trainings are independent and single-threaded: they run side by side as Ray tasks (one CPU each) on
 the module's 2-CPU cluster, both started before the first test waits for one; the best-response test runs in
@@ -38,7 +41,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("ray_local")]
 
 # fixture name -> (algorithm, episodes, settings): the budgets of the module docstring
 TRAININGS = {"maddpg_policy": ("maddpg", 8000, {}),
-             "rma3c_policy": ("rma3c", 4000, {"d": 0.25, "gda_steps": 10})}
+             "rma3c_policy": ("rma3c", 4000, {"d": 0.25, "gda_steps": 5})}
 
 # pytest imports this file as a top-level module that Ray's workers cannot import: ship _train by value
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
