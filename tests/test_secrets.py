@@ -44,6 +44,8 @@ def test_redact_and_reveal_hand_values(monkeypatch):
     shown = "postgresql://u:***@h/db"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "postgresql://u:pw@h/db")
     assert reveal(shown) == "postgresql://u:pw@h/db" and reveal("sqlite:////x.db") == "sqlite:////x.db"
+    monkeypatch.setenv("OPTUNA_STORAGE", "mysql://h/db?user=u&password=pw")
+    assert reveal("mysql://h/db?user=u&password=***", "OPTUNA_STORAGE") == "mysql://h/db?user=u&password=pw"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "postgresql://u:pw@other/db")  # another store: not its password
     with pytest.raises(Exception, match=r"set MLFLOW_TRACKING_URI to that URL") as e:
         reveal(shown)

@@ -29,7 +29,7 @@ def reveal(shown: str, env: str = TRACKING_ENV, what: str = "the MLflow store") 
     """The real URL behind ``shown`` as it was written down: ``shown`` itself when nothing was redacted, else
     the value of the environment variable ``env`` (which must redact to ``shown``). Secrets travel to processes
     through the environment, never through arguments or files."""
-    if f":{REDACTED}@" not in shown:
+    if REDACTED not in shown:  # nothing was masked (user:***@ or ?password=***)
         return shown
     real = os.environ.get(env, "")
     if real and redact(real) == shown:
