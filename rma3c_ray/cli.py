@@ -129,10 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.orchestration.search import add_tune_parser
     from rma3c_ray.orchestration.sweep.run import add_sweep_parser
     from rma3c_ray.orchestration.ui import add_ui_parser
-    from rma3c_ray.runs.command import add_train_parser
+    from rma3c_ray.runs.command import add_register_parser, add_train_parser
 
     add_train_parser(sub)
     add_evaluate_parser(sub)
+    add_register_parser(sub)
     add_sweep_parser(sub)
     add_tune_parser(sub)
     add_report_parser(sub)
@@ -148,6 +149,7 @@ def _quiet_libraries() -> None:
     # MLflow prints "View run ... at: <tracking URI>" to stdout at every run end: with an http store that URL
     # may hold a password (it is no logger message, so redact_log_records cannot catch it)
     os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # a bar per model logged or fetched
     redact_log_records()
     warnings.filterwarnings("ignore", category=DeprecationWarning)
     for name in ("ray", "ray.rllib", "ray.tune", "mlflow", "alembic", "urllib3"):

@@ -259,3 +259,100 @@ def test_an_interrupt_swallowed_by_a_library_still_stops_the_search_loop():
     finally:
         flag.restore()
     assert signal.getsignal(signal.SIGINT) is before
+
+
+PG = {"host": "127.0.0.1", "port": 5432, "user": "postgres", "dbname": "test"}
+
+
+@pytest.fixture
+def pg_optuna_storage():
+    """A fresh database on the machine's PostgreSQL (as tests/test_secrets.py makes them), dropped afterwards:
+    its storage URL. Skips where no server answers or psycopg2 is missing."""
+    import secrets
+    import socket
+
+    try:
+        socket.create_connection((PG["host"], PG["port"]), timeout=2).close()
+    except OSError:
+        pytest.skip(f"no PostgreSQL server on {PG['host']}:{PG['port']} (every machine of this project starts one)")
+    psycopg2 = pytest.importorskip("psycopg2", reason="psycopg2 is missing: no driver for the PostgreSQL storage")
+    name = f"rma3c_tune_{secrets.token_hex(4)}"
+    con = psycopg2.connect(**PG)
+    con.autocommit = True
+    with con.cursor() as cur:
+        cur.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield f"postgresql+psycopg2://{PG['user']}@{PG['host']}:{PG['port']}/{name}"
+    finally:
+        with con.cursor() as cur:
+            cur.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        con.close()
+
+
+@pytest.mark.slow
+def test_two_drivers_share_one_study_on_postgresql(pg_optuna_storage, tmp_path):
+    """cluster/README.md section 4: two ``tune --parallel 2`` drivers started together on one Ray cluster, one
+    study in PostgreSQL (the URL in $OPTUNA_STORAGE) and one MLflow store. Each trial is asked once, finished by
+    its own driver and tracked as one MLflow child run; nothing is left RUNNING."""
+    import os
+    import socket
+    from collections import Counter
+
+    from mlflow.tracking import MlflowClient
+    from ray.cluster_utils import Cluster
+
+    from rma3c_ray.orchestration.search import DRIVER_ATTR
+
+    storage, per_driver = pg_optuna_storage, 2
+    mlflow_uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    # the store exists before the drivers, as a cluster's tracking server makes its database at its own start:
+    # two MLflow clients creating one sqlite schema at once collide in MLflow's migrations
+    MlflowClient(mlflow_uri).search_experiments()
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 2, "include_dashboard": False})
+    try:
+        cmd = CLI + ["tune", "--algo", "maddpg", "--env", "cn", "--episodes", "48", "--study", "duo",
+                     "--trials", str(per_driver), "--parallel", "2", "--address", cluster.address,
+                     "--tracking-uri", mlflow_uri, "--json"] + FIXED
+        env = {**os.environ, "OPTUNA_STORAGE": storage}
+        dirs = [tmp_path / "a", tmp_path / "b"]  # two machines: their own working directory and --out
+        procs = []
+        for d in dirs:
+            d.mkdir()
+            procs.append(subprocess.Popen(cmd, cwd=d, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                          text=True))
+        try:
+            outs = [p.communicate(timeout=600) for p in procs]
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+    finally:
+        cluster.shutdown()
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, out[-2000:] + err[-3000:]
+        assert json.loads(out)["storage"] == storage
+
+    total = 2 * per_driver
+    study = optuna.load_study(study_name="duo", storage=storage)
+    trials = study.get_trials()
+    assert len(trials) == total and sorted(t.number for t in trials) == list(range(total))
+    states = Counter(t.state for t in trials)
+    # finished by its driver (none RUNNING or FAIL): complete, or stopped by the pruner (after the first two)
+    assert set(states) <= {optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED}, states
+    assert states[optuna.trial.TrialState.COMPLETE] >= 2, states
+    drivers = {f"{socket.gethostname()}:{p.pid}" for p in procs}
+    assert Counter(t.user_attrs.get(DRIVER_ATTR) for t in trials) == {d: per_driver for d in drivers}
+    assert all(t.intermediate_values for t in trials)
+    # the second driver to open the study samples with its own seed: the first points differ between drivers
+    assert len({json.dumps(t.params, sort_keys=True) for t in trials}) == total, [t.params for t in trials]
+
+    # MLflow: one child run per trial, under the study's parent run
+    client = MlflowClient(mlflow_uri)
+    exp = client.get_experiment_by_name("tune-duo")
+    runs = client.search_runs([exp.experiment_id], max_results=1000)
+    parents = {r.info.run_id for r in runs if r.data.tags.get("rma3c.role") == "optuna-study"}
+    kids = [r for r in runs if r.data.tags.get("rma3c.role") == "optuna-trial"]
+    assert parents == {study.user_attrs["mlflow_parent_run_id"]}
+    assert len(kids) == total and {r.data.tags["mlflow.parentRunId"] for r in kids} == parents
+    assert sorted(int(r.data.tags["optuna_trial"]) for r in kids) == list(range(total))

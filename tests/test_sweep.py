@@ -310,37 +310,181 @@ def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_li
     assert set(df[df["tags.rma3c.role"] == "sweep"]["status"]) == {"KILLED"}
 
 
+PG = {"host": "127.0.0.1", "port": 5432, "user": "postgres", "dbname": "test"}
+
+
+@pytest.fixture
+def pg_database():
+    """A fresh database on the machine's PostgreSQL (the MLflow server's backend store, as on a cluster),
+    dropped afterwards; skipped where no server is reachable."""
+    import secrets
+    import socket
+
+    try:
+        socket.create_connection((PG["host"], PG["port"]), timeout=2).close()
+        import psycopg2
+    except (OSError, ImportError) as e:
+        pytest.skip(f"no PostgreSQL server on 127.0.0.1:5432 or no psycopg2 ({e}); every machine of this project "
+                    "runs one")
+    name = f"rma3c_nofs_{secrets.token_hex(3)}"
+    con = psycopg2.connect(**PG)
+    con.autocommit = True
+    with con.cursor() as cur:
+        cur.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield f"postgresql+psycopg2://postgres@127.0.0.1:5432/{name}"
+    finally:
+        with con.cursor() as cur:
+            cur.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        con.close()
+
+
+@pytest.fixture
+def mlflow_server(tmp_path, pg_database):
+    """A real ``mlflow server`` on PostgreSQL that proxies its artifact store (``--artifacts-destination``):
+    the one thing every node of a cluster without a shared filesystem reaches."""
+    import urllib.request
+
+    from rma3c_ray.orchestration.ui import free_port
+
+    port = free_port()
+    log = open(tmp_path / "mlflow_server.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "mlflow", "server", "--backend-store-uri", pg_database,
+                             "--artifacts-destination", str(tmp_path / "artifact_store"), "--host", "127.0.0.1",
+                             "--port", str(port), "--workers", "1"], stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    uri = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.time() + 120
+        while True:
+            try:
+                urllib.request.urlopen(uri + "/health", timeout=2)
+                break
+            except OSError:
+                assert proc.poll() is None and time.time() < deadline, (tmp_path / "mlflow_server.log").read_text()
+                time.sleep(0.5)
+        yield {"uri": uri, "artifacts": tmp_path / "artifact_store"}
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+        log.close()
+
+
+def _tune_trial_processes(cluster) -> list[int]:
+    """Pids of the cluster's Ray workers running a Tune trial (a killed driver's jobs, until Ray reaps them):
+    children of the cluster's raylets (other Ray clusters on the machine have their own)."""
+    from ray._private import ray_constants
+
+    raylets = {n.all_processes[ray_constants.PROCESS_TYPE_RAYLET][0].process.pid for n in cluster.list_all_nodes()}
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            name, rest = stat.read_text().rsplit(")", 1)
+            text = (stat.parent / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if int(rest.split()[1]) in raylets and text.startswith(("ray::ImplicitFunc", "ray::train_job")):
+            pids.append(int(stat.parent.name))
+    return pids
+
+
 @pytest.mark.slow
-def test_sweep_on_two_node_cluster(tmp_path):
-    """A two-node ray.cluster_utils.Cluster (1 CPU each): trials are spread over both nodes, two at a time."""
+def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server):
+    """A sweep on a two-node ray.cluster_utils.Cluster (1 CPU each) whose jobs share no filesystem: each works in
+    a node-local scratch directory, deleted when the job ends, and everything later stages need travels through
+    a real MLflow server on PostgreSQL with a proxied artifact store. Trainings spread over both nodes; the
+    baseline w/ chi* trains against the RMA3C run's logged model; evaluation (clean, chi*, best response) and
+    the report work; the driver is SIGKILLed mid-training and --resume continues the interrupted training from
+    its snapshot, in the same MLflow run."""
+    from mlflow.tracking import MlflowClient
     from ray.cluster_utils import Cluster
 
+    uri = mlflow_server["uri"]
+    client = MlflowClient(uri)
+    br = {k: TINY[k] for k in ("warmup_steps", "buffer_size", "train_batch_size_per_learner", "steps_per_iteration")}
+    f = _write_sweep(tmp_path, name="nofs", seeds=[1], train_modes=["none", "chi*"], episodes=120,
+                     eval={"modes": ["none", "chi*", "best-response"], "episodes": 4, "runs": 1, "br_episodes": 12,
+                           "br_settings": {**br, "gda_steps": 1}})
+    out, scratch = tmp_path / "out", tmp_path / "scratch"
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     try:
         cluster.add_node(num_cpus=1)
         cluster.wait_for_nodes()
-        # a chunk of a two-seed file (--seeds 1): only seed 1's trials run, and sweep.json records the chunk
-        f = _write_sweep(tmp_path, name="two", seeds=[0, 1], train_modes=["none"],
-                         algorithms=["rma3c", "maddpg", "m3ddpg"], eval={"modes": ["none"], "episodes": 4, "runs": 1})
-        r = subprocess.run(CLI + ["sweep", str(f), "--out", str(tmp_path / "out"), "--address", cluster.address,
-                                  "--seeds", "1", "--json"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        cmd = CLI + ["sweep", str(f), "--out", str(out), "--address", cluster.address, "--tracking-uri", uri,
+                     "--no-shared-fs", "--scratch", str(scratch)]
+        p = subprocess.Popen(cmd, cwd=tmp_path, text=True, start_new_session=True, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT)
+        # caught when a training has uploaded a snapshot holding a checkpoint (and is far from its end)
+        deadline, caught = time.time() + 300, None
+        while time.time() < deadline and p.poll() is None and caught is None:
+            exp = client.get_experiment_by_name("sweep-nofs")
+            runs = client.search_runs([exp.experiment_id], "tags.`rma3c.role` = 'trial'") if exp else []
+            for r in runs:
+                held = r.data.tags.get("rma3c.state", "- -").split()[1]
+                if held.startswith("ckpt_") and 2 <= int(held[5:]) <= 8:
+                    caught = r
+            time.sleep(0.3)
+        assert caught is not None and p.poll() is None, p.stdout.read() if p.poll() is not None else "not caught"
+        _kill_session(p.pid)
+        p.wait()
+        deadline = time.time() + 60  # the killed driver's trial workers are reaped by Ray
+        while _tune_trial_processes(cluster) and time.time() < deadline:
+            time.sleep(0.5)
+        assert not _tune_trial_processes(cluster)
+        held = client.get_run(caught.info.run_id).data.tags["rma3c.state"].split()[1]
+
+        r = subprocess.run(cmd[:-3] + ["--resume", "--json"], cwd=tmp_path, capture_output=True, text=True,
+                           timeout=900)
         assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-        summary = json.loads(r.stdout)  # --json: the summary alone on stdout; the progress went to stderr
-        assert "[train] 3 job(s)" in r.stderr
-        assert summary["status"] == "FINISHED" and summary["trainings_done"] == 3
-        assert summary["max_concurrent_trainings"] == 2  # capacity 2 CPUs, 3 trainings: two at once, one queued
-        df = _trial_runs(_runs(tmp_path / "mlflow.db", "sweep-two"))
-        assert len(df) == 3 and set(df["status"]) == {"FINISHED"} and set(df["tags.seed"]) == {"1"}
-        meta = json.loads((tmp_path / "out" / "two" / "sweep.json").read_text())
-        assert meta["seeds"] == [1] and {t["seed"] for t in meta["trials"]} == {1}
-        # a resume keeps its chunk: another --seeds is refused in one line, before Ray starts
-        r = subprocess.run(CLI + ["sweep", str(f), "--out", str(tmp_path / "out"), "--resume", "--seeds", "0"],
-                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
-        assert r.returncode == 2 and "runs seeds 1; --seeds 0 differs" in r.stderr and r.stderr.count("\n") == 1
-        nodes = {n.node_id for n in cluster.list_all_nodes()}
-        assert set(df["tags.node_id"]) <= nodes and len(set(df["tags.node_id"])) == 2
+        summary = json.loads(r.stdout)
+        assert summary["status"] == "FINISHED" and summary["no_shared_fs"] is True
+        assert summary["trainings_done"] == 3 and summary["evaluations_done"] == 3
+        assert summary["max_concurrent_trainings"] == 2  # capacity 2 CPUs: the two first-stage trainings at once
     finally:
         cluster.shutdown()
+
+    # nothing of a job stayed on a node, or went to the driver's output directory
+    assert not [q for q in scratch.rglob("*") if q.is_file()], sorted(scratch.rglob("*"))[:5]
+    assert {q.name for q in (out / "nofs").iterdir()} <= {"sweep.json", "summary.json", "tune"}
+    trial_runs = [x for x in client.search_runs([client.get_experiment_by_name("sweep-nofs").experiment_id])
+                  if x.data.tags.get("rma3c.role") == "trial" and x.info.status == "FINISHED"]
+    keys = [t.key for t in load_spec(f).trials]
+    assert sorted(x.data.tags["trial"] for x in trial_runs) == sorted(keys)  # one finished run per trial
+    assert len({x.data.tags["node_id"] for x in trial_runs}) == 2  # spread over both nodes
+    by_key = {x.data.tags["trial"]: x for x in trial_runs}
+    resumed = by_key[caught.data.tags["trial"]]
+    assert resumed.info.run_id == caught.info.run_id  # the same MLflow run continued ...
+    assert resumed.data.tags["resumed_from"].endswith(f"checkpoints/{held}")  # ... from its snapshot
+    steps = [m.step for m in client.get_metric_history(resumed.info.run_id, "episodes_lifetime")]
+    assert steps == list(range(1, len(steps) + 1))  # every iteration logged once, none lost
+    base = by_key[next(k for k in keys if k.endswith("chistar-d0.5"))]
+    rma3c = by_key[next(k for k in keys if ".rma3c-" in k)]
+    assert base.data.tags["chi_star_model"] == rma3c.data.tags["model/policy"]  # chi* came from the RMA3C model
+    for x in trial_runs:
+        for m in ("none", "chistar", "best_response"):
+            assert f"test/{m}/mean" in x.data.metrics, (x.data.tags["trial"], m)
+        files = {a.path for a in client.list_artifacts(x.info.run_id, "eval")}
+        assert "eval/best_response_adversary" in files
+        snap = [a.path for a in client.list_artifacts(x.info.run_id, "state")]  # the latest snapshot alone
+        assert snap == [f"state/{x.data.tags['rma3c.state'].split()[2]}"], snap
+    rep = subprocess.run(CLI + ["report", str(out / "nofs"), "--out", str(tmp_path / "report")], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)
+    assert rep.returncode == 0, rep.stderr[-2000:]
+    records = json.loads((tmp_path / "report" / "trials.json").read_text())
+    assert len(records["runs"]) == 3 and records["counts"]["missing_or_unfinished"] == 0
+    assert not records["missing_tests"], records["missing_tests"]
+
+
+def test_no_shared_fs_needs_a_tracking_server(tmp_path):
+    """--no-shared-fs on a file store (sqlite: only this machine sees it) is one line, before Ray starts."""
+    f = _write_sweep(tmp_path, name="nofs")
+    r = subprocess.run(CLI + ["sweep", str(f), "--out", str(tmp_path / "out"), "--no-shared-fs"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "needs an MLflow tracking server" in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists() and not (tmp_path / "mlflow.db").exists()
 
 
 _side_by_side = side_by_side

@@ -24,6 +24,9 @@ class AlgoSpec:
     # why the best-response test (an RMA3C adversary trained against the frozen actors) does not apply to this
     # algorithm's policies; "" when it does
     no_best_response: str = ""
+    # the exported policy as a pure-torch function (the MLflow model runs it): "module:Class", built from the
+    # ``load_policy`` blob; the MADDPG family's joint actors unless the algorithm says otherwise
+    inference_path: str = "rma3c_ray.algorithms.maddpg.inference:JointPolicy"
     # Optuna search space (``rma3c-ray tune``): (setting, "log" | "float" | "int" | "choice", low or choices, high)
     search_space: tuple = ()
 
@@ -43,6 +46,12 @@ class AlgoSpec:
         """The algorithm's PolicyRunner (``common.family``) for an exported policy (``load_policy``'s blob)."""
         return self.algo_class().policy_runner(policy, perturb, seed=seed, d=d, num_envs=num_envs)
 
+    def inference_policy(self, policy: dict):
+        """The exported policy (``load_policy``'s blob) as torch functions: ``action_probs(obs list)`` and, with
+        ``has_adversary``, ``perturbed(obs list, d)``; ``agents``, ``obs_dims``, ``act_dim``, ``d``."""
+        mod, cls = self.inference_path.split(":")
+        return getattr(importlib.import_module(mod), cls)(policy)
+
 
 _DDPG_SPACE = (("actor_lr", "log", 1e-3, 3e-2), ("critic_lr", "log", 1e-3, 3e-2), ("tau", "log", 3e-3, 3e-2),
                ("train_batch_size_per_learner", "choice", (256, 512, 1024), None))
@@ -55,6 +64,7 @@ ALGORITHMS: dict[str, AlgoSpec] = {
     "mappo": AlgoSpec("mappo", "rma3c_ray.algorithms.mappo.config:MAPPOConfig", on_policy=True,
                       cooperative_only=True,
                       no_best_response="its shared discrete actor does not fit the RMA3C adversary trainer",
+                      inference_path="rma3c_ray.algorithms.mappo.inference:SharedPolicy",
                       search_space=(("actor_lr", "log", 1e-4, 3e-3), ("critic_lr", "log", 1e-4, 3e-3),
                                     ("entropy_coeff", "log", 1e-3, 5e-2), ("clip_param", "float", 0.1, 0.3))),
 }

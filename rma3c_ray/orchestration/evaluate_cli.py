@@ -25,6 +25,9 @@ def add_evaluate_parser(sub) -> None:
     src.add_argument("--checkpoint", help="checkpoint directory (holds policy.pt)")
     src.add_argument("--run-dir", help="run directory of rma3c-ray train (its latest checkpoint is used)")
     src.add_argument("--run-id", help="MLflow run id of a finished training (its final checkpoint is used)")
+    src.add_argument("--model", help="an MLflow model of a trained policy: models:/NAME@ALIAS, models:/NAME/VERSION "
+                                     "or models:/MODEL_ID (see rma3c-ray register); results go to the run that "
+                                     "logged it")
     p.add_argument("--perturb", default="none",
                    help="none | noise | adversary:<RMA3C checkpoint, run directory, MLflow run id or random[:seed]> "
                         "| noise+adversary:<same> (noise, then the adversary: the authors' 'RMA3C w/ N') | own | "
@@ -51,7 +54,9 @@ def _cmd_evaluate(a) -> int:
     if a.perturb not in ("best-response", *OWN):
         parse_perturb(a.perturb)  # before any file is read: a malformed spec is the first thing reported
     meta = None
-    if a.run_id:
+    if a.model:
+        ckpt, meta = _model_source(a)
+    elif a.run_id:
         ckpt = Path(checkpoint_of_run(a.run_id, a.tracking_uri))
         rd_meta = ckpt.parent.parent / "run.json"
         meta = json.loads(rd_meta.read_text()) if rd_meta.is_file() else None
@@ -90,7 +95,8 @@ def _cmd_evaluate(a) -> int:
 
     perturb = a.perturb
     if perturb == "best-response":
-        br_dir = ckpt.parent / f"best_response_{ckpt.name}"
+        br_dir = (ckpt.parent / f"best_response_{ckpt.name}" if ckpt.is_dir()  # a model's policy.pt: beside it
+                  else ckpt.parent.parent / "best_response")
         say(f"training a best-response adversary against the frozen policy ({a.br_episodes} episodes)...")
         train_best_response(str(ckpt), str(br_dir), episodes=a.br_episodes, seed=a.seed, d=a.d,
                             progress=lambda f: say(f"  best response: episodes {f['episodes_lifetime']}, "
@@ -110,6 +116,19 @@ def _cmd_evaluate(a) -> int:
     if meta is not None:
         _log_to_mlflow(meta, a, res)
     return 0
+
+
+def _model_source(a) -> tuple[Path, dict | None]:
+    """(policy file, what ``_log_to_mlflow`` needs of the run that logged the model) of ``--model``."""
+    from rma3c_ray.runs.models import fetch_policy, is_model_uri, source_run_of  # deferred: MLflow, torch
+    from rma3c_ray.runs.tracking import absolute_uri, redact
+
+    if not is_model_uri(a.model):
+        raise UserError(f"--model takes models:/NAME@ALIAS, models:/NAME/VERSION or models:/MODEL_ID, got {a.model!r}")
+    uri = absolute_uri(a.tracking_uri or default_tracking_uri())
+    f = Path(fetch_policy(a.model, uri))
+    run_id = source_run_of(str(f))
+    return f, ({"mlflow_run_id": run_id, "tracking_uri": redact(uri)} if run_id else None)
 
 
 def _check_best_response_budget(br_episodes: int, policy_settings: dict) -> None:

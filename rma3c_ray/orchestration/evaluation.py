@@ -38,11 +38,19 @@ def evaluate(checkpoint: str, perturb: str = "none", episodes: int = 100, *, see
         runner.stop()
 
 
-def best_response_untrained(br_episodes: int, policy_settings: dict) -> str | None:
+BR_FIXED = ("hidden", "reward_mode", "episode_len", "d", "train_actors")  # the policy's, or the method's own
+
+
+def best_response_untrained(br_episodes: int, policy_settings: dict, br_settings: dict | None = None) -> str | None:
     """Why a best-response adversary trained ``br_episodes`` episodes against a policy with ``policy_settings``
-    would still be untrained (inside the replay warm-up of RMA3C's defaults, which ``train_best_response`` uses,
-    on the policy's episode length), or None. The sweep and ``evaluate`` refuse such a budget up front."""
+    would still be untrained (inside the replay warm-up of RMA3C's defaults, or of ``br_settings``, which
+    ``train_best_response`` uses, on the policy's episode length), or None. The sweep and ``evaluate`` refuse
+    such a budget up front; a ``br_settings`` name RMA3C does not have, or one the policy fixes, is a UserError."""
     cfg = get_algorithm("rma3c").make_config()
+    fixed = sorted(set(br_settings or {}) & set(BR_FIXED))
+    if fixed:
+        raise UserError(f"{', '.join(fixed)}: set by the policy under test (or by the method), not by br_settings")
+    cfg.settings(**(br_settings or {}))
     cfg.episode_len = policy_settings.get("episode_len", cfg.episode_len)
     if not cfg.no_update_reason(br_episodes):
         return None
@@ -63,7 +71,7 @@ def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, 
     if spec.no_best_response:
         raise UserError(f"best-response is not available for {spec.name.upper()}: {spec.no_best_response}; "
                         f"test it under noise or adversary:<RMA3C checkpoint>")
-    reason = best_response_untrained(episodes, meta["settings"])
+    reason = best_response_untrained(episodes, meta["settings"], settings)
     if reason:
         raise UserError(reason)
     s = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}

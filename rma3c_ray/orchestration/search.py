@@ -25,7 +25,6 @@ import signal
 import socket
 import threading
 import time
-import warnings
 import zlib
 from collections import deque
 from pathlib import Path
@@ -74,18 +73,40 @@ def suggest(trial, space) -> dict:
 
 def open_study(name: str, storage, seed: int, episodes: int):
     """Create or continue the study. A new study's sampler is seeded with ``seed`` (reproducible); a continued
-    one (trials already there, from an earlier run or another driver) gets a seed drawn from seed, trial count,
-    host and pid: the same seed again would propose the very same first points again (TPE's random start)."""
+    one (made by an earlier run or another driver) gets a seed drawn from seed, trial count, host and pid: the
+    same seed again would propose the very same first points again (TPE's random start)."""
+    return _open_study(name, storage, seed, episodes)[0]
+
+
+def _open_study(name: str, storage, seed: int, episodes: int):
+    """(study, whether this driver made it). Drivers started together all find the study without trials: the
+    storage's unique study name elects one creator (create_study(load_if_exists=True) hid who won, and every
+    driver then sampled with ``seed``: the same points, each trial run twice)."""
     import optuna
 
-    st = optuna.create_study(study_name=name, storage=storage, direction="maximize", load_if_exists=True,
-                             sampler=optuna.samplers.TPESampler(seed=seed),
-                             pruner=optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=episodes // 4))
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=episodes // 4)
+    try:
+        return optuna.create_study(study_name=name, storage=storage, direction="maximize", pruner=pruner,
+                                   sampler=optuna.samplers.TPESampler(seed=seed)), True
+    except optuna.exceptions.DuplicatedStudyError:
+        pass
+    st = optuna.load_study(study_name=name, storage=storage, pruner=pruner)
     n = len(st.get_trials(deepcopy=False))
-    if n:
-        st.sampler = optuna.samplers.TPESampler(
-            seed=zlib.crc32(f"{seed}:{n}:{socket.gethostname()}:{os.getpid()}".encode()))
-    return st
+    st.sampler = optuna.samplers.TPESampler(
+        seed=zlib.crc32(f"{seed}:{n}:{socket.gethostname()}:{os.getpid()}".encode()))
+    return st, False
+
+
+def _creators_record(st) -> dict:
+    """The study's attributes once its creator recorded them, the parent run last (a few database writes after
+    it made the study): a driver that read them before would pin its own settings and make a second parent run.
+    A creator killed in between is waited for ``GRACE_S``."""
+    deadline = time.time() + GRACE_S
+    attrs = st.user_attrs
+    while "mlflow_parent_run_id" not in attrs and time.time() < deadline:
+        time.sleep(POLL_S / 4)
+        attrs = st.user_attrs
+    return attrs
 
 
 def _objective(ctx: dict, number: int, params: dict, board) -> dict:
@@ -139,12 +160,21 @@ class _Board:
 
 def _storage(url: str):
     import optuna
+    from sqlalchemy.exc import IntegrityError, ProgrammingError  # Optuna's RDB storage is SQLAlchemy's
 
     url = absolute_uri(url)
-    try:
-        return url, optuna.storages.RDBStorage(url)
-    except Exception as e:  # noqa: BLE001 - bad URL, unreachable server, unwritable path
-        raise UserError(f"Optuna storage {url!r} is not usable: {str(e).strip().splitlines()[0][:200]}") from None
+    for attempt in range(3):
+        try:
+            return url, optuna.storages.RDBStorage(url)
+        except (IntegrityError, ProgrammingError) as e:
+            # drivers started together on an empty database all create Optuna's tables: PostgreSQL refuses all
+            # but one (a duplicate key in its catalogue), and the next try finds the tables made
+            err = e
+            time.sleep(0.5 * (attempt + 1))
+        except Exception as e:  # noqa: BLE001 - bad URL, unreachable server, unwritable path
+            err = e
+            break
+    raise UserError(f"Optuna storage {url!r} is not usable: {str(err).strip().splitlines()[0][:200]}") from None
 
 
 def _driver_id() -> str:
@@ -225,16 +255,18 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
         raise UserError(f"--study must be letters, digits, '_', '-' or '.' (not first), at most 128, got {study!r}")
     url, rdb = _storage(storage or os.environ.get(OPTUNA_ENV) or DEFAULT_STORAGE)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    st = open_study(study_name, rdb, seed, episodes)
-    attrs = st.user_attrs
+    tracking_uri = absolute_uri(tracking_uri or default_tracking_uri())
+    export_secret(tracking_uri)  # the trials (Ray tasks) get it redacted and reveal it from their environment
+    experiment = f"tune-{study_name}"
+    # MLflow before the study: an unusable store refuses the command before it makes a study that others would
+    # then wait for (_creators_record)
+    client, exp_id = open_experiment(tracking_uri, experiment)
+    st, created = _open_study(study_name, rdb, seed, episodes)
+    attrs = st.user_attrs if created else _creators_record(st)
     _pin_study(st, study_name, attrs, {"algo": algo, "env": env, "episodes": episodes, "seed": seed,
                                        "settings": json.dumps(settings, sort_keys=True)})
     reap = _reaper(st, study_name, quiet)
     reap()
-    tracking_uri = absolute_uri(tracking_uri or default_tracking_uri())
-    export_secret(tracking_uri)  # the trials (Ray tasks) get it redacted and reveal it from their environment
-    experiment = f"tune-{study_name}"
-    client, exp_id = open_experiment(tracking_uri, experiment)
     parent_id = _parent_run(client, exp_id, st, attrs, study_name, url, tracking_uri)
     if trials:
         init_ray(address, num_cpus)

@@ -62,3 +62,32 @@ def _cmd_train(a) -> int:
         return 1
     print_result(summary)
     return 0
+
+
+def add_register_parser(sub) -> None:
+    p = sub.add_parser("register", help="register a trained policy (or RMA3C adversary) in the MLflow model "
+                                        "registry, with aliases; use it as models:/NAME@ALIAS")
+    p.add_argument("--run-id", required=True, help="MLflow run id of a finished training")
+    p.add_argument("--name", required=True, help="registered model name (a new version is added)")
+    p.add_argument("--model", choices=("policy", "adversary"), default="policy",
+                   help="which of the run's models: the actors (policy) or RMA3C's adversaries (chi*)")
+    p.add_argument("--alias", action="append", default=[], metavar="ALIAS",
+                   help="set this alias on the new version (repeatable), e.g. chi-cn-s0")
+    p.add_argument("--tracking-uri", default=None,
+                   help=f"MLflow store (default ${TRACKING_ENV}, else {DEFAULT_TRACKING_URI})")
+    add_json_flag(p)
+    p.set_defaults(func=_cmd_register)
+
+
+def _cmd_register(a) -> int:
+    from rma3c_ray.runs.models import register  # deferred: MLflow, torch (start-up time)
+    from rma3c_ray.runs.tracking import absolute_uri, check_tracking_server, default_tracking_uri
+
+    uri = absolute_uri(a.tracking_uri or default_tracking_uri())
+    check_tracking_server(uri)
+    out = register(a.run_id, name=a.name, what=a.model, aliases=tuple(a.alias), tracking_uri=uri)
+    if not a.json:
+        print(f"registered {out['name']} version {out['version']} ({out['model_uri']})"
+              + "".join(f"; use it as models:/{out['name']}@{al}" for al in out["aliases"]), file=sys.stderr)
+    print_result(out)
+    return 0

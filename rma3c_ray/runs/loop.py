@@ -19,10 +19,12 @@ from rma3c_ray.checkpoints import write_manifest
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation.chi_star import POLICY_FILE
 from rma3c_ray.runs.metrics import PENDING_FILE, WINDOW, WINDOW_FILE, MetricLog, log_checkpoint, log_curve
+from rma3c_ray.runs.models import log_models
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import CHI_STAR_DIR, RunDir
 from rma3c_ray.runs.settings import TrainArgs, config_params
 from rma3c_ray.runs.tracking import close_dead_runs, open_experiment, owner_tags, redact
+from rma3c_ray.runs.transport import upload_run_dir
 
 # RMA3C: the adversary counts as collapsed to a constant +-d shift when its perturbation barely varies over the
 # batch while nearly every coordinate sits in the flat part of the tanh (see core.update.adversary_diagnostics)
@@ -62,6 +64,8 @@ def run_training(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings: 
     else:
         _start_mlflow_run(args, run_dir, exp_id, settings, cfg, source)
     run_id = mlflow.active_run().info.run_id
+    if meta is None and args.mlflow_state:  # from the start, so that a resume elsewhere finds its run.json
+        upload_run_dir(client, run_id, run_dir)
     summary = {"run_id": run_id, "run_dir": str(run_dir.root), "resumed_from": restored.path}
     log = MetricLog(client, run_id)
     log.send_unsent(restored.unsent)
@@ -188,6 +192,8 @@ def _iterate(args: TrainArgs, run_dir: RunDir, algo, log: MetricLog, window: deq
         collapsed = collapsed or _note_collapse(args, it, fam)
         if it % args.checkpoint_every == 0:
             _checkpoint(run_dir, algo, window, log)
+            if args.mlflow_state:  # the copy a resume elsewhere restores first: metrics never run ahead of it
+                upload_run_dir(log.client, log.run_id, run_dir)
             log.flush()
     return last
 
@@ -220,15 +226,19 @@ def _checkpoint(run_dir: RunDir, algo, window: deque, log: MetricLog) -> Path:
 # ------------------------------------------------------------------------------------------ after the loop
 def _finish(args: TrainArgs, run_dir: RunDir, algo, log: MetricLog, window: deque) -> Path:
     """The final checkpoint (unless the last iteration just wrote it), the last metrics, the paper's
-    last-1000-episodes return, the checkpoint and curve artifacts and the ``checkpoint_path`` tag."""
+    last-1000-episodes return, the checkpoint, model (``runs.models``) and curve artifacts and the
+    ``checkpoint_path`` tag."""
     final = run_dir.latest()
     if final is None or final.name != f"ckpt_{algo.iteration:06d}":  # else just saved: not twice
         final = _checkpoint(run_dir, algo, window, log)
+        if args.mlflow_state:  # as in _iterate: before its metrics
+            upload_run_dir(log.client, log.run_id, run_dir)
     log.flush()
     if window:
         mlflow.log_metrics({f"train/return_last{WINDOW}": float(sum(window) / len(window)),
                             f"train/episodes_last{WINDOW}": float(len(window))}, step=algo.iteration)
     log_checkpoint(final)
+    log_models(final)
     log_curve(log.client, log.run_id, args.run_name())
     mlflow.set_tag("checkpoint_path", str(final.resolve()))
     return final

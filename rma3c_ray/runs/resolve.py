@@ -1,5 +1,6 @@
-"""A ``--perturb adversary:<source>`` made a checkpoint directory, once, in the driver: the source may be a
-checkpoint, a run directory of ``rma3c-ray train`` or an MLflow run id, and only this layer knows the last two."""
+"""A ``--perturb adversary:<source>`` made a checkpoint directory (or policy file), once, in the driver: the
+source may be a checkpoint, a run directory of ``rma3c-ray train``, an MLflow run id or an MLflow model
+(``models:/name@alias``), and only this layer knows the last three."""
 
 from __future__ import annotations
 
@@ -8,15 +9,16 @@ from pathlib import Path
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation.chi_star import load_adversaries
 from rma3c_ray.perturbation.spec import parse_perturb
-from rma3c_ray.runs.tracking import checkpoint_of_run
+from rma3c_ray.runs.models import fetch_policy, is_model_uri
+from rma3c_ray.runs.tracking import absolute_uri, checkpoint_of_run, default_tracking_uri
 from rma3c_ray.runs.rundir import RunDir
 
 
 def resolve_perturb(perturb: str, tracking_uri: str | None, obs_dims=None) -> str:
     """``adversary:<source>`` with the source made a checkpoint directory, once, here in the driver: a run
     directory of ``rma3c-ray train`` means its latest complete checkpoint, a 32-hex MLflow run id the final
-    checkpoint that run recorded. The adversaries are then loaded and checked, so a bad source is one line
-    before any Ray task starts. Other (valid) perturbations are returned as they are."""
+    checkpoint that run recorded, a ``models:/`` URI the policy file of that model (``runs.models``). The
+    adversaries are then loaded and checked, so a bad source is one line before any Ray task starts. Other (valid) perturbations are returned as they are."""
     spec = parse_perturb(perturb)  # a malformed spec: one-line UserError
     if not spec.uses_adversary or spec.random_seed is not None:
         return perturb
@@ -27,6 +29,8 @@ def resolve_perturb(perturb: str, tracking_uri: str | None, obs_dims=None) -> st
         if ckpt is None:
             raise UserError(f"run directory {src} has no complete checkpoint yet")
         src = str(ckpt)
+    elif is_model_uri(src):
+        src = fetch_policy(src, absolute_uri(tracking_uri or default_tracking_uri()))
     elif not p.exists() and _looks_like_run_id(src):
         src = checkpoint_of_run(src, tracking_uri)
     load_adversaries(src, None if obs_dims is None else {"obs_dims": obs_dims})  # complete, right task

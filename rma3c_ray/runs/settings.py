@@ -35,6 +35,7 @@ class TrainArgs:
     tags: dict = field(default_factory=dict)
     parent_run_id: str | None = None
     on_iteration: object = None  # callable(family_metrics) after every iteration (sweeps report progress)
+    mlflow_state: bool = False  # snapshot the run directory into its MLflow run (no shared FS: runs.transport)
 
     def run_name(self) -> str:
         tag = (self.perturb or "none").split(":")[0]

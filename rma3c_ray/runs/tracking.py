@@ -77,10 +77,18 @@ EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
 
 def get_or_create_experiment(client, name: str) -> str:
     """The id of experiment ``name``, made (as a model-training experiment) when missing."""
+    from mlflow.exceptions import MlflowException
+
     exp = client.get_experiment_by_name(name)
     if exp is not None:
         return exp.experiment_id
-    return client.create_experiment(name, tags=EXPERIMENT_KIND)
+    try:
+        return client.create_experiment(name, tags=EXPERIMENT_KIND)
+    except MlflowException:  # made by another process in between (drivers started together)
+        exp = client.get_experiment_by_name(name)
+        if exp is None:
+            raise
+        return exp.experiment_id
 
 
 def open_experiment(uri: str, name: str):

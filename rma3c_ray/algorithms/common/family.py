@@ -138,6 +138,7 @@ class FamilyAlgorithm:
         """What ``policy.pt`` records next to the weights, to rebuild and check them."""
         c = self.config
         return {"algo": c.algo_name, "task": c.task, "obs_dims": self.task_info["obs_dims"], "seed": c.seed,
+                "agents": self.task_info["agents"],
                 "iteration": self.iteration, "settings": self.export_settings()}
 
     def save_to_path(self, path=None, *args, **kwargs):

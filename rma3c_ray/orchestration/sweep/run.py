@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -25,7 +27,7 @@ from rma3c_ray.errors import UserError, redact_log_records
 from rma3c_ray.orchestration.sweep.spec import (CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec,
                                                 select_chunk)
 from rma3c_ray.runs.ray_utils import init_ray
-from rma3c_ray.runs.rundir import ensure_writable, lock_dir
+from rma3c_ray.runs.rundir import RunDir, ensure_writable, lock_dir
 from rma3c_ray.runs.settings import TrainArgs, build_config
 from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, TRACKING_ENV, absolute_uri, check_tracking_server,
                                     close_dead_runs, default_tracking_uri, export_secret, get_or_create_experiment,
@@ -35,6 +37,7 @@ from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, TRACKING_ENV, absolut
 # the CLI imports this module to build its parser.
 
 DEFAULT_OUT = "sweeps_out"
+DEFAULT_SCRATCH = os.path.join(tempfile.gettempdir(), "rma3c-ray-scratch")  # --no-shared-fs: on each node
 SWEEP_FILE = "sweep.json"
 DONE_FILE = "done.json"
 
@@ -54,6 +57,8 @@ def _read_json(path: Path):
 
 
 class SweepDir:
+    """The sweep's record on a filesystem every node shares: done.json and eval files under the output dir."""
+
     def __init__(self, root: Path):
         self.root = root
 
@@ -66,8 +71,91 @@ class SweepDir:
     def eval_file(self, key: str, mode: str) -> Path:
         return self.root / "eval" / key / f"{EVAL_METRIC_KEY[mode]}.json"
 
+    def eval_result(self, key: str, mode: str) -> dict | None:
+        return _read_json(self.eval_file(key, mode))
+
     def evals_done(self, t: Trial) -> bool:
         return all(self.eval_file(t.key, m).is_file() for m in t.eval_modes)
+
+    def run_id(self, key: str) -> str | None:
+        """The MLflow run of trial ``key`` (its run.json's), None before its training started."""
+        meta = _read_json(self.trial_dir(key) / "run.json")
+        return meta["mlflow_run_id"] if meta else None
+
+    def refresh(self) -> None:
+        """Nothing cached: every question reads the files."""
+
+
+DONE_TAG = "rma3c.done"  # no shared FS: a finished training's done record (JSON), on its MLflow run
+EVAL_TAG = "rma3c.eval/{}"  # ... and each finished evaluation's result (JSON), by its metric key
+
+
+class MlflowSweepState:
+    """The sweep's record in MLflow, for clusters without a shared filesystem (``sweep --no-shared-fs``): what
+    SweepDir keeps in files is kept in tags of each trial's MLflow run (``DONE_TAG``, ``EVAL_TAG``), the run
+    directories travel as snapshots (``runs.transport``) and the policies as MLflow models (``runs.models``).
+    The trial runs are read in one search under the sweep's parent run and cached until ``refresh``."""
+
+    def __init__(self, client, experiment_id: str, parent_run_id: str):
+        self.client, self.experiment_id, self.parent_run_id = client, experiment_id, parent_run_id
+        self._runs: dict | None = None
+
+    def refresh(self) -> None:
+        self._runs = None
+
+    def runs(self) -> dict[str, list]:
+        """Trial key -> its MLflow runs (a training killed before its first snapshot leaves one behind)."""
+        if self._runs is None:
+            found = self.client.search_runs([self.experiment_id],
+                                            f"tags.`mlflow.parentRunId` = '{self.parent_run_id}'", max_results=50000)
+            self._runs = {}
+            for r in found:
+                if "trial" in r.data.tags:
+                    self._runs.setdefault(r.data.tags["trial"], []).append(r)
+        return self._runs
+
+    def run(self, key: str):
+        """The run trial ``key`` continues in: its finished one, else the newest with a snapshot, else None."""
+        from rma3c_ray.runs.transport import has_snapshot
+
+        rs = sorted(self.runs().get(key, []), key=lambda r: r.info.start_time, reverse=True)
+        for pick in (lambda r: DONE_TAG in r.data.tags, has_snapshot):
+            for r in rs:
+                if pick(r):
+                    return r
+        return None
+
+    def done(self, key: str) -> dict | None:
+        r = self.run(key)
+        return json.loads(r.data.tags[DONE_TAG]) if r is not None and DONE_TAG in r.data.tags else None
+
+    def eval_result(self, key: str, mode: str) -> dict | None:
+        r = self.run(key)
+        tag = EVAL_TAG.format(EVAL_METRIC_KEY[mode])
+        return json.loads(r.data.tags[tag]) if r is not None and tag in r.data.tags else None
+
+    def evals_done(self, t: Trial) -> bool:
+        return all(self.eval_result(t.key, m) is not None for m in t.eval_modes)
+
+    def run_id(self, key: str) -> str | None:
+        r = self.run(key)
+        return r.info.run_id if r is not None else None
+
+
+def sweep_state(ctx: dict, client=None):
+    """The record of the sweep of ``ctx``: its directory, or (no shared FS) its MLflow runs."""
+    if not ctx.get("no_shared_fs"):
+        return SweepDir(Path(ctx["dir"]))
+    if client is None:
+        from mlflow.tracking import MlflowClient
+
+        client = MlflowClient(reveal(ctx["tracking_uri"]))
+    return MlflowSweepState(client, ctx["experiment_id"], ctx["parent_run_id"])
+
+
+def scratch_dir(ctx: dict, key: str, node_id: str) -> Path:
+    """A job's node-local working directory (no shared FS), emptied before and removed after the job."""
+    return Path(ctx["scratch"]) / node_id[:12] / ctx["name"] / key
 
 
 # ------------------------------------------------------------------------------------------ jobs (in Tune)
@@ -79,6 +167,26 @@ def _rma3c_checkpoint(sd: SweepDir, t: Trial) -> str:
     return done["checkpoint"]
 
 
+def _local_policy(ref: str, ctx: dict) -> str:
+    """A finished training's policy as a local path: itself, or (no shared FS) its MLflow model, fetched."""
+    from rma3c_ray.runs.models import fetch_policy, is_model_uri  # deferred: MLflow, torch (see train_job)
+
+    return fetch_policy(ref, reveal(ctx["tracking_uri"])) if is_model_uri(ref) else ref
+
+
+def _fetch_trial_dir(sd: MlflowSweepState, t: Trial, ctx: dict, node: str) -> tuple[Path, bool]:
+    """(the trial's node-local run directory, whether it resumes): rebuilt from its run's MLflow snapshot when
+    an earlier attempt (another node, a killed driver) left one, else empty."""
+    from rma3c_ray.runs.transport import download_run_dir  # deferred, as in train_job
+
+    run_dir = scratch_dir(ctx, t.key, node)
+    shutil.rmtree(run_dir, ignore_errors=True)  # what a killed attempt on this node left: MLflow has the truth
+    run = sd.run(t.key)
+    resumed = run is not None and download_run_dir(sd.client, run, RunDir(run_dir))
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    return run_dir, resumed
+
+
 def train_job(config: dict, ctx: dict) -> None:
     """One training trial (a Tune function trainable): fresh, resumed, or skipped when already done."""
     redact_log_records()  # this Ray worker's log records, as the driver's
@@ -87,16 +195,31 @@ def train_job(config: dict, ctx: dict) -> None:
     import ray
     from ray import tune
 
+    from rma3c_ray.runs.resolve import resolve_perturb
     from rma3c_ray.runs.train import train
 
-    sd = SweepDir(Path(ctx["dir"]))
+    sd = sweep_state(ctx)
     t = Trial(**{**ctx["trials"][config["key"]], "eval_modes": ()})
     if sd.done(t.key):
         tune.report({"episodes": t.episodes, "skipped": 1})
         return
     perturb = {"none": "none", "noise": "noise", "chi*-random": f"adversary:random:{t.seed}"}.get(t.train_mode) \
         or f"adversary:{_rma3c_checkpoint(sd, t)}"
-    run_dir = sd.trial_dir(t.key)
+    node = ray.get_runtime_context().get_node_id()
+    tracking_uri = reveal(ctx["tracking_uri"])
+    tags = {"rma3c.role": "trial", "group": t.group, "trial": t.key, "train_mode": t.train_mode, "d": f"{t.d:g}",
+            "sweep": ctx["name"], "node_id": node}
+    remote = bool(ctx.get("no_shared_fs"))
+    if remote:  # a node-local directory, from MLflow; chi* from the RMA3C run's model, fetched here
+        run_dir, resume = _fetch_trial_dir(sd, t, ctx, node)
+        if resume:
+            perturb = None  # the run's own (its chi* copy came back with its directory)
+        elif perturb.startswith("adversary:models:/"):
+            tags["chi_star_model"] = perturb.split(":", 1)[1]
+            perturb = resolve_perturb(perturb, tracking_uri)
+    else:
+        run_dir = sd.trial_dir(t.key)
+        resume = (run_dir / "run.json").is_file()
     started = time.time()
     last_report = [0.0]
 
@@ -109,62 +232,83 @@ def train_job(config: dict, ctx: dict) -> None:
                 r["episode_return_mean"] = fam["episode_return_mean"]
             tune.report(r)
 
-    node = ray.get_runtime_context().get_node_id()
     args = TrainArgs(algo=t.algo, env=t.task, episodes=t.episodes, seed=t.seed, perturb=perturb,
-                     settings=dict(t.settings), tracking_uri=reveal(ctx["tracking_uri"]), experiment=ctx["experiment"],
+                     settings=dict(t.settings), tracking_uri=tracking_uri, experiment=ctx["experiment"],
                      out=str(run_dir.parent), name=t.key, checkpoint_every=ctx["checkpoint_every"],
-                     resume=(run_dir / "run.json").is_file(), quiet=True, parent_run_id=ctx["parent_run_id"],
-                     tags={"rma3c.role": "trial", "group": t.group, "trial": t.key, "train_mode": t.train_mode,
-                           "d": f"{t.d:g}", "sweep": ctx["name"], "node_id": node},
-                     on_iteration=progress)
-    summary = train(args)
-    _write_json(run_dir / DONE_FILE, {"run_id": summary["run_id"], "checkpoint": summary["checkpoint"],
-                                      "final_return": summary.get("final_return"), "started": started,
-                                      "ended": time.time(), "node_id": node,
-                                      "resumed_from": summary.get("resumed_from")})
+                     resume=resume, quiet=True, parent_run_id=ctx["parent_run_id"], tags=tags,
+                     on_iteration=progress, mlflow_state=remote)
+    try:
+        summary = train(args)
+    finally:
+        if remote:
+            shutil.rmtree(run_dir, ignore_errors=True)
+    record = {"run_id": summary["run_id"], "checkpoint": summary["checkpoint"],
+              "final_return": summary.get("final_return"), "started": started, "ended": time.time(),
+              "node_id": node, "resumed_from": summary.get("resumed_from")}
+    if remote:  # later stages on any node take the policy from its MLflow model
+        record["checkpoint"] = sd.client.get_run(summary["run_id"]).data.tags["model/policy"]
+        sd.client.set_tag(summary["run_id"], DONE_TAG, json.dumps(record))
+    else:
+        _write_json(run_dir / DONE_FILE, record)
     tune.report({"episodes": summary["episodes"], "done": 1})
 
 
 def eval_job(config: dict, ctx: dict) -> None:
     """Evaluate one trained policy under each of its evaluation modes; each finished mode is logged to the
-    trial's MLflow run and recorded in eval/<key>/<mode>.json (skipped when it exists)."""
+    trial's MLflow run and recorded (eval/<key>/<mode>.json; no shared FS: a tag of the run) and skipped when
+    recorded."""
     redact_log_records()  # this Ray worker's log records, as the driver's
     # deferred for start-up time, as in train_job (evaluation brings torch and RLlib)
+    import ray
     from mlflow.tracking import MlflowClient
     from ray import tune
 
     from rma3c_ray.orchestration.evaluation import evaluate_protocol, result_metrics, train_best_response
 
-    sd = SweepDir(Path(ctx["dir"]))
+    client = MlflowClient(reveal(ctx["tracking_uri"]))
+    sd = sweep_state(ctx, client)
     t = Trial(**ctx["trials"][config["key"]])
     done = sd.done(t.key)
     if done is None:
         raise RuntimeError(f"{t.key} has no finished training to evaluate")
-    client = MlflowClient(reveal(ctx["tracking_uri"]))
+    remote = bool(ctx.get("no_shared_fs"))
+    work = scratch_dir(ctx, t.key + ".eval", ray.get_runtime_context().get_node_id()) if remote else None
     started = time.time()
-    for i, mode in enumerate(t.eval_modes):
-        out = sd.eval_file(t.key, mode)
-        if out.is_file():
-            continue
-        if mode in ("none", "noise"):
-            perturb = mode
-        elif mode in ("chi*", "noise+chi*"):  # the chi group's RMA3C adversary (for RMA3C in its own group: its own)
-            perturb = f"{mode.replace('chi*', 'adversary')}:{_rma3c_checkpoint(sd, t)}"
-        elif mode in ("own", "noise+own"):  # the policy's own co-trained adversary (the authors' RMA3C columns)
-            perturb = f"{mode.replace('own', 'adversary')}:{done['checkpoint']}"
-        elif mode == "chi*-random":  # a fresh, frozen adversary: what the authors' "w/ chi*" baselines faced
-            perturb = f"adversary:random:{t.seed}"
-        else:  # best-response: a fresh adversary trained against this frozen policy (Prop 4.1's MDP)
-            br_dir = out.parent / "best_response_adversary"
-            train_best_response(done["checkpoint"], str(br_dir), episodes=t.br_episodes, seed=t.seed)
-            perturb = f"adversary:{br_dir}"
-        res = evaluate_protocol(done["checkpoint"], perturb, episodes=t.eval_episodes, runs=t.eval_runs,
-                                seed=100_000 + t.seed, parallel=False)
-        k = EVAL_METRIC_KEY[mode]
-        client.log_batch(done["run_id"], metrics=result_metrics(k, res))
-        client.set_tag(done["run_id"], f"test/{k}/protocol", f"{res['runs']}x{res['episodes']}")
-        _write_json(out, {**res, "mode": mode, "started": started, "ended": time.time()})
-        tune.report({"evaluated": i + 1, "of": len(t.eval_modes)})
+    try:
+        policy = _local_policy(done["checkpoint"], ctx)
+        for i, mode in enumerate(t.eval_modes):
+            if sd.eval_result(t.key, mode) is not None:
+                continue
+            k = EVAL_METRIC_KEY[mode]
+            if mode in ("none", "noise"):
+                perturb = mode
+            elif mode in ("chi*", "noise+chi*"):  # the chi group's RMA3C adversary (RMA3C in its own group: its own)
+                perturb = f"{mode.replace('chi*', 'adversary')}:{_local_policy(_rma3c_checkpoint(sd, t), ctx)}"
+            elif mode in ("own", "noise+own"):  # the policy's own co-trained adversary (the authors' RMA3C columns)
+                perturb = f"{mode.replace('own', 'adversary')}:{policy}"
+            elif mode == "chi*-random":  # a fresh, frozen adversary: what the authors' "w/ chi*" baselines faced
+                perturb = f"adversary:random:{t.seed}"
+            else:  # best-response: a fresh adversary trained against this frozen policy (Prop 4.1's MDP)
+                br_dir = (work if remote else sd.eval_file(t.key, mode).parent) / "best_response_adversary"
+                train_best_response(policy, str(br_dir), episodes=t.br_episodes, seed=t.seed,
+                                    settings=dict(t.br_settings))
+                if remote:  # kept with the run: nothing of the node-local directory survives the job
+                    client.log_artifact(done["run_id"], str(br_dir / "policy.pt"), f"eval/{k}_adversary")
+                perturb = f"adversary:{br_dir}"
+            res = evaluate_protocol(policy, perturb, episodes=t.eval_episodes, runs=t.eval_runs,
+                                    seed=100_000 + t.seed, parallel=False)
+            client.log_batch(done["run_id"], metrics=result_metrics(k, res))
+            client.set_tag(done["run_id"], f"test/{k}/protocol", f"{res['runs']}x{res['episodes']}")
+            record = {**res, "mode": mode, "started": started, "ended": time.time()}
+            if remote:
+                record["perturb"] = mode  # its local paths mean nothing elsewhere
+                client.set_tag(done["run_id"], EVAL_TAG.format(k), json.dumps(record))
+            else:
+                _write_json(sd.eval_file(t.key, mode), record)
+            tune.report({"evaluated": i + 1, "of": len(t.eval_modes)})
+    finally:
+        if work is not None:
+            shutil.rmtree(work, ignore_errors=True)
     client.set_tag(done["run_id"], "eval_modes", ",".join(t.eval_modes))
     tune.report({"evaluated": len(t.eval_modes), "of": len(t.eval_modes), "done": 1})
 
@@ -265,14 +409,10 @@ def _mlflow_client(uri: str):
         raise UserError(f"MLflow tracking URI {uri!r} is not usable: {str(e).strip().splitlines()[0][:200]}") from None
 
 
-def _close_stale_runs(client, sd: SweepDir, spec: SweepSpec, parent_id: str, exp_id: str) -> int:
-    """Runs of this sweep left RUNNING by a killed driver: trials with a run.json are resumed (their run is
-    reopened by the training), anything else (no run.json points at it) is marked FAILED."""
-    owned = set()
-    for t in spec.trials:
-        meta = _read_json(sd.trial_dir(t.key) / "run.json")
-        if meta:
-            owned.add(meta["mlflow_run_id"])
+def _close_stale_runs(client, sd, spec: SweepSpec, parent_id: str, exp_id: str) -> int:
+    """Runs of this sweep left RUNNING by a killed driver: trials with a run.json (no shared FS: a snapshot)
+    are resumed (their run is reopened by the training), anything else is marked FAILED."""
+    owned = {sd.run_id(t.key) for t in spec.trials} - {None}
     n = 0
     for r in client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}'", max_results=50000):
         if r.info.status == "RUNNING" and r.info.run_id not in owned:
@@ -282,15 +422,21 @@ def _close_stale_runs(client, sd: SweepDir, spec: SweepSpec, parent_id: str, exp
     return n
 
 
-def _mark_killed(client, sd: SweepDir, spec: SweepSpec) -> None:
-    """On interrupt: unfinished trial runs become KILLED (resumable with --resume), never stay RUNNING."""
-    for t in spec.trials:
-        meta = _read_json(sd.trial_dir(t.key) / "run.json")
-        if meta and sd.done(t.key) is None:
-            try:
-                client.set_terminated(meta["mlflow_run_id"], "KILLED")
-            except Exception:  # noqa: BLE001
-                pass
+def _mark_killed(client, sd, spec: SweepSpec, exp_id: str, parent_id: str) -> None:
+    """On interrupt: unfinished trial runs become KILLED (resumable with --resume), never stay RUNNING; so does
+    a run a job made in the last moment, before its run directory recorded it."""
+    sd.refresh()
+    ids = {sd.run_id(t.key) for t in spec.trials if sd.done(t.key) is None} - {None}
+    try:
+        ids |= {r.info.run_id for r in client.search_runs(
+            [exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and attributes.status = 'RUNNING'")}
+    except Exception:  # noqa: BLE001 - the store went away too: --resume closes them
+        pass
+    for run_id in ids:
+        try:
+            client.set_terminated(run_id, "KILLED")
+        except Exception:  # noqa: BLE001
+            pass
 
 
 def concurrency(intervals: list[tuple[float, float]]) -> int:
@@ -305,10 +451,13 @@ def concurrency(intervals: list[tuple[float, float]]) -> int:
 
 def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, resume: bool = False,
               tracking_uri: str | None = None, num_cpus: int | None = None, quiet: bool = False,
-              seeds: list[int] | None = None, groups: list[str] | None = None) -> dict:
+              seeds: list[int] | None = None, groups: list[str] | None = None, no_shared_fs: bool | None = None,
+              scratch: str | None = None) -> dict:
     """Run (or with ``resume`` continue) a sweep file. ``tracking_uri``: default sqlite:///mlflow.db; a resumed
     sweep stays in its own store (another one given is an error). ``seeds`` / ``groups``: run only the trials of
-    these seeds and groups (a chunk of the sweep; a resume keeps the chunk it started with)."""
+    these seeds and groups (a chunk of the sweep; a resume keeps the chunk it started with). ``no_shared_fs``:
+    the jobs keep nothing under ``out`` (which only the driver's machine sees) but work in ``scratch`` on their
+    node and pass everything through MLflow (``MlflowSweepState``); a resume keeps the mode."""
     spec = load_spec(path)
     sd = SweepDir(Path(out).resolve() / spec.name)
     sweep_file = sd.root / SWEEP_FILE
@@ -324,6 +473,10 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
                 raise UserError(f"the sweep in {sd.root} runs {flag} {_chunk_text(stored.get(flag))}; --{flag} "
                                 f"{_chunk_text(given)} differs (leave it out to resume the same chunk)")
         seeds, groups = stored.get("seeds"), stored.get("groups")
+        if no_shared_fs is not None and no_shared_fs != bool(stored.get("no_shared_fs")):
+            raise UserError(f"the sweep in {sd.root} runs {'without' if stored.get('no_shared_fs') else 'with'} a "
+                            "shared filesystem; --no-shared-fs cannot change on resume (leave it out)")
+        no_shared_fs, scratch = bool(stored.get("no_shared_fs")), scratch or stored.get("scratch")
         if tracking_uri is not None and redact(absolute_uri(tracking_uri)) != stored["tracking_uri"]:
             raise UserError(f"the sweep in {sd.root} is tracked in {stored['tracking_uri']}; --tracking-uri "
                             f"{tracking_uri} differs (leave it out to resume there)")
@@ -332,6 +485,11 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
         raise UserError(f"{sd.root} already holds sweep {spec.name!r}; use --resume, or another --out / name")
     spec = select_chunk(spec, seeds, groups)
     tracking_uri = absolute_uri(tracking_uri or default_tracking_uri())
+    transport = {"no_shared_fs": bool(no_shared_fs),
+                 "scratch": str(Path(scratch or DEFAULT_SCRATCH).resolve()) if no_shared_fs else None}
+    if no_shared_fs and not tracking_uri.startswith(("http://", "https://")):
+        raise UserError(f"--no-shared-fs needs an MLflow tracking server (http://host:port) that every node reaches; "
+                        f"{redact(tracking_uri)} is not one (its artifacts would stay on the node that wrote them)")
     export_secret(tracking_uri)  # the trials get the redacted URI and reveal it from their inherited environment
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
@@ -341,27 +499,34 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     with lock_dir(sd.root, f"{sd.root} is in use: another rma3c-ray sweep is running it; wait for it to end or "
                            f"stop it, then --resume"):
         return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet,
-                                 {"seeds": seeds, "groups": groups})
+                                 {"seeds": seeds, "groups": groups}, transport)
 
 
 def _chunk_text(values: list | None) -> str:
     return "all" if values is None else ",".join(map(str, values))
 
 
-def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
-                      quiet: bool, chunk: dict | None = None) -> dict:
+def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
+                      quiet: bool, chunk: dict | None = None, transport: dict | None = None) -> dict:
     import ray
 
-    exp_id, parent_id = _open_parent_run(spec, sd, path, stored, tracking_uri, client, quiet, chunk or {})
-    ctx = {"dir": str(sd.root), "name": spec.name, "tracking_uri": redact(tracking_uri), "experiment": spec.experiment,
-           "parent_run_id": parent_id, "checkpoint_every": spec.checkpoint_every,
-           "trials": {t.key: t.to_dict() for t in spec.trials}}
+    transport = transport or {"no_shared_fs": False, "scratch": None}
+    exp_id, parent_id = _open_parent_run(spec, out, path, stored, tracking_uri, client, quiet, chunk or {}, transport)
+    ctx = {"dir": str(out.root), "name": spec.name, "tracking_uri": redact(tracking_uri),
+           "experiment": spec.experiment, "experiment_id": exp_id, "parent_run_id": parent_id,
+           "checkpoint_every": spec.checkpoint_every, "trials": {t.key: t.to_dict() for t in spec.trials}, **transport}
+    sd = sweep_state(ctx, client)
+    if stored is not None:
+        stale = _close_stale_runs(client, sd, spec, parent_id, exp_id)
+        if stale and not quiet:
+            print(f"marked {stale} orphaned run(s) FAILED", flush=True)
     if not quiet:
         _print_plan(spec, sd, tracking_uri, ray.cluster_resources().get("CPU", 0))
     t0 = time.time()
     status = "FAILED"
     try:
         _run_stages(spec, sd, ctx, quiet)
+        sd.refresh()
         summary = _summary(sd, spec, time.time() - t0)
         ok = summary["trainings_done"] == len(spec.trials) and summary["evaluations_done"] == len(spec.trials)
         status = "FINISHED" if ok else "FAILED"
@@ -369,20 +534,21 @@ def _run_sweep_locked(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | N
         if not ok:
             client.set_tag(parent_id, "failure_reason", f"{summary['trainings_failed']} training(s) and "
                            f"{summary['evaluations_missing']} evaluation(s) unfinished; rerun with --resume")
-        summary.update({"status": status, "dir": str(sd.root), "parent_run_id": parent_id,
-                        "experiment": spec.experiment, "tracking_uri": redact(tracking_uri)})
-        _write_json(sd.root / "summary.json", summary)
+        summary.update({"status": status, "dir": str(out.root), "parent_run_id": parent_id,
+                        "experiment": spec.experiment, "tracking_uri": redact(tracking_uri),
+                        "no_shared_fs": transport["no_shared_fs"]})
+        _write_json(out.root / "summary.json", summary)
         return summary
     except KeyboardInterrupt:
         status = "KILLED"
-        _mark_killed(client, sd, spec)
+        _mark_killed(client, sd, spec, exp_id, parent_id)
         raise
     finally:
         client.set_terminated(parent_id, status)
 
 
 def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
-                     quiet: bool, chunk: dict | None = None) -> tuple[str, str]:
+                     quiet: bool, chunk: dict | None = None, transport: dict | None = None) -> tuple[str, str]:
     """(experiment id, parent run id): a new sweep makes its parent MLflow run and writes sweep.json; a resumed
     one reopens its parent and closes what the killed driver left RUNNING."""
     if stored is None:
@@ -390,6 +556,8 @@ def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | No
         tags = {"rma3c.role": "sweep", "sweep": spec.name, "sweep_file": str(Path(path).resolve())}
         chunk = chunk or {}
         tags.update({k: _chunk_text(v) for k, v in chunk.items() if v is not None})
+        if (transport or {}).get("no_shared_fs"):
+            tags["no_shared_fs"] = "true"
         parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}", tags=tags)
         parent_id = parent.info.run_id
         client.log_batch(parent_id, params=_params(spec))
@@ -397,37 +565,57 @@ def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | No
             "name": spec.name, "experiment": spec.experiment, "experiment_id": exp_id,
             "tracking_uri": redact(tracking_uri), "parent_run_id": parent_id,
             "spec": json.loads(json.dumps(spec.raw, default=str)), "seeds": chunk.get("seeds"),
-            "groups": chunk.get("groups"),
+            "groups": chunk.get("groups"), **(transport or {}),
             "trials": [t.to_dict() for t in spec.trials], "skipped": spec.skipped})
         return exp_id, parent_id
     exp_id, parent_id = stored["experiment_id"], stored["parent_run_id"]
     client.update_run(parent_id, status="RUNNING")
     close_dead_runs(client, exp_id)  # the killed driver's trials: FAILED until their training resumes
-    stale = _close_stale_runs(client, sd, spec, parent_id, exp_id)
-    if stale and not quiet:
-        print(f"marked {stale} orphaned run(s) FAILED", flush=True)
     return exp_id, parent_id
 
 
-def _print_plan(spec: SweepSpec, sd: SweepDir, tracking_uri: str, total_cpus: float) -> None:
+def _print_plan(spec: SweepSpec, sd, tracking_uri: str, total_cpus: float) -> None:
     n_done = sum(sd.done(t.key) is not None for t in spec.trials)
+    where = (f"output {sd.root}" if isinstance(sd, SweepDir) else
+             "no shared filesystem: jobs work in node-local scratch, everything through MLflow")
     print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done), "
           f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs; "
-          f"MLflow {redact(tracking_uri)} experiment {spec.experiment!r}; output {sd.root}", flush=True)
+          f"MLflow {redact(tracking_uri)} experiment {spec.experiment!r}; {where}", flush=True)
     for what, why in spec.skipped:
         print(f"  skipped {what}: {why}", flush=True)
 
 
-def _run_stages(spec: SweepSpec, sd: SweepDir, ctx: dict, quiet: bool) -> None:
+def _clean_scratch(ctx: dict) -> None:
+    """No shared FS: remove this sweep's scratch on every live node (before the stages, what jobs of a killed
+    driver left; after them, anything a failed job left). Nothing of the sweep runs at these points."""
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    def clean(path: str) -> None:
+        shutil.rmtree(path, ignore_errors=True)
+
+    task = ray.remote(num_cpus=0)(clean)
+    refs = [task.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(
+        str(Path(ctx["scratch"]) / n["NodeID"][:12] / ctx["name"])) for n in ray.nodes() if n["Alive"]]
+    ray.get(refs, timeout=300)
+
+
+def _run_stages(spec: SweepSpec, sd, ctx: dict, quiet: bool) -> None:
     """The three stages of the module doc, each with the jobs still pending once the one before has run."""
+    if ctx.get("no_shared_fs"):
+        _clean_scratch(ctx)
     first = [t.key for t in spec.trials if t.depends_on is None and sd.done(t.key) is None]
     _run_stage("train", train_job, first, ctx, spec, quiet)
+    sd.refresh()
     second = [t.key for t in spec.trials if t.depends_on is not None and sd.done(t.key) is None
               and sd.done(t.depends_on) is not None]
     _run_stage("train-chi*", train_job, second, ctx, spec, quiet)
+    sd.refresh()
     evals = [t.key for t in spec.trials if sd.done(t.key) is not None and not sd.evals_done(t)
              and all(sd.done(t.chi_key) is not None for m in t.eval_modes if m in CHI_MODES)]
     _run_stage("eval", eval_job, evals, ctx, spec, quiet)
+    if ctx.get("no_shared_fs"):
+        _clean_scratch(ctx)
 
 
 def _params(spec: SweepSpec) -> list:
@@ -440,12 +628,12 @@ def _params(spec: SweepSpec) -> list:
             Param("groups", ",".join(sorted({t.group for t in spec.trials})))]
 
 
-def _summary(sd: SweepDir, spec: SweepSpec, seconds: float) -> dict:
+def _summary(sd, spec: SweepSpec, seconds: float) -> dict:
     done = {t.key: sd.done(t.key) for t in spec.trials}
     intervals = [(d["started"], d["ended"]) for d in done.values() if d]
     ev = []  # one interval per evaluation job (its modes run one after another)
     for t in spec.trials:
-        rs = [r for r in (_read_json(sd.eval_file(t.key, m)) for m in t.eval_modes) if r]
+        rs = [r for r in (sd.eval_result(t.key, m) for m in t.eval_modes) if r]
         if rs:
             ev.append((min(r["started"] for r in rs), max(r["ended"] for r in rs)))
     n_done = sum(d is not None for d in done.values())
@@ -480,6 +668,12 @@ def add_sweep_parser(sub) -> None:
                         "reports combine with 'rma3c-ray report --merge' (a --resume keeps the chunk)")
     p.add_argument("--groups", type=name_list, default=None, metavar="G,G,...",
                    help="run only these groups of the file (a chunk, as --seeds; with its chi* tests' chi_group)")
+    p.add_argument("--no-shared-fs", action="store_true", default=None,
+                   help="the nodes share no filesystem: jobs work in node-local --scratch and pass checkpoints, "
+                        "policies and results through the MLflow server (needs an http tracking URI with an "
+                        "artifact store; cluster/README.md); a --resume keeps the mode")
+    p.add_argument("--scratch", default=None,
+                   help=f"--no-shared-fs: each node's working directory (default {DEFAULT_SCRATCH})")
     p.add_argument("--check", action="store_true", help="validate the file and list its trials; run nothing")
     p.add_argument("--quiet", action="store_true")
     add_json_flag(p)
@@ -498,7 +692,8 @@ def _cmd_sweep(a) -> int:
         print(f"{len(spec.trials)} trainings")
         return 0
     summary = run_sweep(a.file, out=a.out, address=a.address, resume=a.resume, tracking_uri=a.tracking_uri,
-                        num_cpus=a.num_cpus, quiet=a.quiet, seeds=a.seeds, groups=a.groups)
+                        num_cpus=a.num_cpus, quiet=a.quiet, seeds=a.seeds, groups=a.groups,
+                        no_shared_fs=a.no_shared_fs, scratch=a.scratch)
     print_result(summary)
     if summary["status"] != "FINISHED":
         print(f"rma3c-ray: error: sweep unfinished: {summary['trainings_failed']} training(s), "

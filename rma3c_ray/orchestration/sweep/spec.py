@@ -14,7 +14,8 @@ the top-level ones; any other key replaces the top-level value::
     d: 0.25                          # one budget or a list (budget study)
     settings: {warmup_steps: 1000}   # for every algorithm (validated against each algorithm's config)
     algo_settings: {rma3c: {gda_steps: 5}}
-    eval: {modes: [none, noise, chi*, best-response], episodes: 2000, runs: 10, br_episodes: 2000}
+    eval: {modes: [none, noise, chi*, best-response], episodes: 2000, runs: 10, br_episodes: 2000,
+           br_settings: {}}    # the best-response trainer's RMA3C settings (e.g. warmup_steps)
     resources: {cpus_per_trial: 1, max_concurrent: null}
     checkpoint_every: 10
     groups: [{name: main}, {name: budget, d: [0.5, 1.0], train_modes: [none]}]
@@ -30,6 +31,7 @@ from __future__ import annotations
 import difflib
 import re
 from dataclasses import asdict, dataclass, replace
+from dataclasses import field as dc_field  # "field" names a sweep-file field below
 from pathlib import Path
 
 import yaml
@@ -58,7 +60,7 @@ def _merge_group(defaults: dict, g: dict) -> dict:
 GROUP_KEYS = ("name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
               "eval", "chi_group")
 TOP_KEYS = GROUP_KEYS + ("description", "experiment", "groups", "resources", "checkpoint_every")
-EVAL_KEYS = ("modes", "episodes", "runs", "br_episodes")
+EVAL_KEYS = ("modes", "episodes", "runs", "br_episodes", "br_settings")
 RESOURCE_KEYS = ("cpus_per_trial", "max_concurrent")
 TRAIN_MODES = ("none", "noise", "chi*", "chi*-random")
 EVAL_MODES = ("none", "noise", "chi*", "noise+chi*", "own", "noise+own", "chi*-random", "best-response")
@@ -69,7 +71,8 @@ EVAL_METRIC_KEY = {"none": "none", "noise": "noise", "chi*": "chistar", "noise+c
                    "noise+own": "noise_own", "chi*-random": "chistar_random", "best-response": "best_response"}
 MODE_TAG = {"none": "none", "noise": "noise", "chi*": "chistar", "chi*-random": "chirandom"}
 NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")  # used with fullmatch: re.match(...$) accepted a trailing newline
-PAPER_EVAL = {"modes": ["none", "noise", "chi*"], "episodes": 2000, "runs": 10, "br_episodes": 2000}
+PAPER_EVAL = {"modes": ["none", "noise", "chi*"], "episodes": 2000, "runs": 10, "br_episodes": 2000,
+              "br_settings": {}}
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,7 @@ class Trial:
     eval_runs: int
     br_episodes: int
     chi_group: str = ""  # the group whose RMA3C trial is this trial's chi* ("": its own group)
+    br_settings: dict = dc_field(default_factory=dict)  # RMA3C settings of the best-response adversary's trainer
 
     @property
     def chi_key(self) -> str:
@@ -255,6 +259,7 @@ def _eval(w, field, v, has_rma3c) -> dict:
     out["modes"] = _names(w, f"{field}.modes", out["modes"], EVAL_MODES, "evaluation modes")
     for k in ("episodes", "runs", "br_episodes"):
         _pos_int(w, f"{field}.{k}", out[k])
+    out["br_settings"] = dict(_mapping(w, f"{field}.br_settings", out["br_settings"]))
     return out
 
 
@@ -371,7 +376,7 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
                 if reason:  # it would finish with an untrained policy and report its return as a result
                     w.fail(field("episodes"), reason)
                 if "best-response" in ev["modes"] and not spec.no_best_response:
-                    _check_best_response_budget(w, field("eval"), ev["br_episodes"], settings)
+                    _check_best_response_budget(w, field("eval"), ev["br_episodes"], settings, ev["br_settings"])
                 a_modes = ["none"] if spec.has_adversary else modes  # it trains against its own adversary
                 a_eval = tuple(x for x in ev["modes"] if not (x == "best-response" and spec.no_best_response)
                                and not (x in OWN_MODES and not spec.has_adversary))
@@ -381,7 +386,7 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
                             key=trial_key(gname, a, task, seed, m, d), group=gname, algo=a, task=task,
                             seed=seed, train_mode=m, d=d, episodes=budgets[a], settings=settings,
                             eval_modes=a_eval, eval_episodes=ev["episodes"], eval_runs=ev["runs"],
-                            br_episodes=ev["br_episodes"], chi_group=chi_group))
+                            br_episodes=ev["br_episodes"], chi_group=chi_group, br_settings=ev["br_settings"]))
                 if "best-response" in ev["modes"] and "best-response" not in a_eval:
                     skipped.append((f"{gname}: best-response test of {a} on {task}",
                                     f"not available: {spec.no_best_response}"))
@@ -389,10 +394,13 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
                     skipped.append((f"{gname}: own-adversary tests of {a} on {task}", "it has no adversary of its own"))
 
 
-def _check_best_response_budget(w, field: str, br_episodes: int, settings: dict) -> None:
+def _check_best_response_budget(w, field: str, br_episodes: int, settings: dict, br_settings: dict) -> None:
     from rma3c_ray.orchestration.evaluation import best_response_untrained  # deferred: the CLI imports this module
 
-    reason = best_response_untrained(br_episodes, settings)
+    try:
+        reason = best_response_untrained(br_episodes, settings, br_settings)
+    except UserError as e:
+        w.fail(f"{field}.br_settings", str(e))
     if reason:
         w.fail(f"{field}.br_episodes", reason)
 

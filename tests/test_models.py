@@ -1,0 +1,154 @@
+"""Trained policies as MLflow models (``runs.models``): logged by every training, loaded with MLflow's own
+``mlflow.pyfunc.load_model``, registered with aliases, and used as ``models:/`` policy and chi* sources."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import side_by_side, tiny_config
+from rma3c_ray.algorithms import ALGORITHMS
+
+CLI = [sys.executable, "-m", "rma3c_ray.cli"]
+TINY_SETS = ["--set", "warmup_steps=256", "--set", "buffer_size=5000", "--set", "train_batch_size_per_learner=64",
+             "--set", "steps_per_iteration=200", "--set", "train_every=50", "--set", "gda_steps=2",
+             "--set", "hidden=[16, 16]"]
+
+
+def run(args, cwd, timeout=300, env=None):
+    return subprocess.run([*CLI, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_the_inference_policy_acts_as_the_algorithms_own_module(algo, tmp_path):
+    """Every algorithm's exported policy as the pure-torch function the MLflow model runs gives the action
+    probabilities of the algorithm's own RL module (and RMA3C's adversaries its perturbation), on random
+    observations of the untrained networks."""
+    from rma3c_ray.perturbation.chi_star import load_policy
+
+    spec = ALGORITHMS[algo]
+    cfg = tiny_config(algo, num_env_runners=0)
+    algo_obj = cfg.build_algo()
+    try:
+        ckpt = algo_obj.save_to_path(str(tmp_path / "ckpt"))
+        blob = load_policy(ckpt)
+        pol = spec.inference_policy(blob)
+        info = cfg.task_info()
+        assert pol.agents == info["agents"] and pol.obs_dims == info["obs_dims"]
+        g = torch.Generator().manual_seed(0)
+        obs = [torch.randn(5, k, generator=g).numpy() for k in pol.obs_dims]
+        got = pol.action_probs(obs)
+        module = algo_obj.learner_group._learner.module[algo_obj.POLICY_MODULE_ID]
+        with torch.no_grad():
+            if spec.on_policy:  # MAPPO: the shared actor's categorical distribution
+                want = [torch.softmax(module.pi(torch.as_tensor(o)), -1).numpy() for o in obs]
+            else:
+                x = module.nets.pad([torch.as_tensor(o) for o in obs])
+                probs, seen = module.act(x, d=cfg.d, use_own_adversary=spec.has_adversary, explore=False)
+                if spec.has_adversary:  # act() saw rho: compare the actors on the perturbed observations
+                    rho = [seen[i, :, :k].numpy() for i, k in enumerate(pol.obs_dims)]
+                    np.testing.assert_allclose(np.concatenate(pol.perturbed(obs)), np.concatenate(rho), atol=1e-6)
+                    got = pol.action_probs(rho)
+                want = [probs[i].numpy() for i in range(len(obs))]
+        for g_, w_ in zip(got, want):
+            np.testing.assert_allclose(g_, w_, atol=1e-6)
+            np.testing.assert_allclose(g_.sum(-1), 1.0, atol=1e-5)
+        assert pol.has_adversary == spec.has_adversary
+    finally:
+        algo_obj.stop()
+
+
+def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch):
+    """A finished RMA3C training logs its policy and adversary models; ``mlflow.pyfunc.load_model`` reproduces
+    the checkpoint's actions and perturbations; ``register`` adds versions and aliases; a MADDPG baseline trains
+    against chi* given as ``models:/name@alias`` and ``evaluate --model`` tests a registered policy."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    from rma3c_ray.algorithms import get_algorithm
+    from rma3c_ray.perturbation.chi_star import load_policy
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("RMA3C_RAY_CACHE", str(tmp_path / "cache"))  # the fetched models' cache, for every command
+    env = None
+    r = run(["train", "--algo", "rma3c", "--env", "cn", "--episodes", "16", "--num-cpus", "2", "--tracking-uri", uri,
+             "--json", *TINY_SETS], tmp_path, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Downloading artifacts" not in r.stderr and "Failed to log model config" not in r.stderr, r.stderr[-2000:]
+    res = json.loads(r.stdout)
+    client = MlflowClient(uri)
+    tags = client.get_run(res["run_id"]).data.tags
+    params = client.get_run(res["run_id"]).data.params
+    assert "output" not in params and "policy_sha256" not in params  # the models add nothing to the run's params
+    blob = load_policy(res["checkpoint"])
+    pol = get_algorithm("rma3c").inference_policy(blob)
+    obs = {a: np.random.default_rng(i).normal(size=(4, k)).astype(np.float32)
+           for i, (a, k) in enumerate(zip(pol.agents, pol.obs_dims))}
+
+    mlflow.set_tracking_uri(uri)
+    policy = mlflow.pyfunc.load_model(tags["model/policy"])
+    assert set(policy.metadata.signature.inputs.input_names()) == set(pol.agents)
+    out = policy.predict(obs)
+    want = pol.action_probs(list(obs.values()))
+    for a, w in zip(pol.agents, want):
+        np.testing.assert_allclose(out[a], w, atol=1e-6)
+    # the checkpoint's own actors (the exported state, read independently of the inference function)
+    sd = blob["state_dict"]
+    h = np.concatenate([obs[pol.agents[0]], np.zeros((4, max(pol.obs_dims) - pol.obs_dims[0]), np.float32)], 1)
+    for k in range(3):
+        h = h @ sd[f"nets.actors.weights.{k}"][0].numpy() + sd[f"nets.actors.biases.{k}"][0].numpy()
+        h = np.maximum(h, 0) if k < 2 else h
+    p0 = np.exp(h - h.max(-1, keepdims=True))
+    np.testing.assert_allclose(out[pol.agents[0]], p0 / p0.sum(-1, keepdims=True), atol=1e-5)
+    adversary = mlflow.pyfunc.load_model(tags["model/adversary"])
+    rho = adversary.predict(obs, params={"d": 0.25})
+    for a, w in zip(pol.agents, pol.perturbed(list(obs.values()), 0.25)):
+        np.testing.assert_allclose(rho[a], w, atol=1e-6)
+        assert np.abs(rho[a] - obs[a]).max() <= 0.25 + 1e-6  # inside the admissible ball (paper Def. 3.1)
+
+    reg = run(["register", "--run-id", res["run_id"], "--name", "chi-cn", "--model", "adversary",
+               "--alias", "s0", "--tracking-uri", uri, "--json"], tmp_path, env=env)
+    assert reg.returncode == 0, reg.stderr[-1500:]
+    assert json.loads(reg.stdout)["version"] == 1
+    assert str(client.get_model_version_by_alias("chi-cn", "s0").version) == "1"
+    reg2 = run(["register", "--run-id", res["run_id"], "--name", "pol-cn", "--alias", "best", "--tracking-uri", uri],
+               tmp_path, env=env)
+    assert reg2.returncode == 0 and "models:/pol-cn@best" in reg2.stderr, reg2.stderr[-1500:]
+
+    base = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "12", "--num-cpus", "2", "--tracking-uri",
+                uri, "--perturb", "adversary:models:/chi-cn@s0", "--json", *TINY_SETS[:10]], tmp_path, env=env)
+    assert base.returncode == 0, base.stderr[-2000:]
+    bmeta = json.loads((tmp_path / "runs/maddpg-cn-s0-adversary/run.json").read_text())
+    copied = torch.load(tmp_path / "runs/maddpg-cn-s0-adversary/chi_star/policy.pt", weights_only=True)
+    for k, v in sd.items():  # it trained against exactly the registered run's adversaries
+        if k.startswith("nets.adversaries."):
+            assert torch.equal(copied["state_dict"][k], v)
+    assert bmeta["perturb_source"].startswith(str(tmp_path / "cache"))
+
+    ev = run(["evaluate", "--model", "models:/pol-cn@best", "--episodes", "4", "--runs", "1", "--perturb",
+              "adversary:models:/chi-cn/1", "--tracking-uri", uri, "--json"], tmp_path, env=env)
+    assert ev.returncode == 0, ev.stderr[-2000:]
+    assert json.loads(ev.stdout)["runs"] == 1
+    assert "test/adversary/mean" in client.get_run(res["run_id"]).data.metrics  # logged to the model's run
+
+    # bad input, one line each (exit 2), side by side: a run without adversaries, an unknown alias, a reserved
+    # alias, and a tampered cache (refused, not loaded)
+    cached = tmp_path / "cache/models/chi-cn_1/artifacts/policy.pt"
+    cached.write_bytes(cached.read_bytes() + b"x")
+    cmds = [[*CLI, "register", "--run-id", json.loads(base.stdout)["run_id"], "--name", "x", "--model", "adversary",
+             "--tracking-uri", uri],
+            [*CLI, "evaluate", "--model", "models:/chi-cn@nope", "--episodes", "4", "--tracking-uri", uri],
+            [*CLI, "register", "--run-id", res["run_id"], "--name", "chi-cn", "--alias", "latest", "--tracking-uri", uri],
+            [*CLI, "evaluate", "--checkpoint", res["checkpoint"], "--episodes", "4", "--perturb",
+             "adversary:models:/chi-cn@s0", "--tracking-uri", uri]]
+    needles = ["has no logged adversary model", "no registered model 'chi-cn' with alias 'nope'", "reserved",
+               "does not match the sha256"]
+    done = side_by_side(cmds, tmp_path, timeout=240)
+    for (p, _), needle in zip(done, needles):
+        assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, p.stderr[-1500:]
+        assert len(p.stderr.strip().splitlines()) == 1, p.stderr
