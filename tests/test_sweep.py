@@ -55,6 +55,10 @@ def base(**over) -> dict:
     ({"eval": {"modes": ["none", "worst"]}}, "eval.modes[1]: unknown evaluation mode 'worst'"),
     ({"eval": {"runs": 0}}, "eval.runs: must be an integer >= 1"),
     ({"eval": {"episode": 5}}, "eval: unknown key 'episode' (did you mean 'episodes'?)"),
+    ({"eval": {"modes": ["best-response"], "br_settings": {"hidden": [8]}}},
+     "eval.br_settings: hidden: set by the policy under test"),
+    ({"eval": {"modes": ["best-response"], "br_settings": {"warmup_step": 8}}}, "eval.br_settings: "),
+    ({"eval": {"br_settings": [1]}}, "eval.br_settings: must be a mapping"),
     ({"resources": {"cpus_per_trial": 0}}, "resources.cpus_per_trial: must be a number in (0, 1024]"),
     ({"name": "a b"}, "name: required, letters/digits"),
     ({"name": "smoke\n"}, "name: required, letters/digits"),  # re.match(...$) let the newline through
@@ -101,6 +105,8 @@ def test_expansion_and_dependencies():
     ({"episodes": 1100, "settings": {"warmup_steps": 30000}}, "episodes", "(1200 episodes of 25 steps)"),
     ({"eval": {"modes": ["best-response"], "br_episodes": 500}}, "eval.br_episodes",
      "a best-response adversary trained 500 episodes is untrained"),
+    ({"eval": {"modes": ["best-response"], "br_episodes": 500, "br_settings": {"warmup_steps": 20000}}},
+     "eval.br_episodes", "its replay warm-up is 20000 transitions (800 episodes)"),
 ])
 def test_a_budget_inside_the_replay_warm_up_is_refused(over, field, needle):
     """It used to run and report the untrained policy's return (the random policy's) as a result."""

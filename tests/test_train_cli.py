@@ -164,11 +164,11 @@ def test_train_bad_input(tmp_path):
 
 def test_train_bad_yaml_config(tmp_path):
     (tmp_path / "c.yaml").write_text("actor_lr: [1, 2\n")
-    out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config", "c.yaml"], tmp_path)
-    assert out.returncode == 2 and "not valid YAML" in out.stderr and "Traceback" not in out.stderr
     (tmp_path / "d.yaml").write_text("unknown_key: 3\n")
-    out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config", "d.yaml"], tmp_path)
-    assert out.returncode == 2 and "unknown maddpg setting 'unknown_key'" in out.stderr
+    train = CLI + ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config"]
+    (bad_yaml, _), (bad_key, _) = side_by_side([train + ["c.yaml"], train + ["d.yaml"]], tmp_path, 240)
+    assert bad_yaml.returncode == 2 and "not valid YAML" in bad_yaml.stderr and "Traceback" not in bad_yaml.stderr
+    assert bad_key.returncode == 2 and "unknown maddpg setting 'unknown_key'" in bad_key.stderr
 
 
 def test_numerical_fault_marks_run_failed_and_keeps_last_checkpoint(tmp_path):
@@ -214,14 +214,19 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     assert quick.returncode == 0 and "not logged to MLflow run" in quick.stderr, quick.stderr[-1500:]
     assert "protocol (2x16; this one: 1x4 d=0.5)" in quick.stderr and "noise: mean" in quick.stdout
     assert client.get_run(r.info.run_id).data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
-    bad = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "best-response", "--br-episodes",
-               "0"], tmp_path)
-    assert bad.returncode == 2 and "--br-episodes must be positive" in bad.stderr, bad.stderr
-    bad = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "best-response", "--br-episodes",
-               "500"], tmp_path)  # inside the adversary's replay warm-up: it would test against an untrained one
-    assert bad.returncode == 2 and "a best-response adversary trained 500 episodes is untrained" in bad.stderr
-    bad = run(["evaluate", "--checkpoint", str(tmp_path / "nope")], tmp_path)
-    assert bad.returncode == 2 and "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    # refused before any work, one line each (side by side): a best-response budget of 0, one inside the
+    # adversary's replay warm-up (it would test against an untrained one), a missing checkpoint, chi* from a run
+    # without adversaries (refused in the driver: it was a remote traceback), an unknown MLflow run id
+    ev_maddpg = CLI + ["evaluate", "--run-dir", "runs/maddpg-cn-s0-none"]
+    refused = [(ev_maddpg + ["--perturb", "best-response", "--br-episodes", "0"], "--br-episodes must be positive"),
+               (ev_maddpg + ["--perturb", "best-response", "--br-episodes", "500"],
+                "a best-response adversary trained 500 episodes is untrained"),
+               (CLI + ["evaluate", "--checkpoint", str(tmp_path / "nope")], "nope"),
+               (ev_maddpg + ["--perturb", "adversary:runs/maddpg-cn-s0-none"], "has no adversaries"),
+               (CLI + ["evaluate", "--run-id", "0" * 32], "no MLflow run")]
+    for (cmd, needle), (bad, _) in zip(refused, side_by_side([c for c, _ in refused], tmp_path, 240)):
+        assert bad.returncode == 2 and needle in bad.stderr and "Traceback" not in bad.stderr, (cmd, bad.stderr)
+        assert len(bad.stderr.strip().splitlines()) == 1, (cmd, bad.stderr)
     # a store that does not hold the run: one line, exit 2, and the result is still printed (it was lost)
     other = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--episodes", "4", "--runs", "1", "--json",
                  "--tracking-uri", f"sqlite:///{tmp_path / 'other.db'}"], tmp_path)
@@ -236,8 +241,6 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
     assert ev.returncode == 0, ev.stderr[-1500:]
     res = json.loads(ev.stdout[ev.stdout.index("{"):])
     assert client.get_run(r.info.run_id).data.metrics["test/none/mean"] == pytest.approx(res["mean"])
-    bad = run(["evaluate", "--run-id", "0" * 32], tmp_path)
-    assert bad.returncode == 2 and "no MLflow run" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
 
 
 def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):

@@ -433,10 +433,12 @@ def _mark_killed(client, sd, spec: SweepSpec, exp_id: str, parent_id: str) -> No
     except Exception:  # noqa: BLE001 - the store went away too: --resume closes them
         pass
     for run_id in ids:
-        try:
-            client.set_terminated(run_id, "KILLED")
-        except Exception:  # noqa: BLE001
-            pass
+        for attempt in range(5):  # a trial still writing to a sqlite store may hold its lock for a moment
+            try:
+                client.set_terminated(run_id, "KILLED")
+                break
+            except Exception:  # noqa: BLE001 - given up after the tries: --resume closes it
+                time.sleep(0.5 * (attempt + 1))
 
 
 def concurrency(intervals: list[tuple[float, float]]) -> int:
