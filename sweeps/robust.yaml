@@ -8,11 +8,12 @@
 # best-response return of the RMA3C variants over 3 seeds, README).
 # A seed of all groups takes about 3 h on 2 cores (an RMA3C training 75 min, its 6 tests + best response
 # ~25 min): run the sweep in chunks, one per sitting, commit each chunk's report, and merge them:
-#   rma3c-ray sweep sweeps/robust.yaml --seeds 1 --out sweeps_out/robust_s1
-#   rma3c-ray report sweeps_out/robust_s1/robust --out docs/results/robust/s1
-#   rma3c-ray report --merge docs/results/robust/s*/trials.json --out docs/results/robust
+#   rma3c-ray sweep sweeps/robust.yaml --seeds 2 --out sweeps_out/robust_s2
+#   rma3c-ray report sweeps_out/robust_s2/robust --out docs/results/robust/s2
+#   rma3c-ray report --merge docs/results/robust/s*/trials.json --out docs/results/robust/merged
 # A chunk of some groups (--groups paper,authors) must hold the group of its chi* tests (paper). Done so far:
-# docs/results/robust/s0_paper_authors (seed 0, groups paper and authors).
+# docs/results/robust/s0_paper_authors and s1_paper_authors (seeds 0 and 1, groups paper and authors; merged in
+# docs/results/robust/merged).
 name: robust
 description: MADDPG and RMA3C (paper, authors' preset, robust variant) on cn at d = 1, 5 seeds, 30k episodes
 algorithms: [rma3c]

@@ -71,3 +71,32 @@ def side_by_side(cmds: list[list[str]], cwd, timeout: float) -> list[tuple[subpr
                 p.kill()
                 p.wait()
     return done
+
+
+PG = {"host": "127.0.0.1", "port": 5432, "user": "postgres", "dbname": "test"}  # the machine's PostgreSQL
+
+
+@pytest.fixture
+def pg_database():
+    """The URL of a fresh database on the machine's PostgreSQL (trust auth; where a cluster keeps its MLflow
+    backend store or Optuna storage), dropped afterwards; skipped where no server answers or psycopg2 is
+    missing, so the suite still passes on a machine without one."""
+    import secrets
+    import socket
+
+    try:
+        socket.create_connection((PG["host"], PG["port"]), timeout=2).close()
+    except OSError:
+        pytest.skip(f"no PostgreSQL server on {PG['host']}:{PG['port']} (every machine of this project starts one)")
+    psycopg2 = pytest.importorskip("psycopg2", reason="psycopg2 is missing: no driver for PostgreSQL")
+    name = f"rma3c_test_{secrets.token_hex(4)}"
+    con = psycopg2.connect(**PG)
+    con.autocommit = True
+    with con.cursor() as cur:
+        cur.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield f"postgresql+psycopg2://{PG['user']}@{PG['host']}:{PG['port']}/{name}"
+    finally:
+        with con.cursor() as cur:
+            cur.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        con.close()

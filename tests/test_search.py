@@ -261,36 +261,8 @@ def test_an_interrupt_swallowed_by_a_library_still_stops_the_search_loop():
     assert signal.getsignal(signal.SIGINT) is before
 
 
-PG = {"host": "127.0.0.1", "port": 5432, "user": "postgres", "dbname": "test"}
-
-
-@pytest.fixture
-def pg_optuna_storage():
-    """A fresh database on the machine's PostgreSQL (as tests/test_secrets.py makes them), dropped afterwards:
-    its storage URL. Skips where no server answers or psycopg2 is missing."""
-    import secrets
-    import socket
-
-    try:
-        socket.create_connection((PG["host"], PG["port"]), timeout=2).close()
-    except OSError:
-        pytest.skip(f"no PostgreSQL server on {PG['host']}:{PG['port']} (every machine of this project starts one)")
-    psycopg2 = pytest.importorskip("psycopg2", reason="psycopg2 is missing: no driver for the PostgreSQL storage")
-    name = f"rma3c_tune_{secrets.token_hex(4)}"
-    con = psycopg2.connect(**PG)
-    con.autocommit = True
-    with con.cursor() as cur:
-        cur.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql+psycopg2://{PG['user']}@{PG['host']}:{PG['port']}/{name}"
-    finally:
-        with con.cursor() as cur:
-            cur.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        con.close()
-
-
 @pytest.mark.slow
-def test_two_drivers_share_one_study_on_postgresql(pg_optuna_storage, tmp_path):
+def test_two_drivers_share_one_study_on_postgresql(pg_database, tmp_path):
     """cluster/README.md section 4: two ``tune --parallel 2`` drivers started together on one Ray cluster, one
     study in PostgreSQL (the URL in $OPTUNA_STORAGE) and one MLflow store. Each trial is asked once, finished by
     its own driver and tracked as one MLflow child run; nothing is left RUNNING."""
@@ -303,7 +275,7 @@ def test_two_drivers_share_one_study_on_postgresql(pg_optuna_storage, tmp_path):
 
     from rma3c_ray.orchestration.search import DRIVER_ATTR
 
-    storage, per_driver = pg_optuna_storage, 2
+    storage, per_driver = pg_database, 2
     mlflow_uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     # the store exists before the drivers, as a cluster's tracking server makes its database at its own start:
     # two MLflow clients creating one sqlite schema at once collide in MLflow's migrations

@@ -316,35 +316,6 @@ def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_li
     assert set(df[df["tags.rma3c.role"] == "sweep"]["status"]) == {"KILLED"}
 
 
-PG = {"host": "127.0.0.1", "port": 5432, "user": "postgres", "dbname": "test"}
-
-
-@pytest.fixture
-def pg_database():
-    """A fresh database on the machine's PostgreSQL (the MLflow server's backend store, as on a cluster),
-    dropped afterwards; skipped where no server is reachable."""
-    import secrets
-    import socket
-
-    try:
-        socket.create_connection((PG["host"], PG["port"]), timeout=2).close()
-        import psycopg2
-    except (OSError, ImportError) as e:
-        pytest.skip(f"no PostgreSQL server on 127.0.0.1:5432 or no psycopg2 ({e}); every machine of this project "
-                    "runs one")
-    name = f"rma3c_nofs_{secrets.token_hex(3)}"
-    con = psycopg2.connect(**PG)
-    con.autocommit = True
-    with con.cursor() as cur:
-        cur.execute(f'CREATE DATABASE "{name}"')
-    try:
-        yield f"postgresql+psycopg2://postgres@127.0.0.1:5432/{name}"
-    finally:
-        with con.cursor() as cur:
-            cur.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        con.close()
-
-
 @pytest.fixture
 def mlflow_server(tmp_path, pg_database):
     """A real ``mlflow server`` on PostgreSQL that proxies its artifact store (``--artifacts-destination``):
