@@ -26,7 +26,7 @@ MANIFEST = "MANIFEST.json"
 KEY_ENV, KEY_FILE_ENV = "RMA3C_RAY_CHECKPOINT_KEY", "RMA3C_RAY_CHECKPOINT_KEY_FILE"
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -63,7 +63,7 @@ def _signature(key: bytes, files: dict) -> str:
 
 
 def _listed(root: Path) -> dict:
-    return {str(p.relative_to(root)): _sha256(p) for p in sorted(root.rglob("*"))
+    return {str(p.relative_to(root)): sha256_file(p) for p in sorted(root.rglob("*"))
             if p.is_file() and p.name != MANIFEST and not p.name.endswith(".tmp")}
 
 
@@ -120,5 +120,5 @@ def verify(ckpt: str | os.PathLike) -> None:
         p = root / rel
         if not p.is_file():
             raise CheckpointError(f"checkpoint {root} is incomplete: {rel} is missing")
-        if _sha256(p) != digest:
+        if sha256_file(p) != digest:
             raise CheckpointError(f"checkpoint {root} is corrupted: {rel} does not match its sha256 in {MANIFEST}")

@@ -7,7 +7,6 @@ observations rho_i = o_i + d tanh(chi_i(o_i)) per agent (parameter ``d``, defaul
 
 from __future__ import annotations
 
-import hashlib
 import json
 
 import mlflow
@@ -19,13 +18,12 @@ from mlflow.models import set_model
 class PolicyModel(mlflow.pyfunc.PythonModel):
     def load_context(self, context):
         from rma3c_ray.algorithms import get_algorithm
+        from rma3c_ray.checkpoints import sha256_file
 
         with open(context.artifacts["config"]) as f:
             cfg = json.load(f)
         path = context.artifacts["policy"]
-        with open(path, "rb") as f:
-            sha = hashlib.sha256(f.read()).hexdigest()
-        if sha != cfg.get("policy_sha256"):
+        if sha256_file(path) != cfg.get("policy_sha256"):
             raise ValueError(f"{path} does not match the sha256 this model records: refused")
         blob = torch.load(path, map_location="cpu", weights_only=True)
         self.output = cfg.get("output", "policy")

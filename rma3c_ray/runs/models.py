@@ -11,7 +11,6 @@ the model, checked when the model loads and when a ``models:/`` source is fetche
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -23,6 +22,7 @@ import numpy as np
 
 from rma3c_ray import __version__
 from rma3c_ray.algorithms import get_algorithm
+from rma3c_ray.checkpoints import sha256_file
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation.chi_star import POLICY_FILE, load_policy
 
@@ -32,14 +32,6 @@ MODEL_TAG = "model/{}"  # run tag: the logged model's URI (models:/m-...)
 CACHE_ENV = "RMA3C_RAY_CACHE"
 MODELS_PREFIX = "models:/"
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,127}")
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def model_io(blob: dict, what: str, rows: int = 2) -> tuple[dict, dict]:

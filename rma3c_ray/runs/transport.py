@@ -15,7 +15,6 @@ shared filesystem none of this runs."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -24,20 +23,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from rma3c_ray.checkpoints import sha256_file
 from rma3c_ray.errors import CheckpointError
 from rma3c_ray.runs.rundir import CHI_STAR_DIR, RunDir
 
 STATE_DIR = "state"
 STATE_TAG = "rma3c.state"  # "<sha256 of the tar> <latest checkpoint name or -> <file name under state/>"
 _ROOT_FILE = "snapshot.json"  # inside the tar: the directory it was taken from
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def upload_run_dir(client, run_id: str, run_dir: RunDir) -> str:
@@ -58,7 +50,7 @@ def upload_run_dir(client, run_id: str, run_dir: RunDir) -> str:
                 tf.add(chi, CHI_STAR_DIR)
         client.log_artifact(run_id, str(tar), STATE_DIR)
         held = latest.name if latest is not None else "-"
-        client.set_tag(run_id, STATE_TAG, f"{_sha256(tar)} {held} {tar.name}")  # after the upload: a complete file
+        client.set_tag(run_id, STATE_TAG, f"{sha256_file(tar)} {held} {tar.name}")  # after the upload: a complete file
     for old in client.list_artifacts(run_id, STATE_DIR):  # the previous one, and any a killed writer left
         if Path(old.path).name != tar.name:
             _delete(client, run_id, old.path)
@@ -92,7 +84,7 @@ def download_run_dir(client, run, run_dir: RunDir) -> bool:
         except Exception as e:  # noqa: BLE001 - artifact store unreachable or the file gone
             raise CheckpointError(f"cannot fetch the run directory of MLflow run {run.info.run_id}: "
                                   f"{str(e).strip().splitlines()[0][:200]}") from None
-        if _sha256(path) != sha:
+        if sha256_file(path) != sha:
             raise CheckpointError(f"the run directory snapshot of MLflow run {run.info.run_id} does not match the "
                                   f"sha256 its {STATE_TAG} tag records: refused")
         shutil.rmtree(run_dir.root, ignore_errors=True)
