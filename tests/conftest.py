@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -100,3 +101,65 @@ def pg_database():
         with con.cursor() as cur:
             cur.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
         con.close()
+
+
+def has_reference_line(img) -> bool:
+    """Whether a plot (an RGB(A) float image) shows the random-policy reference: a row or a column in which at
+    least 20% of the pixels are neutral mid-gray (matplotlib's "gray", 0.5, dashed: the dashes cover about 70%
+    of an axis, and a figure of two panels draws it at two heights). Plots without it stay below 15%."""
+    import numpy as np
+
+    rgb = img[..., :3]
+    neutral = (np.ptp(rgb, axis=-1) < 0.03) & (rgb.mean(-1) > 0.35) & (rgb.mean(-1) < 0.65)
+    return bool(neutral.mean(1).max() >= 0.2 or neutral.mean(0).max() >= 0.2)
+
+
+@pytest.fixture(scope="session")
+def demo(tmp_path_factory):
+    """The README's main job as it states it: the installed console script ``rma3c-ray demo`` on its default
+    paths (./sweeps_out, MLflow in sqlite:///mlflow.db), in a scratch working directory. Session-scoped: the
+    demo's tests read its runs and report, and the learning tests assert thresholds on its trainings."""
+    d = tmp_path_factory.mktemp("demo")
+    exe = Path(sys.executable).parent / "rma3c-ray"
+    assert exe.is_file(), f"the console script is not installed next to {sys.executable}"
+    t0 = time.time()
+    r = subprocess.run([str(exe), "demo"], cwd=d, capture_output=True, text=True, timeout=1800)
+    return {"dir": d, "proc": r, "seconds": time.time() - t0, "uri": f"sqlite:///{d / 'mlflow.db'}",
+            "sweep": d / "sweeps_out" / "demo"}
+
+
+@pytest.fixture
+def ray_per_test(tmp_path, monkeypatch):
+    """One local Ray cluster (2 CPUs) for one test, started in the test's directory as a command would start
+    it, and shut down after the test: the commands ``cli_in_process`` runs share it (one cluster at a time)."""
+    import ray
+
+    monkeypatch.chdir(tmp_path)
+    if not ray.is_initialized():
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    monkeypatch.undo()
+    yield ray
+    ray.shutdown()
+
+
+def cli_in_process(args: list[str], cwd) -> subprocess.CompletedProcess:
+    """``rma3c-ray ARGS`` in this process, in directory ``cwd``: the console script's code path (``cli.main``)
+    without the interpreter's start-up and, with ``ray_per_test``, without starting a Ray cluster per command.
+    Returns what a subprocess would: the exit code, stdout and stderr. Process-level behaviour (signals, exit
+    codes of a real process, a traceback reaching the terminal) stays with the subprocess tests."""
+    import contextlib
+    import io
+
+    from rma3c_ray.cli import main
+
+    out, err, here = io.StringIO(), io.StringIO(), os.getcwd()
+    os.chdir(cwd)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                rc = main([str(a) for a in args])
+            except SystemExit as e:  # argparse
+                rc = e.code if isinstance(e.code, int) else 1
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())

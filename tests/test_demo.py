@@ -7,29 +7,15 @@ from __future__ import annotations
 import csv
 import json
 import shutil
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from conftest import has_reference_line
+
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"
 METHOD = {("rma3c", "none"): "RMA3C", ("maddpg", "noise"): "MADDPG w/ N", ("maddpg", "chi*"): "MADDPG w/ chi*"}
-
-
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    """As the README states it: the installed console script, on its default paths (./sweeps_out, MLflow in
-    sqlite:///mlflow.db), in a scratch working directory."""
-    d = tmp_path_factory.mktemp("demo")
-    exe = Path(sys.executable).parent / "rma3c-ray"
-    assert exe.is_file(), f"the console script is not installed next to {sys.executable}"
-    t0 = time.time()
-    r = subprocess.run([str(exe), "demo"], cwd=d, capture_output=True, text=True, timeout=1200)
-    return {"dir": d, "proc": r, "seconds": time.time() - t0, "uri": f"sqlite:///{d / 'mlflow.db'}",
-            "sweep": d / "sweeps_out" / "demo"}
 
 
 def _runs(demo):
@@ -109,6 +95,39 @@ def test_demo_report_matches_the_logged_metrics(demo):
     ref = json.loads((rep / "summary.json").read_text())["random_policy"]["cn (paper rewards)"]
     assert ref["mean"] == pytest.approx(random_returns("cn", episodes=ref["episodes"], seed=0).mean())
     assert "uniformly random policy" in (rep / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_demo_shows_learning(demo):
+    """The demo's report shows an algorithm clearly above a uniformly random policy (its margin over more than
+    twice the standard error across seeds, combined with the random reference's), recomputed here from the
+    logged metrics; every plot draws the random reference line; the demo prints which methods cleared it."""
+    from matplotlib.image import imread
+
+    rep = demo["sweep"] / "report"
+    ref = json.loads((rep / "summary.json").read_text())["random_policy"]["cn (paper rewards)"]
+    kids = _runs(demo)
+    kids = kids[kids["tags.rma3c.role"] == "trial"]
+    with open(rep / "vs_random.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 6  # 3 methods x (train, clean)
+    metric = {"train": "metrics.train/return_last1000", "none": "metrics.test/none/mean"}
+    for r in rows:
+        algo, mode = next(k for k, v in METHOD.items() if v == r["method"])
+        vals = kids[(kids["tags.algo"] == algo) & (kids["tags.train_mode"] == mode)][metric[r["evaluation"]]].to_numpy()
+        se = ((vals.std(ddof=1) / len(vals) ** 0.5) ** 2 + ref["std"] ** 2 / ref["episodes"]) ** 0.5
+        margin = vals.mean() - ref["mean"]
+        assert float(r["margin"]) == pytest.approx(margin, rel=1e-6)
+        assert float(r["se_margin"]) == pytest.approx(se, rel=1e-6)
+        assert (r["clearly_above"] == "true") == (margin > 2 * se)
+    above = sorted(f"{r['method']} ({r['evaluation']})" for r in rows if r["clearly_above"] == "true")
+    assert above, rows  # issue #15, point 7: at least one method clearly above random
+    assert json.loads(demo["proc"].stdout.strip().splitlines()[-1])["clearly_above_random"] == above
+    assert "Compared with a uniformly random policy" in demo["proc"].stdout
+    pngs = sorted(rep.glob("*.png"))
+    assert pngs
+    for png in pngs:
+        assert has_reference_line(imread(png)), png.name
 
 
 @pytest.mark.slow

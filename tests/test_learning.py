@@ -1,50 +1,42 @@
-"""Learning tests on cn (paper reward units: episode return = sum over agents and 25 steps).
+"""Learning tests on cn (paper reward units: episode return = sum over agents and 25 steps), on the trainings of
+the README's main job: ``rma3c-ray demo`` (``rma3c_ray/orchestration/sweep/demo.yaml``; the session fixture
+``demo`` of conftest.py runs it once for these tests and tests/test_demo.py).
 
-Budgets and margins, stated once here:
-  * uniformly random policy on cn: mean over 400 episodes (about -690, std about 145, so its standard
-    error is about 7);
-  * MADDPG, paper settings, 8000 episodes (200k env steps): beats random by >= 80 (training return of the
-    last 400 episodes, and 400 clean test episodes);
-  * RMA3C, paper settings but d = 0.25 and 5 GDA steps (CI time), 4000 episodes, trained under its own
-    adversary: beats random by >= 40 on its training return and by >= 60 tested clean;
-  * a fresh RMA3C adversary trained for 2000 episodes against the FROZEN MADDPG policy (d = 1.0) lowers that
-    policy's return by >= 50 compared with no perturbation and with random noise of the same budget.
+Budget, stated once here: 4000 episodes (100k env steps) per training, the paper's settings except d = 0.25 and
+5 GDA steps for RMA3C; 3 seeds; MADDPG trained w/ N (truncated-normal noise, d = 0.25) and w/ chi* (the RMA3C run's
+adversaries of the same seed); each policy tested clean over 3 runs x 200 episodes. A uniformly random policy
+(400 episodes here: -684.3, std 152, standard error 7.6) is the floor. Thresholds, on the training return (last
+1000 episodes) and the clean test return:
+  * each method's mean over its 3 seeds: clean >= 60 above random, training return >= 40 above (RMA3C's is
+    under its own adversary, MADDPG w/ chi*'s under chi*: both lower than their clean test);
+  * every single policy >= 20 above random on both (each seed learned, not just the mean);
+  * a fresh RMA3C adversary trained for 2000 episodes against the FROZEN MADDPG w/ N policy of seed 0 (d = 1.0)
+    lowers that policy's return by >= 50 compared with no perturbation and with random noise of the same budget.
 
-RMA3C's budget (6000 episodes before): measured train / clean return, seeds 0, 1, 2, random -684.3, so the
-thresholds are train >= -644.3 and clean >= -624.3; the worst seed clears them by >= 22 (3 standard errors) at
-each budget, and gains little past 4000 episodes (10 GDA steps):
-  4000 eps: -604/-587, -596/-602, -615/-595;  5000 eps: -601/-579, -606/-580, -618/-600;
-  6000 eps: -590/-573, -596/-577, -613/-595.
-With 5 GDA steps (the test's setting since: half the learner's work; 83 s for the 4000 episodes on one core of
-an idle machine) at 4000 episodes: -592/-584, -597/-596, -607/-591; the worst seed clears the thresholds by 37
-(train) and 28 (clean). Measured with ``python tests/measure_learning_margins.py SEED 5 4000``.
-
-The two trainings are independent and single-threaded: they run side by side as Ray tasks (one CPU each) on
-the module's 2-CPU cluster, both started before the first test waits for one; the best-response test runs in
-the driver while RMA3C still trains (MADDPG + best response take about as long as RMA3C's 4000 episodes).
+Measured (one demo run, seeds 0 / 1 / 2, train | clean; ``rma3c-ray demo``, then the report's trials.json):
+  RMA3C           -601.8 / -593.0 / -601.3 | -578.8 / -572.3 / -582.6   (means +85 | +107 above random)
+  MADDPG w/ N     -585.4 / -602.9 / -569.8 | -597.1 / -590.3 / -565.1   (means +99 | +100)
+  MADDPG w/ chi*  -613.6 / -611.9 / -607.3 | -593.5 / -605.8 / -584.6   (means +74 | +89)
+Seed to seed the MADDPG values spread by about 16 (std over the 6 policies), so a mean of 3 has a standard error
+of about 9: the worst training mean (MADDPG w/ chi*, +74) clears 40 by 3.8 standard errors, the worst clean
+mean (+89) clears 60 by 3.2; the worst single policy (+71) clears 20 by 3 standard deviations.
+These trainings are seeded but not bit-reproducible across CPUs (float rounding differs between instruction
+sets), so the thresholds are set against that spread, not against the exact values.
 """
 
 from __future__ import annotations
 
-import sys
+import json
 
-import numpy as np
 import pytest
-import ray
-from ray import cloudpickle
 
 from rma3c_ray.envs.rollout import random_returns
 from rma3c_ray.orchestration.evaluation import evaluate, train_best_response
-from rma3c_ray.runs.train import build_config
 
-pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("ray_local")]
+pytestmark = [pytest.mark.slow]
 
-# fixture name -> (algorithm, episodes, settings): the budgets of the module docstring
-TRAININGS = {"maddpg_policy": ("maddpg", 8000, {}),
-             "rma3c_policy": ("rma3c", 4000, {"d": 0.25, "gda_steps": 5})}
-
-# pytest imports this file as a top-level module that Ray's workers cannot import: ship _train by value
-cloudpickle.register_pickle_by_value(sys.modules[__name__])
+MEAN_THRESHOLDS = {"train": 40, "clean": 60}
+EACH_THRESHOLD = 20
 
 
 @pytest.fixture(scope="module")
@@ -52,61 +44,48 @@ def random_mean():
     return float(random_returns("cn", episodes=400, seed=123).mean())
 
 
-def _train(algo_name, episodes, settings, out):
-    algo = build_config(algo_name, "cn", 0, "none", settings).build_algo()
-    try:
-        tail = []
-        while algo.counters["episodes"] < episodes:
-            fam = algo.train()["family"]
-            tail = (tail + [fam["episode_return_mean"]])[-10:]
-        return algo.save_to_path(str(out)), float(np.mean(tail))
-    finally:
-        algo.stop()
-
-
 @pytest.fixture(scope="module")
-def trainings(ray_local, request, tmp_path_factory):
-    """The trainings the selected tests of this module use, all started at once (one CPU each)."""
-    used = {f for item in request.session.items if item.module is request.module for f in item.fixturenames}
-    task = ray.remote(num_cpus=1, max_retries=0)(_train)
-    refs = {name: task.remote(algo, episodes, settings, str(tmp_path_factory.mktemp(algo) / "ckpt"))
-            for name, (algo, episodes, settings) in TRAININGS.items() if name in used}
-    yield refs
-    for ref in refs.values():  # a test that failed before waiting for its training leaves no task running
-        ray.cancel(ref, force=True)
+def trained(demo):
+    """{(algo, train_mode, seed): {"checkpoint", "train", "clean", "episodes"}}: the demo's trials (sweep.json),
+    their done records and their MLflow runs read with MLflow's client."""
+    from mlflow.tracking import MlflowClient
+
+    assert demo["proc"].returncode == 0, demo["proc"].stderr[-3000:]
+    client = MlflowClient(demo["uri"])
+    out = {}
+    for t in json.loads((demo["sweep"] / "sweep.json").read_text())["trials"]:
+        done = json.loads((demo["sweep"] / "trials" / t["key"] / "done.json").read_text())
+        m = client.get_run(done["run_id"]).data.metrics
+        out[(t["algo"], t["train_mode"], t["seed"])] = {
+            "checkpoint": done["checkpoint"], "train": m["train/return_last1000"], "clean": m["test/none/mean"],
+            "episodes": t["episodes"]}
+    assert len(out) == 9
+    return out
 
 
-@pytest.fixture(scope="module")
-def maddpg_policy(trainings):
-    return ray.get(trainings["maddpg_policy"])
+@pytest.mark.parametrize("algo", ["maddpg", "rma3c"])
+def test_every_method_beats_random(trained, random_mean, algo):
+    got = {k: v for k, v in trained.items() if k[0] == algo}
+    assert got and all(v["episodes"] == 4000 for v in got.values())
+    for (a, mode, seed), v in sorted(got.items()):
+        print(f"random {random_mean:.1f}  {a} {mode} seed {seed}: "
+              f"train {v['train']:.1f} ({v['train'] - random_mean:+.1f})  "
+              f"clean {v['clean']:.1f} ({v['clean'] - random_mean:+.1f})")
+    for mode in sorted({k[1] for k in got}):
+        runs = [v for k, v in got.items() if k[1] == mode]
+        assert len(runs) == 3, mode
+        for what in ("train", "clean"):
+            mean = sum(v[what] for v in runs) / 3
+            assert mean >= random_mean + MEAN_THRESHOLDS[what], (mode, what, mean)
+            assert min(v[what] for v in runs) >= random_mean + EACH_THRESHOLD, (mode, what, runs)
 
 
-@pytest.fixture(scope="module")
-def rma3c_policy(trainings):
-    return ray.get(trainings["rma3c_policy"])
-
-
-def test_maddpg_beats_random(maddpg_policy, random_mean):
-    ckpt, train_return = maddpg_policy
-    clean = evaluate(ckpt, "none", 400, seed=7).mean()
-    print(f"random {random_mean:.1f}  MADDPG train (last 400 eps) {train_return:.1f}  clean test {clean:.1f}")
-    assert train_return >= random_mean + 80
-    assert clean >= random_mean + 80
-
-
-def test_best_response_adversary_hurts_frozen_policy(maddpg_policy, tmp_path):
-    ckpt, _ = maddpg_policy
+@pytest.mark.usefixtures("ray_local")
+def test_best_response_adversary_hurts_frozen_policy(trained, tmp_path):
+    ckpt = trained[("maddpg", "noise", 0)]["checkpoint"]
     adv = train_best_response(ckpt, str(tmp_path / "br"), episodes=2000, seed=1, d=1.0)
     res = {p: evaluate(ckpt, p, 400, seed=11, d=1.0).mean() for p in ("none", "noise", f"adversary:{adv}")}
     none, noise, chi = res["none"], res["noise"], res[f"adversary:{adv}"]
-    print(f"frozen MADDPG: clean {none:.1f}  noise {noise:.1f}  best-response adversary {chi:.1f}")
+    print(f"frozen MADDPG w/ N: clean {none:.1f}  noise {noise:.1f}  best-response adversary {chi:.1f}")
     assert chi <= none - 50
     assert chi <= noise - 50
-
-
-def test_rma3c_beats_random(rma3c_policy, random_mean):
-    ckpt, train_return = rma3c_policy
-    clean = evaluate(ckpt, "none", 400, seed=7).mean()
-    print(f"random {random_mean:.1f}  RMA3C train (under its adversary) {train_return:.1f}  clean test {clean:.1f}")
-    assert train_return >= random_mean + 40
-    assert clean >= random_mean + 60

@@ -4,24 +4,19 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import side_by_side, tiny_config
+from conftest import cli_in_process, side_by_side, tiny_config
 from rma3c_ray.algorithms import ALGORITHMS
 
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
 TINY_SETS = ["--set", "warmup_steps=256", "--set", "buffer_size=5000", "--set", "train_batch_size_per_learner=64",
              "--set", "steps_per_iteration=200", "--set", "train_every=50", "--set", "gda_steps=2",
              "--set", "hidden=[16, 16]"]
-
-
-def run(args, cwd, timeout=300, env=None):
-    return subprocess.run([*CLI, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
 
 
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
@@ -63,7 +58,7 @@ def test_the_inference_policy_acts_as_the_algorithms_own_module(algo, tmp_path):
         algo_obj.stop()
 
 
-def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch):
+def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch, ray_per_test):
     """A finished RMA3C training logs its policy and adversary models; ``mlflow.pyfunc.load_model`` reproduces
     the checkpoint's actions and perturbations; ``register`` adds versions and aliases; a MADDPG baseline trains
     against chi* given as ``models:/name@alias`` and ``evaluate --model`` tests a registered policy."""
@@ -75,9 +70,11 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch)
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("RMA3C_RAY_CACHE", str(tmp_path / "cache"))  # the fetched models' cache, for every command
-    env = None
+    def run(args, cwd):  # in this process, on one Ray cluster (conftest.cli_in_process)
+        return cli_in_process(args, cwd)
+
     r = run(["train", "--algo", "rma3c", "--env", "cn", "--episodes", "16", "--num-cpus", "2", "--tracking-uri", uri,
-             "--json", *TINY_SETS], tmp_path, env=env)
+             "--json", *TINY_SETS], tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "Downloading artifacts" not in r.stderr and "Failed to log model config" not in r.stderr, r.stderr[-2000:]
     res = json.loads(r.stdout)
@@ -112,17 +109,20 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch)
         assert np.abs(rho[a] - obs[a]).max() <= 0.25 + 1e-6  # inside the admissible ball (paper Def. 3.1)
 
     reg = run(["register", "--run-id", res["run_id"], "--name", "chi-cn", "--model", "adversary",
-               "--alias", "s0", "--tracking-uri", uri, "--json"], tmp_path, env=env)
+               "--alias", "s0", "--tracking-uri", uri, "--json"], tmp_path)
     assert reg.returncode == 0, reg.stderr[-1500:]
     assert json.loads(reg.stdout)["version"] == 1
     assert str(client.get_model_version_by_alias("chi-cn", "s0").version) == "1"
     reg2 = run(["register", "--run-id", res["run_id"], "--name", "pol-cn", "--alias", "best", "--tracking-uri", uri],
-               tmp_path, env=env)
+               tmp_path)
     assert reg2.returncode == 0 and "models:/pol-cn@best" in reg2.stderr, reg2.stderr[-1500:]
 
-    base = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "12", "--num-cpus", "2", "--tracking-uri",
-                uri, "--perturb", "adversary:models:/chi-cn@s0", "--json", *TINY_SETS[:10]], tmp_path, env=env)
+    base = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "8", "--num-cpus", "2", "--tracking-uri",
+                uri, "--perturb", "adversary:models:/chi-cn@s0", "--json", *TINY_SETS[:10]], tmp_path)
     assert base.returncode == 0, base.stderr[-2000:]
+    # a budget that ends inside the replay warm-up: said, and allowed (what is checked here needs no update)
+    assert ("rma3c-ray: warning: maddpg trains nothing in 8 episodes: its first update comes after the replay "
+            "warm-up of 256 transitions (11 episodes of 25 steps)") in base.stderr
     bmeta = json.loads((tmp_path / "runs/maddpg-cn-s0-adversary/run.json").read_text())
     copied = torch.load(tmp_path / "runs/maddpg-cn-s0-adversary/chi_star/policy.pt", weights_only=True)
     for k, v in sd.items():  # it trained against exactly the registered run's adversaries
@@ -131,7 +131,7 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch)
     assert bmeta["perturb_source"].startswith(str(tmp_path / "cache"))
 
     ev = run(["evaluate", "--model", "models:/pol-cn@best", "--episodes", "4", "--runs", "1", "--perturb",
-              "adversary:models:/chi-cn/1", "--tracking-uri", uri, "--json"], tmp_path, env=env)
+              "adversary:models:/chi-cn/1", "--tracking-uri", uri, "--json"], tmp_path)
     assert ev.returncode == 0, ev.stderr[-2000:]
     assert json.loads(ev.stdout)["runs"] == 1
     assert "test/adversary/mean" in client.get_run(res["run_id"]).data.metrics  # logged to the model's run

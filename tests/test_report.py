@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import has_reference_line
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import stats
 
@@ -436,3 +437,61 @@ def test_chunk_records_merge_into_the_whole_sweeps_report(report, tmp_path, caps
         assert needle in err and "\n" not in err, err
     assert main(["report", "--merge", chunks[0]]) == 2 and "needs --out" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_every_plot_draws_the_random_reference(tmp_path):
+    """Each plot kind, drawn from one grid with and without the random policy's return: the line is there with
+    it (and absent without, so the check sees the line, not the axes)."""
+    from matplotlib.image import imread
+
+    from rma3c_ray.orchestration.report import plots, tables
+    from rma3c_ray.orchestration.report.data import Trial
+
+    trials = []
+    for d in (0.25, 1.0):
+        for algo, mode in (("rma3c", "none"), ("maddpg", "noise")):
+            for seed in (0, 1, 2):
+                x = np.linspace(0, 4000, 50)
+                m = {"train/return_last1000": -600 - seed - 20 * d, "test/none/episodes": 200, "test/none/runs": 3}
+                for k, base in (("none", -560), ("noise", -600), ("chistar", -650), ("best_response", -900)):
+                    m[f"test/{k}/mean"] = base - 7 * seed - 30 * d
+                    m[f"test/{k}/std_episodes"] = 120.0
+                trials.append(Trial(key=f"{algo}{d}{seed}", run_id="r", group="g", algo=algo, task="cn", seed=seed,
+                                    train_mode=mode, d=d, metrics=m, curve=(x, -700 + 0.03 * x - seed)))
+    grid = tables.Grid.build(trials)
+    kinds = (plots.training_curves, plots.robustness_bars, plots.budget_plots, plots.robustness_frontier)
+    for fn in kinds:
+        with_ref = fn(grid, tmp_path / "with", random={"cn": -690.0}) if (tmp_path / "with").mkdir() is None else []
+        without = fn(grid, tmp_path / "without", random=None) if (tmp_path / "without").mkdir() is None else []
+        assert with_ref and len(with_ref) == len(without), fn.__name__
+        for a, b in zip(with_ref, without):
+            assert has_reference_line(imread(a)), a.name
+            assert not has_reference_line(imread(b)), b.name
+        for p in (tmp_path / "with", tmp_path / "without"):
+            for f in p.iterdir():
+                f.unlink()
+            p.rmdir()
+
+
+def test_vs_random_margins_by_hand():
+    """margin = mean - random mean; SE = sqrt((s/sqrt(n))^2 + (sigma/sqrt(N))^2); clearly above: margin > 2 SE."""
+    from rma3c_ray.orchestration.report import tables
+    from rma3c_ray.orchestration.report.data import Trial
+
+    vals = {"maddpg": [-580.0, -600.0, -590.0], "rma3c": [-680.0, -700.0, -660.0]}
+    trials = [Trial(key=f"{a}{s}", run_id="r", group="g", algo=a, task="cn", seed=s, train_mode="none", d=0.25,
+                    metrics={"test/none/mean": v}) for a, vs in vals.items() for s, v in enumerate(vs)]
+    rows = tables.vs_random_rows(tables.Grid.build(trials), {"cn": {"mean": -690.0, "std": 150.0, "episodes": 900}})
+    by = {r["method"]: r for r in rows}
+    assert set(by) == {"MADDPG", "RMA3C"} and {r["evaluation"] for r in rows} == {"none"}
+    # MADDPG: mean -590, std 10 (ddof 1) -> SE 10/sqrt(3); random SE 150/30 = 5
+    m = by["MADDPG"]
+    assert m["margin"] == pytest.approx(100.0) and m["se_seeds"] == pytest.approx(10 / 3 ** 0.5)
+    assert m["se_margin"] == pytest.approx((100 / 3 + 25) ** 0.5) and m["clearly_above"]
+    # RMA3C: mean -680, std 20 -> SE 20/sqrt(3) = 11.55; margin 10 < 2 x sqrt(133.3 + 25) = 25.2
+    r = by["RMA3C"]
+    assert r["margin"] == pytest.approx(10.0) and r["se_margin"] == pytest.approx((400 / 3 + 25) ** 0.5)
+    assert not r["clearly_above"]
+    md = tables.vs_random_md(rows)
+    assert "| g | CN | 0.25 | MADDPG | clean | 3 | -590.00 | -690.00 | +100.00 ± 7.64 | **yes** |" in md
+    assert tables.vs_random_csv(rows).splitlines()[0].split(",") == tables.VS_RANDOM_HEADER

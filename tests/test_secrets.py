@@ -126,8 +126,20 @@ def test_a_planted_password_appears_nowhere(databases, tmp_path):
     bare = {k: v for k, v in env.items() if k != "MLFLOW_TRACKING_URI"}
     r = run(["sweep", str(sweep), "--resume"], env=bare)
     assert r.returncode == 2 and "set MLFLOW_TRACKING_URI" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(mlf)
+    exp = client.get_experiment_by_name("sweep-sec").experiment_id
+
+    def trials():
+        return {r.info.run_id: (r.info.status, r.info.end_time) for r in client.search_runs([exp])
+                if r.data.tags.get("rma3c.role") == "trial"}
+
+    before = trials()
     r = run(["sweep", str(sweep), "--resume", "--quiet"])
     assert r.returncode == 0, r.stderr[-2000:]
+    # a finished sweep resumed again runs nothing: the same trial run, still FINISHED, not reopened
+    assert len(before) == 1 and trials() == before and next(iter(before.values()))[0] == "FINISHED"
     r = run(["report", "sweeps_out/sec"])
     assert r.returncode == 0, r.stderr[-2000:]
     r = run(["tune", "--algo", "maddpg", "--env", "cn", "--trials", "1", "--episodes", "48", "--num-cpus", "1",

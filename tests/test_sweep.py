@@ -290,9 +290,7 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
         assert steps == list(range(1, len(steps) + 1))
     for m in ("none", "chistar"):
         assert trial_df[f"metrics.test/{m}/mean"].notna().all()
-    # a finished sweep resumed again runs nothing and stays consistent
-    r = subprocess.run(cmd + ["--resume", "--quiet"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and len(_trial_runs(_runs(db, "sweep-kt"))) == 4
+    # (a finished sweep resumed again runs nothing: tests/test_secrets.py, which resumes one anyway)
 
 
 def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_line(tmp_path):

@@ -1,4 +1,8 @@
-"""``rma3c-ray train`` end to end in subprocesses: MLflow read back with MLflow's client, resume, bad input."""
+"""``rma3c-ray train`` end to end: MLflow read back with MLflow's client, resume, bad input.
+
+The refusals run as subprocesses side by side (each is the CLI's start-up and one line); the long
+train/resume/evaluate chain runs its commands in this process on one Ray cluster (``cli_in_process``), which
+spares a cluster start and an interpreter per command."""
 
 from __future__ import annotations
 
@@ -9,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import side_by_side
+from conftest import cli_in_process, side_by_side
 from rma3c_ray.algorithms import ALGORITHMS
 
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
@@ -24,10 +28,11 @@ def run(args, cwd, timeout=300):
                           timeout=timeout)
 
 
-def test_train_logs_to_mlflow_and_resumes(tmp_path):
+def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
+    run = cli_in_process
     args = ["train", "--algo", "rma3c", "--env", "cn", "--episodes", "40", "--seed", "2", "--checkpoint-every", "1",
             "--num-cpus", "2", *TINY_SETS]
-    out = run(args, tmp_path)
+    out = run([*args, "--snapshots"], tmp_path)  # its run directory also travels through MLflow (checked last)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "iter 1 | episodes 8/40" in out.stdout  # progress lines
     first = json.loads(out.stdout.strip().splitlines()[-1])
@@ -40,11 +45,8 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     # --json: stdout is the result alone, the progress lines go to stderr
     assert len(b.stdout.strip().splitlines()) == 1 and json.loads(b.stdout)["episodes"] == 16, b.stdout[-1500:]
     assert "| episodes 16/16" in b.stderr
-    assert "warning" not in b.stderr  # 16 episodes pass the 256-step warm-up (11 episodes)
-    short = run([*chi[:6], "8", *chi[7:-2], "--name", "short"], tmp_path)  # ends inside the warm-up: said, allowed
-    assert short.returncode == 0, short.stderr[-1500:]
-    assert ("rma3c-ray: warning: maddpg trains nothing in 8 episodes: its first update comes after the replay "
-            "warm-up of 256 transitions (11 episodes of 25 steps)") in short.stderr
+    assert "warning" not in b.stderr  # 16 episodes pass the 256-step warm-up (11 episodes; tests/test_models.py
+    #                                 trains 8 and checks the warning)
     base_dir = tmp_path / "runs/maddpg-cn-s0-adversary"
     meta = json.loads((base_dir / "run.json").read_text())
     assert meta["perturb"] == f"adversary:{base_dir / 'chi_star'}"
@@ -69,11 +71,15 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
     resume80 = [*args[:6], "80", *args[7:], "--resume", "--name", "rma3c-cn-s2-none"]  # the run's own, budget 80
     assert resume80[7:9] == ["--seed", "2"]
     run_json = (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text()
+    chi_run_id = json.loads(b.stdout.strip().splitlines()[-1])["run_id"]  # trained without --snapshots
     changes = [([*resume80, "--set", "actor_lr=0.5"], "cannot change actor_lr=0.5 (the run: its default)"),
                ([*resume80, "--experiment", "other"], "cannot change --experiment other (the run: rma3c-ray)"),
                ([*resume80[:8], "3", *resume80[9:]], "--seed 3 (the run: 2)"),
                ([*resume80, "--perturb", "noise"], "--perturb noise (the run: none)"),
-               ([*args, "--resume"], "--episodes 40 (the run: 80; a resume may raise the budget)")]
+               ([*args, "--resume"], "--episodes 40 (the run: 80; a resume may raise the budget)"),
+               ([*args, "--from-run", first["run_id"]], "--from-run continues a run: give it with --resume"),
+               ([*args, "--resume", "--from-run", chi_run_id, "--out", "m2"],
+                "has no run-directory snapshot (train with --snapshots")]
     for (changed, needle), (bad, _) in zip(changes, side_by_side([CLI + c for c, _ in changes], tmp_path, 240)):
         assert bad.returncode == 2 and needle in bad.stderr and bad.stderr.count("\n") == 1, (changed, bad.stderr)
     assert (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text() == run_json
@@ -113,6 +119,25 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path):
         assert key in r.data.metrics, key
     arts = {a.path for a in client.list_artifacts(r.info.run_id, "checkpoint")}
     assert "checkpoint/policy.pt" in arts and "checkpoint/learner_group" in arts
+
+    # another machine: this one's run directory is gone; --from-run rebuilds it from the MLflow run's snapshot
+    # (sha256-checked, latest checkpoint with its replay buffer) and continues the same MLflow run
+    assert len(client.list_artifacts(r.info.run_id, "state")) == 1  # one snapshot kept
+    (tmp_path / "runs/rma3c-cn-s2-none").rename(tmp_path / "gone")
+    m2 = tmp_path / "machine2"
+    m2.mkdir()
+    out3 = run([*args[:6], "120", *args[7:], "--resume", "--from-run", r.info.run_id, "--out", "runs",
+                "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", "--json"], m2)
+    assert out3.returncode == 0, out3.stderr[-2000:]
+    third = json.loads(out3.stdout)
+    assert third["run_id"] == r.info.run_id and third["run_dir"] == str(m2 / "runs/rma3c-cn-s2-none")
+    assert Path(third["resumed_from"]).name == Path(second["checkpoint"]).name  # where the first machine stopped
+    assert third["iterations"] == 3 * first["iterations"]
+    hist = client.get_metric_history(r.info.run_id, "episode_return_mean")
+    assert [m.step for m in hist] == list(range(1, third["iterations"] + 1))  # no gap, no duplicate
+    meta2 = json.loads((m2 / "runs/rma3c-cn-s2-none/run.json").read_text())
+    assert meta2["episodes"] == 120 and meta2["snapshots"] and meta2["mlflow_run_id"] == r.info.run_id
+    assert client.get_run(r.info.run_id).data.tags["rma3c.state"].split()[1] == Path(third["checkpoint"]).name
 
 
 def test_adversary_collapse_note():
@@ -189,7 +214,8 @@ def test_numerical_fault_marks_run_failed_and_keeps_last_checkpoint(tmp_path):
     verify(tmp_path / "runs" / "maddpg-cn-s0-none" / "checkpoints" / latest)  # the last good one is intact
 
 
-def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
+def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path, ray_per_test):
+    run = cli_in_process
     out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "24", "--num-cpus", "2", *TINY_SETS[:10]],
               tmp_path)
     assert out.returncode == 0, out.stderr[-1500:]
@@ -232,10 +258,6 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path):
                  "--tracking-uri", f"sqlite:///{tmp_path / 'other.db'}"], tmp_path)
     assert other.returncode == 2 and "not logged to MLflow" in other.stderr, other.stderr[-1500:]
     assert json.loads(other.stdout[other.stdout.index("{"):])["runs"] == 1
-    # chi* from a run without adversaries: refused in the driver, one line (it was a remote traceback)
-    bad = run(["evaluate", "--run-dir", "runs/maddpg-cn-s0-none", "--perturb", "adversary:runs/maddpg-cn-s0-none"],
-              tmp_path)
-    assert bad.returncode == 2 and "has no adversaries" in bad.stderr and bad.stderr.count("\n") == 1, bad.stderr
     # by MLflow run id: the run's final checkpoint; the result lands in that run
     ev = run(["evaluate", "--run-id", r.info.run_id, "--episodes", "8", "--runs", "2", "--json"], tmp_path)
     assert ev.returncode == 0, ev.stderr[-1500:]

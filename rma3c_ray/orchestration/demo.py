@@ -1,8 +1,9 @@
 """``rma3c-ray demo``: the README's main job on embedded defaults (local Ray, sqlite MLflow).
 
 Runs the demo sweep (``rma3c_ray/orchestration/sweep/demo.yaml``: RMA3C and MADDPG on cn, 3 seeds, MADDPG trained w/ N and
-w/ chi*, everything tested clean / under N / under chi*), writes the report, and prints the command that opens
-the MLflow UI on the runs. Rerunning it continues (or just re-reports) the same sweep.
+w/ chi*, everything tested clean / under N / under chi*), writes the report, prints its tables and which
+methods clearly beat a uniformly random policy, and the command that opens the MLflow UI on the runs.
+Rerunning it continues (or just re-reports) the same sweep.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ DEMO_SPEC = Path(__file__).parent / "sweep" / "demo.yaml"
 
 
 def add_demo_parser(sub) -> None:
-    p = sub.add_parser("demo", help="small RMA3C vs MADDPG sweep on cn + report (a few minutes on 2 cores)")
+    p = sub.add_parser("demo", help="small RMA3C vs MADDPG sweep on cn + report (about 6 minutes on 2 cores)")
     p.add_argument("--out", default="sweeps_out", help="parent of the sweep's output directory")
     p.add_argument("--tracking-uri", default=None,
                    help="MLflow store (default sqlite:///mlflow.db; a continued demo: its own)")
@@ -44,12 +45,18 @@ def _cmd_demo(a) -> int:
         md = sweep_dir / "report" / f"{table}.md"
         if md.is_file():
             print(md.read_text(), flush=True)
-    for k, v in json.loads((sweep_dir / "report" / "summary.json").read_text()).get("random_policy", {}).items():
+    rep_summary = json.loads((sweep_dir / "report" / "summary.json").read_text())
+    for k, v in rep_summary.get("random_policy", {}).items():
         print(f"reference: a uniformly random policy on {k}: {v['mean']:.2f} +- {v['std']:.2f}", flush=True)
+    vs_random = sweep_dir / "report" / "vs_random.md"
+    if vs_random.is_file():
+        print(vs_random.read_text(), flush=True)
+    learned = sorted({f"{r['method']} ({r['evaluation']})" for r in rep_summary.get("vs_random", [])
+                      if r["clearly_above"]})
     total = time.time() - t0
     print(f"== demo done in {total:.0f} s. Report: {sweep_dir / 'report' / 'report.md'} "
           f"({len(rep['files'])} files, also logged to the sweep's parent MLflow run)", flush=True)
     print(f"== open the MLflow UI on these runs:  rma3c-ray ui --tracking-uri {summary['tracking_uri']}", flush=True)
     print(json.dumps({"status": summary["status"], "seconds": total, "sweep_seconds": summary["seconds"],
-                      "dir": str(sweep_dir)}), flush=True)
+                      "dir": str(sweep_dir), "clearly_above_random": learned}), flush=True)
     return 0 if summary["status"] == "FINISHED" else 1

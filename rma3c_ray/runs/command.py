@@ -34,6 +34,13 @@ def add_train_parser(sub) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue the run in the run directory (its seed, perturbation and settings come from "
                         "run.json; --episodes may raise its budget)")
+    p.add_argument("--snapshots", action="store_true",
+                   help="after every checkpoint, upload the run directory (latest checkpoint with its replay buffer) "
+                        "to the MLflow run, so that --resume --from-run continues it on another machine; needs an "
+                        "artifact store that machine reaches (an mlflow server); a resumed run keeps doing it")
+    p.add_argument("--from-run", metavar="RUN_ID", default=None,
+                   help="with --resume: rebuild the run directory under --out from that MLflow run's latest "
+                        "snapshot (see --snapshots) and continue the run (the same MLflow run)")
     p.add_argument("--num-cpus", type=int, default=None)
     p.add_argument("--address", default=None, help="Ray address (default: start a local cluster)")
     p.add_argument("--quiet", action="store_true")
@@ -53,7 +60,8 @@ def _cmd_train(a) -> int:
     args = TrainArgs(algo=a.algo, env=a.env, episodes=a.episodes, seed=seed, perturb=perturb,
                      config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
                      experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,
-                     resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet)
+                     resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet,
+                     mlflow_state=a.snapshots, from_run=a.from_run)
     try:
         summary = train(args)
     except NumericalFault as e:

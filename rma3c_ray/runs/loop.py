@@ -122,8 +122,9 @@ def _continue_mlflow_run(client, args: TrainArgs, run_dir: RunDir, meta: dict, r
                         f"{str(e).strip().splitlines()[0][:160]}") from None
     mlflow.start_run(run_id=run_id)
     mlflow.set_tags({"resumed_from": resumed_from or "scratch", **owner_tags()})
-    if args.episodes != meta["episodes"]:  # the raised budget is the run's from now on
-        run_dir.write_meta({**meta, "episodes": args.episodes})
+    if args.episodes != meta["episodes"] or (args.mlflow_state and not meta.get("snapshots")):
+        run_dir.write_meta({**meta, "episodes": args.episodes,  # the raised budget is the run's from now on
+                            **({"snapshots": True} if args.mlflow_state else {})})
     if "failure_reason" in run.data.tags:  # set by a command that found the killed process gone
         mlflow.delete_tag("failure_reason")
 
@@ -141,7 +142,7 @@ def _start_mlflow_run(args: TrainArgs, run_dir: RunDir, exp_id: str, settings: d
                         **({"perturb_source": source} if source else {}),
                         "episodes": args.episodes, "settings": settings,
                         "mlflow_run_id": run.info.run_id, "tracking_uri": redact(args.tracking_uri),
-                        "experiment": args.experiment})
+                        "experiment": args.experiment, **({"snapshots": True} if args.mlflow_state else {})})
 
 
 # ------------------------------------------------------------------------------------------ the loop

@@ -36,6 +36,7 @@ class TrainArgs:
     parent_run_id: str | None = None
     on_iteration: object = None  # callable(family_metrics) after every iteration (sweeps report progress)
     mlflow_state: bool = False  # snapshot the run directory into its MLflow run (no shared FS: runs.transport)
+    from_run: str | None = None  # resume: rebuild the run directory from this MLflow run's snapshot first
 
     def run_name(self) -> str:
         tag = (self.perturb or "none").split(":")[0]

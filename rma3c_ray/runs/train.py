@@ -15,7 +15,8 @@ from rma3c_ray.runs.loop import run_training
 from rma3c_ray.runs.resume import refuse_changes_on_resume
 from rma3c_ray.runs.rundir import RunDir, ensure_writable
 from rma3c_ray.runs.settings import TrainArgs, build_config, given_settings, parse_overrides
-from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT, absolute_uri, default_tracking_uri, export_secret, reveal
+from rma3c_ray.runs.tracking import (DEFAULT_EXPERIMENT, absolute_uri, check_tracking_server, default_tracking_uri,
+                                     export_secret, redact, reveal)
 
 # Still imported from here by modules outside the runs layer; their home is runs.settings / runs.rundir.
 _parse_overrides = parse_overrides
@@ -30,6 +31,10 @@ def train(args: TrainArgs) -> dict:
         raise UserError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
     if args.name is not None and safe_name(args.name) is None:  # it becomes a directory under --out
         raise UserError(f"--name must be letters, digits, '_', '-' or '.' (not first), at most 128, got {args.name!r}")
+    if args.from_run is not None:
+        if not args.resume:
+            raise UserError("--from-run continues a run: give it with --resume")
+        _fetch_run_dir(args)
     run_dir = RunDir(Path(args.out).resolve() / args.run_name())
     if args.resume:
         meta = _take_the_runs_own(args, run_dir)
@@ -53,12 +58,51 @@ def _take_the_runs_own(args: TrainArgs, run_dir: RunDir) -> dict:
         raise UserError(f"nothing to resume at {run_dir.root} (no run.json); start without --resume")
     meta = run_dir.read_meta()
     refuse_changes_on_resume(args, meta, run_dir.root.name)
+    args.mlflow_state = args.mlflow_state or bool(meta.get("snapshots"))  # a run with snapshots keeps taking them
     args.algo, args.env, args.seed, args.perturb = meta["algo"], meta["env"], meta["seed"], meta["perturb"]
     # the run's own MLflow store and experiment (a resume from elsewhere used to open ./mlflow.db)
     args.tracking_uri = reveal(meta["tracking_uri"]) if meta.get("tracking_uri") else args.tracking_uri
     args.experiment = meta.get("experiment") or args.experiment
     args.episodes = max(args.episodes, meta["episodes"]) if args.episodes else meta["episodes"]
     return meta
+
+
+def _fetch_run_dir(args: TrainArgs) -> None:
+    """``--resume --from-run ID``: the run directory of MLflow run ID under --out (named --name, else the run's
+    name), rebuilt from the run's latest snapshot (``runs.transport``). A directory here that holds the same run
+    at the snapshot's checkpoint or later is used as it is (the fast path); one holding another run is refused."""
+    from mlflow.tracking import MlflowClient
+
+    from rma3c_ray.runs.transport import STATE_TAG, download_run_dir
+
+    uri = absolute_uri(reveal(args.tracking_uri) if args.tracking_uri else default_tracking_uri())
+    check_tracking_server(uri)
+    try:
+        run = MlflowClient(uri).get_run(args.from_run)
+    except Exception as e:  # noqa: BLE001 - unknown id, unusable store
+        raise UserError(f"no MLflow run {args.from_run!r} in {redact(uri)}: "
+                        f"{str(e).strip().splitlines()[0][:160]}") from None
+    tag = run.data.tags.get(STATE_TAG)
+    if not tag:
+        raise UserError(f"MLflow run {args.from_run} has no run-directory snapshot (train with --snapshots "
+                        "to continue a run on another machine)")
+    args.name = args.name or run.info.run_name
+    if safe_name(args.name) is None:
+        raise UserError(f"MLflow run {args.from_run} is named {args.name!r}, not a directory name; pass --name")
+    run_dir = RunDir(Path(args.out).resolve() / args.name)
+    if run_dir.meta_file.exists():
+        here = run_dir.read_meta().get("mlflow_run_id")
+        if here != args.from_run:
+            raise UserError(f"{run_dir.root} holds another run (MLflow run {here}); pass another --out or --name")
+        latest = run_dir.latest()
+        if latest is not None and latest.name >= tag.split()[1]:
+            return  # this machine's directory is as far as the snapshot (names ckpt_<iteration>: they sort)
+        with run_dir.lock():  # refused while a live process trains it; the rebuild below replaces it
+            pass
+    ensure_writable(run_dir.root.parent, "--out directory")
+    download_run_dir(MlflowClient(uri), run, run_dir)
+    run_dir.write_meta({**run_dir.read_meta(), "tracking_uri": redact(uri), "snapshots": True})  # the store it came
+    #                                                                      from; it travels on with snapshots
 
 
 def _start_new(args: TrainArgs, run_dir: RunDir) -> dict:

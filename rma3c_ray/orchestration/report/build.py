@@ -97,11 +97,16 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
         _write(out / "results.csv", tables.results_csv(grid), files, log)
     plot_files = _write_plots(grid, out, log, {v["task"]: v["mean"] for v in random.values()})
     files += plot_files
+    vs_random = tables.vs_random_rows(grid, {v["task"]: v for v in random.values()})
+    if vs_random:
+        for ext, text in (("md", tables.vs_random_md(vs_random)), ("csv", tables.vs_random_csv(vs_random))):
+            _write(out / f"{tables.VS_RANDOM_NAME}.{ext}", text, files, log)
 
     summary = _summary(sweep, uri, data, grid, trials, stat_rows, table_info, plot_files)
     summary["random_policy"] = random
+    summary["vs_random"] = vs_random
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out, robust_md)
-    report_md += _random_md(summary["random_policy"])
+    report_md += _random_md(summary["random_policy"]) + ("\n" + tables.vs_random_md(vs_random) if vs_random else "")
     _write(out / "report.md", report_md, files, log)
     records = trial_records(sweep, uri, data)
     _write(out / RECORDS_FILE, json.dumps(_jsonable(records)) + "\n", files, log)

@@ -542,3 +542,67 @@ def results_csv(grid: Grid) -> str:
                             "" if c.episodes_total is None else c.episodes_total,
                             ";".join(str(s) for s in c.seeds)])
     return buf.getvalue()
+
+
+# ------------------------------------------------------------------------------------ against a random policy
+
+VS_RANDOM_NAME = "vs_random"
+VS_RANDOM_EVALS = ("train", "none")  # did it learn at all: its training return and its clean test return
+VS_RANDOM_HEADER = ["group", "task", "d", "evaluation", "method", "n", "mean", "se_seeds", "random_mean",
+                    "random_se", "margin", "se_margin", "clearly_above"]
+
+
+def vs_random_rows(grid: Grid, random: dict) -> list[dict]:
+    """Every method's training and clean test return next to a uniformly random policy's on the same task.
+
+    ``random``: {task: {"mean", "std", "episodes"}}. margin = mean over seeds - random mean; its standard error
+    combines the seeds' (sample std / sqrt(n)) and the random reference's (episode std / sqrt(episodes)), so
+    "clearly above" (margin > 2 standard errors) asks more than the seeds' spread alone. Needs 2+ seeds."""
+    rows = []
+    for rk in grid.rows:
+        ref = random.get(rk[1])
+        if not ref:
+            continue
+        r_se = ref["std"] / math.sqrt(ref["episodes"])
+        for m in grid.methods:
+            for e in VS_RANDOM_EVALS:
+                c = grid.cells.get((rk, m, e))
+                if c is None:
+                    continue
+                se = c.std_seeds / math.sqrt(c.n) if c.n >= 2 else math.nan
+                margin = c.mean - ref["mean"]
+                se_m = math.sqrt(se ** 2 + r_se ** 2) if math.isfinite(se) else math.nan
+                rows.append({"group": rk[0], "task": rk[1], "d": rk[2], "evaluation": e, "method": m, "n": c.n,
+                             "mean": c.mean, "se_seeds": se, "random_mean": ref["mean"], "random_se": r_se,
+                             "margin": margin, "se_margin": se_m,
+                             "clearly_above": bool(math.isfinite(se_m) and margin > 2 * se_m)})
+    return rows
+
+
+def vs_random_md(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    head = ["group", "task", "d", "method", "evaluation", "n", "return", "random policy", "margin (± SE)",
+            "clearly above random"]
+    lines = ["## Compared with a uniformly random policy", "",
+             "| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
+    for r in rows:
+        verdict = "n/a (one seed)" if not math.isfinite(r["se_margin"]) else ("**yes**" if r["clearly_above"] else "no")
+        lines.append("| " + " | ".join([
+            _md_escape(r["group"]), TASK_LABELS.get(r["task"], r["task"]), _fmt_d(r["d"]), md_method(r["method"]),
+            EVAL_LABELS_MD[r["evaluation"]], str(r["n"]), _fmt(r["mean"]), _fmt(r["random_mean"]),
+            f"{r['margin']:+.2f} ± {_fmt(r['se_margin'])}", verdict]) + " |")
+    lines += ["", "margin = mean over seeds - the random policy's mean; SE = sqrt(SE across seeds^2 + SE of the "
+              "random reference^2); clearly above: margin > 2 SE.", ""]
+    return "\n".join(lines)
+
+
+def vs_random_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(VS_RANDOM_HEADER)
+    for r in rows:
+        w.writerow([r["group"], r["task"], _fmt_d(r["d"]), r["evaluation"], r["method"], r["n"], _num(r["mean"]),
+                    _num(r["se_seeds"]), _num(r["random_mean"]), _num(r["random_se"]), _num(r["margin"]),
+                    _num(r["se_margin"]), str(r["clearly_above"]).lower()])
+    return buf.getvalue()
