@@ -2,10 +2,14 @@
 processes), run one after the other from this process. Prints wall times, the ratio, and the largest number
 of trainings / evaluations that ran at once (from the sweep's own summary: trial start/end times).
 
-    python benchmarks/bench_sweep.py [--sweep sweeps/smoke.yaml] [--cpus 1 2] [--quick] [--reuse]
+    python benchmarks/bench_sweep.py [--sweep sweeps/smoke.yaml] [--cpus 1 2] [--quick] [--reuse | --overlap]
 
 ``--reuse``: instead, the sweep on the largest --cpus with Tune's trial actors reused (the default) and with a
 fresh process per job (RMA3C_RAY_TUNE_REUSE_ACTORS=0), one after the other; the ratio is fresh / reused.
+
+``--overlap``: instead, the sweep (default: the demo's) on the largest --cpus with the chi* trainings and the
+first evaluations in one stage (the default) and with the chi* trainings alone (RMA3C_RAY_SWEEP_OVERLAP=0), one
+after the other; the ratio is separate / overlapped.
 
 ``--quick``: a two-trial sweep (MADDPG, 1 seed, tiny budgets) on 1 CPU: a check that it runs, not a measurement.
 """
@@ -34,10 +38,11 @@ eval: {modes: [none], episodes: 4, runs: 1}
 """
 
 
-def run(sweep: Path, cpus: int, reuse: bool = True) -> dict:
+def run(sweep: Path, cpus: int, reuse: bool = True, overlap: bool = True) -> dict:
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        env = {**os.environ, "RMA3C_RAY_TUNE_REUSE_ACTORS": "1" if reuse else "0"}
+        env = {**os.environ, "RMA3C_RAY_TUNE_REUSE_ACTORS": "1" if reuse else "0",
+               "RMA3C_RAY_SWEEP_OVERLAP": "1" if overlap else "0"}
         r = subprocess.run([sys.executable, "-m", "rma3c_ray.cli", "sweep", str(sweep), "--num-cpus", str(cpus),
                             "--out", d, "--tracking-uri", f"sqlite:///{d}/mlflow.db", "--quiet"],
                            capture_output=True, text=True, cwd=d, env=env)
@@ -52,13 +57,15 @@ def run(sweep: Path, cpus: int, reuse: bool = True) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sweep", default=str(ROOT / "sweeps" / "smoke.yaml"))
+    ap.add_argument("--sweep", default=None, help="default sweeps/smoke.yaml; with --overlap the demo's")
     ap.add_argument("--cpus", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--quick", action="store_true", help="a two-trial sweep on 1 CPU: check that it runs")
     ap.add_argument("--reuse", action="store_true", help="reused trial actors vs a fresh process per job")
+    ap.add_argument("--overlap", action="store_true", help="chi* trainings overlapped with evaluations vs alone")
     a = ap.parse_args()
+    demo = ROOT / "rma3c_ray" / "orchestration" / "sweep" / "demo.yaml"
     with tempfile.TemporaryDirectory() as d:
-        sweep = Path(a.sweep).resolve()
+        sweep = Path(a.sweep or (demo if a.overlap else ROOT / "sweeps" / "smoke.yaml")).resolve()
         if a.quick:
             sweep, a.cpus = Path(d) / "quick.yaml", [1]
             sweep.write_text(QUICK_SWEEP)
@@ -67,6 +74,13 @@ def main() -> None:
             fresh, reused = rows[0]["wall_s"], rows[1]["wall_s"]
             print(f"fresh process per job {fresh:.1f} s, reused trial actors {reused:.1f} s: "
                   f"fresh / reused = {fresh / reused:.2f}")
+            print(json.dumps(rows))
+            return
+        if a.overlap:
+            rows = [run(sweep, max(a.cpus), overlap=overlap) for overlap in (False, True)]
+            alone, over = rows[0]["wall_s"], rows[1]["wall_s"]
+            print(f"chi* trainings alone {alone:.1f} s, overlapped with the evaluations {over:.1f} s: "
+                  f"separate / overlapped = {alone / over:.2f}")
             print(json.dumps(rows))
             return
         rows = [run(sweep, c) for c in a.cpus]

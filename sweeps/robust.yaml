@@ -11,9 +11,14 @@
 #   rma3c-ray sweep sweeps/robust.yaml --seeds 2 --out sweeps_out/robust_s2
 #   rma3c-ray report sweeps_out/robust_s2/robust --out docs/results/robust/s2
 #   rma3c-ray report --merge docs/results/robust/s*/trials.json --out docs/results/robust/merged
-# A chunk of some groups (--groups paper,authors) must hold the group of its chi* tests (paper). Done so far:
-# docs/results/robust/s0_paper_authors and s1_paper_authors (seeds 0 and 1, groups paper and authors; merged in
-# docs/results/robust/merged).
+# A chunk of some groups (--groups paper,authors) must hold the group of its chi* tests (paper), or take those
+# adversaries from an earlier chunk's copies: commit them after a paper chunk,
+#   mkdir -p docs/results/robust/chi && cp -r sweeps_out/robust_s2/robust/chi/* docs/results/robust/chi/
+# and run a variant chunk on them (two seeds at once on 2 cores):
+#   rma3c-ray sweep sweeps/robust.yaml --seeds 2,3 --groups variant --chi-from docs/results/robust/chi \
+#     --out sweeps_out/robust_v23
+# Done so far: docs/results/robust/s0_paper_authors and s1_paper_authors (seeds 0 and 1, groups paper and
+# authors; merged in docs/results/robust/merged).
 name: robust
 description: MADDPG and RMA3C (paper, authors' preset, robust variant) on cn at d = 1, 5 seeds, 30k episodes
 algorithms: [rma3c]

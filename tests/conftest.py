@@ -111,7 +111,9 @@ def has_reference_line(img) -> bool:
 
     rgb = img[..., :3]
     neutral = (np.ptp(rgb, axis=-1) < 0.03) & (rgb.mean(-1) > 0.35) & (rgb.mean(-1) < 0.65)
-    return bool(neutral.mean(1).max() >= 0.2 or neutral.mean(0).max() >= 0.2)
+    # a 1-pixel line between two pixel rows is anti-aliased into both, each then half-neutral: pairs count
+    rows, cols = neutral[:-1] | neutral[1:], neutral[:, :-1] | neutral[:, 1:]
+    return bool(rows.mean(1).max() >= 0.2 or cols.mean(0).max() >= 0.2)
 
 
 @pytest.fixture(scope="session")

@@ -34,6 +34,7 @@ def _one_line(e: Exception) -> bool:
        seed=st.one_of(st.integers(-5, 10**6), st.text(max_size=3)),
        perturb=st.sampled_from(["none", "noise", "adversary", "adversary:/nonexistent", "x"]),
        overrides=st.dictionaries(st.sampled_from(KEYS), VALUES, max_size=4))
+@example(algo="maddpg", task="cn", seed=0, perturb="none", overrides={"train_batch_size_per_learner": None})
 def test_build_config_accepts_or_raises_user_error(algo, task, seed, perturb, overrides):
     try:
         cfg = build_config(algo, task, seed, perturb, overrides)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import cli_in_process, side_by_side, tiny_config
+from conftest import cli_in_process, tiny_config
 from rma3c_ray.algorithms import ALGORITHMS
 
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
@@ -136,7 +136,7 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
     assert json.loads(ev.stdout)["runs"] == 1
     assert "test/adversary/mean" in client.get_run(res["run_id"]).data.metrics  # logged to the model's run
 
-    # bad input, one line each (exit 2), side by side: a run without adversaries, an unknown alias, a reserved
+    # bad input, one line each (exit 2): a run without adversaries, an unknown alias, a reserved
     # alias, and a tampered cache (refused, not loaded)
     cached = tmp_path / "cache/models/chi-cn_1/artifacts/policy.pt"
     cached.write_bytes(cached.read_bytes() + b"x")
@@ -148,7 +148,7 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
              "adversary:models:/chi-cn@s0", "--tracking-uri", uri]]
     needles = ["has no logged adversary model", "no registered model 'chi-cn' with alias 'nope'", "reserved",
                "does not match the sha256"]
-    done = side_by_side(cmds, tmp_path, timeout=240)
-    for (p, _), needle in zip(done, needles):
+    for cmd, needle in zip(cmds, needles):
+        p = run(cmd[len(CLI):], tmp_path)
         assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, p.stderr[-1500:]
         assert len(p.stderr.strip().splitlines()) == 1, p.stderr

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -361,7 +362,7 @@ def _tune_trial_processes(cluster) -> list[int]:
             text = (stat.parent / "cmdline").read_bytes().decode(errors="replace")
         except OSError:
             continue
-        if int(rest.split()[1]) in raylets and text.startswith(("ray::ImplicitFunc", "ray::train_job")):
+        if int(rest.split()[1]) in raylets and text.startswith(("ray::ImplicitFunc", "ray::sweep_job")):
             pids.append(int(stat.parent.name))
     return pids
 
@@ -530,6 +531,49 @@ def test_seeds_select_a_chunk_of_the_file(tmp_path, capsys):
     runs = _side_by_side([CLI + ["sweep", str(f), "--check", "--seeds", b] for b in bad], tmp_path, 120)
     for (value, needle), (r, _) in zip(bad.items(), runs):
         assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, (value, r.stderr)
+
+
+def test_a_chunk_takes_chi_star_from_an_earlier_sweeps_copies(demo, tmp_path):
+    """The demo sweep keeps its chi* adversaries under chi/<key>/ (the final policy.pt + manifest); a chunk of
+    another sweep that does not run its chi group takes them with --chi-from, and its baseline trains and is
+    tested against exactly those adversaries. Without them, or with a tampered copy, the chunk is refused in one
+    line before anything runs; a resume cannot switch them."""
+    from rma3c_ray.checkpoints import verify
+
+    chi = demo["sweep"] / "chi"
+    keys = [f"main.rma3c-cn-s{s}-none-d0.25" for s in range(3)]
+    assert sorted(p.name for p in chi.iterdir()) == keys
+    for k in keys:
+        verify(chi / k)
+        final = Path(json.loads((demo["sweep"] / "trials" / k / "done.json").read_text())["checkpoint"])
+        assert (chi / k / "policy.pt").read_bytes() == (final / "policy.pt").read_bytes()
+    f = _write_sweep(tmp_path, name="reuse", seeds=1, d=0.25, episodes=24, chi_group="main",
+                     groups=[{"name": "main", "algorithms": ["rma3c"]}, {"name": "b", "algorithms": ["maddpg"]}],
+                     eval={"modes": ["chi*"], "episodes": 8, "runs": 1})
+    bad = tmp_path / "bad"
+    shutil.copytree(chi, bad)
+    (bad / keys[0] / "policy.pt").write_bytes((bad / keys[0] / "policy.pt").read_bytes() + b"x")
+    cmd = CLI + ["sweep", str(f), "--groups", "b", "--num-cpus", "1"]
+    refused = {"": f"or their adversaries from --chi-from (missing: {keys[0]})",
+               str(bad): "policy.pt does not match its sha256", str(tmp_path / "nope"): "not a directory"}
+    runs = _side_by_side([cmd + (["--chi-from", d] if d else []) for d in refused], tmp_path, 120)
+    for (d, needle), (r, _) in zip(refused.items(), runs):
+        assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, (d, r.stderr)
+    assert not (tmp_path / "sweeps_out").exists()
+    r = subprocess.run(cmd + ["--chi-from", str(chi), "--json"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert json.loads(r.stdout)["status"] == "FINISHED"
+    root, key = tmp_path / "sweeps_out" / "reuse", "b.maddpg-cn-s0-chistar-d0.25"
+    assert json.loads((root / "sweep.json").read_text())["chi_from"] == str(chi)
+    meta = json.loads((root / "trials" / key / "run.json").read_text())
+    assert meta["perturb_source"] == str(chi / keys[0])
+    assert (root / "trials" / key / "chi_star/policy.pt").read_bytes() == (chi / keys[0] / "policy.pt").read_bytes()
+    assert json.loads((root / "eval" / key / "chistar.json").read_text())["perturb"] == f"adversary:{chi / keys[0]}"
+    assert not (root / "chi").exists()  # it trained no chi* of its own
+    r = subprocess.run(cmd + ["--resume", "--chi-from", str(bad)], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and "--chi-from" in r.stderr and "differs" in r.stderr, r.stderr
 
 
 def test_resume_needs_the_same_file_and_a_sweep(tmp_path):

@@ -80,7 +80,8 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
                ([*args, "--from-run", first["run_id"]], "--from-run continues a run: give it with --resume"),
                ([*args, "--resume", "--from-run", chi_run_id, "--out", "m2"],
                 "has no run-directory snapshot (train with --snapshots")]
-    for (changed, needle), (bad, _) in zip(changes, side_by_side([CLI + c for c, _ in changes], tmp_path, 240)):
+    for changed, needle in changes:
+        bad = cli_in_process(changed, tmp_path)
         assert bad.returncode == 2 and needle in bad.stderr and bad.stderr.count("\n") == 1, (changed, bad.stderr)
     assert (tmp_path / "runs/rma3c-cn-s2-none/run.json").read_text() == run_json
     second = json.loads(out2.stdout.strip().splitlines()[-1])
@@ -172,15 +173,19 @@ BAD_TRAIN_INPUT = [
 
 
 def test_train_bad_input(tmp_path):
-    """Each bad input: one line naming it, exit 2, no run written. The cases run side by side (each is the CLI's
-    start-up and a refusal), each in its own directory."""
+    """Each bad input: one line naming it, exit 2, no run written, refused before a Ray cluster starts. The
+    cases run in this process, each in its own directory (a fresh process's start-up adds nothing to a refusal:
+    test_train_bad_yaml_config runs its two as subprocesses)."""
+    import ray
+
     cases, dirs = BAD_TRAIN_INPUT, []
     for i in range(len(cases)):
         (tmp_path / f"c{i}").mkdir()
         (tmp_path / f"c{i}" / "keys.yaml").write_text("yes: 1\n")
         dirs.append(tmp_path / f"c{i}")
-    results = side_by_side([CLI + args for args, _ in cases], dirs, 240)
-    for (args, needle), (out, _), d in zip(cases, results, dirs):
+    results = [cli_in_process(args, d) for (args, _), d in zip(cases, dirs)]
+    assert not ray.is_initialized()
+    for (args, needle), out, d in zip(cases, results, dirs):
         assert out.returncode == 2, (args, out.stderr[-1500:])
         lines = out.stderr.strip().splitlines()
         assert "Traceback" not in out.stderr and len(lines) == 1 and needle in lines[0], (args, out.stderr[-1500:])
@@ -240,7 +245,7 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path, ray_per_test):
     assert quick.returncode == 0 and "not logged to MLflow run" in quick.stderr, quick.stderr[-1500:]
     assert "protocol (2x16; this one: 1x4 d=0.5)" in quick.stderr and "noise: mean" in quick.stdout
     assert client.get_run(r.info.run_id).data.metrics["test/noise/mean"] == pytest.approx(res["mean"])
-    # refused before any work, one line each (side by side): a best-response budget of 0, one inside the
+    # refused before any work, one line each: a best-response budget of 0, one inside the
     # adversary's replay warm-up (it would test against an untrained one), a missing checkpoint, chi* from a run
     # without adversaries (refused in the driver: it was a remote traceback), an unknown MLflow run id
     ev_maddpg = CLI + ["evaluate", "--run-dir", "runs/maddpg-cn-s0-none"]
@@ -250,7 +255,8 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path, ray_per_test):
                (CLI + ["evaluate", "--checkpoint", str(tmp_path / "nope")], "nope"),
                (ev_maddpg + ["--perturb", "adversary:runs/maddpg-cn-s0-none"], "has no adversaries"),
                (CLI + ["evaluate", "--run-id", "0" * 32], "no MLflow run")]
-    for (cmd, needle), (bad, _) in zip(refused, side_by_side([c for c, _ in refused], tmp_path, 240)):
+    for cmd, needle in refused:
+        bad = cli_in_process(cmd[len(CLI):], tmp_path)
         assert bad.returncode == 2 and needle in bad.stderr and "Traceback" not in bad.stderr, (cmd, bad.stderr)
         assert len(bad.stderr.strip().splitlines()) == 1, (cmd, bad.stderr)
     # a store that does not hold the run: one line, exit 2, and the result is still printed (it was lost)

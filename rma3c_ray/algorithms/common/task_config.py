@@ -106,6 +106,8 @@ class TaskSettings:
         for k, v in kwargs.items():
             if k not in self.user_settings():
                 raise UserError(unknown_setting(self.algo_name, k, self.user_settings(), self.SETTING_HINTS))
+            if v is None:  # no setting means "unset": RLlib would quietly put its own default in (a batch of 32)
+                raise UserError(f"{self.algo_name} setting {k}: needs a value, got null")
             setattr(self, k, tuple(v) if k == "hidden" and isinstance(v, list) else v)
         return self
 

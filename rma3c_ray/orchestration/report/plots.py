@@ -61,7 +61,8 @@ def _row_slug(grid: Grid, rk) -> str:
 def _random_line(ax, random: dict | None, task: str, axis: str = "y") -> None:
     """The uniformly random policy's return on ``task`` as a dashed reference line (the floor to clear)."""
     if random and task in random:
-        (ax.axhline if axis == "y" else ax.axvline)(random[task], color="gray", ls="--", lw=1.0,
+        # on top (zorder 5): learning curves sit on it for the whole replay warm-up and would hide it
+        (ax.axhline if axis == "y" else ax.axvline)(random[task], color="gray", ls="--", lw=1.5, zorder=5,
                                                     label="random policy" if axis == "y" else None)
 
 

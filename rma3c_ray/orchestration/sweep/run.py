@@ -1,13 +1,16 @@
 """``rma3c-ray sweep``: run a sweep file's trials on a Ray cluster through Ray Tune, in dependency order.
 
 Stages: (1) every training that depends on nothing (RMA3C, baselines w/o perturbation or w/ N), (2) the
-baselines trained w/ chi* (RMA3C's adversary of the same group/task/seed/d), (3) evaluation of every trained
-policy. Each stage is one Tune run: one Tune trial per pending job with ``cpus_per_trial`` CPUs, so jobs run
-concurrently up to the cluster's capacity and queue beyond it.
+baselines trained w/ chi* (RMA3C's adversary of the same group/task/seed/d) together with the evaluations of
+stage 1's policies (they fill the CPUs a short list of chi* trainings would leave idle), (3) the evaluations
+left. Each stage is one Tune run: one Tune trial per pending job with ``cpus_per_trial`` CPUs, trainings first,
+so jobs run concurrently up to the cluster's capacity and queue beyond it.
 
 Output directory ``<out>/<name>/``: ``sweep.json`` (spec, MLflow ids, trial list), ``trials/<key>/`` (the run
 directory of ``rma3c-ray train``: run.json, checkpoints, ``done.json`` once finished), ``eval/<key>/<mode>.json``
-(one per finished evaluation). Resuming is idempotent: a job whose ``done.json``/eval file exists is skipped, a
+(one per finished evaluation), ``chi/<key>/`` (each finished RMA3C trial that is some trial's chi*: its
+policy.pt and manifest, small enough to commit; a later chunk takes them with ``--chi-from``, so it need not
+train the chi group again). Resuming is idempotent: a job whose ``done.json``/eval file exists is skipped, a
 training with a run.json resumes from its last checkpoint in the same MLflow run, the rest start fresh, so
 every trial ends with exactly one MLflow run.
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -40,6 +44,7 @@ DEFAULT_OUT = "sweeps_out"
 DEFAULT_SCRATCH = os.path.join(tempfile.gettempdir(), "rma3c-ray-scratch")  # --no-shared-fs: on each node
 SWEEP_FILE = "sweep.json"
 DONE_FILE = "done.json"
+CHI_DIR = "chi"  # the sweep's chi* adversaries, one checkpoint-like directory per RMA3C trial key
 
 
 def _write_json(path: Path, obj) -> None:
@@ -159,10 +164,13 @@ def scratch_dir(ctx: dict, key: str, node_id: str) -> Path:
 
 
 # ------------------------------------------------------------------------------------------ jobs (in Tune)
-def _rma3c_checkpoint(sd: SweepDir, t: Trial) -> str:
+def _rma3c_checkpoint(sd: SweepDir, t: Trial, ctx: dict) -> str:
+    """The chi* source of trial ``t``: its chi trial's final checkpoint, else (``--chi-from``) its copy."""
     key = t.chi_key
     done = sd.done(key)
     if done is None:
+        if key in ctx.get("chi_sources", {}):
+            return ctx["chi_sources"][key]
         raise RuntimeError(f"{t.key} needs the adversary of {key}, which has not finished")
     return done["checkpoint"]
 
@@ -204,7 +212,7 @@ def train_job(config: dict, ctx: dict) -> None:
         tune.report({"episodes": t.episodes, "skipped": 1})
         return
     perturb = {"none": "none", "noise": "noise", "chi*-random": f"adversary:random:{t.seed}"}.get(t.train_mode) \
-        or f"adversary:{_rma3c_checkpoint(sd, t)}"
+        or f"adversary:{_rma3c_checkpoint(sd, t, ctx)}"
     node = ray.get_runtime_context().get_node_id()
     tracking_uri = reveal(ctx["tracking_uri"])
     tags = {"rma3c.role": "trial", "group": t.group, "trial": t.key, "train_mode": t.train_mode, "d": f"{t.d:g}",
@@ -283,7 +291,7 @@ def eval_job(config: dict, ctx: dict) -> None:
             if mode in ("none", "noise"):
                 perturb = mode
             elif mode in ("chi*", "noise+chi*"):  # the chi group's RMA3C adversary (RMA3C in its own group: its own)
-                perturb = f"{mode.replace('chi*', 'adversary')}:{_local_policy(_rma3c_checkpoint(sd, t), ctx)}"
+                perturb = f"{mode.replace('chi*', 'adversary')}:{_local_policy(_rma3c_checkpoint(sd, t, ctx), ctx)}"
             elif mode in ("own", "noise+own"):  # the policy's own co-trained adversary (the authors' RMA3C columns)
                 perturb = f"{mode.replace('own', 'adversary')}:{policy}"
             elif mode == "chi*-random":  # a fresh, frozen adversary: what the authors' "w/ chi*" baselines faced
@@ -327,7 +335,7 @@ class _Progress:
                 self.finished = self.failed = 0
 
             def _name(self, trial):
-                return trial.config.get("key", str(trial))
+                return trial.config.get("job", str(trial)).split(":", 1)[-1]
 
             def on_trial_result(self, iteration, trials, trial, result, **info):
                 self.latest[self._name(trial)] = result
@@ -372,28 +380,40 @@ def job_bundles(t: Trial, cpus: float, training: bool) -> list[dict]:
     return bundles
 
 
-def _run_stage(stage: str, fn, keys: list[str], ctx: dict, spec: SweepSpec, quiet: bool) -> None:
+JOBS = {"train": train_job, "eval": eval_job}
+
+
+def sweep_job(config: dict, ctx: dict) -> None:
+    """One Tune trial of a stage: config["job"] = "train:<key>" or "eval:<key>"."""
+    kind, key = config["job"].split(":", 1)
+    JOBS[kind]({"key": key}, ctx)
+
+
+def _run_stage(stage: str, jobs: list[str], ctx: dict, spec: SweepSpec, quiet: bool) -> None:
+    """Run ``jobs`` ("train:<key>" / "eval:<key>", in the order Tune should start them) as one Tune run."""
     from ray import tune
 
-    if not keys:
+    if not jobs:
         return
     if not quiet:
-        print(f"[{stage}] {len(keys)} job(s)", flush=True)
-    bundles = {k: job_bundles(spec.trial(k), spec.cpus_per_trial, training=fn is train_job) for k in keys}
-    trainable = tune.with_resources(tune.with_parameters(fn, ctx=ctx),
-                                    lambda config: tune.PlacementGroupFactory(bundles[config["key"]]))
+        print(f"[{stage}] {len(jobs)} job(s)", flush=True)
+    bundles = {j: job_bundles(spec.trial(j.split(":", 1)[1]), spec.cpus_per_trial, training=j.startswith("train:"))
+               for j in jobs}
+    trainable = tune.with_resources(tune.with_parameters(sweep_job, ctx=ctx),
+                                    lambda config: tune.PlacementGroupFactory(bundles[config["job"]]))
     # A finished job's actor runs the next one: each trial process would otherwise import torch and RLlib again
     # (the demo: 269 s -> 168 s, identical results). RMA3C_RAY_TUNE_REUSE_ACTORS=0: a fresh process per job
     # (benchmarks/bench_sweep.py --reuse compares the two).
     reuse = os.environ.get("RMA3C_RAY_TUNE_REUSE_ACTORS", "1") != "0"
+    run_name = re.sub(r"[^a-z0-9]+", "-", stage)  # "train-chi* + eval" -> train-chi-eval (a directory)
     tuner = tune.Tuner(
         trainable,
-        param_space={"key": tune.grid_search(keys)},
+        param_space={"job": tune.grid_search(jobs)},
         tune_config=tune.TuneConfig(max_concurrent_trials=spec.max_concurrent or 0, reuse_actors=reuse),
         run_config=tune.RunConfig(
-            name=f"{stage}-{int(time.time())}", storage_path=str(Path(ctx["dir"]) / "tune"), verbose=0,
+            name=f"{run_name}-{int(time.time())}", storage_path=str(Path(ctx["dir"]) / "tune"), verbose=0,
             failure_config=tune.FailureConfig(max_failures=1),  # a retry resumes from the trial's checkpoint
-            callbacks=[_Progress(stage, len(keys), quiet)], log_to_file=True))
+            callbacks=[_Progress(stage, len(jobs), quiet)], log_to_file=True))
     tuner.fit()
 
 
@@ -454,12 +474,13 @@ def concurrency(intervals: list[tuple[float, float]]) -> int:
 def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, resume: bool = False,
               tracking_uri: str | None = None, num_cpus: int | None = None, quiet: bool = False,
               seeds: list[int] | None = None, groups: list[str] | None = None, no_shared_fs: bool | None = None,
-              scratch: str | None = None) -> dict:
+              scratch: str | None = None, chi_from: str | None = None) -> dict:
     """Run (or with ``resume`` continue) a sweep file. ``tracking_uri``: default sqlite:///mlflow.db; a resumed
     sweep stays in its own store (another one given is an error). ``seeds`` / ``groups``: run only the trials of
     these seeds and groups (a chunk of the sweep; a resume keeps the chunk it started with). ``no_shared_fs``:
     the jobs keep nothing under ``out`` (which only the driver's machine sees) but work in ``scratch`` on their
-    node and pass everything through MLflow (``MlflowSweepState``); a resume keeps the mode."""
+    node and pass everything through MLflow (``MlflowSweepState``); a resume keeps the mode. ``chi_from``: a
+    directory of chi* copies (an earlier chunk's ``chi/``) for the chi* trials this chunk does not train."""
     spec = load_spec(path)
     sd = SweepDir(Path(out).resolve() / spec.name)
     sweep_file = sd.root / SWEEP_FILE
@@ -475,6 +496,10 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
                 raise UserError(f"the sweep in {sd.root} runs {flag} {_chunk_text(stored.get(flag))}; --{flag} "
                                 f"{_chunk_text(given)} differs (leave it out to resume the same chunk)")
         seeds, groups = stored.get("seeds"), stored.get("groups")
+        if chi_from is not None and str(Path(chi_from).resolve()) != stored.get("chi_from"):
+            raise UserError(f"the sweep in {sd.root} takes chi* from {stored.get('chi_from') or 'its own trials'}; "
+                            f"--chi-from {chi_from} differs (leave it out to resume the same way)")
+        chi_from = stored.get("chi_from")
         if no_shared_fs is not None and no_shared_fs != bool(stored.get("no_shared_fs")):
             raise UserError(f"the sweep in {sd.root} runs {'without' if stored.get('no_shared_fs') else 'with'} a "
                             "shared filesystem; --no-shared-fs cannot change on resume (leave it out)")
@@ -485,10 +510,16 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
         tracking_uri = tracking_uri or reveal(stored["tracking_uri"])  # sweep.json holds no password
     elif stored is not None or (sd.root / "trials").exists():
         raise UserError(f"{sd.root} already holds sweep {spec.name!r}; use --resume, or another --out / name")
-    spec = select_chunk(spec, seeds, groups)
+    if chi_from is not None and no_shared_fs:
+        raise UserError("--chi-from reads files on this machine, which the jobs of a cluster without a shared "
+                        "filesystem cannot see: register the adversaries (rma3c-ray register) or use a shared one")
+    provided = chi_copies(chi_from)
+    spec = select_chunk(spec, seeds, groups, frozenset(provided))
     tracking_uri = absolute_uri(tracking_uri or default_tracking_uri())
     transport = {"no_shared_fs": bool(no_shared_fs),
-                 "scratch": str(Path(scratch or DEFAULT_SCRATCH).resolve()) if no_shared_fs else None}
+                 "scratch": str(Path(scratch or DEFAULT_SCRATCH).resolve()) if no_shared_fs else None,
+                 "chi_from": str(Path(chi_from).resolve()) if chi_from else None,
+                 "chi_sources": _chi_sources(spec, provided)}
     if no_shared_fs and not tracking_uri.startswith(("http://", "https://")):
         raise UserError(f"--no-shared-fs needs an MLflow tracking server (http://host:port) that every node reaches; "
                         f"{redact(tracking_uri)} is not one (its artifacts would stay on the node that wrote them)")
@@ -504,6 +535,44 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
                                  {"seeds": seeds, "groups": groups}, transport)
 
 
+def chi_copies(chi_from: str | None) -> dict[str, str]:
+    """``--chi-from DIR``: {RMA3C trial key: DIR/<key>} for every chi* copy in DIR (as a sweep writes them under
+    ``chi/``: policy.pt + manifest)."""
+    if chi_from is None:
+        return {}
+    root = Path(chi_from).resolve()
+    if not root.is_dir():
+        raise UserError(f"--chi-from {chi_from}: not a directory (give an earlier sweep's {CHI_DIR}/ directory)")
+    from rma3c_ray.perturbation.chi_star import POLICY_FILE
+
+    return {p.name: str(p) for p in sorted(root.iterdir()) if (p / POLICY_FILE).is_file()}
+
+
+def _chi_sources(spec: SweepSpec, provided: dict[str, str]) -> dict[str, str]:
+    """The copies this chunk uses (the chi* trials it does not train itself), each integrity-checked now: a
+    tampered or half-copied one is refused before anything runs."""
+    from rma3c_ray.checkpoints import verify
+
+    keys = {t.key for t in spec.trials}
+    used = {k: provided[k] for k in sorted({t.chi_key for t in spec.trials if t.needs_chi} - keys)}
+    for path in used.values():
+        verify(path)
+    return used
+
+
+def _export_chi(spec: SweepSpec, sd, ctx: dict) -> None:
+    """Copy every finished chi* trial's adversaries (its final policy.pt) to ``<sweep dir>/chi/<key>/`` once.
+    Not without a shared filesystem: there the adversaries are MLflow models already (``rma3c-ray register``)."""
+    if ctx.get("no_shared_fs"):
+        return
+    from rma3c_ray.runs.loop import keep_chi_star  # deferred: torch
+
+    for key in sorted({t.chi_key for t in spec.trials if t.needs_chi}):
+        done, dst = sd.done(key), Path(ctx["dir"]) / CHI_DIR / key
+        if done is not None and not dst.exists():
+            keep_chi_star(_local_policy(done["checkpoint"], ctx), dst)
+
+
 def _chunk_text(values: list | None) -> str:
     return "all" if values is None else ",".join(map(str, values))
 
@@ -512,7 +581,7 @@ def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | 
                       quiet: bool, chunk: dict | None = None, transport: dict | None = None) -> dict:
     import ray
 
-    transport = transport or {"no_shared_fs": False, "scratch": None}
+    transport = transport or {"no_shared_fs": False, "scratch": None, "chi_from": None, "chi_sources": {}}
     exp_id, parent_id = _open_parent_run(spec, out, path, stored, tracking_uri, client, quiet, chunk or {}, transport)
     ctx = {"dir": str(out.root), "name": spec.name, "tracking_uri": redact(tracking_uri),
            "experiment": spec.experiment, "experiment_id": exp_id, "parent_run_id": parent_id,
@@ -560,6 +629,8 @@ def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | No
         tags.update({k: _chunk_text(v) for k, v in chunk.items() if v is not None})
         if (transport or {}).get("no_shared_fs"):
             tags["no_shared_fs"] = "true"
+        if (transport or {}).get("chi_from"):
+            tags["chi_from"] = transport["chi_from"]
         parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}", tags=tags)
         parent_id = parent.info.run_id
         client.log_batch(parent_id, params=_params(spec))
@@ -606,16 +677,25 @@ def _run_stages(spec: SweepSpec, sd, ctx: dict, quiet: bool) -> None:
     """The three stages of the module doc, each with the jobs still pending once the one before has run."""
     if ctx.get("no_shared_fs"):
         _clean_scratch(ctx)
-    first = [t.key for t in spec.trials if t.depends_on is None and sd.done(t.key) is None]
-    _run_stage("train", train_job, first, ctx, spec, quiet)
+    def chi_ready(key: str) -> bool:  # its RMA3C trial finished here, or --chi-from holds its copy
+        return sd.done(key) is not None or key in ctx.get("chi_sources", {})
+
+    def evals() -> list[str]:
+        return [f"eval:{t.key}" for t in spec.trials if sd.done(t.key) is not None and not sd.evals_done(t)
+                and all(chi_ready(t.chi_key) for m in t.eval_modes if m in CHI_MODES)]
+
+    _run_stage("train", [f"train:{t.key}" for t in spec.trials if t.depends_on is None and sd.done(t.key) is None],
+               ctx, spec, quiet)
     sd.refresh()
-    second = [t.key for t in spec.trials if t.depends_on is not None and sd.done(t.key) is None
-              and sd.done(t.depends_on) is not None]
-    _run_stage("train-chi*", train_job, second, ctx, spec, quiet)
+    _export_chi(spec, sd, ctx)
+    second = [f"train:{t.key}" for t in spec.trials if t.depends_on is not None and sd.done(t.key) is None
+              and chi_ready(t.depends_on)]
+    # RMA3C_RAY_SWEEP_OVERLAP=0: the chi* trainings alone (benchmarks/bench_sweep.py --overlap compares the two)
+    overlap = evals() if os.environ.get("RMA3C_RAY_SWEEP_OVERLAP", "1") != "0" else []
+    _run_stage("train-chi* + eval" if second and overlap else "train-chi*" if second else "eval", second + overlap,
+               ctx, spec, quiet)
     sd.refresh()
-    evals = [t.key for t in spec.trials if sd.done(t.key) is not None and not sd.evals_done(t)
-             and all(sd.done(t.chi_key) is not None for m in t.eval_modes if m in CHI_MODES)]
-    _run_stage("eval", eval_job, evals, ctx, spec, quiet)
+    _run_stage("eval", evals(), ctx, spec, quiet)
     if ctx.get("no_shared_fs"):
         _clean_scratch(ctx)
 
@@ -676,6 +756,9 @@ def add_sweep_parser(sub) -> None:
                         "artifact store; cluster/README.md); a --resume keeps the mode")
     p.add_argument("--scratch", default=None,
                    help=f"--no-shared-fs: each node's working directory (default {DEFAULT_SCRATCH})")
+    p.add_argument("--chi-from", metavar="DIR", default=None,
+                   help=f"take chi* for the trials whose chi group this chunk does not run from DIR/<RMA3C trial "
+                        f"key>/ (an earlier chunk's <sweep dir>/{CHI_DIR}/, e.g. committed); a --resume keeps it")
     p.add_argument("--check", action="store_true", help="validate the file and list its trials; run nothing")
     p.add_argument("--quiet", action="store_true")
     add_json_flag(p)
@@ -686,7 +769,7 @@ def _cmd_sweep(a) -> int:
     if a.num_cpus is not None and a.num_cpus < 1:
         raise UserError(f"--num-cpus must be >= 1, got {a.num_cpus}")
     if a.check:
-        spec = select_chunk(load_spec(a.file), a.seeds, a.groups)
+        spec = select_chunk(load_spec(a.file), a.seeds, a.groups, frozenset(chi_copies(a.chi_from)))
         for t in spec.trials:
             print(f"{t.key}: {t.episodes} episodes, eval {', '.join(t.eval_modes)}")
         for what, why in spec.skipped:
@@ -695,7 +778,7 @@ def _cmd_sweep(a) -> int:
         return 0
     summary = run_sweep(a.file, out=a.out, address=a.address, resume=a.resume, tracking_uri=a.tracking_uri,
                         num_cpus=a.num_cpus, quiet=a.quiet, seeds=a.seeds, groups=a.groups,
-                        no_shared_fs=a.no_shared_fs, scratch=a.scratch)
+                        no_shared_fs=a.no_shared_fs, scratch=a.scratch, chi_from=a.chi_from)
     print_result(summary)
     if summary["status"] != "FINISHED":
         print(f"rma3c-ray: error: sweep unfinished: {summary['trainings_failed']} training(s), "

@@ -405,10 +405,12 @@ def _check_best_response_budget(w, field: str, br_episodes: int, settings: dict,
         w.fail(f"{field}.br_episodes", reason)
 
 
-def select_chunk(spec: SweepSpec, seeds: list[int] | None = None, groups: list[str] | None = None) -> SweepSpec:
+def select_chunk(spec: SweepSpec, seeds: list[int] | None = None, groups: list[str] | None = None,
+                 provided: frozenset[str] = frozenset()) -> SweepSpec:
     """The sweep restricted to ``seeds`` and ``groups`` (a chunk of a sweep too long for one sitting; the trial
     keys stay those of the whole sweep, so the chunks' reports merge into its table: ``report --merge``). A
-    chunk must hold the chi group of its chi* tests (they need that group's RMA3C run of the same seed)."""
+    chunk must hold the chi group of its chi* tests (they need that group's RMA3C run of the same seed), unless
+    those RMA3C trials' adversaries are ``provided`` (keys; ``sweep --chi-from``: an earlier chunk's)."""
     trials = spec.trials
     for flag, want, have in (("--seeds", seeds, sorted({t.seed for t in trials})),
                              ("--groups", groups, sorted({t.group for t in trials}, key=str))):
@@ -418,9 +420,11 @@ def select_chunk(spec: SweepSpec, seeds: list[int] | None = None, groups: list[s
                             f"(it has: {','.join(map(str, have))})")
     trials = [t for t in trials if (seeds is None or t.seed in seeds) and (groups is None or t.group in groups)]
     keys = {t.key for t in trials}
-    lacking = sorted({t.chi_group or t.group for t in trials if t.needs_chi and t.chi_key not in keys})
-    if lacking:
-        raise UserError(f"--groups: the chunk's chi* tests need group(s) {','.join(lacking)} in the same chunk")
+    missing = sorted({t.chi_key for t in trials if t.needs_chi and t.chi_key not in keys | provided})
+    if missing:
+        lacking = sorted({k.split(".")[0] for k in missing})
+        raise UserError(f"--groups: the chunk's chi* tests need group(s) {','.join(lacking)} in the same chunk, "
+                        f"or their adversaries from --chi-from (missing: {', '.join(missing)})")
     return replace(spec, trials=trials)
 
 
