@@ -16,6 +16,7 @@ import warnings
 from rma3c_ray import __version__
 from rma3c_ray.argtypes import _RESULTS, positive_int, seed_type
 from rma3c_ray.errors import UserError, redact, redact_log_records
+from rma3c_ray.runs.ray_utils import leave_ray
 
 # The commands' modules are imported inside build_parser and the _cmd_* functions, not here: importing this
 # module stays cheap, and Ray, MLflow, Optuna and torch (seconds of start-up) load only for a command using them.
@@ -156,18 +157,6 @@ def _quiet_libraries() -> None:
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
-def _disconnect_ray() -> None:
-    """After an interrupt: leave Ray now. Otherwise Tune's exit hook asks the GCS to forget its registrations,
-    and when the signal went to the whole process group (a scheduler) the GCS is gone: 60 s of retries, then a
-    C++ error line and exit 1."""
-    ray = sys.modules.get("ray")
-    if ray is not None and ray.is_initialized():
-        try:
-            ray.shutdown()
-        except Exception:  # noqa: BLE001 - leaving anyway
-            pass
-
-
 def _sigterm_as_interrupt() -> None:
     def handler(signum, frame):
         raise KeyboardInterrupt
@@ -201,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("rma3c-ray: interrupted", file=sys.stderr)
-        _disconnect_ray()
+        leave_ray()  # after an interrupt (ray_utils.leave_ray says why)
         return 130
     except OSError as e:  # a file system problem we did not anticipate: still one line, no traceback
         where = f" ({e.filename})" if getattr(e, "filename", None) else ""

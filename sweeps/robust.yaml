@@ -4,8 +4,10 @@
 # "RMA3C w/ N"), under chi* = the adversary of the paper-RMA3C run of the same seed, and under its own
 # best-response adversary (a fresh RMA3C adversary trained 5000 episodes against the frozen policy).
 # Rows: MADDPG and RMA3C as in the paper (config defaults = the paper's table), RMA3C with the authors' preset,
-# and the robust variant: the screen's most robust RMA3C row (sweeps/screen.yaml, "anchorsmooth": the best
-# best-response return of the RMA3C variants over 3 seeds, README).
+# and the robust variant: the screens' most robust RMA3C row that still reads its observations
+# (sweeps/screen.yaml + screen_seeds.yaml, "anchor8pgd20": clean_anchor 0.8, smooth_weight 20 against PGD's
+# worst case of the ball; over 3 seeds at 8k episodes best response -674 against MADDPG's -953, clean -633
+# against -539; README). Its learner round costs 2.28x the paper's (benchmarks/bench_variants.py).
 # A seed of all groups takes about 3 h on 2 cores (an RMA3C training 75 min, its 6 tests + best response
 # ~25 min): run the sweep in chunks, one per sitting, commit each chunk's report, and merge them:
 #   rma3c-ray sweep sweeps/robust.yaml --seeds 2 --out sweeps_out/robust_s2
@@ -38,4 +40,4 @@ checkpoint_every: 20
 groups:
   - {name: paper, algorithms: [maddpg, rma3c]}
   - {name: authors, settings: {preset: authors}}
-  - {name: variant, algo_settings: {rma3c: {clean_anchor: 0.5, smooth_weight: 5.0}}}
+  - {name: variant, algo_settings: {rma3c: {clean_anchor: 0.8, smooth_weight: 20.0, smooth_pgd_steps: 3}}}

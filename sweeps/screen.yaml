@@ -22,3 +22,10 @@ groups:
   - {name: anchorsmooth, algo_settings: {rma3c: {clean_anchor: 0.5, smooth_weight: 5.0}}}
   - {name: anchorsat, algo_settings: {rma3c: {clean_anchor: 0.5, saturation_weight: 0.1}}}
   - {name: anchorramp, algo_settings: {rma3c: {clean_anchor: 0.5, d_ramp_episodes: 5000}}}
+  # smoothness against the worst case of the whole ball (3 PGD steps), not the adversary's move alone
+  - {name: anchorpgd, algo_settings: {rma3c: {clean_anchor: 0.5, smooth_weight: 5.0, smooth_pgd_steps: 3}}}
+  - {name: anchorpgd20, algo_settings: {rma3c: {clean_anchor: 0.5, smooth_weight: 20.0, smooth_pgd_steps: 3}}}
+  - {name: anchor8pgd20, algo_settings: {rma3c: {clean_anchor: 0.8, smooth_weight: 20.0, smooth_pgd_steps: 3}}}
+  - {name: anchorpgd50, algo_settings: {rma3c: {clean_anchor: 0.5, smooth_weight: 50.0, smooth_pgd_steps: 3}}}
+  # k = 1: the actor never sees the adversary's move (only as PGD's start): MADDPG with SA-DDPG's regulariser
+  - {name: cleanpgd20, algo_settings: {rma3c: {clean_anchor: 1.0, smooth_weight: 20.0, smooth_pgd_steps: 3}}}

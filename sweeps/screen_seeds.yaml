@@ -17,3 +17,7 @@ checkpoint_every: 20
 groups:
   - {name: anchorsmooth, algo_settings: {rma3c: {clean_anchor: 0.5, smooth_weight: 5.0}}}
   - {name: maddpg, algorithms: [maddpg], eval: {modes: [none, noise, best-response]}}
+  # the second screen's leaders (smoothness against PGD's worst case of the ball; README):
+  #   --groups anchorpgd50, --groups anchor8pgd20
+  - {name: anchorpgd50, algo_settings: {rma3c: {clean_anchor: 0.5, smooth_weight: 50.0, smooth_pgd_steps: 3}}}
+  - {name: anchor8pgd20, algo_settings: {rma3c: {clean_anchor: 0.8, smooth_weight: 20.0, smooth_pgd_steps: 3}}}

@@ -13,7 +13,7 @@ import torch
 from rma3c_ray.algorithms.common.perturbers import (RANDOM_CHI_HIDDEN, build_perturber, chi_star_state,
                                                     random_adversary_state)
 from rma3c_ray.algorithms.core import JointNets, StackedMLP, UpdateConfig
-from rma3c_ray.algorithms.core.losses import (actor_loss, anchored_actor_loss, saturation_penalty,
+from rma3c_ray.algorithms.core.losses import (actor_loss, anchored_actor_loss, linf_pgd_step, saturation_penalty,
                                               smoothness_penalty)
 from rma3c_ray.algorithms.core.update import make_optimizers
 from rma3c_ray.algorithms.rma3c.robust import RobustRMA3CUpdate
@@ -54,6 +54,38 @@ def test_saturation_penalty_by_hand():
     assert saturation_penalty(chi, mask).item() == pytest.approx(3.5)
 
 
+def test_linf_pgd_step_by_hand():
+    # d = 1, step 0.75: 0.5 + 0.75 -> 1 (clamped), -0.5 - 0.75 -> -1 (clamped), 0.1 + 0.75 = 0.85, a zero
+    # gradient stays at 0.2, the padded coordinate stays 0 whatever its gradient
+    delta = torch.tensor([[[0.5, -0.5, 0.1, 0.2, 0.0]]])
+    grad = torch.tensor([[[3.0, -0.1, 2.0, 0.0, 5.0]]])
+    mask = torch.tensor([[[1.0, 1.0, 1.0, 1.0, 0.0]]])
+    out = linf_pgd_step(delta, grad, 0.75, 1.0, mask)
+    assert torch.allclose(out, torch.tensor([[[1.0, -1.0, 0.85, 0.2, 0.0]]]))
+
+
+def test_worst_smoothness_obs_stays_in_the_ball_and_moves_the_policy_more_than_the_adversary():
+    from rma3c_ray.algorithms.core.update import worst_smoothness_obs
+
+    torch.manual_seed(0)
+    nets = JointNets([6, 4], 5, hidden=(16, 16), adversary=True)  # agent 1 has 2 padded coordinates
+    obs = torch.randn(2, 64, 6) * nets.obs_mask
+    d = 0.5
+    rho = nets.perturb(obs, d)
+    before = [p.detach().clone() for p in nets.actors.parameters()]
+    worst = worst_smoothness_obs(nets, obs, rho, d, steps=3)
+    delta = worst - obs
+    assert not worst.requires_grad and delta.abs().max() <= d + 1e-6
+    assert torch.count_nonzero(delta * (1 - nets.obs_mask)) == 0  # padding untouched
+    assert all(p.grad is None for p in nets.actors.parameters())  # no parameter gradient left behind
+    assert all(torch.equal(a, b) for a, b in zip(before, nets.actors.parameters()))
+    with torch.no_grad():
+        logits_o = nets.actors(obs)
+        moved = smoothness_penalty(logits_o, nets.actors(worst))
+        by_adversary = smoothness_penalty(logits_o, nets.actors(rho))
+    assert (moved > by_adversary).all(), (moved, by_adversary)
+
+
 def test_ramped_budget_by_hand():
     assert ramped_budget(1.0, 250, 1000) == pytest.approx(0.25)
     assert ramped_budget(2.0, 0, 1000) == 0.0
@@ -83,12 +115,21 @@ def test_robust_rule_with_zero_weights_is_the_papers_rule_bit_for_bit():
 
 @pytest.mark.parametrize("kw,metric", [({"clean_anchor": 0.5}, "actor_clean_q_mean"),
                                        ({"smooth_weight": 2.0}, "actor_smoothness"),
+                                       ({"smooth_weight": 2.0, "smooth_pgd_steps": 2}, "actor_smoothness"),
                                        ({"saturation_weight": 0.1}, "adversary_preact_sq")])
 def test_each_robust_term_changes_the_update_and_reports_itself(kw, metric):
     base, _ = _round(RMA3CUpdate)
     moved, m = _round(RobustRMA3CUpdate, **kw)
     assert metric in m and math.isfinite(m[metric])
     assert not torch.equal(base, moved)
+
+
+def test_pgd_moves_the_smoothness_term_off_the_adversarys_point():
+    smooth, _ = _round(RobustRMA3CUpdate, smooth_weight=2.0)
+    pgd, m = _round(RobustRMA3CUpdate, smooth_weight=2.0, smooth_pgd_steps=2)
+    _, m_adv = _round(RobustRMA3CUpdate, smooth_weight=2.0)
+    assert not torch.equal(smooth, pgd)
+    assert m["actor_smoothness"] > m_adv["actor_smoothness"]  # the worst case of the ball is farther
 
 
 def test_clean_anchor_one_trains_the_actor_on_true_observations_only():
@@ -130,6 +171,8 @@ def test_the_learner_picks_the_robust_rule_only_when_a_term_is_on():
     ({"adversary_env_fraction": 0.3}, "must be a whole number of env copies, e.g. 0.25, 0.5, 0.75, 1"),
     ({"adversary_env_fraction": 0}, "adversary_env_fraction must be a number in (0, 1]"),
     ({"d_ramp_episodes": 1.5}, "d_ramp_episodes must be an integer >= 0"),
+    ({"smooth_weight": 1.0, "smooth_pgd_steps": -1}, "smooth_pgd_steps must be an integer >= 0"),
+    ({"smooth_pgd_steps": 3}, "smooth_pgd_steps needs smooth_weight > 0"),
     ({"clean_anchor": 0.5, "simultaneous_gda": True}, "need alternating GDA"),
     ({"init": "xavier"}, "init must be one of torch, glorot"),
     ({"preset": "theirs"}, "unknown preset 'theirs'; choose one of: none, authors"),
@@ -143,8 +186,9 @@ def test_bad_variant_settings_are_one_line_errors(settings, msg):
 
 def test_variant_settings_default_to_the_paper_and_are_logged_as_params():
     cfg = build_config("rma3c", "cn", 0, "none", {})
-    assert (cfg.clean_anchor, cfg.smooth_weight, cfg.saturation_weight, cfg.adversary_env_fraction,
-            cfg.d_ramp_episodes, cfg.preset, cfg.init) == (0.0, 0.0, 0.0, 1.0, 0, "none", "torch")
+    assert (cfg.clean_anchor, cfg.smooth_weight, cfg.smooth_pgd_steps, cfg.saturation_weight,
+            cfg.adversary_env_fraction, cfg.d_ramp_episodes, cfg.preset, cfg.init) == \
+        (0.0, 0.0, 0, 0.0, 1.0, 0, "none", "torch")
     params = config_params(build_config("rma3c", "cn", 0, "none", {"clean_anchor": 0.5, "d_ramp_episodes": 100}))
     assert params["clean_anchor"] == "0.5" and params["d_ramp_episodes"] == "100" and params["preset"] == "none"
 
@@ -228,7 +272,7 @@ def test_noise_then_adversary_is_noise_first_then_chi_on_the_noised_observation(
 # ---- one short training with every variant on (real local Ray) ------------------------------------------------
 @pytest.mark.usefixtures("ray_local")
 def test_every_variant_on_trains_and_the_budget_ramps():
-    cfg = tiny_config("rma3c", clean_anchor=0.5, smooth_weight=1.0, saturation_weight=0.1,
+    cfg = tiny_config("rma3c", clean_anchor=0.5, smooth_weight=1.0, smooth_pgd_steps=2, saturation_weight=0.1,
                       adversary_env_fraction=0.5, d_ramp_episodes=32, preset="authors")
     algo = cfg.build_algo()
     try:

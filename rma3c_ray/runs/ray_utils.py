@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import signal
 import socket
+import sys
 import threading
 
 from rma3c_ray.errors import UserError
@@ -55,3 +56,15 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
             signal.signal(signal.SIGTERM, term)
     for name in ("ray", "ray.rllib", "ray.tune", "ray.train"):  # after init: Ray configures its loggers
         logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def leave_ray() -> None:
+    """Disconnect from Ray if connected (a local cluster this process started stops with it); never raises.
+    Used after an interrupt: Tune's exit hook would otherwise ask a GCS that the signal may have killed too to
+    forget its registrations (60 s of retries, then a C++ error line and exit 1)."""
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        try:
+            ray.shutdown()
+        except Exception:  # noqa: BLE001 - leaving anyway
+            pass

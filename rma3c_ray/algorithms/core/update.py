@@ -39,7 +39,8 @@ from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
 from .losses import (actor_loss, adversary_loss, anchored_actor_loss, clip_grad_norm_per_agent_,
                      clip_grad_norm_per_tensor_, critic_loss, gumbel_softmax, m3ddpg_shift, polyak_,
-                     replace_own_action, sample_uniform, saturation_penalty, smoothness_penalty, td_target)
+                     replace_own_action, sample_uniform, saturation_penalty, smoothness_penalty, td_target,
+                     linf_pgd_step)
 from .nets import JointNets, StackedMLP
 
 __all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "OwnActionCritic", "next_joint_action",
@@ -78,6 +79,8 @@ class UpdateConfig:
     clean_anchor: float = 0.0         # k of ``anchored_actor_loss``: weight of the actor's clean-observation loss
     smooth_weight: float = 0.0        # weight of ``smoothness_penalty`` ||pi(o) - pi(rho)||^2 in the actor loss
     saturation_weight: float = 0.0    # weight of ``saturation_penalty`` mean chi(o)^2 in the adversary loss
+    smooth_pgd_steps: int = 0         # > 0: the smoothness term's rho is the worst case in the ball found by this
+    #                                   many PGD steps from the adversary's (``worst_smoothness_obs``)
 
     def __post_init__(self):
         if not 0.0 <= self.gamma <= 1.0:
@@ -95,6 +98,8 @@ class UpdateConfig:
             raise ValueError(f"clean_anchor must lie in [0, 1], got {self.clean_anchor}")
         if self.smooth_weight < 0 or self.saturation_weight < 0:
             raise ValueError("smooth_weight and saturation_weight must be >= 0")
+        if int(self.smooth_pgd_steps) < 0:
+            raise ValueError(f"smooth_pgd_steps must be >= 0, got {self.smooth_pgd_steps}")
 
 
 class PreparedBatch(NamedTuple):
@@ -267,9 +272,10 @@ def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig,
                       own: OwnActionCritic, generator) -> Metrics:
     """One step of every actor with the robust terms of RMA3C's variants (rho: the adversary's perturbed
     observation, no gradient into it):
-        (1 - k) L(Q(o, GS(pi(rho)))) + k L(Q(o, GS(pi(o)))) + w_s mean_b ||softmax pi(o) - softmax pi(rho)||^2,
+        (1 - k) L(Q(o, GS(pi(rho)))) + k L(Q(o, GS(pi(o)))) + w_s mean_b ||softmax pi(o) - softmax pi(rho_s)||^2,
     L the paper's actor loss (``anchored_actor_loss``, ``smoothness_penalty``; k = ``clean_anchor``, w_s =
-    ``smooth_weight``). The Gumbel draws: rho's first (as ``actor_step``), then o's (only when k > 0)."""
+    ``smooth_weight``); rho_s = rho, or with ``smooth_pgd_steps`` the worst case of the ball around o
+    (``worst_smoothness_obs``). The Gumbel draws: rho's first (as ``actor_step``), then o's (only when k > 0)."""
     k, w_s = float(cfg.clean_anchor), float(cfg.smooth_weight)
     logits_r = nets.actors(rho)
     q_r = own.batch_mean(gumbel_softmax(logits_r, _noise(nets, rho.shape[1], generator)))
@@ -282,13 +288,36 @@ def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig,
     else:
         loss = actor_loss(q_r, logits_r, cfg.logits_reg)
     if w_s > 0:
-        smooth = smoothness_penalty(logits_c, logits_r)
+        logits_s = logits_r
+        if int(cfg.smooth_pgd_steps) > 0:
+            logits_s = nets.actors(worst_smoothness_obs(nets, p.obs, rho, cfg.d, int(cfg.smooth_pgd_steps)))
+        smooth = smoothness_penalty(logits_c, logits_s)
         loss = loss + w_s * smooth
         out["actor_smoothness"] = smooth.detach().mean()
     _zero_grad(nets.actors)
     loss.sum().backward()
     _clip_and_step(opt, nets.actors, cfg)
     return {"actor_loss": loss.detach().mean(), "actor_q_mean": q_r.detach().mean(), **out}
+
+
+def worst_smoothness_obs(nets: JointNets, obs: torch.Tensor, rho: torch.Tensor, d: float, steps: int) -> torch.Tensor:
+    """SA-DDPG's inner maximisation (Zhang et al., NeurIPS 2020): o + delta with delta in the L-inf
+    ball of radius d (real coordinates) that moves the actor's action distribution most,
+    max_delta ||softmax pi(o) - softmax pi(o + delta)||^2, by ``steps`` steps of ``linf_pgd_step`` of size
+    2.5 d / steps (Madry et al.), started from the adversary's own move rho - o. The learned adversary
+    optimises Q, not this distance, and may have collapsed: smoothness against it alone leaves the rest of the
+    ball unguarded. Actors frozen (no parameter gradient); the result carries no graph."""
+    mask = nets.obs_mask
+    with torch.no_grad():
+        p_clean = torch.softmax(nets.actors(obs), dim=-1)
+    delta = (rho - obs).detach()
+    step = 2.5 * d / steps
+    for _ in range(steps):
+        delta.requires_grad_(True)
+        dist = (p_clean - torch.softmax(nets.actors(obs + delta, frozen=True), dim=-1)).pow(2).sum()
+        (grad,) = torch.autograd.grad(dist, delta)
+        delta = linf_pgd_step(delta.detach(), grad, step, d, mask)
+    return obs + delta
 
 
 def penalised_adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, own: OwnActionCritic,

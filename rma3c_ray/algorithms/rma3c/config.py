@@ -19,6 +19,8 @@ class RMA3CConfig(MADDPGConfig):
                                   weight k against (1 - k) Q(o, pi(rho)): keeps the clean policy good;
       smooth_weight 0.0           >= 0: ||pi(o) - pi(rho)||^2 in the actor loss (SA-DDPG): a policy that the
                                   adversary cannot move far;
+      smooth_pgd_steps 0          >= 0, with smooth_weight: that term's rho is the worst case of the whole ball,
+                                  found by this many PGD steps (SA-DDPG's inner max), not the adversary's move;
       saturation_weight 0.0       >= 0: mean chi(o)^2 in the adversary loss: keeps its tanh out of saturation, so
                                   it stays state-dependent instead of freezing into a constant +-d shift;
       adversary_env_fraction 1.0  in (0, 1]: the share of each env runner's env copies that act under the own
@@ -29,8 +31,8 @@ class RMA3CConfig(MADDPGConfig):
 
     algo_name = "rma3c"
     has_adversary = True
-    ROBUST_SETTINGS = ("clean_anchor", "smooth_weight", "saturation_weight", "adversary_env_fraction",
-                       "d_ramp_episodes")
+    ROBUST_SETTINGS = ("clean_anchor", "smooth_weight", "smooth_pgd_steps", "saturation_weight",
+                       "adversary_env_fraction", "d_ramp_episodes")
     SETTINGS = MADDPGConfig.SETTINGS + ("adversary_lr", "gda_steps", "simultaneous_gda", "train_actors") + ROBUST_SETTINGS
 
     def __init__(self, algo_class=None):
@@ -41,6 +43,7 @@ class RMA3CConfig(MADDPGConfig):
         self.train_actors = True
         self.clean_anchor = 0.0
         self.smooth_weight = 0.0
+        self.smooth_pgd_steps = 0
         self.saturation_weight = 0.0
         self.adversary_env_fraction = 1.0
         self.d_ramp_episodes = 0
@@ -51,7 +54,8 @@ class RMA3CConfig(MADDPGConfig):
     def update_kwargs(self) -> dict:
         return {**super().update_kwargs(), "gda_steps": self.gda_steps, "simultaneous_gda": self.simultaneous_gda,
                 "train_actors": self.train_actors, "clean_anchor": float(self.clean_anchor),
-                "smooth_weight": float(self.smooth_weight), "saturation_weight": float(self.saturation_weight)}
+                "smooth_weight": float(self.smooth_weight), "smooth_pgd_steps": self.smooth_pgd_steps,
+                "saturation_weight": float(self.saturation_weight)}
 
     def validate(self) -> None:
         super().validate()
@@ -69,6 +73,11 @@ class RMA3CConfig(MADDPGConfig):
             v = getattr(self, name)
             if not (number(v) and 0.0 <= v < float("inf")):
                 raise UserError(f"{name} must be a finite number >= 0 (0: off), got {v!r}")
+        k = self.smooth_pgd_steps
+        if not (isinstance(k, int) and not isinstance(k, bool) and k >= 0):
+            raise UserError(f"smooth_pgd_steps must be an integer >= 0 (0: off), got {k!r}")
+        if k and not self.smooth_weight:
+            raise UserError("smooth_pgd_steps needs smooth_weight > 0 (it chooses where that term looks)")
         if self.simultaneous_gda and (self.clean_anchor or self.smooth_weight or self.saturation_weight):
             raise UserError("clean_anchor, smooth_weight and saturation_weight need alternating GDA; set "
                             "simultaneous_gda to false")

@@ -6,7 +6,8 @@ d = 1"). The terms below are the single-agent remedies of SA-DRL (Zhang et al., 
 the RMA3C config that is 0 by default; any weight > 0 makes the learner run this rule instead of
 ``RMA3CUpdate`` (``RMA3CTorchLearner.rule_class``), so the paper's RMA3C runs its own rule untouched:
   * ``clean_anchor`` k: the actor also maximises Q on the TRUE observation (``anchored_actor_loss``);
-  * ``smooth_weight``: ||pi(o) - pi(rho)||^2 in the actor loss (``smoothness_penalty``);
+  * ``smooth_weight``: ||pi(o) - pi(rho)||^2 in the actor loss (``smoothness_penalty``), with
+    ``smooth_pgd_steps`` rho the worst case of the ball instead of the adversary's move (``worst_smoothness_obs``);
   * ``saturation_weight``: mean chi(o)^2 in the adversary loss (``saturation_penalty``).
 The pure losses are in ``core/losses.py``, the steps in ``core/update.py`` (``robust_actor_step``,
 ``penalised_adversary_step``). The other two variants are not losses: ``adversary_env_fraction`` (env copies

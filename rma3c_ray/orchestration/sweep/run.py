@@ -30,7 +30,7 @@ from rma3c_ray.argtypes import add_json_flag, name_list, print_result, seed_list
 from rma3c_ray.errors import UserError, redact_log_records
 from rma3c_ray.orchestration.sweep.spec import (CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec,
                                                 select_chunk)
-from rma3c_ray.runs.ray_utils import init_ray
+from rma3c_ray.runs.ray_utils import init_ray, leave_ray
 from rma3c_ray.runs.rundir import RunDir, ensure_writable, lock_dir
 from rma3c_ray.runs.settings import TrainArgs, build_config
 from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, TRACKING_ENV, absolute_uri, check_tracking_server,
@@ -444,21 +444,31 @@ def _close_stale_runs(client, sd, spec: SweepSpec, parent_id: str, exp_id: str) 
 
 def _mark_killed(client, sd, spec: SweepSpec, exp_id: str, parent_id: str) -> None:
     """On interrupt: unfinished trial runs become KILLED (resumable with --resume), never stay RUNNING; so does
-    a run a job made in the last moment, before its run directory recorded it."""
+    a run a job made in the last moment, before its run directory recorded it. Ray is left first (a local
+    cluster's workers are gone then), and the store is searched twice: a worker of a remote cluster outlives its
+    driver for a moment, and one caught between creating its run and its first write would be missed once."""
+    leave_ray()
     sd.refresh()
     ids = {sd.run_id(t.key) for t in spec.trials if sd.done(t.key) is None} - {None}
-    try:
-        ids |= {r.info.run_id for r in client.search_runs(
-            [exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and attributes.status = 'RUNNING'")}
-    except Exception:  # noqa: BLE001 - the store went away too: --resume closes them
-        pass
-    for run_id in ids:
-        for attempt in range(5):  # a trial still writing to a sqlite store may hold its lock for a moment
+    closed: set[str] = set()
+    for search in range(2):
+        if search:
+            time.sleep(1.0)
+        for attempt in range(3):  # a trial that was writing to a sqlite store may have held its lock
             try:
-                client.set_terminated(run_id, "KILLED")
+                ids |= {r.info.run_id for r in client.search_runs(
+                    [exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and attributes.status = 'RUNNING'")}
                 break
-            except Exception:  # noqa: BLE001 - given up after the tries: --resume closes it
+            except Exception:  # noqa: BLE001 - the store went away too: --resume closes them
                 time.sleep(0.5 * (attempt + 1))
+        for run_id in ids - closed:
+            for attempt in range(5):
+                try:
+                    client.set_terminated(run_id, "KILLED")
+                    closed.add(run_id)
+                    break
+                except Exception:  # noqa: BLE001 - given up after the tries: --resume closes it
+                    time.sleep(0.5 * (attempt + 1))
 
 
 def concurrency(intervals: list[tuple[float, float]]) -> int:
