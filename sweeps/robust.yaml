@@ -19,8 +19,9 @@
 # and run a variant chunk on them (two seeds at once on 2 cores):
 #   rma3c-ray sweep sweeps/robust.yaml --seeds 2,3 --groups variant --chi-from docs/results/robust/chi \
 #     --out sweeps_out/robust_v23
-# Done so far: docs/results/robust/s0_paper_authors, s1_paper_authors and s2_paper_authors (seeds 0-2, groups
-# paper and authors; merged in docs/results/robust/merged); chi* copies: docs/results/robust/chi/ (seed 2).
+# Done so far: docs/results/robust/s0_paper_authors ... s3_paper_authors (seeds 0-3, groups paper and authors;
+# merged in docs/results/robust/merged); chi* copies: docs/results/robust/chi/ (seeds 2 and 3). Next: the variant
+# chunk of seeds 2,3 (--seeds 2,3 --groups variant --chi-from docs/results/robust/chi), seed 4 of paper,authors.
 name: robust
 description: MADDPG and RMA3C (paper, authors' preset, robust variant) on cn at d = 1, 5 seeds, 30k episodes
 algorithms: [rma3c]

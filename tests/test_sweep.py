@@ -294,19 +294,22 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     # (a finished sweep resumed again runs nothing: tests/test_secrets.py, which resumes one anyway)
 
 
-def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_line(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
+def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_line(tmp_path, sig):
     """While a sweep runs, ``sweep --resume`` of it from another process is refused in one line (before: it ran
     the same trials again, and Tune printed a traceback for each one it found busy). Then a scheduler's stop:
     SIGTERM to the driver and every Ray process it started. The driver says one line and exits 130 within
     seconds, its MLflow runs closed (KILLED, resumable), not RUNNING. (Before: Tune's exit hook retried the dead
-    GCS for 60 s, then a C++ error line and exit 1.)"""
+    GCS for 60 s, then a C++ error line and exit 1.) Ctrl-C (SIGINT to the group) ends the same way (before:
+    Tune's own SIGINT handler ended the stage and the sweep reported its trials FAILED)."""
     _, cmd, p, out = _sweep_caught_mid_training(tmp_path, False, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     assert p.poll() is None, p.stderr.read()
-    second = subprocess.run(cmd + ["--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert second.returncode == 2 and second.stderr.count("\n") == 1 and "is in use" in second.stderr, \
-        second.stderr[-2000:]
-    assert p.poll() is None  # the first driver goes on
-    os.killpg(p.pid, signal.SIGTERM)
+    if sig == signal.SIGTERM:
+        second = subprocess.run(cmd + ["--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        assert second.returncode == 2 and second.stderr.count("\n") == 1 and "is in use" in second.stderr, \
+            second.stderr[-2000:]
+        assert p.poll() is None  # the first driver goes on
+    os.killpg(p.pid, sig)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err[-2000:]
     assert err.strip().splitlines()[-1] == "rma3c-ray: interrupted" and "GCS" not in err, err[-2000:]

@@ -406,6 +406,9 @@ def _run_stage(stage: str, jobs: list[str], ctx: dict, spec: SweepSpec, quiet: b
     # (benchmarks/bench_sweep.py --reuse compares the two).
     reuse = os.environ.get("RMA3C_RAY_TUNE_REUSE_ACTORS", "1") != "0"
     run_name = re.sub(r"[^a-z0-9]+", "-", stage)  # "train-chi* + eval" -> train-chi-eval (a directory)
+    # Ctrl-C must reach the driver as KeyboardInterrupt, like SIGTERM (runs KILLED, one line, exit 130): Tune's
+    # own SIGINT handler would end the stage "gracefully" and the sweep would report its trials FAILED
+    os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = "1"
     tuner = tune.Tuner(
         trainable,
         param_space={"job": tune.grid_search(jobs)},
