@@ -125,9 +125,8 @@ def test_each_robust_term_changes_the_update_and_reports_itself(kw, metric):
 
 
 def test_pgd_moves_the_smoothness_term_off_the_adversarys_point():
-    smooth, _ = _round(RobustRMA3CUpdate, smooth_weight=2.0)
+    smooth, m_adv = _round(RobustRMA3CUpdate, smooth_weight=2.0)
     pgd, m = _round(RobustRMA3CUpdate, smooth_weight=2.0, smooth_pgd_steps=2)
-    _, m_adv = _round(RobustRMA3CUpdate, smooth_weight=2.0)
     assert not torch.equal(smooth, pgd)
     assert m["actor_smoothness"] > m_adv["actor_smoothness"]  # the worst case of the ball is farther
 
