@@ -19,6 +19,8 @@
 # and run a variant chunk on them (two seeds at once on 2 cores):
 #   rma3c-ray sweep sweeps/robust.yaml --seeds 2,3 --groups variant --chi-from docs/results/robust/chi \
 #     --out sweeps_out/robust_v23
+# or, for seeds whose paper chunk kept no copy, train those RMA3C runs again for chi* alone (no tests, not reported):
+#   rma3c-ray sweep sweeps/robust.yaml --seeds 0,1 --groups variant --train-chi --out sweeps_out/robust_v01
 # Done so far: docs/results/robust/s0_paper_authors ... s3_paper_authors (seeds 0-3, groups paper and authors;
 # merged in docs/results/robust/merged); chi* copies: docs/results/robust/chi/ (seeds 2 and 3). Next: the variant
 # chunk of seeds 2,3 (--seeds 2,3 --groups variant --chi-from docs/results/robust/chi), seed 4 of paper,authors.

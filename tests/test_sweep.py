@@ -529,6 +529,10 @@ def test_seeds_select_a_chunk_of_the_file(tmp_path, capsys):
     assert listed == ["paper.maddpg-cn-s0-none-d1", "paper.rma3c-cn-s0-none-d1", "authors.rma3c-cn-s0-none-d1"]
     assert main(["sweep", robust, "--check", "--groups", "authors"]) == 2
     assert "chi* tests need group(s) paper in the same chunk" in capsys.readouterr().err
+    assert main(["sweep", robust, "--check", "--seeds", "0", "--groups", "variant", "--train-chi"]) == 0
+    assert capsys.readouterr().out.splitlines()[:2] == [  # the chi* source first, without tests
+        "paper.rma3c-cn-s0-none-d1: 30000 episodes, for its chi* adversaries only, no tests",
+        "variant.rma3c-cn-s0-none-d1: 30000 episodes, eval none, noise, own, noise+own, chi*, best-response"]
     bad = {"5": "--seeds 5: not in sweep 'chunk' (it has: 0,1,2)", "1,1": "listed twice",
            "0,": "comma-separated seeds", "-1": "a seed must lie in"}
     runs = _side_by_side([CLI + ["sweep", str(f), "--check", "--seeds", b] for b in bad], tmp_path, 120)
@@ -577,6 +581,54 @@ def test_a_chunk_takes_chi_star_from_an_earlier_sweeps_copies(demo, tmp_path):
     r = subprocess.run(cmd + ["--resume", "--chi-from", str(bad)], cwd=tmp_path, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 2 and "--chi-from" in r.stderr and "differs" in r.stderr, r.stderr
+    r = subprocess.run(cmd + ["--resume", "--train-chi"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "started without --train-chi" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_path):
+    """--train-chi: a chunk without its chi group trains that group's RMA3C run of its seed for the adversary
+    alone (no tests; first, so the chi* baseline can train against it), keeps the copy under chi/ for later
+    chunks, and its report holds only the chunk's own trials, so it merges with the chunk that reported the
+    RMA3C run. A resume keeps the flag (test_a_chunk_takes_chi_star...: it cannot be added there)."""
+    import mlflow
+    from rma3c_ray.checkpoints import verify
+
+    f = _write_sweep(tmp_path, name="tc", seeds=1, episodes=24, d=0.25, chi_group="main",
+                     groups=[{"name": "main", "algorithms": ["rma3c"]}, {"name": "b", "algorithms": ["maddpg"]}],
+                     eval={"modes": ["none", "chi*"], "episodes": 8, "runs": 1})
+    chi_key, key = "main.rma3c-cn-s0-none-d0.25", "b.maddpg-cn-s0-chistar-d0.25"
+    r = subprocess.run(CLI + ["sweep", str(f), "--groups", "b", "--train-chi", "--check"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert f"{chi_key}: 24 episodes, for its chi* adversaries only, no tests" in r.stdout.splitlines()
+    r = subprocess.run(CLI + ["sweep", str(f), "--groups", "b", "--train-chi", "--num-cpus", "1", "--json"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert json.loads(r.stdout)["status"] == "FINISHED"
+    root = tmp_path / "sweeps_out" / "tc"
+    record = json.loads((root / "sweep.json").read_text())
+    assert record["train_chi"] is True
+    assert [(t["key"], t["chi_only"], t["eval_modes"]) for t in record["trials"]] == [
+        (chi_key, True, []), (key, False, ["none", "chi*"])]
+    verify(root / "chi" / chi_key)
+    final = Path(json.loads((root / "trials" / chi_key / "done.json").read_text())["checkpoint"])
+    assert (root / "chi" / chi_key / "policy.pt").read_bytes() == (final / "policy.pt").read_bytes()
+    assert not (root / "eval" / chi_key).exists()
+    assert json.loads((root / "eval" / key / "chistar.json").read_text())["perturb"] == f"adversary:{final}"
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    tags = {r.data.tags["trial"]: r.data.tags for r in mlflow.search_runs(
+        experiment_names=[record["experiment"]], output_format="list") if r.data.tags.get("rma3c.role") == "trial"}
+    assert tags[chi_key].get("chi_only") == "true" and "chi_only" not in tags[key]
+    rep = subprocess.run(CLI + ["report", str(root), "--out", str(tmp_path / "report")], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300)
+    assert rep.returncode == 0, rep.stderr[-2000:]
+    records = json.loads((tmp_path / "report" / "trials.json").read_text())
+    assert [x["key"] for x in records["runs"]] == [key] and [x["key"] for x in records["planned"]] == [key]
+    assert records["counts"]["expected"] == 1 and records["counts"]["extra_not_in_sweep_json"] == 0
+    assert records["counts"]["missing_or_unfinished"] == 0 and not records["missing_tests"]
+    r = subprocess.run(CLI + ["sweep", str(f), "--resume"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]  # kept: without it the chunk would be refused (no group main)
 
 
 def test_resume_needs_the_same_file_and_a_sweep(tmp_path):

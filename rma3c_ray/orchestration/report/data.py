@@ -55,6 +55,9 @@ def _read_sweep_json(path: Path) -> dict:
     for i, t in enumerate(data["trials"]):
         if not isinstance(t, dict) or not isinstance(t.get("key"), str):
             raise UserError(f"{path}: trial #{i} must be an object with a string 'key'")
+    # a chunk's chi* sources (sweep --train-chi) have no tests and are reported by the chunk that tested them
+    data["chi_only"] = [t["key"] for t in data["trials"] if t.get("chi_only")]
+    data["trials"] = [t for t in data["trials"] if not t.get("chi_only")]
     return data
 
 
@@ -222,7 +225,8 @@ def read_trials(client, sweep: dict, log=print) -> dict:
     by_key: dict[str, list] = {}
     for r in runs:
         key = r.data.tags.get("trial") or r.info.run_name or r.info.run_id
-        by_key.setdefault(key, []).append(r)
+        if key not in sweep.get("chi_only", ()):
+            by_key.setdefault(key, []).append(r)
 
     trials, missing, skipped, duplicates, missing_tests = [], [], [], 0, []
     for key in list(spec_trials) + sorted(k for k in by_key if k not in spec_trials):

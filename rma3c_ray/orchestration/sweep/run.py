@@ -217,6 +217,8 @@ def train_job(config: dict, ctx: dict) -> None:
     tracking_uri = reveal(ctx["tracking_uri"])
     tags = {"rma3c.role": "trial", "group": t.group, "trial": t.key, "train_mode": t.train_mode, "d": f"{t.d:g}",
             "sweep": ctx["name"], "node_id": node}
+    if t.chi_only:
+        tags["chi_only"] = "true"  # the report leaves it out; the MLflow UI says why it has no tests
     remote = bool(ctx.get("no_shared_fs"))
     if remote:  # a node-local directory, from MLflow; chi* from the RMA3C run's model, fetched here
         run_dir, resume = _fetch_trial_dir(sd, t, ctx, node)
@@ -487,13 +489,14 @@ def concurrency(intervals: list[tuple[float, float]]) -> int:
 def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, resume: bool = False,
               tracking_uri: str | None = None, num_cpus: int | None = None, quiet: bool = False,
               seeds: list[int] | None = None, groups: list[str] | None = None, no_shared_fs: bool | None = None,
-              scratch: str | None = None, chi_from: str | None = None) -> dict:
+              scratch: str | None = None, chi_from: str | None = None, train_chi: bool = False) -> dict:
     """Run (or with ``resume`` continue) a sweep file. ``tracking_uri``: default sqlite:///mlflow.db; a resumed
     sweep stays in its own store (another one given is an error). ``seeds`` / ``groups``: run only the trials of
     these seeds and groups (a chunk of the sweep; a resume keeps the chunk it started with). ``no_shared_fs``:
     the jobs keep nothing under ``out`` (which only the driver's machine sees) but work in ``scratch`` on their
     node and pass everything through MLflow (``MlflowSweepState``); a resume keeps the mode. ``chi_from``: a
-    directory of chi* copies (an earlier chunk's ``chi/``) for the chi* trials this chunk does not train."""
+    directory of chi* copies (an earlier chunk's ``chi/``) for the chi* trials this chunk does not train;
+    ``train_chi``: the chunk trains those itself, for their adversaries only (``select_chunk``)."""
     spec = load_spec(path)
     sd = SweepDir(Path(out).resolve() / spec.name)
     sweep_file = sd.root / SWEEP_FILE
@@ -509,6 +512,10 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
                 raise UserError(f"the sweep in {sd.root} runs {flag} {_chunk_text(stored.get(flag))}; --{flag} "
                                 f"{_chunk_text(given)} differs (leave it out to resume the same chunk)")
         seeds, groups = stored.get("seeds"), stored.get("groups")
+        if train_chi and not stored.get("train_chi"):
+            raise UserError(f"the sweep in {sd.root} was started without --train-chi; it cannot change on resume "
+                            "(leave it out)")
+        train_chi = bool(stored.get("train_chi"))
         if chi_from is not None and str(Path(chi_from).resolve()) != stored.get("chi_from"):
             raise UserError(f"the sweep in {sd.root} takes chi* from {stored.get('chi_from') or 'its own trials'}; "
                             f"--chi-from {chi_from} differs (leave it out to resume the same way)")
@@ -527,7 +534,7 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
         raise UserError("--chi-from reads files on this machine, which the jobs of a cluster without a shared "
                         "filesystem cannot see: register the adversaries (rma3c-ray register) or use a shared one")
     provided = chi_copies(chi_from)
-    spec = select_chunk(spec, seeds, groups, frozenset(provided))
+    spec = select_chunk(spec, seeds, groups, frozenset(provided), train_chi)
     tracking_uri = absolute_uri(tracking_uri or default_tracking_uri())
     transport = {"no_shared_fs": bool(no_shared_fs),
                  "scratch": str(Path(scratch or DEFAULT_SCRATCH).resolve()) if no_shared_fs else None,
@@ -545,7 +552,7 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     with lock_dir(sd.root, f"{sd.root} is in use: another rma3c-ray sweep is running it; wait for it to end or "
                            f"stop it, then --resume"):
         return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet,
-                                 {"seeds": seeds, "groups": groups}, transport)
+                                 {"seeds": seeds, "groups": groups, "train_chi": train_chi or None}, transport)
 
 
 def chi_copies(chi_from: str | None) -> dict[str, str]:
@@ -639,7 +646,7 @@ def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | No
         exp_id = get_or_create_experiment(client, spec.experiment)
         tags = {"rma3c.role": "sweep", "sweep": spec.name, "sweep_file": str(Path(path).resolve())}
         chunk = chunk or {}
-        tags.update({k: _chunk_text(v) for k, v in chunk.items() if v is not None})
+        tags.update({k: "true" if v is True else _chunk_text(v) for k, v in chunk.items() if v is not None})
         if (transport or {}).get("no_shared_fs"):
             tags["no_shared_fs"] = "true"
         if (transport or {}).get("chi_from"):
@@ -651,7 +658,7 @@ def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | No
             "name": spec.name, "experiment": spec.experiment, "experiment_id": exp_id,
             "tracking_uri": redact(tracking_uri), "parent_run_id": parent_id,
             "spec": json.loads(json.dumps(spec.raw, default=str)), "seeds": chunk.get("seeds"),
-            "groups": chunk.get("groups"), **(transport or {}),
+            "groups": chunk.get("groups"), "train_chi": bool(chunk.get("train_chi")), **(transport or {}),
             "trials": [t.to_dict() for t in spec.trials], "skipped": spec.skipped})
         return exp_id, parent_id
     exp_id, parent_id = stored["experiment_id"], stored["parent_run_id"]
@@ -772,6 +779,10 @@ def add_sweep_parser(sub) -> None:
     p.add_argument("--chi-from", metavar="DIR", default=None,
                    help=f"take chi* for the trials whose chi group this chunk does not run from DIR/<RMA3C trial "
                         f"key>/ (an earlier chunk's <sweep dir>/{CHI_DIR}/, e.g. committed); a --resume keeps it")
+    p.add_argument("--train-chi", action="store_true",
+                   help="train the chi* sources this chunk's chi* tests need and --chi-from does not hold (the chi "
+                        "group's RMA3C trials of its seeds), for their adversaries only: no tests, not reported, "
+                        "so the chunk merges with the chunk that reported them; a --resume keeps it")
     p.add_argument("--check", action="store_true", help="validate the file and list its trials; run nothing")
     p.add_argument("--quiet", action="store_true")
     add_json_flag(p)
@@ -782,16 +793,18 @@ def _cmd_sweep(a) -> int:
     if a.num_cpus is not None and a.num_cpus < 1:
         raise UserError(f"--num-cpus must be >= 1, got {a.num_cpus}")
     if a.check:
-        spec = select_chunk(load_spec(a.file), a.seeds, a.groups, frozenset(chi_copies(a.chi_from)))
+        spec = select_chunk(load_spec(a.file), a.seeds, a.groups, frozenset(chi_copies(a.chi_from)), a.train_chi)
         for t in spec.trials:
-            print(f"{t.key}: {t.episodes} episodes, eval {', '.join(t.eval_modes)}")
+            tests = "for its chi* adversaries only, no tests" if t.chi_only else f"eval {', '.join(t.eval_modes)}"
+            print(f"{t.key}: {t.episodes} episodes, {tests}")
         for what, why in spec.skipped:
             print(f"skipped {what}: {why}")
         print(f"{len(spec.trials)} trainings")
         return 0
     summary = run_sweep(a.file, out=a.out, address=a.address, resume=a.resume, tracking_uri=a.tracking_uri,
                         num_cpus=a.num_cpus, quiet=a.quiet, seeds=a.seeds, groups=a.groups,
-                        no_shared_fs=a.no_shared_fs, scratch=a.scratch, chi_from=a.chi_from)
+                        no_shared_fs=a.no_shared_fs, scratch=a.scratch, chi_from=a.chi_from,
+                        train_chi=a.train_chi)
     print_result(summary)
     if summary["status"] != "FINISHED":
         print(f"rma3c-ray: error: sweep unfinished: {summary['trainings_failed']} training(s), "

@@ -94,6 +94,7 @@ class Trial:
     br_episodes: int
     chi_group: str = ""  # the group whose RMA3C trial is this trial's chi* ("": its own group)
     br_settings: dict = dc_field(default_factory=dict)  # RMA3C settings of the best-response adversary's trainer
+    chi_only: bool = False  # trained only as a chunk's chi* source (sweep --train-chi): no tests, not reported
 
     @property
     def chi_key(self) -> str:
@@ -406,11 +407,13 @@ def _check_best_response_budget(w, field: str, br_episodes: int, settings: dict,
 
 
 def select_chunk(spec: SweepSpec, seeds: list[int] | None = None, groups: list[str] | None = None,
-                 provided: frozenset[str] = frozenset()) -> SweepSpec:
+                 provided: frozenset[str] = frozenset(), train_chi: bool = False) -> SweepSpec:
     """The sweep restricted to ``seeds`` and ``groups`` (a chunk of a sweep too long for one sitting; the trial
     keys stay those of the whole sweep, so the chunks' reports merge into its table: ``report --merge``). A
     chunk must hold the chi group of its chi* tests (they need that group's RMA3C run of the same seed), unless
-    those RMA3C trials' adversaries are ``provided`` (keys; ``sweep --chi-from``: an earlier chunk's)."""
+    those RMA3C trials' adversaries are ``provided`` (keys; ``sweep --chi-from``: an earlier chunk's), or
+    ``train_chi``: then the chunk trains those RMA3C trials too, for their adversaries only (``chi_only``: no
+    tests of their own, left out of the report, so a chunk's report never repeats another chunk's trial)."""
     trials = spec.trials
     for flag, want, have in (("--seeds", seeds, sorted({t.seed for t in trials})),
                              ("--groups", groups, sorted({t.group for t in trials}, key=str))):
@@ -421,10 +424,13 @@ def select_chunk(spec: SweepSpec, seeds: list[int] | None = None, groups: list[s
     trials = [t for t in trials if (seeds is None or t.seed in seeds) and (groups is None or t.group in groups)]
     keys = {t.key for t in trials}
     missing = sorted({t.chi_key for t in trials if t.needs_chi and t.chi_key not in keys | provided})
+    if missing and train_chi:  # first in the list: the train stage starts the chi* sources first
+        return replace(spec, trials=[replace(t, eval_modes=(), chi_only=True) for t in spec.trials
+                                     if t.key in missing] + trials)
     if missing:
         lacking = sorted({k.split(".")[0] for k in missing})
         raise UserError(f"--groups: the chunk's chi* tests need group(s) {','.join(lacking)} in the same chunk, "
-                        f"or their adversaries from --chi-from (missing: {', '.join(missing)})")
+                        f"or their adversaries from --chi-from, or --train-chi (missing: {', '.join(missing)})")
     return replace(spec, trials=trials)
 
 
