@@ -589,7 +589,8 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
     """--train-chi: a chunk without its chi group trains that group's RMA3C run of its seed for the adversary
     alone (no tests; first, so the chi* baseline can train against it), keeps the copy under chi/ for later
     chunks, and its report holds only the chunk's own trials, so it merges with the chunk that reported the
-    RMA3C run. A resume keeps the flag (test_a_chunk_takes_chi_star...: it cannot be added there)."""
+    RMA3C run. A resume keeps the flag (test_a_chunk_takes_chi_star...: it cannot be added there) and the
+    sources it trained: a --chi-from directory that holds one of them by then is refused."""
     import mlflow
     from rma3c_ray.checkpoints import verify
 
@@ -601,10 +602,14 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert f"{chi_key}: 24 episodes, for its chi* adversaries only, no tests" in r.stdout.splitlines()
-    r = subprocess.run(CLI + ["sweep", str(f), "--groups", "b", "--train-chi", "--num-cpus", "1", "--json"],
-                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    given = tmp_path / "copies"  # empty for now: the chunk trains its chi* source itself
+    given.mkdir()
+    r = subprocess.run(CLI + ["sweep", str(f), "--groups", "b", "--train-chi", "--chi-from", str(given),
+                              "--num-cpus", "1", "--json"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert json.loads(r.stdout)["status"] == "FINISHED"
+    summary = json.loads(r.stdout)
+    assert summary["status"] == "FINISHED" and "1 of them for their chi* adversaries alone" in r.stderr
+    assert (summary["trainings_done"], summary["chi_only_trainings"], summary["evaluations_done"]) == (2, 1, 1)
     root = tmp_path / "sweeps_out" / "tc"
     record = json.loads((root / "sweep.json").read_text())
     assert record["train_chi"] is True
@@ -613,6 +618,9 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
     verify(root / "chi" / chi_key)
     final = Path(json.loads((root / "trials" / chi_key / "done.json").read_text())["checkpoint"])
     assert (root / "chi" / chi_key / "policy.pt").read_bytes() == (final / "policy.pt").read_bytes()
+    origin = json.loads((root / "chi" / chi_key / "origin.json").read_text())  # a retrained source says so
+    assert origin == {"trial": chi_key, "chi_only": True, "sweep": "tc",
+                      "run_id": json.loads((root / "trials" / chi_key / "run.json").read_text())["mlflow_run_id"]}
     assert not (root / "eval" / chi_key).exists()
     assert json.loads((root / "eval" / key / "chistar.json").read_text())["perturb"] == f"adversary:{final}"
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -625,7 +633,14 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
     records = json.loads((tmp_path / "report" / "trials.json").read_text())
     assert [x["key"] for x in records["runs"]] == [key] and [x["key"] for x in records["planned"]] == [key]
     assert records["counts"]["expected"] == 1 and records["counts"]["extra_not_in_sweep_json"] == 0
+    assert (records["counts"]["runs_found"], records["counts"]["chi_only_left_out"]) == (1, 1)
+    assert "left out: 1 run(s) trained only for their chi" in (tmp_path / "report" / "report.md").read_text()
     assert records["counts"]["missing_or_unfinished"] == 0 and not records["missing_tests"]
+    shutil.copytree(root / "chi" / chi_key, given / chi_key)
+    r = subprocess.run(CLI + ["sweep", str(f), "--resume"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2 and f"it trained chi* for {chi_key} itself, now it would for none" in r.stderr, r.stderr
+    shutil.rmtree(given / chi_key)
     r = subprocess.run(CLI + ["sweep", str(f), "--resume"], cwd=tmp_path, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]  # kept: without it the chunk would be refused (no group main)

@@ -74,16 +74,22 @@ def run_training(args: TrainArgs, run_dir: RunDir, meta: dict | None, settings: 
 
 
 # ------------------------------------------------------------------------------------------ before the loop
-def keep_chi_star(source: str, dst: Path) -> Path:
+ORIGIN_FILE = "origin.json"
+
+
+def keep_chi_star(source: str, dst: Path, origin: dict | None = None) -> Path:
     """Copy the frozen chi* a baseline trains against into its own run directory (policy.pt + manifest, written
     aside and renamed into place). The source checkpoint may go later (its run rotates its checkpoints when it
-    trains on): restarted env runners and ``--resume`` still find the same adversaries."""
+    trains on): restarted env runners and ``--resume`` still find the same adversaries. ``origin``: where the
+    adversaries come from (a sweep's copy: its trial and run), kept as ``origin.json`` under the manifest."""
     src = Path(source)
     src = src / POLICY_FILE if src.is_dir() else src
     tmp = dst.with_name(dst.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     shutil.copy2(src, tmp / POLICY_FILE)
+    if origin is not None:
+        (tmp / ORIGIN_FILE).write_text(json.dumps(origin, indent=1, sort_keys=True))
     write_manifest(tmp)
     shutil.rmtree(dst, ignore_errors=True)
     os.replace(tmp, dst)

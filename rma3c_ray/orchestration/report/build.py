@@ -237,6 +237,9 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
          f"- trials in sweep.json: {c['expected']}; trial runs found in MLflow: {c['runs_found']}",
          f"- used (FINISHED): **{c['finished_used']}**; missing or unfinished (not used): "
          f"**{c['missing_or_unfinished']}**"]
+    if c.get("chi_only_left_out"):
+        L.append(f"- left out: {c['chi_only_left_out']} run(s) trained only for their chi\\* adversaries "
+                 "(`sweep --train-chi`; another chunk reports those trials)")
     if c["extra_not_in_sweep_json"]:
         L.append(f"- trial runs not listed in sweep.json (used if FINISHED): {c['extra_not_in_sweep_json']}")
     if c["duplicate_finished"]:

@@ -223,9 +223,12 @@ def read_trials(client, sweep: dict, log=print) -> dict:
 
     spec_trials = {t["key"]: t for t in sweep["trials"]}
     by_key: dict[str, list] = {}
+    chi_only = 0
     for r in runs:
         key = r.data.tags.get("trial") or r.info.run_name or r.info.run_id
-        if key not in sweep.get("chi_only", ()):
+        if key in sweep.get("chi_only", ()):
+            chi_only += 1
+        else:
             by_key.setdefault(key, []).append(r)
 
     trials, missing, skipped, duplicates, missing_tests = [], [], [], 0, []
@@ -251,7 +254,8 @@ def read_trials(client, sweep: dict, log=print) -> dict:
             k = EVAL_METRIC_KEY.get(mode, mode)
             if f"test/{k}/mean" not in run.data.metrics:
                 missing_tests.append({"key": key, "mode": mode})
-    counts = {"expected": len(spec_trials), "runs_found": len(runs), "finished_used": len(trials),
+    counts = {"expected": len(spec_trials), "runs_found": len(runs) - chi_only, "chi_only_left_out": chi_only,
+              "finished_used": len(trials),
               "tests_missing": len(missing_tests),
               "missing_or_unfinished": len(missing), "extra_not_in_sweep_json": sum(1 for k in by_key
                                                                                      if k not in spec_trials),
@@ -321,7 +325,7 @@ def read_curves(client, trials: list[Trial]) -> int:
 RECORDS_FORMAT = "rma3c-ray trial records 1"
 RECORDS_FILE = "trials.json"
 _COUNT_KEYS = ("expected", "runs_found", "finished_used", "tests_missing", "missing_or_unfinished",
-               "extra_not_in_sweep_json", "duplicate_finished")
+               "extra_not_in_sweep_json", "duplicate_finished", "chi_only_left_out")
 
 
 def _finite(x):

@@ -535,6 +535,13 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
                         "filesystem cannot see: register the adversaries (rma3c-ray register) or use a shared one")
     provided = chi_copies(chi_from)
     spec = select_chunk(spec, seeds, groups, frozenset(provided), train_chi)
+    if resume:  # the chi* sources stay those the chunk started with, whatever --chi-from holds now
+        was = sorted(t["key"] for t in stored.get("trials", []) if t.get("chi_only"))
+        now = sorted(t.key for t in spec.trials if t.chi_only)
+        if was != now:
+            raise UserError(f"--chi-from {chi_from} changed since the sweep in {sd.root} started: it trained chi* "
+                            f"for {', '.join(was) or 'none'} itself, now it would for {', '.join(now) or 'none'}; "
+                            "restore that directory as it was to resume")
     tracking_uri = absolute_uri(tracking_uri or default_tracking_uri())
     transport = {"no_shared_fs": bool(no_shared_fs),
                  "scratch": str(Path(scratch or DEFAULT_SCRATCH).resolve()) if no_shared_fs else None,
@@ -587,10 +594,12 @@ def _export_chi(spec: SweepSpec, sd, ctx: dict) -> None:
         return
     from rma3c_ray.runs.loop import keep_chi_star  # deferred: torch
 
+    chi_only = {t.key for t in spec.trials if t.chi_only}
     for key in sorted({t.chi_key for t in spec.trials if t.needs_chi}):
         done, dst = sd.done(key), Path(ctx["dir"]) / CHI_DIR / key
-        if done is not None and not dst.exists():
-            keep_chi_star(_local_policy(done["checkpoint"], ctx), dst)
+        if done is not None and not dst.exists():  # origin: a retrained source (--train-chi) is told apart
+            keep_chi_star(_local_policy(done["checkpoint"], ctx), dst,
+                          {"trial": key, "run_id": sd.run_id(key), "sweep": ctx["name"], "chi_only": key in chi_only})
 
 
 def _chunk_text(values: list | None) -> str:
@@ -619,7 +628,7 @@ def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | 
         _run_stages(spec, sd, ctx, quiet)
         sd.refresh()
         summary = _summary(sd, spec, time.time() - t0)
-        ok = summary["trainings_done"] == len(spec.trials) and summary["evaluations_done"] == len(spec.trials)
+        ok = summary["trainings_failed"] == 0 and summary["evaluations_missing"] == 0
         status = "FINISHED" if ok else "FAILED"
         client.log_batch(parent_id, metrics=_parent_metrics(summary))
         if not ok:
@@ -671,7 +680,9 @@ def _print_plan(spec: SweepSpec, sd, tracking_uri: str, total_cpus: float) -> No
     n_done = sum(sd.done(t.key) is not None for t in spec.trials)
     where = (f"output {sd.root}" if isinstance(sd, SweepDir) else
              "no shared filesystem: jobs work in node-local scratch, everything through MLflow")
-    print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done), "
+    n_chi = sum(t.chi_only for t in spec.trials)
+    chi = f", {n_chi} of them for their chi* adversaries alone (--train-chi)" if n_chi else ""
+    print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done{chi}), "
           f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs; "
           f"MLflow {redact(tracking_uri)} experiment {spec.experiment!r}; {where}", flush=True)
     for what, why in spec.skipped:
@@ -723,11 +734,13 @@ def _run_stages(spec: SweepSpec, sd, ctx: dict, quiet: bool) -> None:
 def _params(spec: SweepSpec) -> list:
     from mlflow.entities import Param
 
-    algos = sorted({t.algo for t in spec.trials})
-    tasks = sorted({t.task for t in spec.trials})
-    return [Param("trials", str(len(spec.trials))), Param("algorithms", ",".join(algos)),
+    tested = [t for t in spec.trials if not t.chi_only]  # chi*-only sources: their own param
+    algos = sorted({t.algo for t in tested})
+    tasks = sorted({t.task for t in tested})
+    return [Param("trials", str(len(tested))), Param("algorithms", ",".join(algos)),
             Param("tasks", ",".join(tasks)), Param("cpus_per_trial", str(spec.cpus_per_trial)),
-            Param("groups", ",".join(sorted({t.group for t in spec.trials})))]
+            Param("groups", ",".join(sorted({t.group for t in tested}))),
+            Param("chi_only_trainings", str(len(spec.trials) - len(tested)))]
 
 
 def _summary(sd, spec: SweepSpec, seconds: float) -> dict:
@@ -739,9 +752,11 @@ def _summary(sd, spec: SweepSpec, seconds: float) -> dict:
         if rs:
             ev.append((min(r["started"] for r in rs), max(r["ended"] for r in rs)))
     n_done = sum(d is not None for d in done.values())
-    n_eval = sum(sd.evals_done(t) for t in spec.trials)
+    tested = [t for t in spec.trials if not t.chi_only]
+    n_eval = sum(sd.evals_done(t) for t in tested)
     return {"trials": len(spec.trials), "trainings_done": n_done, "trainings_failed": len(spec.trials) - n_done,
-            "evaluations_done": n_eval, "evaluations_missing": len(spec.trials) - n_eval,
+            "chi_only_trainings": len(spec.trials) - len(tested),
+            "evaluations_done": n_eval, "evaluations_missing": len(tested) - n_eval,
             "seconds": seconds, "max_concurrent_trainings": concurrency(intervals),
             "max_concurrent_evaluations": concurrency(ev)}
 
