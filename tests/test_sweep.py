@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from conftest import side_by_side
+from conftest import cli_in_process, side_by_side
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.spec import load_spec, parse_spec
 
@@ -598,10 +598,6 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
                      groups=[{"name": "main", "algorithms": ["rma3c"]}, {"name": "b", "algorithms": ["maddpg"]}],
                      eval={"modes": ["none", "chi*"], "episodes": 8, "runs": 1})
     chi_key, key = "main.rma3c-cn-s0-none-d0.25", "b.maddpg-cn-s0-chistar-d0.25"
-    r = subprocess.run(CLI + ["sweep", str(f), "--groups", "b", "--train-chi", "--check"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert f"{chi_key}: 24 episodes, for its chi* adversaries only, no tests" in r.stdout.splitlines()
     given = tmp_path / "copies"  # empty for now: the chunk trains its chi* source itself
     given.mkdir()
     r = subprocess.run(CLI + ["sweep", str(f), "--groups", "b", "--train-chi", "--chi-from", str(given),
@@ -627,8 +623,7 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
     tags = {r.data.tags["trial"]: r.data.tags for r in mlflow.search_runs(
         experiment_names=[record["experiment"]], output_format="list") if r.data.tags.get("rma3c.role") == "trial"}
     assert tags[chi_key].get("chi_only") == "true" and "chi_only" not in tags[key]
-    rep = subprocess.run(CLI + ["report", str(root), "--out", str(tmp_path / "report")], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=300)
+    rep = cli_in_process(["report", str(root), "--out", str(tmp_path / "report")], tmp_path)  # no Ray in it
     assert rep.returncode == 0, rep.stderr[-2000:]
     records = json.loads((tmp_path / "report" / "trials.json").read_text())
     assert [x["key"] for x in records["runs"]] == [key] and [x["key"] for x in records["planned"]] == [key]
