@@ -238,7 +238,7 @@ def _kill_session(sid: int, timeout: float = 20.0) -> None:
 def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     """SIGKILL the sweep driver while trainings run; --resume finishes every trial with exactly one FINISHED
     MLflow run, keeps the finished ones, continues the interrupted ones from their checkpoints, and never
-    oversubscribes the cluster (4 trainings queue on 1 CPU)."""
+    oversubscribes the cluster (4 trainings queue on 1 CPU); a finished chi* source left its copy in chi/."""
     # caught when one training finished and the next one has written a checkpoint
     f, cmd, p, out = _sweep_caught_mid_training(tmp_path, True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     trials = out / "kt" / "trials"
@@ -250,6 +250,8 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     before = {d.parent.name: json.loads(d.read_text()) for d in trials.glob("*/done.json")}
     interrupted = [d.name for d in trials.glob("*") if (d / "run.json").exists() and not (d / "done.json").exists()]
     assert before and interrupted
+    # a finished RMA3C run's chi* copy is there at once, not only when its stage ends: a chunk cut off keeps it
+    assert sorted(d.name for d in (out / "kt" / "chi").iterdir()) == sorted(k for k in before if ".rma3c-" in k)
     db = tmp_path / "mlflow.db"
     df = _trial_runs(_runs(db, "sweep-kt"))
     assert "RUNNING" in set(df["status"])  # a SIGKILLed driver cannot close its runs: --resume does

@@ -260,6 +260,8 @@ def train_job(config: dict, ctx: dict) -> None:
         sd.client.set_tag(summary["run_id"], DONE_TAG, json.dumps(record))
     else:
         _write_json(run_dir / DONE_FILE, record)
+        if any(u.needs_chi and u.chi_key == t.key for u in (Trial(**d) for d in ctx["trials"].values())):
+            _keep_chi_copy(ctx, t.key, record["checkpoint"], record["run_id"])  # now: a chunk cut off later keeps it
     tune.report({"episodes": summary["episodes"], "done": 1})
 
 
@@ -588,18 +590,27 @@ def _chi_sources(spec: SweepSpec, provided: dict[str, str]) -> dict[str, str]:
 
 
 def _export_chi(spec: SweepSpec, sd, ctx: dict) -> None:
-    """Copy every finished chi* trial's adversaries (its final policy.pt) to ``<sweep dir>/chi/<key>/`` once.
-    Not without a shared filesystem: there the adversaries are MLflow models already (``rma3c-ray register``)."""
+    """Copy every finished chi* trial's adversaries (its final policy.pt) to ``<sweep dir>/chi/<key>/`` once
+    (its training job did, unless a driver before this one ran it). Not without a shared filesystem: there the
+    adversaries are MLflow models already (``rma3c-ray register``)."""
     if ctx.get("no_shared_fs"):
         return
+    for key in sorted({t.chi_key for t in spec.trials if t.needs_chi}):
+        done = sd.done(key)
+        if done is not None:
+            _keep_chi_copy(ctx, key, done["checkpoint"], done["run_id"])
+
+
+def _keep_chi_copy(ctx: dict, key: str, checkpoint: str, run_id: str) -> None:
+    """``<sweep dir>/chi/<key>/`` from the finished chi* trial ``key`` (its training job writes it as it ends,
+    ``_export_chi`` any an older driver left out), once; ``origin.json`` tells a --train-chi source apart."""
     from rma3c_ray.runs.loop import keep_chi_star  # deferred: torch
 
-    chi_only = {t.key for t in spec.trials if t.chi_only}
-    for key in sorted({t.chi_key for t in spec.trials if t.needs_chi}):
-        done, dst = sd.done(key), Path(ctx["dir"]) / CHI_DIR / key
-        if done is not None and not dst.exists():  # origin: a retrained source (--train-chi) is told apart
-            keep_chi_star(_local_policy(done["checkpoint"], ctx), dst,
-                          {"trial": key, "run_id": sd.run_id(key), "sweep": ctx["name"], "chi_only": key in chi_only})
+    dst = Path(ctx["dir"]) / CHI_DIR / key
+    if not dst.exists():
+        origin = {"trial": key, "run_id": run_id, "sweep": ctx["name"],
+                  "chi_only": bool(ctx["trials"].get(key, {}).get("chi_only"))}
+        keep_chi_star(_local_policy(checkpoint, ctx), dst, origin)
 
 
 def _chunk_text(values: list | None) -> str:
