@@ -563,7 +563,7 @@ def test_a_chunk_takes_chi_star_from_an_earlier_sweeps_copies(demo, tmp_path):
     shutil.copytree(chi, bad)
     (bad / keys[0] / "policy.pt").write_bytes((bad / keys[0] / "policy.pt").read_bytes() + b"x")
     cmd = CLI + ["sweep", str(f), "--groups", "b", "--num-cpus", "1"]
-    refused = {"": f"or their adversaries from --chi-from (missing: {keys[0]})",
+    refused = {"": f"or their adversaries from --chi-from, or --train-chi (missing: {keys[0]})",
                str(bad): "policy.pt does not match its sha256", str(tmp_path / "nope"): "not a directory"}
     runs = _side_by_side([cmd + (["--chi-from", d] if d else []) for d in refused], tmp_path, 120)
     for (d, needle), (r, _) in zip(refused.items(), runs):
