@@ -21,9 +21,10 @@
 #     --out sweeps_out/robust_v23
 # or, for seeds whose paper chunk kept no copy, train those RMA3C runs again for chi* alone (no tests, not reported):
 #   rma3c-ray sweep sweeps/robust.yaml --seeds 0,1 --groups variant --train-chi --out sweeps_out/robust_v01
-# Done so far: docs/results/robust/s0_paper_authors ... s3_paper_authors (seeds 0-3, groups paper and authors;
-# merged in docs/results/robust/merged); chi* copies: docs/results/robust/chi/ (seeds 2 and 3). Next: the variant
-# chunk of seeds 2,3 (--seeds 2,3 --groups variant --chi-from docs/results/robust/chi), seed 4 of paper,authors.
+# Done so far: docs/results/robust/s0_paper_authors ... s4_paper_authors (seeds 0-4, groups paper and authors;
+# merged in docs/results/robust/merged); chi* copies: docs/results/robust/chi/ (seeds 2, 3, 4 from their paper
+# chunks; seed 0 retrained with --train-chi). Next: the variant row, e.g. --seeds 2,3 --groups variant --chi-from
+# docs/results/robust/chi, then 4,0, then 1 (with --train-chi: its copy was not kept).
 name: robust
 description: MADDPG and RMA3C (paper, authors' preset, robust variant) on cn at d = 1, 5 seeds, 30k episodes
 algorithms: [rma3c]
