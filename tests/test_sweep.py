@@ -606,7 +606,7 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
                               "--num-cpus", "1", "--json"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     summary = json.loads(r.stdout)
-    assert summary["status"] == "FINISHED" and "1 of them for their chi* adversaries alone" in r.stderr
+    assert summary["status"] == "FINISHED" and "1 of the trainings for their chi* adversaries alone" in r.stderr
     assert (summary["trainings_done"], summary["chi_only_trainings"], summary["evaluations_done"]) == (2, 1, 1)
     root = tmp_path / "sweeps_out" / "tc"
     record = json.loads((root / "sweep.json").read_text())

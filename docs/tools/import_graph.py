@@ -33,7 +33,6 @@ for mod, p in mods.items():
             while t not in mods and "." in t: t = t.rsplit(".", 1)[0]
             if t == mod: continue
             (edges if id(node) in top else deferred)[mod].add(t)
-import json
 print("top-level edges", sum(len(v) for v in edges.values()), "deferred", sum(len(v) for v in deferred.values()))
 # SCC on all edges
 alle = collections.defaultdict(set)

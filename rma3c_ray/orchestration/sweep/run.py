@@ -692,7 +692,7 @@ def _print_plan(spec: SweepSpec, sd, tracking_uri: str, total_cpus: float) -> No
     where = (f"output {sd.root}" if isinstance(sd, SweepDir) else
              "no shared filesystem: jobs work in node-local scratch, everything through MLflow")
     n_chi = sum(t.chi_only for t in spec.trials)
-    chi = f", {n_chi} of them for their chi* adversaries alone (--train-chi)" if n_chi else ""
+    chi = f"; {n_chi} of the trainings for their chi* adversaries alone (--train-chi)" if n_chi else ""
     print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done{chi}), "
           f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs; "
           f"MLflow {redact(tracking_uri)} experiment {spec.experiment!r}; {where}", flush=True)
