@@ -16,7 +16,7 @@ from rma3c_ray.envs import (
     parse_perturb,
     project_linf,
 )
-from rma3c_ray.envs.rollout import random_action
+from rma3c_ray.envs.rollout import idle_action, idle_returns, random_action
 from rma3c_ray.errors import UserError
 
 ALL_TASKS = list(TASKS)
@@ -119,6 +119,35 @@ def test_paper_rewards_match_original_formulas(task):
             expected = _original_rewards(task, env.unwrapped.world)
             got = [rew[a] for a in env.possible_agents]
             np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("task", ALL_TASKS)
+def test_a_team_that_stands_still_stays_put_and_earns_its_start_reward_each_step(task):
+    """idle_action: no force on a team that starts at rest and apart (agents that start overlapping are pushed
+    apart by the contact force, so those starts are left out), so every agent stays where reset put it and each
+    of the 25 steps pays the start state's paper reward: return = 25 x (sum over agents at the start)."""
+    env = make_env(task)
+    checked = 0
+    for seed in range(40):
+        env.reset(seed=seed)
+        world = env.unwrapped.world
+        ags = world.agents
+        if min((_dist(a.state.p_pos, b.state.p_pos) - a.size - b.size for i, a in enumerate(ags)
+                for b in ags[i + 1:]), default=1.0) < 0.05:
+            continue
+        start = [a.state.p_pos.copy() for a in ags]
+        r0 = sum(_original_rewards(task, world))
+        total = 0.0
+        while env.agents:
+            _, rew, _, _, _ = env.step({a: idle_action(env.action_space(a)) for a in env.agents})
+            total += sum(rew.values())
+        assert all(np.allclose(a.state.p_pos, p, rtol=0, atol=1e-12) for a, p in zip(ags, start))
+        assert total == pytest.approx(25 * r0, abs=1e-6)
+        assert idle_returns(task, episodes=1, seed=seed)[0] == pytest.approx(total, abs=1e-9)
+        checked += 1
+        if checked == 2:
+            break
+    assert checked == 2, "fewer than 2 of 40 starts with the agents apart"
 
 
 def test_cn_paper_reward_from_mpe2_terms_and_collisions():

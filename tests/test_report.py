@@ -421,6 +421,11 @@ def test_chunk_records_merge_into_the_whole_sweeps_report(report, tmp_path, caps
         assert _read_csv(out / f"{t}.csv") == _read_csv(report["out"] / f"{t}.csv")
     md = (out / "report.md").read_text()
     assert "merged from 2 chunk report(s)" in md and "missing or unfinished (not used): **3**" in md
+    from rma3c_ray.envs.rollout import idle_returns  # the stand-still reference, computed here independently
+
+    still = json.loads((out / "summary.json").read_text())["stand_still"]["cn (paper rewards)"]
+    assert still["mean"] == pytest.approx(idle_returns("cn", episodes=still["episodes"], seed=0).mean())
+    assert "## Reference: a team that stands still" in md
     merged = json.loads((out / "trials.json").read_text())
     assert sorted(r["key"] for r in merged["runs"]) == sorted(r["key"] for r in whole["runs"])
     capsys.readouterr()

@@ -349,6 +349,12 @@ def test_robustness_table_and_frontier_plot_with_the_random_reference(tmp_path):
     assert csv_text.splitlines()[0].startswith("group,task,d,method,none mean,none std_seeds,none n")
     files = robustness_frontier(grid, tmp_path, random={"cn": -684.0})
     assert [f.name for f in files] == ["frontier_cn.png"] and files[0].stat().st_size > 5000
+    from matplotlib.image import imread
+
+    plain = imread(files[0])
+    (tmp_path / "still").mkdir()
+    marked = imread(robustness_frontier(grid, tmp_path / "still", random={"cn": -684.0}, still={"cn": -660.0})[0])
+    assert plain.shape == marked.shape and (plain != marked).any()  # the stand-still point and its legend entry
 
 
 def test_the_report_keeps_only_the_sweeps_own_tests(tmp_path):

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from rma3c_ray.envs.mpe import MPETask
+from rma3c_ray.envs.rollout import idle_returns
 from rma3c_ray.perturbation.chi_star import load_policy
 
 MOVES = torch.tensor([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=torch.float32)  # u = (a1 - a2, a3 - a4)
@@ -52,12 +53,9 @@ def rollouts(logits, episodes=200, seed=1000):
     return float(np.mean(returns)), torch.cat(seen, 1)
 
 
-def stand_still(episodes=2000, seed=5000):
-    env, returns, still = MPETask("cn", reward_mode="paper", max_cycles=25), [], np.eye(5, dtype=np.float32)[0]
-    for ep in range(episodes):
-        env.reset(seed=seed + ep)
-        returns.append(sum(sum(env.step({a: still for a in env.agents})[1].values()) for _ in range(25)))
-    return float(np.mean(returns)), float(np.std(returns) / np.sqrt(episodes))
+def stand_still(episodes=2000):
+    r = idle_returns("cn", episodes=episodes, seed=0)  # the report's reference: the same, over its 500 episodes
+    return float(r.mean()), float(r.std() / np.sqrt(episodes))
 
 
 def main(paths):

@@ -8,7 +8,7 @@ import math
 import os
 from pathlib import Path
 
-from rma3c_ray.envs.rollout import random_returns
+from rma3c_ray.envs.rollout import idle_returns, random_returns
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import plots, tables
 from rma3c_ray.orchestration.report.data import (RECORDS_FILE, _one_line, merge_records, open_client, read_curves,
@@ -85,6 +85,7 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     log(f"using {c['finished_used']} FINISHED trial runs; {c['missing_or_unfinished']} of the trials missing or "
         f"unfinished; {c['tests_missing']} test evaluation(s) of used trials missing")
     random = random_reference(sweep)  # the slow part that can fail (episodes played), before any file is written
+    still = random_reference(sweep, idle_returns)
     grid = tables.Grid.build(trials)
     files: list[Path] = []
     table_list, table_info = _write_tables(grid, out, files, log)
@@ -95,7 +96,8 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     stat_rows, stat_files = _write_stats(grid, out, files, log)
     if grid.cells:
         _write(out / "results.csv", tables.results_csv(grid), files, log)
-    plot_files = _write_plots(grid, out, log, {v["task"]: v["mean"] for v in random.values()})
+    plot_files = _write_plots(grid, out, log, {v["task"]: v["mean"] for v in random.values()},
+                              {v["task"]: v["mean"] for v in still.values()})
     files += plot_files
     vs_random = tables.vs_random_rows(grid, {v["task"]: v for v in random.values()})
     if vs_random:
@@ -104,9 +106,10 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
 
     summary = _summary(sweep, uri, data, grid, trials, stat_rows, table_info, plot_files)
     summary["random_policy"] = random
+    summary["stand_still"] = still
     summary["vs_random"] = vs_random
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out, robust_md)
-    report_md += _random_md(summary["random_policy"]) + ("\n" + tables.vs_random_md(vs_random) if vs_random else "")
+    report_md += _random_md(random) + ("\n" + tables.vs_random_md(vs_random) if vs_random else "") + _still_md(still)
     _write(out / "report.md", report_md, files, log)
     records = trial_records(sweep, uri, data)
     _write(out / RECORDS_FILE, json.dumps(_jsonable(records)) + "\n", files, log)
@@ -145,11 +148,12 @@ def _write_stats(grid, out: Path, files: list, log) -> tuple[list, list]:
     return stat_rows, stat_files
 
 
-def _write_plots(grid, out: Path, log, random: dict | None = None) -> list:
-    """Every plot, each with the random policy's return per task (``random``) as a reference line."""
+def _write_plots(grid, out: Path, log, random: dict | None = None, still: dict | None = None) -> list:
+    """Every plot, each with the random policy's return per task (``random``) as a reference line; the frontier
+    also with the stand-still team's (``still``), the point a policy that stops under attack sits at."""
     plot_files = []
     for fn in (plots.training_curves, plots.robustness_bars, plots.budget_plots, plots.robustness_frontier):
-        made = fn(grid, out, random=random)
+        made = fn(grid, out, random=random, **({"still": still} if fn is plots.robustness_frontier else {}))
         for p in made:
             log(f"wrote {p}")
         plot_files += made
@@ -190,20 +194,20 @@ def _summary(sweep: dict, uri: str, data: dict, grid, trials, stat_rows: list, t
     }
 
 
-RANDOM_EPISODES = 500
+REFERENCE_EPISODES = 500
 
 
-def random_reference(sweep: dict) -> dict:
+def random_reference(sweep: dict, returns=random_returns) -> dict:
     """A uniformly random policy's return per task (same reward mode as the trials, no perturbation): the floor
-    a trained policy should clear."""
+    a trained policy should clear. ``returns``: another reference policy's rollouts (``idle_returns``)."""
     out = {}
     for t in sweep.get("trials", []):
         mode = (t.get("settings") or {}).get("reward_mode", "paper")
         key = f"{t['task']} ({mode} rewards)"
         if key not in out:
-            r = random_returns(t["task"], episodes=RANDOM_EPISODES, seed=0, reward_mode=mode)
+            r = returns(t["task"], episodes=REFERENCE_EPISODES, seed=0, reward_mode=mode)
             out[key] = {"task": t["task"], "reward_mode": mode, "mean": float(r.mean()), "std": float(r.std()),
-                        "episodes": RANDOM_EPISODES}
+                        "episodes": REFERENCE_EPISODES}
     return out
 
 
@@ -211,6 +215,18 @@ def _random_md(ref: dict) -> str:
     if not ref:
         return ""
     L = ["", "## Reference: a uniformly random policy", "",
+         "| task | return (mean ± std over episodes) | episodes |", "|---|---|---|"]
+    for k, v in ref.items():
+        L.append(f"| {k} | {v['mean']:.2f} ± {v['std']:.2f} | {v['episodes']} |")
+    return "\n".join(L) + "\n"
+
+
+def _still_md(ref: dict) -> str:
+    if not ref:
+        return ""
+    L = ["", "## Reference: a team that stands still", "",
+         "Every agent takes no-op every step. It reads nothing, so no perturbation changes its return: a policy "
+         "that stops when its input is perturbed gets this under any attack (the x on the frontier plot).", "",
          "| task | return (mean ± std over episodes) | episodes |", "|---|---|---|"]
     for k, v in ref.items():
         L.append(f"| {k} | {v['mean']:.2f} ± {v['std']:.2f} | {v['episodes']} |")

@@ -186,10 +186,11 @@ def budget_plots(grid: Grid, out: Path, random: dict | None = None) -> list[Path
     return files
 
 
-def robustness_frontier(grid: Grid, out: Path, random: dict | None = None) -> list[Path]:
+def robustness_frontier(grid: Grid, out: Path, random: dict | None = None, still: dict | None = None) -> list[Path]:
     """Clean test return (x) against best-response test return (y), per task: one small point per seed, and per
     (group, method) the mean with its 95% bootstrap CI on both axes. Up and to the right is better; the random
-    policy's return is drawn on both axes. The robustness frontier at a glance (issue #14)."""
+    policy's return is drawn on both axes, and ``still`` (a team that stands still: its return is the same under
+    any attack) as the point (still, still). The robustness frontier at a glance (issue #14)."""
     files = []
     for task in sorted({rk[1] for rk in grid.rows}, key=task_sort_key):
         rows = [rk for rk in grid.rows if rk[1] == task]
@@ -220,6 +221,9 @@ def robustness_frontier(grid: Grid, out: Path, random: dict | None = None) -> li
             ax.errorbar([mx], [my], xerr=xerr, yerr=yerr, color=color, marker=marker, ms=7, capsize=3, label=label)
         _random_line(ax, random, task, "y")
         _random_line(ax, random, task, "x")
+        if still and task in still:
+            ax.scatter([still[task]], [still[task]], marker="x", s=70, color="black", lw=2, zorder=6,
+                       label="stand still (no-op; any attack)")
         ax.set_xlabel("clean test return")
         ax.set_ylabel("test return under the policy's own best response")
         ax.set_title(f"Robustness frontier: {TASK_LABELS.get(task, task)} (mean, 95% bootstrap CI; dots: seeds)",
