@@ -152,8 +152,9 @@ def _write_plots(grid, out: Path, log, random: dict | None = None, still: dict |
     """Every plot, each with the random policy's return per task (``random``) as a reference line; the frontier
     also with the stand-still team's (``still``), the point a policy that stops under attack sits at."""
     plot_files = []
-    for fn in (plots.training_curves, plots.robustness_bars, plots.budget_plots, plots.robustness_frontier):
-        made = fn(grid, out, random=random, **({"still": still} if fn is plots.robustness_frontier else {}))
+    for made in (plots.training_curves(grid, out, random=random), plots.robustness_bars(grid, out, random=random),
+                 plots.budget_plots(grid, out, random=random),
+                 plots.robustness_frontier(grid, out, random=random, still=still)):
         for p in made:
             log(f"wrote {p}")
         plot_files += made
