@@ -14,6 +14,7 @@ import sys
 import numpy as np
 import torch
 
+from rma3c_ray.algorithms.core.nets import StackedMLP
 from rma3c_ray.envs.mpe import MPETask
 from rma3c_ray.envs.rollout import idle_returns
 from rma3c_ray.perturbation.chi_star import load_policy
@@ -22,17 +23,12 @@ MOVES = torch.tensor([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=torch.flo
 
 
 def actor(state_dict):
-    """The stacked actors of an RMA3C/MADDPG policy.pt (rma3c_ray.algorithms.core.nets.StackedMLP, ReLU)."""
-    n = sum(k.startswith("nets.actors.weights.") for k in state_dict)
-    ws = [state_dict[f"nets.actors.weights.{i}"] for i in range(n)]
-    bs = [state_dict[f"nets.actors.biases.{i}"] for i in range(n)]
-
-    def logits(x):  # x: (agents, batch, obs)
-        for i, (w, b) in enumerate(zip(ws, bs)):
-            x = torch.baddbmm(b, x, w)
-            x = x.relu() if i < n - 1 else x
-        return x
-    return logits
+    """The stacked actors of an RMA3C/MADDPG policy.pt, as the project's ``StackedMLP`` (logits of every agent)."""
+    pre = "nets.actors."
+    ws = [v for k, v in sorted(state_dict.items()) if k.startswith(pre + "weights.")]
+    net = StackedMLP(ws[0].shape[0], ws[0].shape[1], ws[-1].shape[2], [w.shape[2] for w in ws[:-1]])
+    net.load_state_dict({k[len(pre):]: v for k, v in state_dict.items() if k.startswith(pre)})
+    return net
 
 
 def rollouts(logits, episodes=200, seed=1000):

@@ -84,8 +84,8 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     c = data["counts"]
     log(f"using {c['finished_used']} FINISHED trial runs; {c['missing_or_unfinished']} of the trials missing or "
         f"unfinished; {c['tests_missing']} test evaluation(s) of used trials missing")
-    random = random_reference(sweep)  # the slow part that can fail (episodes played), before any file is written
-    still = random_reference(sweep, idle_returns)
+    random = reference_returns(sweep)  # the slow part that can fail (episodes played), before any file is written
+    still = reference_returns(sweep, idle_returns)
     grid = tables.Grid.build(trials)
     files: list[Path] = []
     table_list, table_info = _write_tables(grid, out, files, log)
@@ -109,7 +109,9 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     summary["stand_still"] = still
     summary["vs_random"] = vs_random
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out, robust_md)
-    report_md += _random_md(random) + ("\n" + tables.vs_random_md(vs_random) if vs_random else "") + _still_md(still)
+    report_md += (_reference_md(random, "a uniformly random policy")
+                  + ("\n" + tables.vs_random_md(vs_random) if vs_random else "")
+                  + _reference_md(still, "a team that stands still", STILL_TEXT))
     _write(out / "report.md", report_md, files, log)
     records = trial_records(sweep, uri, data)
     _write(out / RECORDS_FILE, json.dumps(_jsonable(records)) + "\n", files, log)
@@ -198,7 +200,7 @@ def _summary(sweep: dict, uri: str, data: dict, grid, trials, stat_rows: list, t
 REFERENCE_EPISODES = 500
 
 
-def random_reference(sweep: dict, returns=random_returns) -> dict:
+def reference_returns(sweep: dict, returns=random_returns) -> dict:
     """A uniformly random policy's return per task (same reward mode as the trials, no perturbation): the floor
     a trained policy should clear. ``returns``: another reference policy's rollouts (``idle_returns``)."""
     out = {}
@@ -212,22 +214,14 @@ def random_reference(sweep: dict, returns=random_returns) -> dict:
     return out
 
 
-def _random_md(ref: dict) -> str:
-    if not ref:
-        return ""
-    L = ["", "## Reference: a uniformly random policy", "",
-         "| task | return (mean ± std over episodes) | episodes |", "|---|---|---|"]
-    for k, v in ref.items():
-        L.append(f"| {k} | {v['mean']:.2f} ± {v['std']:.2f} | {v['episodes']} |")
-    return "\n".join(L) + "\n"
+STILL_TEXT = ("Every agent takes no-op every step. It reads nothing, so no perturbation changes its return: a "
+              "policy that stops when its input is perturbed gets this under any attack (the x on the frontier plot).")
 
 
-def _still_md(ref: dict) -> str:
+def _reference_md(ref: dict, who: str, text: str = "") -> str:
     if not ref:
         return ""
-    L = ["", "## Reference: a team that stands still", "",
-         "Every agent takes no-op every step. It reads nothing, so no perturbation changes its return: a policy "
-         "that stops when its input is perturbed gets this under any attack (the x on the frontier plot).", "",
+    L = ["", f"## Reference: {who}", "", *([text, ""] if text else []),
          "| task | return (mean ± std over episodes) | episodes |", "|---|---|---|"]
     for k, v in ref.items():
         L.append(f"| {k} | {v['mean']:.2f} ± {v['std']:.2f} | {v['episodes']} |")
