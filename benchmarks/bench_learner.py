@@ -21,9 +21,13 @@ Paper settings on cooperative navigation (cn): 3 agents, obs 18, 5 actions, batc
   overhead   a diagnostic: the same round on a batch of 8 (``--overhead-batch``), where the kernels do almost no
              work, so what remains is the per-op cost (Python, dispatch, autograd, optimizer steps); printed for
              the reference too, and ours split into matmuls + overhead + the rest
+  ours bf16  with ``--precision fp32,bf16``: the same round with the learner's ``precision: bf16`` (bf16
+             matmuls, fp32 master weights: ``JointNets.set_precision``), from the same weights, interleaved with
+             the rest; its floor is floor' at the bmm throughput measured in bf16 in the same run
 
     python benchmarks/bench_learner.py [--device cuda] [--algorithm rma3c|maddpg|m3ddpg] [--simultaneous]
                                        [--rounds 7] [--batch 1024] [--overhead-batch 8] [--no-malloc-tune]
+                                       [--precision fp32,bf16]
 
 CPU timings use thread CPU time and are interleaved (one round of each implementation and one bmm throughput
 block per repetition); ratios are per-repetition medians, because the machines here are shared and noisy. By
@@ -45,6 +49,7 @@ from torch import nn
 
 from rma3c_ray.algorithms.core import (JointNets, UpdateConfig, gumbel_softmax, make_optimizers, make_sequential,
                                        sample_uniform, tune_malloc)
+from rma3c_ray.algorithms.core.nets import PRECISIONS
 from rma3c_ray.algorithms.m3ddpg.update_rule import M3DDPGUpdate
 from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
 from rma3c_ray.algorithms.rma3c.update_rule import RMA3CUpdate
@@ -447,7 +452,12 @@ def main(argv=None):
                     help="batch of the overhead diagnostic (same round on a tiny batch; 0 = skip)")
     ap.add_argument("--no-malloc-tune", action="store_true",
                     help="leave glibc's malloc trimming on (see rma3c_ray.algorithms.core.runtime)")
+    ap.add_argument("--precision", default="fp32",
+                    help="comma list of learner precisions to time side by side (fp32 first): fp32 or fp32,bf16")
     args = ap.parse_args(argv)
+    precisions = args.precision.split(",")
+    if precisions[0] != "fp32" or any(p not in PRECISIONS for p in precisions) or len(set(precisions)) < len(precisions):
+        ap.error(f"--precision: a comma list of {', '.join(PRECISIONS)} starting with fp32, got {args.precision!r}")
     torch.set_num_threads(args.threads)
     tuned = False if args.no_malloc_tune else tune_malloc()
     dev = torch.device(args.device)
@@ -473,6 +483,13 @@ def main(argv=None):
         return clock() - t
 
     ours_fn = lambda: rule.round(nets, opts, batch, generator=gen)  # noqa: E731
+    # the other precisions: copies of the same initial weights, each with its own optimizers
+    lowp = {}
+    for prec in precisions[1:]:
+        l_nets = copy.deepcopy(nets)
+        l_nets.set_precision(prec)
+        l_opts = make_optimizers(l_nets)
+        lowp[prec] = (lambda l_nets=l_nets, l_opts=l_opts: rule.round(l_nets, l_opts, batch, generator=gen))
     ref_fn = (lambda: ref.update_round(batch, generator=gen)) if ref else None  # noqa: E731
     # overhead diagnostic: the same round on a tiny batch, on copies (the timed learners are left alone); its
     # kernels do almost no work, so its time is the per-op cost: Python, dispatch, autograd, optimizer steps
@@ -489,6 +506,8 @@ def main(argv=None):
     flops_x = round_flops(rule, n, obs, act, B, nets.hidden, executed=True)
     for _ in range(2):  # warm-up
         ours_fn()
+        for fn in lowp.values():
+            fn()
         if ref_fn:
             ref_fn()
         for fn in small_fns:
@@ -498,8 +517,13 @@ def main(argv=None):
     calls = record_matmuls(ours_fn)
     t_ours, t_ref, thr, t_mm = [], [], [], []
     t_small = [[] for _ in small_fns]
+    t_lowp = {prec: [] for prec in lowp}
+    thr_lowp = {prec: [] for prec in lowp}
     for _ in range(args.rounds):
         t_ours.append(time_one(ours_fn))
+        for prec, fn in lowp.items():
+            t_lowp[prec].append(time_one(fn))
+            thr_lowp[prec].append(bmm_throughput(dev, PRECISIONS[prec], shape=(n, B, 64, 64), reps=50))
         if ref_fn:
             t_ref.append(time_one(ref_fn))
         thr.append(bmm_throughput(dev, shape=(n, B, 64, 64), reps=50))
@@ -537,6 +561,17 @@ def main(argv=None):
     f4 = [m / (1e-3 * f) for m, f in zip(t_mm, floor_x)]
     print(f"  ours / matmuls   = {med(f3):.2f}   (the rest: elementwise work, autograd, data out of cache);  "
           f"matmuls / floor' = {med(f4):.2f}   (shape and layout cost)")
+    for prec, ts in t_lowp.items():
+        r = [b / a for a, b in zip(t_ours, ts)]
+        lfloor = [1e3 * flops_x / x for x in thr_lowp[prec]]
+        print(f"  ours {prec}  {ms(ts):9.2f} ms / round  {spread(ts)};  {prec} / fp32 = {med(r):.2f}   (target <= 0.6; "
+              f"range {min(r):.2f}-{max(r):.2f})")
+        print(f"  floor {prec} {med(lfloor):9.2f} ms / round  (FLOPs ours executes / {prec} bmm throughput "
+              f"{med(thr_lowp[prec]) / 1e9:.1f} GFLOP/s);  ours {prec} / its floor = "
+              f"{med([1e3 * a / f for a, f in zip(ts, lfloor)]):.2f}")
+        if t_ref:
+            rr = [b / a for a, b in zip(ts, t_ref)]
+            print(f"  reference / ours {prec} = {med(rr):.2f}")
     if t_small:
         rest = [a - m - s for a, m, s in zip(t_ours, t_mm, t_small[0])]
         print(f"  overhead   {ms(t_small[0]):9.2f} ms / round  (ours on a batch of {args.overhead_batch}: per-op cost, "

@@ -6,6 +6,10 @@ training env steps/s are reported, with the ratio to sampling alone measured in 
 learning is free): the warm-up for the replay family, the sampling phase of each iteration for MAPPO.
 
     python benchmarks/bench_train.py [--steps 20000] [--algos maddpg,m3ddpg,rma3c,mappo] [--quick]
+                                     [--precision fp32,bf16]
+
+``--precision fp32,bf16``: each algorithm whose learner takes the setting (the registry's ``precisions``) is
+measured once per precision, one after the other in this process, and the bf16 / fp32 speed-up is printed.
 
 ``--quick``: a small check that every algorithm runs (warm-up 1024, 2000 steps); its numbers mean little.
 """
@@ -30,12 +34,14 @@ def _until(algo, steps: int) -> tuple[float, float]:
     return n / (time.perf_counter() - t0), n / sample_s if sample_s > 0 else float("nan")
 
 
-def measure(name: str, steps: int, quick: bool) -> tuple:
+def measure(name: str, steps: int, quick: bool, precision: str = "fp32") -> tuple:
     from rma3c_ray.algorithms import get_algorithm
     from rma3c_ray.runs.settings import build_config
 
     spec = get_algorithm(name)
-    settings = {} if not quick else QUICK_ON_POLICY if spec.on_policy else QUICK_OFF_POLICY
+    settings = dict({} if not quick else QUICK_ON_POLICY if spec.on_policy else QUICK_OFF_POLICY)
+    if precision != "fp32":
+        settings["precision"] = precision
     algo = build_config(name, "cn", 0, "none", settings).build_algo()
     try:
         if spec.on_policy:  # no warm-up: sampling alone is the sampling phase of the training iterations
@@ -46,7 +52,7 @@ def measure(name: str, steps: int, quick: bool) -> tuple:
                 algo.train()
             sampling = algo.counters["env_steps"] / (time.perf_counter() - t0)
             sps, _ = _until(algo, steps)
-        return name, sampling, sps, algo.counters["updates"]
+        return name, precision, sampling, sps, algo.counters["updates"]
     finally:
         algo.stop()
 
@@ -60,18 +66,27 @@ def main():
     ap.add_argument("--steps", type=int, default=None, help="env steps of training (default 20000; --quick 2000)")
     ap.add_argument("--algos", default=",".join(ALGORITHMS))
     ap.add_argument("--quick", action="store_true", help="small settings: check that it runs, not a measurement")
+    ap.add_argument("--precision", default="fp32", help="comma list of learner precisions: fp32 or fp32,bf16")
     args = ap.parse_args()
+    precisions = args.precision.split(",")
+    from rma3c_ray.algorithms import get_algorithm
+
+    runs = [(name, p) for name in args.algos.split(",") for p in precisions
+            if p in get_algorithm(name).precisions]
     steps = args.steps or (2000 if args.quick else 20000)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
-        rows = [measure(name, steps, args.quick) for name in args.algos.split(",")]
+        rows = [measure(name, steps, args.quick, p) for name, p in runs]
     finally:
         ray.shutdown()
     print(f"cn, {'QUICK settings' if args.quick else 'paper settings'}, {steps} env steps of training "
           f"(after the warm-up for the replay family)")
-    print(f"{'algo':8s} {'sampling only':>14s} {'training':>10s} {'training/sampling':>18s} {'updates':>8s}")
-    for name, warm, sps, ups in rows:
-        print(f"{name:8s} {warm:14.0f} {sps:10.0f} {sps / warm:18.2f} {ups:8d}")
+    print(f"{'algo':8s} {'precision':>9s} {'sampling only':>14s} {'training':>10s} {'training/sampling':>18s} "
+          f"{'updates':>8s} {'vs fp32':>8s}")
+    fp32 = {name: sps for name, p, _, sps, _ in rows if p == "fp32"}
+    for name, p, warm, sps, ups in rows:
+        speedup = f"{sps / fp32[name]:8.2f}" if name in fp32 and p != "fp32" else ""
+        print(f"{name:8s} {p:>9s} {warm:14.0f} {sps:10.0f} {sps / warm:18.2f} {ups:8d} {speedup}")
 
 
 if __name__ == "__main__":

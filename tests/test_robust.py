@@ -138,7 +138,7 @@ def test_clean_anchor_one_trains_the_actor_on_true_observations_only():
     p_obs = torch.randn(1, 16, 4)
     from rma3c_ray.algorithms.core.update import OwnActionCritic, PreparedBatch, robust_actor_step
     p = PreparedBatch(p_obs, p_obs[0], torch.softmax(torch.randn(16, 1, 3), -1), torch.zeros(1, 16, 1), p_obs,
-                      p_obs[0], torch.zeros(1, 16, 1))
+                      p_obs[0], torch.zeros(1, 16, 1), p_obs)
     own = OwnActionCritic(nets, p)
     opt = torch.optim.SGD(nets.actors.parameters(), lr=0.0)  # lr 0: read the gradients, keep the weights
     rho_a, rho_b = p_obs + 0.5, p_obs - 0.5

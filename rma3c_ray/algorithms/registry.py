@@ -27,6 +27,9 @@ class AlgoSpec:
     # the exported policy as a pure-torch function (the MLflow model runs it): "module:Class", built from the
     # ``load_policy`` blob; the MADDPG family's joint actors unless the algorithm says otherwise
     inference_path: str = "rma3c_ray.algorithms.maddpg.inference:JointPolicy"
+    # the learner precisions its config's ``precision`` setting takes (bf16: ``JointNets.set_precision``); an
+    # algorithm with fp32 alone has no such setting
+    precisions: tuple = ("fp32", "bf16")
     # Optuna search space (``rma3c-ray tune``): (setting, "log" | "float" | "int" | "choice", low or choices, high)
     search_space: tuple = ()
 
@@ -62,7 +65,7 @@ ALGORITHMS: dict[str, AlgoSpec] = {
     "rma3c": AlgoSpec("rma3c", "rma3c_ray.algorithms.rma3c.config:RMA3CConfig", has_adversary=True,
                       search_space=_DDPG_SPACE + (("adversary_lr", "log", 1e-4, 1e-2), ("gda_steps", "int", 1, 20))),
     "mappo": AlgoSpec("mappo", "rma3c_ray.algorithms.mappo.config:MAPPOConfig", on_policy=True,
-                      cooperative_only=True,
+                      cooperative_only=True, precisions=("fp32",),
                       no_best_response="its shared discrete actor does not fit the RMA3C adversary trainer",
                       inference_path="rma3c_ray.algorithms.mappo.inference:SharedPolicy",
                       search_space=(("actor_lr", "log", 1e-4, 3e-3), ("critic_lr", "log", 1e-4, 3e-3),

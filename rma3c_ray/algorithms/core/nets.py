@@ -24,11 +24,25 @@ from torch import nn
 
 from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
-__all__ = ["StackedMLP", "JointNets", "make_sequential", "INITS"]
+__all__ = ["StackedMLP", "JointNets", "make_sequential", "INITS", "PRECISIONS", "LOWP_LAYERS"]
 
 # "torch": nn.Linear's default; "glorot": TF's glorot_uniform weights and zero biases, the initialisation of
 # openai/maddpg and of the authors' RMA3C code (tf.contrib.layers.fully_connected's defaults)
 INITS = ("torch", "glorot")
+
+# the learner's precision setting -> the dtype of its networks' matmuls (None: the parameters' own, fp32).
+# The parameters, their gradients and the optimizer state stay fp32 either way (the master copy).
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16}
+# which layers of each network kind run in the low precision: "hidden" (all but the last layer) or "all".
+# Measured on cn's shapes (3 agents, batch 1024, one RMA3C round from the same weights, tests/test_precision.py),
+# the relative error of each network's gradient against fp32: actors 0.9%, adversaries 1.6% with every layer in
+# bf16 (an fp32 head changes neither); critics 2.3% with an fp32 head, but 32% with a bf16 one once Q is at
+# cn's scale (Q near -50, TD errors near 0.3): bf16 keeps 8 significant bits, so Q itself is rounded to steps of
+# 0.25 there, as large as the TD errors the critic regresses on. So the critics' heads stay fp32 (in the critic
+# step; the policy losses use only Q's gradient, ``update.OwnActionCritic``), every other layer runs in bf16:
+# an fp32 head costs casting the (n, B, 64) activations both ways, which made the round 0.76x fp32's time with
+# every head in fp32 against 0.64x with none (benchmarks/bench_learner.py --precision fp32,bf16).
+LOWP_LAYERS = {"actors": "all", "critics": "hidden", "adversaries": "all"}
 
 
 def make_sequential(in_dim: int, out_dim: int, hidden: Sequence[int] = (64, 64)) -> nn.Sequential:
@@ -65,6 +79,9 @@ class StackedMLP(nn.Module):
         if max(self.in_dims) > in_dim or max(self.out_dims) > out_dim or min(self.in_dims + self.out_dims) < 1:
             raise ValueError("per-agent sizes must lie in [1, padded size]")
         self.sizes = [self.in_dim, *self.hidden, self.out_dim]
+        # mixed precision (``JointNets.set_precision``): the matmuls' dtype, or None for the parameters' own
+        self.compute_dtype: torch.dtype | None = None
+        self.lowp_head = False  # the last layer in compute_dtype too (else in the parameters' dtype)
         kw = dict(device=device, dtype=dtype)
         self.weights = nn.ParameterList(
             [nn.Parameter(torch.zeros(n, self.sizes[k], self.sizes[k + 1], **kw)) for k in range(self.n_layers)])
@@ -111,16 +128,28 @@ class StackedMLP(nn.Module):
 
     def forward_from(self, x: torch.Tensor, start: int, frozen: bool = False) -> torch.Tensor:
         """Layers ``start``.. only: x is the input of layer ``start`` (after its ReLU). Used when a first
-        layer's input is partly constant and its product is computed once (``update.OwnActionCritic``)."""
+        layer's input is partly constant and its product is computed once (``update.OwnActionCritic``).
+        With a ``compute_dtype`` the layers run in it (``layer_dtype``) and the output is in the parameters'
+        dtype."""
         last = self.n_layers - 1
         for k in range(start, self.n_layers):
             w, b = self.weights[k], self.biases[k]
             if frozen:
                 w, b = w.detach(), b.detach()
-            x = torch.baddbmm(b, x, w)
+            dt = self.layer_dtype(k)
+            if dt != w.dtype:  # a differentiable cast: the gradient reaches the fp32 master weights as fp32
+                w, b = w.to(dt), b.to(dt)
+            x = torch.baddbmm(b, x.to(dt), w)
             if k < last:
                 x = x.relu_()  # in place: baddbmm's backward needs its inputs, not its output
-        return x
+        return x.to(self.weights[last].dtype)
+
+    def layer_dtype(self, k: int) -> torch.dtype:
+        """The dtype layer k's matmul runs in: ``compute_dtype`` for the hidden layers, and for the last layer
+        (the head) too when ``lowp_head``; else the parameters' dtype (the master copy)."""
+        if self.compute_dtype is None or (k == self.n_layers - 1 and not self.lowp_head):
+            return self.weights[k].dtype
+        return self.compute_dtype
 
     # ---- one agent's slice <-> a plain nn.Sequential (tests, reference implementation, export) -------------
     def agent_state(self, i: int) -> dict[str, torch.Tensor]:
@@ -190,6 +219,7 @@ class JointNets(nn.Module):
         idx = torch.cat([torch.arange(k) + i * self.obs_max for i, k in enumerate(self.obs_dims)])
         self.register_buffer("flat_index", idx.to(device), persistent=False)
         self._all_same = len(set(self.obs_dims)) == 1
+        self.precision = "fp32"
 
     @staticmethod
     def _target(net: StackedMLP) -> StackedMLP:
@@ -205,6 +235,11 @@ class JointNets(nn.Module):
     @property
     def dtype(self) -> torch.dtype:
         return self.obs_mask.dtype
+
+    @property
+    def input_dtype(self) -> torch.dtype:
+        """The dtype the networks' first layers multiply their input in (``set_precision``)."""
+        return PRECISIONS[self.precision] or self.dtype
 
     def pad(self, obs_list: Sequence[torch.Tensor]) -> torch.Tensor:
         """Per-agent observations [(B, obs_dims[i])] -> zero-padded (n, B, obs_max)."""
@@ -237,6 +272,18 @@ class JointNets(nn.Module):
             actions = actions.unsqueeze(0).expand(self.n, -1, -1, -1)
         nc, B = actions.shape[0], actions.shape[1]
         return torch.cat([flat_obs.unsqueeze(0).expand(nc, -1, -1), actions.reshape(nc, B, -1)], dim=-1)
+
+    def set_precision(self, precision: str) -> None:
+        """The matmul dtype of every network and its target copy (``PRECISIONS``; layers per ``LOWP_LAYERS``).
+        A learner-side setting: the module's inference on env runners has its own nets and stays fp32."""
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {tuple(PRECISIONS)}, got {precision!r}")
+        dt = PRECISIONS[precision]
+        for kind, layers in LOWP_LAYERS.items():
+            for net in (getattr(self, kind), getattr(self, "target_" + kind)):
+                if net is not None:
+                    net.compute_dtype, net.lowp_head = dt, dt is not None and layers == "all"
+        self.precision = precision
 
     # ---- parameter groups ----------------------------------------------------------------------------------
     def online_target_pairs(self) -> list[tuple[StackedMLP, StackedMLP]]:

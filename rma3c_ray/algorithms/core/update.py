@@ -112,6 +112,8 @@ class PreparedBatch(NamedTuple):
     next_obs: torch.Tensor   # (n, B, obs_max)
     flat_next: torch.Tensor  # (B, sum(obs_dims))
     dones: torch.Tensor      # (n, B, 1) or (1, B, 1)
+    obs_in: torch.Tensor     # obs in the networks' matmul dtype (``JointNets.input_dtype``; obs itself in fp32):
+    #                          cast once per round, not at each of the GDA loop's network calls on obs
 
 
 def prepare_batch(nets: JointNets, batch: Mapping[str, torch.Tensor] | PreparedBatch) -> PreparedBatch:
@@ -139,7 +141,7 @@ def prepare_batch(nets: JointNets, batch: Mapping[str, torch.Tensor] | PreparedB
     obs_t = (obs.transpose(0, 1) * nets.obs_mask).contiguous()  # padding forced to zero
     nxt_t = (nxt.transpose(0, 1) * nets.obs_mask).contiguous()
     return PreparedBatch(obs_t, nets.flat_obs(obs_t), act, rew.t().unsqueeze(-1), nxt_t, nets.flat_obs(nxt_t),
-                         done)
+                         done, obs_t.to(nets.input_dtype))
 
 
 class OwnActionCritic:
@@ -154,35 +156,45 @@ class OwnActionCritic:
 
     def __init__(self, nets: JointNets, p: PreparedBatch):
         n, A, S, B = nets.n, nets.act_dim, nets.obs_total, p.obs.shape[1]
-        if nets.critics.n_layers < 2:
+        critics = nets.critics
+        if critics.n_layers < 2:
             raise ValueError("the critics need at least one hidden layer")
-        w0, b0 = nets.critics.weights[0].detach(), nets.critics.biases[0].detach()
+        # every frozen weight is cast to its layer's matmul dtype once here, for the whole GDA phase (with a
+        # low precision these are copies, not views: the critics do not change in this phase). The head too
+        # runs in the low precision here, unlike in the critic step: the policy losses use Q's gradient with
+        # respect to the action, not Q's last bits (measured: the same policy gradients either way, nets.py)
+        dts = [critics.layer_dtype(k) for k in range(critics.n_layers - 1)] + [critics.layer_dtype(0)]
+        cast = [(w.detach().to(dt), b.detach().to(dt)) for dt, w, b in zip(dts, critics.weights, critics.biases)]
+        w0, b0 = cast[0]
         with torch.no_grad():
             zero_own = torch.zeros(n, B, A, device=nets.device, dtype=nets.dtype)
             x = nets.critic_input(p.flat_obs, replace_own_action(p.actions, zero_own))
-            self.const = torch.baddbmm(b0, x, w0)  # (n, B, H)
+            self.const = torch.baddbmm(b0, x.to(w0.dtype), w0)  # (n, B, H)
         ar = torch.arange(n, device=nets.device)
         self.w_own = w0[:, S:].reshape(n, n, A, w0.shape[-1])[ar, ar]  # (n, A, H): rows of slot i, critic i
-        self.critics = nets.critics
-        # the later layers, detached once (views: they share the critics' storage)
-        self.rest = [(w.detach(), b.detach()) for w, b in zip(list(nets.critics.weights)[1:],
-                                                               list(nets.critics.biases)[1:])]
+        self.rest = cast[1:]  # the later layers (in fp32 views that share the critics' storage)
+        self.out_dtype = nets.dtype
+
+    def _hidden(self, a: torch.Tensor) -> torch.Tensor:
+        """The last hidden layer's output for agent i's own action a (n, B, A)."""
+        h = torch.baddbmm(self.const, a.to(self.w_own.dtype), self.w_own).relu_()
+        for w, b in self.rest[:-1]:
+            h = torch.baddbmm(b, h.to(w.dtype), w).relu_()
+        return h
 
     def __call__(self, a: torch.Tensor) -> torch.Tensor:
         """a: (n, B, A) agent i's action for critic i -> Q (n, B, 1); gradients flow to a only."""
-        h = torch.baddbmm(self.const, a, self.w_own).relu_()
-        return self.critics.forward_from(h, 1, frozen=True)
+        w, b = self.rest[-1]
+        return torch.baddbmm(b, self._hidden(a).to(w.dtype), w).to(self.out_dtype)
 
     def batch_mean(self, a: torch.Tensor) -> torch.Tensor:
         """mean_b Q_i(o_b, a_b) -> (n, 1, 1), all the policy losses need. The last critic layer is affine, so
         the batch mean is taken before it: mean_b(h_b W + c) = (mean_b h_b) W + c (exact). Its backward is a
         broadcast view instead of an (n, B, H) outer product."""
-        h = torch.baddbmm(self.const, a, self.w_own).relu_()
-        for w, b in self.rest[:-1]:
-            h = torch.baddbmm(b, h, w).relu_()
-        h_mean = h.sum(dim=1, keepdim=True) / h.shape[1]  # sum: its backward is an expand (no copy)
         w, b = self.rest[-1]
-        return torch.baddbmm(b, h_mean, w)
+        h = self._hidden(a).to(w.dtype)
+        h_mean = h.sum(dim=1, keepdim=True) / h.shape[1]  # sum: its backward is an expand (no copy)
+        return torch.baddbmm(b, h_mean, w).to(self.out_dtype)
 
 
 def _noise(nets: JointNets, B: int, generator) -> torch.Tensor:
@@ -279,7 +291,7 @@ def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig,
     k, w_s = float(cfg.clean_anchor), float(cfg.smooth_weight)
     logits_r = nets.actors(rho)
     q_r = own.batch_mean(gumbel_softmax(logits_r, _noise(nets, rho.shape[1], generator)))
-    logits_c = nets.actors(p.obs) if (k > 0 or w_s > 0) else None
+    logits_c = nets.actors(p.obs_in) if (k > 0 or w_s > 0) else None
     out: Metrics = {}
     if k > 0:
         q_c = own.batch_mean(gumbel_softmax(logits_c, _noise(nets, rho.shape[1], generator)))
@@ -364,7 +376,7 @@ def simultaneous_gda_step(nets: JointNets, opts: Mapping, p: PreparedBatch, cfg:
     adversary minimises Q alone. That term is the only difference in the objectives (besides the alternating
     version's adversary seeing the already-updated actor).
     """
-    rho = perturb_obs(p.obs, nets.adversaries(p.obs), cfg.d, nets.obs_mask, on_delta=grad_reverse)
+    rho = perturb_obs(p.obs, nets.adversaries(p.obs_in), cfg.d, nets.obs_mask, on_delta=grad_reverse)
     logits = nets.actors(rho)
     a = gumbel_softmax(logits, _noise(nets, rho.shape[1], generator))
     q = own.batch_mean(a)

@@ -14,7 +14,8 @@ from ray.util import log_once
 
 from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
 from rma3c_ray.algorithms.common.task_config import TaskSettings
-from rma3c_ray.algorithms.core.nets import INITS
+from rma3c_ray.algorithms.core.nets import INITS, PRECISIONS
+from rma3c_ray.algorithms.core.runtime import bf16_unsupported
 from rma3c_ray.algorithms.core.update import CLIPPERS
 from rma3c_ray.algorithms.maddpg.learner import MADDPGTorchLearner
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID, module_spec_kwargs
@@ -30,13 +31,16 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
     grad_clip_per "tensor" clips each weight and bias on its own, as openai/maddpg and the authors' code do),
     logits_reg 1e-3 (actor logits regulariser), init "torch" (nn.Linear's default; "glorot": TF's glorot-uniform
     weights and zero biases, as openai/maddpg and the authors' code).
+    precision "fp32" (the learner's matmuls; "bf16": in bf16 with fp32 master weights and Adam state, on CPUs
+    with native bf16 units or CUDA: ``JointNets.set_precision``, README "bf16 learner"; env runners stay fp32).
     steps_per_iteration: env steps sampled per ``train()`` iteration (1000 = 40 episodes).
     """
 
     algo_name = "maddpg"
     has_adversary = False
     SETTINGS = ("actor_lr", "critic_lr", "gamma", "tau", "hidden", "train_batch_size_per_learner", "buffer_size",
-                "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration", "init")
+                "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration", "init",
+                "precision")
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or self.default_algo())
@@ -56,6 +60,7 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         self.logits_reg = 1e-3
         self.steps_per_iteration = 1000
         self.init = "torch"
+        self.precision = "fp32"
         # sampling: one local env runner with 4 vectorized env copies; remote runners via env_runners()
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 4
@@ -116,6 +121,12 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         need(isinstance(self.init, str) and self.init in INITS,
              f"init must be one of {', '.join(INITS)} (torch: nn.Linear's default; glorot: the authors' TF init), "
              f"got {self.init!r}")
+        need(isinstance(self.precision, str) and self.precision in PRECISIONS,
+             f"precision must be one of {', '.join(PRECISIONS)} (the learner's matmuls), got {self.precision!r}")
+        if self.precision == "bf16" and not self.num_learners:
+            # the learner runs in this process: check this machine now (remote learners check their own node)
+            why = bf16_unsupported("cuda" if self.num_gpus_per_learner else "cpu")
+            need(why is None, f"precision bf16 refused: {why}; use precision fp32")
         need(number(self.logits_reg) and self.logits_reg >= 0,
              f"logits_reg must be >= 0 (paper: 1e-3), got {self.logits_reg!r}")
         b = self.train_batch_size_per_learner

@@ -11,10 +11,10 @@ import torch
 from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 
 from rma3c_ray.algorithms.common.perturbers import build_perturber
-from rma3c_ray.algorithms.core import UpdateConfig
+from rma3c_ray.algorithms.core import UpdateConfig, bf16_unsupported
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID
 from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
-from rma3c_ray.errors import NumericalFault
+from rma3c_ray.errors import NumericalFault, UserError
 
 
 class MADDPGTorchLearner(TorchLearner):
@@ -39,11 +39,21 @@ class MADDPGTorchLearner(TorchLearner):
         cfg = self.config
         self.update_cfg = self._update_config()
         self.update_rule = self.rule_class()(self.update_cfg)
+        self._set_precision(self.module[MODULE_ID].nets, cfg.precision)
         self.perturber = build_perturber(cfg, self.module[MODULE_ID].nets, device=self._device)
         self.generator = torch.Generator(device=self._device)
         self.generator.manual_seed(int(cfg.seed or 0) + 7919)
         self._last_metrics: dict = {}
         self._num_updates = 0
+
+    def _set_precision(self, nets, precision: str) -> None:
+        """The learner's matmul precision (the config validated it on the driver; checked again here, where the
+        learner actually runs, which on a cluster may be another machine)."""
+        if precision != "fp32":
+            why = bf16_unsupported(self._device)
+            if why is not None:
+                raise UserError(f"precision {precision} refused on this learner: {why}; use precision fp32")
+        nets.set_precision(precision)
 
     def rule_class(self) -> type[MADDPGUpdate]:
         """hook: the rule class this learner runs for its config (``UPDATE_RULE``, or a variant of it)."""
