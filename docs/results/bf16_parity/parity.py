@@ -8,7 +8,8 @@ when given (a chunk of the same sweep file run later), else from REPORT_DIR. Wri
 DIR/parity_curves.png (fp32 and bf16 on one axis per algorithm and d, seed means with the seeds as thin lines,
 the random policy as a dashed line; DIR defaults to REPORT_DIR) and prints the table. Parity criterion (stated in the README):
 |mean(bf16) - mean(fp32)| <= the std over fp32's seeds, i.e. the precision moves the mean by no more than
-the seed does.
+the seed does. With 3 seeds that test is strict (a difference of one fp32 std is about 1.2 standard errors),
+so the table also gives the difference's standard error (Welch: sqrt(s_fp32^2/n + s_bf16^2/n)).
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ COLORS = {"fp32": "tab:blue", "bf16": "tab:orange"}
 
 
 def load(report: Path, only: str | None = None, rows: dict | None = None) -> tuple[dict, float | None]:
-    """{(algo, d): {precision: [(seed, final return, (episodes, returns)), ...]}} (the runs of precision ``only``,
+    """{(algo, d): {precision: [(seed, final return, (episodes, returns), clean test return), ...]}} (the runs
+    of precision ``only``,
     or all, added to ``rows``) and the random policy's mean."""
     data = json.loads((report / "trials.json").read_text())
     precision = {p["key"]: p["settings"].get("precision", "fp32") for p in data["planned"]}
@@ -39,26 +41,29 @@ def load(report: Path, only: str | None = None, rows: dict | None = None) -> tup
         if final is None or r["curve"] is None or (only is not None and precision[r["key"]] != only):
             continue
         cell = rows.setdefault((r["algo"], float(r["d"])), {})
-        cell.setdefault(precision[r["key"]], []).append((r["seed"], float(final), r["curve"]))
+        clean = r["metrics"].get("test/none/mean", float("nan"))
+        cell.setdefault(precision[r["key"]], []).append((r["seed"], float(final), r["curve"], float(clean)))
     summary = json.loads((report / "summary.json").read_text())
     random = next(iter(summary.get("random_policy", {}).values()), {}).get("mean")
     return rows, random
 
 
-def table(rows: dict) -> list[str]:
-    out = ["| algorithm | d | fp32 seeds (last 1000 episodes) | bf16 seeds | fp32 mean +- std | bf16 mean +- std "
-           "| bf16 - fp32 | parity (abs diff <= fp32 std) |", "|---|---|---|---|---|---|---|---|"]
+def table(rows: dict, col: int = 1, what: str = "training return (last 1000 episodes)") -> list[str]:
+    """Per algorithm and d: the seeds' values of entry ``col`` (1: final training return, 3: clean test)."""
+    out = [f"| algorithm | d | fp32 seeds: {what} | bf16 seeds | fp32 mean +- std | bf16 mean +- std "
+           "| bf16 - fp32 | its SE (Welch) | parity (abs diff <= fp32 std) |", "|---|---|---|---|---|---|---|---|---|"]
     for (algo, d), cell in sorted(rows.items()):
         if "fp32" not in cell or "bf16" not in cell:
             continue
-        a = [f for _, f, _ in sorted(cell["fp32"])]
-        b = [f for _, f, _ in sorted(cell["bf16"])]
+        a = [r[col] for r in sorted(cell["fp32"], key=lambda r: r[0])]
+        b = [r[col] for r in sorted(cell["bf16"], key=lambda r: r[0])]
         sa = statistics.stdev(a) if len(a) > 1 else float("nan")
         sb = statistics.stdev(b) if len(b) > 1 else float("nan")
         diff = statistics.mean(b) - statistics.mean(a)
+        se = (sa ** 2 / len(a) + sb ** 2 / len(b)) ** 0.5
         d_txt = f"{d:g}" if algo == "rma3c" else "-"
         out.append(f"| {algo} | {d_txt} | {', '.join(f'{x:.1f}' for x in a)} | {', '.join(f'{x:.1f}' for x in b)} | "
-                   f"{statistics.mean(a):.1f} +- {sa:.1f} | {statistics.mean(b):.1f} +- {sb:.1f} | {diff:+.1f} | "
+                   f"{statistics.mean(a):.1f} +- {sa:.1f} | {statistics.mean(b):.1f} +- {sb:.1f} | {diff:+.1f} | {se:.1f} | "
                    f"{'yes' if abs(diff) <= sa else 'no'} |")
     return out
 
@@ -68,7 +73,7 @@ def plot(rows: dict, random: float | None, path: Path) -> None:
     fig, axes = plt.subplots(1, len(cells), figsize=(5.2 * len(cells), 4.0), squeeze=False)
     for ax, key in zip(axes[0], cells):
         for prec in ("fp32", "bf16"):
-            curves = [c for _, _, c in rows[key][prec]]
+            curves = [r[2] for r in rows[key][prec]]
             hi = min(c[0][-1] for c in curves)
             grid = np.linspace(max(c[0][0] for c in curves), hi, 200)
             ys = np.vstack([np.interp(grid, c[0], _smooth(c[1])) for c in curves])
@@ -113,7 +118,7 @@ def main(argv=None) -> int:
         load(args.bf16, only="bf16", rows=rows)
     out = args.out or args.report
     out.mkdir(parents=True, exist_ok=True)
-    lines = table(rows)
+    lines = table(rows) + [""] + table(rows, 3, "clean test return (500 episodes x 2)")
     (out / "parity.md").write_text("\n".join(lines) + "\n")
     plot(rows, random, out / "parity_curves.png")
     print("\n".join(lines))
