@@ -163,7 +163,8 @@ class OwnActionCritic:
         # low precision these are copies, not views: the critics do not change in this phase). The head too
         # runs in the low precision here, unlike in the critic step: the policy losses use Q's gradient with
         # respect to the action, not Q's last bits (measured: the same policy gradients either way, nets.py)
-        dts = [critics.layer_dtype(k) for k in range(critics.n_layers - 1)] + [critics.layer_dtype(0)]
+        head = critics.compute_dtype or critics.weights[-1].dtype
+        dts = [critics.layer_dtype(k) for k in range(critics.n_layers - 1)] + [head]
         cast = [(w.detach().to(dt), b.detach().to(dt)) for dt, w, b in zip(dts, critics.weights, critics.biases)]
         w0, b0 = cast[0]
         with torch.no_grad():
@@ -172,7 +173,7 @@ class OwnActionCritic:
             self.const = torch.baddbmm(b0, x.to(w0.dtype), w0)  # (n, B, H)
         ar = torch.arange(n, device=nets.device)
         self.w_own = w0[:, S:].reshape(n, n, A, w0.shape[-1])[ar, ar]  # (n, A, H): rows of slot i, critic i
-        self.rest = cast[1:]  # the later layers (in fp32 views that share the critics' storage)
+        self.rest = cast[1:]  # the later layers (in fp32: detached views sharing the critics' storage)
         self.out_dtype = nets.dtype
 
     def _hidden(self, a: torch.Tensor) -> torch.Tensor:
