@@ -24,8 +24,8 @@
 # Done so far: docs/results/robust/s0_paper_authors ... s4_paper_authors (seeds 0-4, groups paper and authors;
 # merged in docs/results/robust/merged); chi* copies: docs/results/robust/chi/ (seeds 2, 3, 4 from their paper
 # chunks; seed 0 retrained with --train-chi); the variant row's seeds 2 and 3 (docs/results/robust/v23_variant,
-# --seeds 2,3 --groups variant --chi-from docs/results/robust/chi; 95 min). Next: the variant's --seeds 4,0 the
-# same way (--out sweeps_out/robust_v40), then --seeds 1 with --train-chi as well (its copy was not kept).
+# --seeds 2,3 --groups variant --chi-from docs/results/robust/chi; 95 min) and 4 and 0 (v40_variant, --seeds 4,0
+# the same way; 122 min). Next: the variant's --seeds 1 with --train-chi as well (its copy was not kept).
 name: robust
 description: MADDPG and RMA3C (paper, authors' preset, robust variant) on cn at d = 1, 5 seeds, 30k episodes
 algorithms: [rma3c]
