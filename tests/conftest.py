@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -24,11 +25,43 @@ def _no_store_from_the_environment():
     """The commands default to $MLFLOW_TRACKING_URI / $OPTUNA_STORAGE, and ``mlflow.set_tracking_uri`` (called
     by tests reading a store back) sets the first in this process, which every later subprocess inherits: each
     test starts without them, so a CLI call without --tracking-uri uses its own default as the README states."""
-    for k in ("MLFLOW_TRACKING_URI", "OPTUNA_STORAGE"):
+    for k in STORE_VARS:
         os.environ.pop(k, None)
     yield
-    for k in ("MLFLOW_TRACKING_URI", "OPTUNA_STORAGE"):
+    for k in STORE_VARS:
         os.environ.pop(k, None)
+
+
+# ``mlflow.set_registry_uri`` (``register``, ``models:/`` sources) sets the registry's the same way
+STORE_VARS = ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI", "OPTUNA_STORAGE")
+RAY_FIXTURES = {"ray_local", "ray_per_test"}
+
+
+@pytest.fixture(autouse=True)
+def _no_ray_left_behind(request):
+    """A test without a Ray fixture that builds an algorithm starts Ray anyway (RLlib's ``ray.put`` calls a
+    default ``ray.init``: all CPUs, workers' output to this process's stdout) and nothing would stop it: the
+    next test would then run on that cluster, its captured output mixed with the workers' (a failure only
+    inside the full suite). Such a cluster is stopped after the test that started it."""
+    ray = sys.modules.get("ray")
+    before = ray is not None and ray.is_initialized()
+    yield
+    ray = sys.modules.get("ray")
+    if not before and not RAY_FIXTURES & set(request.fixturenames) and ray is not None and ray.is_initialized():
+        ray.shutdown()
+
+
+def train_until(algo, done, timeout: float = 180.0, pause: float = 0.5) -> dict:
+    """``algo.train()`` until ``done(result)`` or ``timeout`` seconds: a wait on something that happens in
+    another process (a restarted env runner's start-up: a new Python importing torch and RLlib), which takes
+    seconds on an idle machine and far more on a loaded one, so a count of iterations would be a guess.
+    Returns the last result; the caller asserts on it."""
+    deadline = time.time() + timeout
+    while True:
+        result = algo.train()
+        if done(result) or time.time() > deadline:
+            return result
+        time.sleep(pause)
 
 
 @pytest.fixture(scope="module")
@@ -131,17 +164,31 @@ def demo(tmp_path_factory):
 
 
 @pytest.fixture
-def ray_per_test(tmp_path, monkeypatch):
+def ray_per_test(tmp_path):
     """One local Ray cluster (2 CPUs) for one test, started in the test's directory as a command would start
     it, and shut down after the test: the commands ``cli_in_process`` runs share it (one cluster at a time)."""
+    with local_ray(tmp_path) as ray:
+        yield ray
+
+
+@contextlib.contextmanager
+def local_ray(cwd):
+    """``ray_per_test``'s cluster, for a test that may start it only part way through (after a subprocess
+    that ran its own cluster has ended: one cluster at a time)."""
     import ray
 
-    monkeypatch.chdir(tmp_path)
-    if not ray.is_initialized():
+    if ray.is_initialized():  # a module's cluster (``ray_local``): this test's own starts in its directory
+        ray.shutdown()
+    here = os.getcwd()
+    os.chdir(cwd)
+    try:
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
-    monkeypatch.undo()
-    yield ray
-    ray.shutdown()
+    finally:
+        os.chdir(here)
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
 
 
 def cli_in_process(args: list[str], cwd) -> subprocess.CompletedProcess:
@@ -149,7 +196,6 @@ def cli_in_process(args: list[str], cwd) -> subprocess.CompletedProcess:
     without the interpreter's start-up and, with ``ray_per_test``, without starting a Ray cluster per command.
     Returns what a subprocess would: the exit code, stdout and stderr. Process-level behaviour (signals, exit
     codes of a real process, a traceback reaching the terminal) stays with the subprocess tests."""
-    import contextlib
     import io
 
     from rma3c_ray.cli import main

@@ -17,7 +17,7 @@ from rma3c_ray.envs import TASKS
 COOPERATIVE = [t for t, spec in TASKS.items() if spec.cooperative]
 OFF_POLICY = [n for n, spec in ALGORITHMS.items() if not spec.on_policy]  # the replay-buffer family
 from rma3c_ray.errors import UserError
-from tests.conftest import tiny_config
+from tests.conftest import tiny_config, train_until
 
 pytestmark = pytest.mark.usefixtures("ray_local")
 
@@ -222,14 +222,9 @@ def test_crashed_env_runner_is_restarted(tmp_path):
         algo.train()
         pid = algo.env_runner_group.foreach_env_runner(lambda r: r.get_pid(), local_env_runner=False)[0]
         os.kill(pid, signal.SIGKILL)
-        time.sleep(1.0)
-        restarts = 0
-        for _ in range(8):
-            fam = algo.train()["family"]
-            restarts = fam["env_runner_restarts"]
-            if restarts and fam["env_steps"] > 0:
-                break
-        assert restarts >= 1
+        time.sleep(1.0)  # the kill lands before the next sample
+        res = train_until(algo, lambda r: r["family"]["env_runner_restarts"] and r["family"]["env_steps"] > 0)
+        assert res["family"]["env_runner_restarts"] >= 1
         new_pid = algo.env_runner_group.foreach_env_runner(lambda r: r.get_pid(), local_env_runner=False)[0]
         assert new_pid != pid
         fam = algo.train()["family"]

@@ -419,18 +419,16 @@ def test_crashed_env_runner_is_restarted_with_the_current_actor():
     import signal
     import time
 
+    from tests.conftest import train_until
+
     algo = mappo_config(num_env_runners=1).build_algo()
     try:
         algo.train()
         group = algo.env_runner_group
         pid = group.foreach_env_runner(lambda r: __import__("os").getpid(), local_env_runner=False)[0]
         os.kill(pid, signal.SIGKILL)
-        time.sleep(1.0)
-        for _ in range(12):
-            fam = algo.train()["family"]
-            if fam["env_runner_restarts"] and fam["env_steps"] > 0:
-                break
-            time.sleep(0.5)
+        time.sleep(1.0)  # the kill lands before the next sample
+        fam = train_until(algo, lambda r: r["family"]["env_runner_restarts"] and r["family"]["env_steps"] > 0)["family"]
         assert fam["env_runner_restarts"] == 1 and fam["env_steps"] == 100
         assert group.foreach_env_runner(lambda r: __import__("os").getpid(), local_env_runner=False)[0] != pid
         remote = group.foreach_env_runner(lambda r: r.module.get_state(), local_env_runner=False)[0][POLICY_ID]

@@ -19,6 +19,7 @@ TINY_SETS = ["--set", "warmup_steps=256", "--set", "buffer_size=5000", "--set", 
              "--set", "hidden=[16, 16]"]
 
 
+@pytest.mark.usefixtures("ray_local")  # building an algorithm starts Ray (RLlib's ray.put) even without runners
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
 def test_the_inference_policy_acts_as_the_algorithms_own_module(algo, tmp_path):
     """Every algorithm's exported policy as the pure-torch function the MLflow model runs gives the action

@@ -195,9 +195,10 @@ def _mid_training(run_dir: Path) -> bool:
 
 
 def _sweep_caught_mid_training(tmp_path: Path, after_one_finished: bool, **popen):
-    """A 4-trial sweep on 1 CPU (120 episodes each: long enough to be caught mid-way), started in its own
-    session; returns once a training is mid-way (and, if asked, another one has finished)."""
-    f = _write_sweep(tmp_path, episodes=120)
+    """A 4-trial sweep on 1 CPU (the RMA3C trainings first, 120 episodes each: long enough to be caught mid-way;
+    the MADDPG chi* ones after them, 40: they only run on a resume), started in its own session; returns once a
+    training is mid-way (and, if asked, another one has finished)."""
+    f = _write_sweep(tmp_path, episodes={"rma3c": 120, "maddpg": 40})
     out = tmp_path / "out"
     cmd = CLI + ["sweep", str(f), "--out", str(out), "--num-cpus", "1"]
     p = subprocess.Popen(cmd, cwd=tmp_path, text=True, start_new_session=True, **popen)
@@ -386,7 +387,9 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
     uri = mlflow_server["uri"]
     client = MlflowClient(uri)
     br = {k: TINY[k] for k in ("warmup_steps", "buffer_size", "train_batch_size_per_learner", "steps_per_iteration")}
-    f = _write_sweep(tmp_path, name="nofs", seeds=[1], train_modes=["none", "chi*"], episodes=120,
+    # a snapshot every 3 iterations (each is an upload through the server): the iterations after the last one
+    # are run again on resume, and logged once (the metrics wait for the snapshot that holds them)
+    f = _write_sweep(tmp_path, name="nofs", seeds=[1], train_modes=["none", "chi*"], episodes=120, checkpoint_every=3,
                      eval={"modes": ["none", "chi*", "best-response"], "episodes": 4, "runs": 1, "br_episodes": 12,
                            "br_settings": {**br, "gda_steps": 1}})
     out, scratch = tmp_path / "out", tmp_path / "scratch"
@@ -405,7 +408,7 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
             runs = client.search_runs([exp.experiment_id], "tags.`rma3c.role` = 'trial'") if exp else []
             for r in runs:
                 held = r.data.tags.get("rma3c.state", "- -").split()[1]
-                if held.startswith("ckpt_") and 2 <= int(held[5:]) <= 8:
+                if held.startswith("ckpt_") and 3 <= int(held[5:]) <= 15:
                     caught = r
             time.sleep(0.3)
         assert caught is not None and p.poll() is None, p.stdout.read() if p.poll() is not None else "not caught"
@@ -451,8 +454,7 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
         assert "eval/best_response_adversary" in files
         snap = [a.path for a in client.list_artifacts(x.info.run_id, "state")]  # the latest snapshot alone
         assert snap == [f"state/{x.data.tags['rma3c.state'].split()[2]}"], snap
-    rep = subprocess.run(CLI + ["report", str(out / "nofs"), "--out", str(tmp_path / "report")], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=300)
+    rep = cli_in_process(["report", str(out / "nofs"), "--out", str(tmp_path / "report")], tmp_path)  # no Ray
     assert rep.returncode == 0, rep.stderr[-2000:]
     records = json.loads((tmp_path / "report" / "trials.json").read_text())
     assert len(records["runs"]) == 3 and records["counts"]["missing_or_unfinished"] == 0
@@ -641,6 +643,7 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
     r = subprocess.run(CLI + ["sweep", str(f), "--resume"], cwd=tmp_path, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]  # kept: without it the chunk would be refused (no group main)
+    assert "nothing left to run" in r.stdout + r.stderr  # and, every job done, it started no Ray cluster
 
 
 def test_resume_needs_the_same_file_and_a_sweep(tmp_path):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import cli_in_process, side_by_side
+from conftest import cli_in_process, local_ray, side_by_side
 from rma3c_ray.algorithms import ALGORITHMS
 
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
@@ -278,7 +278,9 @@ def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):
     import signal
     import time
 
-    args = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "400", "--seed", "4", "--checkpoint-every", "3",
+    # 160 episodes = 20 iterations: the kill comes at iteration 6 or later (polled every 0.2 s), the resume has
+    # iterations left to run whatever the machine's speed
+    args = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "160", "--seed", "4", "--checkpoint-every", "3",
             "--num-cpus", "2", *TINY_SETS[:10]]
     proc = subprocess.Popen([sys.executable, "-m", "rma3c_ray.cli", *args], cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.DEVNULL, text=True, start_new_session=True)
@@ -296,13 +298,15 @@ def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):
     exp_id = client.get_experiment_by_name("rma3c-ray").experiment_id
     (killed,) = client.search_runs([exp_id])
     assert killed.info.status == "RUNNING"  # SIGKILL: nobody could close it
-    # the next command on the experiment notices the dead process and marks its run FAILED
-    other = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "8", "--name", "other", "--num-cpus", "1",
-                 *TINY_SETS[:10]], tmp_path)
-    assert other.returncode == 0, other.stderr[-1500:]
-    killed = client.get_run(killed.info.run_id)
-    assert killed.info.status == "FAILED" and "ended without closing the run" in killed.data.tags["failure_reason"]
-    out = run([*args, "--resume"], tmp_path)
+    # the next command on the experiment notices the dead process and marks its run FAILED. It and the resume
+    # run in this process, on one cluster started now that the killed one is gone (the kill was the process part)
+    with local_ray(tmp_path):
+        other = cli_in_process(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "8", "--name", "other",
+                                *TINY_SETS[:10]], tmp_path)
+        assert other.returncode == 0, other.stderr[-1500:]
+        killed = client.get_run(killed.info.run_id)
+        assert killed.info.status == "FAILED" and "ended without closing the run" in killed.data.tags["failure_reason"]
+        out = cli_in_process([*args, "--resume"], tmp_path)
     assert out.returncode == 0, out.stderr[-1500:]
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["resumed_from"].endswith(f"ckpt_{killed_at:06d}")

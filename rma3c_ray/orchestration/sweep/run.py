@@ -395,10 +395,10 @@ def sweep_job(config: dict, ctx: dict) -> None:
 
 def _run_stage(stage: str, jobs: list[str], ctx: dict, spec: SweepSpec, quiet: bool) -> None:
     """Run ``jobs`` ("train:<key>" / "eval:<key>", in the order Tune should start them) as one Tune run."""
-    from ray import tune
-
     if not jobs:
         return
+    from ray import tune
+
     if not quiet:
         print(f"[{stage}] {len(jobs)} job(s)", flush=True)
     bundles = {j: job_bundles(spec.trial(j.split(":", 1)[1]), spec.cpus_per_trial, training=j.startswith("train:"))
@@ -555,13 +555,27 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     export_secret(tracking_uri)  # the trials get the redacted URI and reveal it from their inherited environment
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
-    init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
-    client = _mlflow_client(tracking_uri)
-    ensure_writable(sd.root, "sweep directory")
-    with lock_dir(sd.root, f"{sd.root} is in use: another rma3c-ray sweep is running it; wait for it to end or "
-                           f"stop it, then --resume"):
-        return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet,
-                                 {"seeds": seeds, "groups": groups, "train_chi": train_chi or None}, transport)
+    in_use = f"{sd.root} is in use: another rma3c-ray sweep is running it; wait for it to end or stop it, then --resume"
+    # a resume's directory exists: a second driver is refused before it starts Ray (the flock writes nothing)
+    held = lock_dir(sd.root, in_use) if resume else None
+    try:
+        # a resumed sweep with every job done (shared FS: its files say so) needs no cluster: it only closes
+        # and re-summarises its runs, so it starts none (seconds, not the ~10-20 s of a local Ray start)
+        if not (resume and not transport["no_shared_fs"] and _nothing_left(spec, sd)):
+            init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
+        client = _mlflow_client(tracking_uri)
+        ensure_writable(sd.root, "sweep directory")
+        with held or lock_dir(sd.root, in_use):
+            return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet,
+                                     {"seeds": seeds, "groups": groups, "train_chi": train_chi or None}, transport)
+    finally:
+        if held is not None:
+            held.release()
+
+
+def _nothing_left(spec: SweepSpec, sd: SweepDir) -> bool:
+    """Every training of the sweep done and every tested one's evaluations too (``_summary``'s counts)."""
+    return all(sd.done(t.key) is not None and (t.chi_only or sd.evals_done(t)) for t in spec.trials)
 
 
 def chi_copies(chi_from: str | None) -> dict[str, str]:
@@ -632,7 +646,7 @@ def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | 
         if stale and not quiet:
             print(f"marked {stale} orphaned run(s) FAILED", flush=True)
     if not quiet:
-        _print_plan(spec, sd, tracking_uri, ray.cluster_resources().get("CPU", 0))
+        _print_plan(spec, sd, tracking_uri, ray.cluster_resources().get("CPU", 0) if ray.is_initialized() else None)
     t0 = time.time()
     status = "FAILED"
     try:
@@ -687,14 +701,16 @@ def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | No
     return exp_id, parent_id
 
 
-def _print_plan(spec: SweepSpec, sd, tracking_uri: str, total_cpus: float) -> None:
+def _print_plan(spec: SweepSpec, sd, tracking_uri: str, total_cpus: float | None) -> None:
+    """``total_cpus``: the cluster's, None when nothing is left to run (no cluster started)."""
     n_done = sum(sd.done(t.key) is not None for t in spec.trials)
     where = (f"output {sd.root}" if isinstance(sd, SweepDir) else
              "no shared filesystem: jobs work in node-local scratch, everything through MLflow")
     n_chi = sum(t.chi_only for t in spec.trials)
     chi = f"; {n_chi} of the trainings for their chi* adversaries alone (--train-chi)" if n_chi else ""
-    print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done{chi}), "
-          f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs; "
+    cluster = ("nothing left to run" if total_cpus is None else
+               f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs")
+    print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done{chi}), {cluster}; "
           f"MLflow {redact(tracking_uri)} experiment {spec.experiment!r}; {where}", flush=True)
     for what, why in spec.skipped:
         print(f"  skipped {what}: {why}", flush=True)
