@@ -23,9 +23,11 @@
 #   rma3c-ray sweep sweeps/robust.yaml --seeds 0,1 --groups variant --train-chi --out sweeps_out/robust_v01
 # Done so far: docs/results/robust/s0_paper_authors ... s4_paper_authors (seeds 0-4, groups paper and authors;
 # merged in docs/results/robust/merged); chi* copies: docs/results/robust/chi/ (seeds 2, 3, 4 from their paper
-# chunks; seed 0 retrained with --train-chi); the variant row's seeds 2 and 3 (docs/results/robust/v23_variant,
+# chunks; seeds 0 and 1 retrained with --train-chi); the variant row's seeds 2 and 3 (docs/results/robust/v23_variant,
 # --seeds 2,3 --groups variant --chi-from docs/results/robust/chi; 95 min) and 4 and 0 (v40_variant, --seeds 4,0
-# the same way; 122 min). Next: the variant's --seeds 1 with --train-chi as well (its copy was not kept).
+# the same way; 122 min) and 1 (v1_variant, --seeds 1 --groups variant --train-chi --chi-from
+# docs/results/robust/chi; 134 min; its retrained chi* copy added to docs/results/robust/chi). All 5 seeds of
+# every row are in; merged in docs/results/robust/merged (README: the table and the frontier).
 name: robust
 description: MADDPG and RMA3C (paper, authors' preset, robust variant) on cn at d = 1, 5 seeds, 30k episodes
 algorithms: [rma3c]
