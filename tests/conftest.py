@@ -167,12 +167,12 @@ def demo(tmp_path_factory):
 def ray_per_test(tmp_path):
     """One local Ray cluster (2 CPUs) for one test, started in the test's directory as a command would start
     it, and shut down after the test: the commands ``cli_in_process`` runs share it (one cluster at a time)."""
-    with local_ray(tmp_path) as ray:
+    with own_ray_cluster(tmp_path) as ray:
         yield ray
 
 
 @contextlib.contextmanager
-def local_ray(cwd):
+def own_ray_cluster(cwd):
     """``ray_per_test``'s cluster, for a test that may start it only part way through (after a subprocess
     that ran its own cluster has ended: one cluster at a time)."""
     import ray

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import cli_in_process, local_ray, side_by_side
+from conftest import cli_in_process, own_ray_cluster, side_by_side
 from rma3c_ray.algorithms import ALGORITHMS
 
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
@@ -300,7 +300,7 @@ def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):
     assert killed.info.status == "RUNNING"  # SIGKILL: nobody could close it
     # the next command on the experiment notices the dead process and marks its run FAILED. It and the resume
     # run in this process, on one cluster started now that the killed one is gone (the kill was the process part)
-    with local_ray(tmp_path):
+    with own_ray_cluster(tmp_path):
         other = cli_in_process(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "8", "--name", "other",
                                 *TINY_SETS[:10]], tmp_path)
         assert other.returncode == 0, other.stderr[-1500:]
