@@ -574,8 +574,9 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
 
 
 def _nothing_left(spec: SweepSpec, sd: SweepDir) -> bool:
-    """Every training of the sweep done and every tested one's evaluations too (``_summary``'s counts)."""
-    return all(sd.done(t.key) is not None and (t.chi_only or sd.evals_done(t)) for t in spec.trials)
+    """Every training of the sweep done and every tested one's evaluations too: what makes it FINISHED."""
+    summary = _summary(sd, spec, 0.0)
+    return summary["trainings_failed"] == 0 and summary["evaluations_missing"] == 0
 
 
 def chi_copies(chi_from: str | None) -> dict[str, str]:
