@@ -21,3 +21,7 @@ eval:
   br_episodes: 5000
 resources: {cpus_per_trial: 1}
 checkpoint_every: 20
+groups:
+  - {name: maddpg, algorithms: [maddpg]}
+  - {name: m3ddpg, algorithms: [m3ddpg]}
+  - {name: rma3c, algorithms: [rma3c]}

@@ -67,6 +67,17 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     assert b.returncode == 0, b.stderr[-1500:]
     assert json.loads(b.stdout.strip().splitlines()[-1])["episodes"] == 24
     assert (base_dir / "chi_star/policy.pt").read_bytes() == copied
+    # against a fresh frozen adversary (the authors' "w/ chi*" baselines): nothing to copy, the seed rebuilds it;
+    # named as such, and it resumes (it used to fail at the start, reading "random:3" as a policy file)
+    rnd = [*chi[:-1], "adversary:random:3", "--seed", "1"]
+    b = run(rnd, tmp_path)
+    assert b.returncode == 0, b.stderr[-1500:]
+    rnd_dir = tmp_path / "runs/maddpg-cn-s1-adversary-random"
+    meta = json.loads((rnd_dir / "run.json").read_text())
+    assert meta["perturb"] == "adversary:random:3" and "perturb_source" not in meta
+    assert not (rnd_dir / "chi_star").exists()
+    b = run([*rnd[:6], "24", *rnd[7:], "--resume"], tmp_path)
+    assert b.returncode == 0 and json.loads(b.stdout.strip().splitlines()[-1])["episodes"] == 24, b.stderr[-1500:]
     # a resume that would change the run (each used to be dropped silently): one line each, the run untouched
     resume80 = [*args[:6], "80", *args[7:], "--resume", "--name", "rma3c-cn-s2-none"]  # the run's own, budget 80
     assert resume80[7:9] == ["--seed", "2"]
@@ -105,6 +116,8 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name("rma3c-ray")
     assert exp.tags["mlflow.experimentKind"] == "custom_model_development"  # the UI opens it on its runs
+    rnd_runs = client.search_runs([exp.experiment_id], "tags.train_mode = 'adversary:random:3'")
+    assert [x.info.run_name for x in rnd_runs] == ["maddpg-cn-s1-adversary-random"]
     runs = client.search_runs([exp.experiment_id], "tags.algo = 'rma3c'")
     assert len(runs) == 1
     r = runs[0]

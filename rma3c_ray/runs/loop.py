@@ -18,6 +18,7 @@ import mlflow
 from rma3c_ray.checkpoints import write_manifest
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation.chi_star import POLICY_FILE
+from rma3c_ray.perturbation.spec import parse_perturb
 from rma3c_ray.runs.metrics import PENDING_FILE, WINDOW, WINDOW_FILE, MetricLog, log_checkpoint, log_curve
 from rma3c_ray.runs.models import log_models
 from rma3c_ray.runs.ray_utils import init_ray
@@ -97,8 +98,10 @@ def keep_chi_star(source: str, dst: Path, origin: dict | None = None) -> Path:
 
 
 def _copy_chi_star(args: TrainArgs, cfg, run_dir: RunDir) -> str | None:
-    """A new "w/ chi*" run trains against a copy of its own (``keep_chi_star``); returns the source it copied."""
-    if not args.perturb.startswith("adversary:"):
+    """A new "w/ chi*" run trains against a copy of its own (``keep_chi_star``); returns the source it copied.
+    ``adversary:random[:seed]`` has no file to copy: its seed rebuilds the same frozen adversary anywhere."""
+    spec = parse_perturb(args.perturb)
+    if spec.mode != "adversary" or spec.random_seed is not None:
         return None
     source = args.perturb.split(":", 1)[1]
     args.perturb = cfg.train_perturb = f"adversary:{keep_chi_star(source, run_dir.root / CHI_STAR_DIR)}"

@@ -39,7 +39,8 @@ class TrainArgs:
     from_run: str | None = None  # resume: rebuild the run directory from this MLflow run's snapshot first
 
     def run_name(self) -> str:
-        tag = (self.perturb or "none").split(":")[0]
+        spec = parse_perturb(self.perturb or "none")
+        tag = spec.mode + ("-random" if spec.random_seed is not None else "")  # a fresh adversary, not a chi*
         return self.name or f"{self.algo}-{self.env}-s{0 if self.seed is None else self.seed}-{tag}"
 
 
