@@ -89,6 +89,26 @@ def test_bad_sweep_file_cli_one_line(tmp_path):
     assert r.returncode == 2 and "not valid YAML (line" in r.stderr and r.stderr.strip().count("\n") == 0
 
 
+def test_a_sweep_directory_resumes_only_as_itself(tmp_path):
+    """``sweep DIR --resume`` takes the spec DIR's sweep.json holds (resumed for real in the killed-midway test);
+    anything else about a directory is one line, exit 2, before any Ray cluster."""
+    raw = {"name": "kt", "algorithms": ["maddpg"], "tasks": ["cn"], "seeds": 1, "train_modes": ["none"],
+           "episodes": 1100}
+    for name in ("kt", "renamed"):
+        (tmp_path / "out" / name).mkdir(parents=True)
+        (tmp_path / "out" / name / "sweep.json").write_text(json.dumps({"spec": raw}))
+    (tmp_path / "empty").mkdir()
+    cases = [(["out/kt"], "holds a started sweep: continue it with --resume"),
+             (["empty", "--resume"], "is a directory without sweep.json"),
+             (["out/renamed", "--resume"], "holds sweep 'kt' but is named 'renamed'"),
+             (["out/kt", "--resume", "--out", "elsewhere"], "--out elsewhere differs from the parent of out/kt")]
+    for args, needle in cases:
+        r = cli_in_process(["sweep", *args], tmp_path)
+        assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, (args, r.stderr)
+    r = cli_in_process(["sweep", "out/kt", "--check"], tmp_path)
+    assert r.returncode == 0 and "main.maddpg-cn-s0-none-d1: 1100 episodes" in r.stdout, r.stderr
+
+
 def test_expansion_and_dependencies():
     spec = parse_spec(base(seeds=[3, 5], d=[0.5, 1.0]))
     keys = [t.key for t in spec.trials]
@@ -269,7 +289,9 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "differs (leave it out to resume there)" in r.stderr, r.stderr[-1500:]
     assert r.stderr.count("\n") == 1 and not (tmp_path / "other.db").exists()
-    r = subprocess.run(cmd + ["--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    # the sweep's directory names the sweep to resume as well as its file does (the spec it stored)
+    resume = CLI + ["sweep", str(out / "kt"), "--resume", "--num-cpus", "1"]
+    r = subprocess.run(resume, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert summary["status"] == "FINISHED" and summary["trainings_done"] == 4 and summary["evaluations_done"] == 4

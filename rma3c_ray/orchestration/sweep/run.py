@@ -29,7 +29,7 @@ from pathlib import Path
 from rma3c_ray.argtypes import add_json_flag, name_list, print_result, seed_list
 from rma3c_ray.errors import UserError, redact_log_records
 from rma3c_ray.orchestration.sweep.spec import (CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec,
-                                                select_chunk)
+                                                parse_spec, select_chunk)
 from rma3c_ray.runs.ray_utils import init_ray, leave_ray
 from rma3c_ray.runs.rundir import RunDir, ensure_writable, lock_dir
 from rma3c_ray.runs.settings import TrainArgs, build_config
@@ -488,7 +488,28 @@ def concurrency(intervals: list[tuple[float, float]]) -> int:
     return best
 
 
-def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, resume: bool = False,
+def sweep_source(path: str, out: str | None, resume: bool) -> tuple[SweepSpec, str]:
+    """The spec and output parent of ``sweep PATH``: PATH a sweep file (its output under ``out``), or, to resume,
+    a started sweep's directory (the spec it stored, the directory's parent as ``out``: what ``report`` takes)."""
+    p = Path(path)
+    if not p.is_dir():
+        return load_spec(path), out or DEFAULT_OUT
+    stored = _read_json(p / SWEEP_FILE)
+    if stored is None:
+        raise UserError(f"{path} is a directory without {SWEEP_FILE}: give a sweep file (sweeps/*.yaml) or a "
+                        "started sweep's directory")
+    if not resume:
+        raise UserError(f"{path} holds a started sweep: continue it with --resume")
+    spec = parse_spec(stored["spec"], str(p / SWEEP_FILE))
+    if p.resolve().name != spec.name:
+        raise UserError(f"{path} holds sweep {spec.name!r} but is named {p.resolve().name!r}: a sweep's directory "
+                        "carries its name; rename it back to resume")
+    if out is not None and Path(out).resolve() != p.resolve().parent:
+        raise UserError(f"--out {out} differs from the parent of {path}: leave --out out to resume a directory")
+    return spec, str(p.resolve().parent)
+
+
+def run_sweep(path: str, *, out: str | None = None, address: str | None = None, resume: bool = False,
               tracking_uri: str | None = None, num_cpus: int | None = None, quiet: bool = False,
               seeds: list[int] | None = None, groups: list[str] | None = None, no_shared_fs: bool | None = None,
               scratch: str | None = None, chi_from: str | None = None, train_chi: bool = False) -> dict:
@@ -499,7 +520,7 @@ def run_sweep(path: str, *, out: str = DEFAULT_OUT, address: str | None = None, 
     node and pass everything through MLflow (``MlflowSweepState``); a resume keeps the mode. ``chi_from``: a
     directory of chi* copies (an earlier chunk's ``chi/``) for the chi* trials this chunk does not train;
     ``train_chi``: the chunk trains those itself, for their adversaries only (``select_chunk``)."""
-    spec = load_spec(path)
+    spec, out = sweep_source(path, out, resume)
     sd = SweepDir(Path(out).resolve() / spec.name)
     sweep_file = sd.root / SWEEP_FILE
     stored = _read_json(sweep_file)
@@ -800,10 +821,10 @@ def _parent_metrics(summary: dict):
 # ------------------------------------------------------------------------------------------ CLI
 def add_sweep_parser(sub) -> None:
     p = sub.add_parser("sweep", help="run a sweep file's trials on a Ray cluster (Ray Tune), tracked in MLflow")
-    p.add_argument("file", help="sweep YAML (see sweeps/)")
+    p.add_argument("file", help="sweep YAML (see sweeps/); with --resume also a started sweep's directory")
     p.add_argument("--address", default=None, help="Ray cluster: auto | host:port | ray://host:port (default: local)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep (finished jobs are kept)")
-    p.add_argument("--out", default=DEFAULT_OUT, help=f"parent of the sweep's output directory (default {DEFAULT_OUT})")
+    p.add_argument("--out", default=None, help=f"parent of the sweep's output directory (default {DEFAULT_OUT})")
     p.add_argument("--tracking-uri", default=None,
                    help=f"MLflow store (default ${TRACKING_ENV}, else {DEFAULT_TRACKING_URI}; --resume: the sweep's "
                         f"own; one with a password: give it in ${TRACKING_ENV}, not here, where ps shows it)")
@@ -836,7 +857,8 @@ def _cmd_sweep(a) -> int:
     if a.num_cpus is not None and a.num_cpus < 1:
         raise UserError(f"--num-cpus must be >= 1, got {a.num_cpus}")
     if a.check:
-        spec = select_chunk(load_spec(a.file), a.seeds, a.groups, frozenset(chi_copies(a.chi_from)), a.train_chi)
+        spec = select_chunk(sweep_source(a.file, a.out, True)[0], a.seeds, a.groups,
+                            frozenset(chi_copies(a.chi_from)), a.train_chi)
         for t in spec.trials:
             tests = "for its chi* adversaries only, no tests" if t.chi_only else f"eval {', '.join(t.eval_modes)}"
             print(f"{t.key}: {t.episodes} episodes, {tests}")
