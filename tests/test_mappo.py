@@ -470,5 +470,5 @@ def test_learning_on_cn_beats_random():
     finally:
         algo.stop()
     final = float(np.mean(rets[-2:]))
-    print(f"mappo cn: random {random_mean:.1f}, first iteration {rets[0]:.1f}, final {final:.1f}")
+    print(f"mappo cn: random {random_mean:.1f}, returns {[round(r, 1) for r in rets]}, final {final:.1f}")
     assert final > random_mean + LEARN_MARGIN, (random_mean, rets)
