@@ -16,3 +16,21 @@ def test_ci_runs_the_readme_test_command():
 def test_readme_main_job_uses_the_console_script():
     readme = (ROOT / "README.md").read_text()
     assert "bash .ci/setup && .venv/bin/rma3c-ray " in readme
+
+
+def test_readme_result_tables_are_the_committed_scripts_output():
+    """The README's tables of issue #14 are printed by scripts from the committed reports (no figure typed in by
+    hand): each line the script prints is in the README."""
+    import os
+    import subprocess
+    import sys
+
+    readme = (ROOT / "README.md").read_text()
+    for script in ("docs/results/robust/readme_table.py", "docs/results/authors/paper_table.py"):
+        r = subprocess.run([sys.executable, script], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert r.returncode == 0, r.stderr[-2000:]
+        lines = [line for line in r.stdout.splitlines() if line.strip()]
+        assert len(lines) >= 4
+        missing = [line for line in lines if line not in readme]
+        assert not missing, (script, missing[:2])
