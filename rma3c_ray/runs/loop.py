@@ -103,7 +103,7 @@ def _copy_chi_star(args: TrainArgs, cfg, run_dir: RunDir) -> str | None:
     spec = parse_perturb(args.perturb)
     if spec.mode != "adversary" or spec.random_seed is not None:
         return None
-    source = args.perturb.split(":", 1)[1]
+    source = spec.source
     args.perturb = cfg.train_perturb = f"adversary:{keep_chi_star(source, run_dir.root / CHI_STAR_DIR)}"
     return source
 
