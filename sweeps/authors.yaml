@@ -13,6 +13,8 @@
 # The rma3c group is the same training as sweeps/robust.yaml's authors group, with the two tests the paper's
 # RMA3C rows use (noise+own, own); that group has run for seeds 0-4 (docs/results/robust/merged), and
 # paper_table.py takes RMA3C's rows from there instead of training them again.
+# Done: seeds 0-4 of the maddpg and m3ddpg groups (docs/results/authors/s0_maddpg, s0_m3ddpg, s1 ... s4, merged in
+# docs/results/authors/merged; README, "The authors' CN comparison").
 name: authors
 description: the paper's CN table with the authors' protocol (preset authors, random chi* baselines)
 algorithms: [rma3c, maddpg, m3ddpg]
