@@ -15,7 +15,7 @@ import warnings
 
 from rma3c_ray import __version__
 from rma3c_ray.argtypes import _RESULTS, positive_int, seed_type
-from rma3c_ray.errors import UserError, redact, redact_log_records
+from rma3c_ray.errors import UserError, raise_interrupt, redact, redact_log_records
 from rma3c_ray.runs.ray_utils import leave_ray
 
 # The commands' modules are imported inside build_parser and the _cmd_* functions, not here: importing this
@@ -157,11 +157,10 @@ def _quiet_libraries() -> None:
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
-def _sigterm_as_interrupt() -> None:
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
+def _signals_as_interrupt() -> None:
+    # SIGTERM stops a command like Ctrl-C; both wait until the main thread is out of database code
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, raise_interrupt)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -172,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             print("rma3c-ray: warning: a URL with a password on the command line shows in ps (and in Ray's job "
                   "list): give it in $MLFLOW_TRACKING_URI / $OPTUNA_STORAGE instead", file=sys.stderr)
         if threading.current_thread() is threading.main_thread():
-            _sigterm_as_interrupt()  # every command: SIGTERM stops it like Ctrl-C (ui installs its own)
+            _signals_as_interrupt()  # every command (ui installs its own)
         if getattr(args, "json", False) and args.command in JSON_RESULT_COMMANDS:
             # progress lines (theirs and the libraries') go to stderr; print_result writes the real stdout
             _RESULTS["out"] = sys.stdout

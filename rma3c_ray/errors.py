@@ -58,3 +58,37 @@ class NumericalFault(RuntimeError):
 
 class CheckpointError(UserError):
     """A checkpoint that is incomplete, corrupted or fails its integrity manifest; refused before loading."""
+
+
+# A KeyboardInterrupt raised inside a database client's Python code (MLflow's and Optuna's SQLAlchemy stores)
+# can leave that connection holding the database's write lock: the run's own end_run(KILLED) in the finally
+# block then fails on "database is locked" with a traceback, and the MLflow run stays RUNNING (seen once with
+# SIGTERM mid-training on sqlite). So the interrupt waits until the main thread is out of such code.
+_DATABASE_CODE = ("sqlalchemy", "sqlite3", "alembic", "mlflow.store", "optuna.storages", "psycopg2", "pymysql")
+_RETRY_S, _MAX_DEFERRALS = 0.02, 250  # at most 5 s: a database call that hangs must not make the process unkillable
+_deferrals = {}
+
+
+def _in_database_code(frame) -> bool:
+    while frame is not None:
+        if frame.f_globals.get("__name__", "").startswith(_DATABASE_CODE):
+            return True
+        frame = frame.f_back
+    return False
+
+
+def raise_interrupt(signum, frame) -> None:
+    """Signal handler (SIGINT / SIGTERM in the main thread): KeyboardInterrupt, except while database client
+    code runs there (see above): then the same signal comes again ``_RETRY_S`` later, until it is out."""
+    import signal
+    import threading
+
+    n = _deferrals.get(signum, 0)
+    if n < _MAX_DEFERRALS and _in_database_code(frame):
+        _deferrals[signum] = n + 1
+        t = threading.Timer(_RETRY_S, signal.pthread_kill, (threading.main_thread().ident, signum))
+        t.daemon = True
+        t.start()
+        return
+    _deferrals.pop(signum, None)
+    raise KeyboardInterrupt

@@ -145,3 +145,47 @@ def test_version_is_the_packages():
 
     r = run("--version")
     assert r.returncode == 0 and r.stdout.strip() == f"rma3c-ray {version('rma3c-ray')}"
+
+
+def test_an_interrupt_inside_database_code_waits_until_the_code_is_done(tmp_path):
+    """SIGTERM mid-write used to raise inside SQLAlchemy's session code, which could leave the connection holding
+    sqlite's write lock, so the run's own end_run(KILLED) failed on "database is locked" with a traceback.
+    The handler now lets the database code finish: the signal, raised here inside a real SQLAlchemy execute
+    on a real sqlite file, arrives after the commit, and another connection can write at once."""
+    import signal
+    import time
+
+    import sqlalchemy as sa
+
+    from rma3c_ray.errors import raise_interrupt
+
+    engine = sa.create_engine(f"sqlite:///{tmp_path / 'db.sqlite'}", connect_args={"timeout": 0.1})
+    with engine.begin() as c:
+        c.execute(sa.text("create table t (x integer)"))
+    events = []
+
+    def signal_mid_write(conn, cursor, statement, *rest):
+        if statement.lower().startswith("insert"):
+            signal.raise_signal(signal.SIGTERM)
+            for _ in range(10000):  # bytecode boundaries, where Python runs the handler
+                pass
+            events.append("insert ran on")
+
+    old = signal.signal(signal.SIGTERM, raise_interrupt)
+    sa.event.listen(engine, "before_cursor_execute", signal_mid_write)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with engine.begin() as c:
+                c.execute(sa.text("insert into t values (1)"))
+            events.append("committed")
+            deadline = time.time() + 5
+            while time.time() < deadline:  # plain code: the deferred signal arrives here
+                time.sleep(0.005)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        sa.event.remove(engine, "before_cursor_execute", signal_mid_write)
+    assert events == ["insert ran on", "committed"]
+    other = sa.create_engine(f"sqlite:///{tmp_path / 'db.sqlite'}", connect_args={"timeout": 0.1})
+    with other.begin() as c:  # no lock left behind
+        c.execute(sa.text("insert into t values (2)"))
+        assert c.execute(sa.text("select count(*) from t")).scalar() == 2

@@ -34,7 +34,7 @@ import yaml
 from rma3c_ray.algorithms import get_algorithm
 from rma3c_ray.argtypes import add_json_flag, print_result, safe_name, seed_type
 from rma3c_ray.envs import get_task
-from rma3c_ray.errors import UserError, redact_log_records
+from rma3c_ray.errors import UserError, raise_interrupt, redact_log_records
 from rma3c_ray.orchestration.sweep.spec import parse_spec
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.settings import TrainArgs, build_config, parse_overrides
@@ -184,10 +184,10 @@ def _driver_id() -> str:
 
 
 class _Interrupts:
-    """SIGINT / SIGTERM raise KeyboardInterrupt as usual and are also remembered. A KeyboardInterrupt raised
-    while the main thread runs inside a library or C callback can be swallowed there (seen once in CI: a
-    Ctrl-C mid-trial left the driver running); the search loop polls this flag, so the interrupt still stops
-    it within ``POLL_S``."""
+    """SIGINT / SIGTERM raise KeyboardInterrupt as the CLI's handler does (``errors.raise_interrupt``: not inside
+    database code) and are also remembered. A KeyboardInterrupt raised while the main thread runs inside a
+    library or C callback can be swallowed there (seen once in CI: a Ctrl-C mid-trial left the driver running);
+    the search loop polls this flag, so the interrupt still stops it within ``POLL_S``."""
 
     def __init__(self):
         self.hit = False
@@ -198,7 +198,7 @@ class _Interrupts:
 
     def _handler(self, signum, frame):
         self.hit = True
-        raise KeyboardInterrupt
+        raise_interrupt(signum, frame)
 
     def __call__(self) -> bool:
         return self.hit
