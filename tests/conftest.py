@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -211,3 +212,22 @@ def cli_in_process(args: list[str], cwd) -> subprocess.CompletedProcess:
     finally:
         os.chdir(here)
     return subprocess.CompletedProcess(args, rc, out.getvalue(), err.getvalue())
+
+
+@pytest.fixture(scope="session")
+def trained(demo):
+    """{(algo, train_mode, seed): {"checkpoint", "train", "clean", "episodes"}}: the demo's trials (sweep.json),
+    their done records and their MLflow runs read with MLflow's client."""
+    from mlflow.tracking import MlflowClient
+
+    assert demo["proc"].returncode == 0, demo["proc"].stderr[-3000:]
+    client = MlflowClient(demo["uri"])
+    out = {}
+    for t in json.loads((demo["sweep"] / "sweep.json").read_text())["trials"]:
+        done = json.loads((demo["sweep"] / "trials" / t["key"] / "done.json").read_text())
+        m = client.get_run(done["run_id"]).data.metrics
+        out[(t["algo"], t["train_mode"], t["seed"])] = {
+            "checkpoint": done["checkpoint"], "train": m["train/return_last1000"], "clean": m["test/none/mean"],
+            "episodes": t["episodes"]}
+    assert len(out) == 9
+    return out

@@ -50,25 +50,6 @@ def random_mean():
     return float(random_returns("cn", episodes=400, seed=123).mean())
 
 
-@pytest.fixture(scope="module")
-def trained(demo):
-    """{(algo, train_mode, seed): {"checkpoint", "train", "clean", "episodes"}}: the demo's trials (sweep.json),
-    their done records and their MLflow runs read with MLflow's client."""
-    from mlflow.tracking import MlflowClient
-
-    assert demo["proc"].returncode == 0, demo["proc"].stderr[-3000:]
-    client = MlflowClient(demo["uri"])
-    out = {}
-    for t in json.loads((demo["sweep"] / "sweep.json").read_text())["trials"]:
-        done = json.loads((demo["sweep"] / "trials" / t["key"] / "done.json").read_text())
-        m = client.get_run(done["run_id"]).data.metrics
-        out[(t["algo"], t["train_mode"], t["seed"])] = {
-            "checkpoint": done["checkpoint"], "train": m["train/return_last1000"], "clean": m["test/none/mean"],
-            "episodes": t["episodes"]}
-    assert len(out) == 9
-    return out
-
-
 @pytest.mark.parametrize("algo", ["maddpg", "rma3c"])
 def test_every_method_beats_random(trained, random_mean, algo):
     got = {k: v for k, v in trained.items() if k[0] == algo}

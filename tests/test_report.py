@@ -14,6 +14,17 @@ from conftest import has_reference_line
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import stats
 
+
+@pytest.fixture(scope="module", autouse=True)
+def _short_stand_still():
+    """The stand-still reference over 300 episodes here (2000 in a real report: 23 s per task on 2 cores, and
+    these reports have three tasks); the tests compare it with idle_returns over the episodes it states."""
+    from rma3c_ray.orchestration.report import build
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(build, "STILL_EPISODES", 300)
+        yield
+
 # ---------------------------------------------------------------------------------------------- statistics
 
 
@@ -291,7 +302,7 @@ def test_table_numbers_match_mlflow(store, report):
     clean = {r["task"]: r for r in _read_csv(out / "table4_test_clean.csv")}
     assert "M3DDPG w/ chi* mean" not in clean["cn"]  # never tested clean: no column at all
     six = _read_csv(out / "table5_cn6.csv")
-    assert {r["evaluation"] for r in six} == {"train", "chistar"}
+    assert {r["evaluation"] for r in six} == {"train", "chistar", "worst"}  # chi* is its only attack
     g = df[(df["tags.task"] == "cn6") & (df["method"] == "RMA3C")]
     row = next(r for r in six if r["evaluation"] == "chistar")
     assert float(row["RMA3C mean"]) == pytest.approx(g["metrics.test/chistar/mean"].mean(), rel=1e-12)
@@ -313,6 +324,23 @@ def test_stats_table(store, report):
     assert float(r["p_improvement_ci95_low"]) <= wins <= float(r["p_improvement_ci95_high"])
     et = next(r for r in rows if r["task"] == "et")  # one seed each: no interval
     assert et["rma3c_ci95_low"] == "n/a" and et["p_improvement_ci95_high"] == "n/a"
+    assert et["diff_ci95_low"] == "n/a" and float(et["permutation_p"]) == 1.0  # 1 vs 1: two splits, both as far
+    # the difference: Welch's interval and p (scipy's Welch t test, independently), the permutation p by enumeration
+    from itertools import combinations
+
+    from scipy.stats import t, ttest_ind
+
+    w = ttest_ind(x, y, equal_var=False)
+    se = math.sqrt(x.var(ddof=1) / x.size + y.var(ddof=1) / y.size)
+    half = t.ppf(0.975, float(w.df)) * se
+    assert float(r["diff"]) == pytest.approx(x.mean() - y.mean(), rel=1e-12)
+    assert (float(r["diff_ci95_low"]), float(r["diff_ci95_high"])) == pytest.approx(
+        (x.mean() - y.mean() - half, x.mean() - y.mean() + half), rel=1e-9)
+    assert float(r["welch_df"]) == pytest.approx(float(w.df)) and float(r["welch_p"]) == pytest.approx(float(w.pvalue))
+    z = np.concatenate([x, y])
+    splits = [np.mean(z[list(c)]) - np.mean(np.delete(z, list(c))) for c in combinations(range(z.size), x.size)]
+    p = np.mean(np.abs(splits) >= abs(x.mean() - y.mean()) - 1e-9)
+    assert float(r["permutation_p"]) == pytest.approx(p) and r["permutation_method"] == "exact permutation"
 
 
 def test_plots_are_valid_pngs(report):
@@ -500,3 +528,50 @@ def test_vs_random_margins_by_hand():
     md = tables.vs_random_md(rows)
     assert "| g | CN | 0.25 | MADDPG | clean | 3 | -590.00 | -690.00 | +100.00 ± 7.64 | **yes** |" in md
     assert tables.vs_random_csv(rows).splitlines()[0].split(",") == tables.VS_RANDOM_HEADER
+
+
+def check_student_t_intervals(path) -> int:
+    """Every cell of a report's results.csv: its interval is mean ± t(0.975, n-1) s / sqrt(n) of the per-seed
+    values the same row lists (s: sample std, ddof=1), its mean and std those values'; one seed: "n/a".
+    Returns the number of cells with an interval."""
+    from scipy.stats import t
+
+    checked = 0
+    for row in _read_csv(path):
+        vals = np.array([float(v) for v in row["values"].split(";")])
+        n = int(row["n"])
+        assert vals.size == n == len(row["seeds"].split(";")), row
+        assert float(row["mean"]) == pytest.approx(vals.mean(), rel=1e-12)
+        if n < 2:
+            assert row["ci95_low"] == row["ci95_high"] == "n/a", row
+            continue
+        half = t.ppf(0.975, n - 1) * vals.std(ddof=1) / math.sqrt(n)
+        assert float(row["std_seeds"]) == pytest.approx(vals.std(ddof=1), rel=1e-9)
+        assert float(row["ci95_low"]) == pytest.approx(vals.mean() - half, rel=1e-9), row
+        assert float(row["ci95_high"]) == pytest.approx(vals.mean() + half, rel=1e-9), row
+        checked += 1
+    return checked
+
+
+def test_every_interval_is_student_t_of_the_per_seed_values(store, report):
+    """Issue 31: each mean's interval equals mean ± t(0.975, n-1) s / sqrt(n) of the per-seed values in
+    results.csv, and those values are the runs' (straight from MLflow), seed by seed."""
+    assert check_student_t_intervals(report["out"] / "results.csv") > 10
+    df = _independent(store)
+    for row in _read_csv(report["out"] / "results.csv"):
+        if row["evaluation"] == "worst":
+            continue
+        metric = "train/return_last1000" if row["evaluation"] == "train" else f"test/{row['evaluation']}/mean"
+        g = df[(df["tags.task"] == row["task"]) & (df["method"] == row["method"])].copy()
+        g["seed"] = g["tags.seed"].astype(int)
+        g = g.sort_values("seed").dropna(subset=[f"metrics.{metric}"])
+        assert [float(v) for v in row["values"].split(";")] == pytest.approx(g[f"metrics.{metric}"].tolist())
+
+
+@pytest.mark.parametrize("sweep", ["robust", "authors"])
+def test_committed_merged_reports_have_student_t_intervals(sweep):
+    """The committed merged reports (docs/results/*/merged) were rebuilt with the t intervals: checked on the file."""
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "results" / sweep / "merged" / "results.csv"
+    assert check_student_t_intervals(path) >= 10

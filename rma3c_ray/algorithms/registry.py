@@ -24,6 +24,9 @@ class AlgoSpec:
     # why the best-response test (an RMA3C adversary trained against the frozen actors) does not apply to this
     # algorithm's policies; "" when it does
     no_best_response: str = ""
+    # the per-state attacks of ``evaluate --perturb`` its policies support (``perturbation.attacks``): the critic
+    # attack needs the centralized Q of the MADDPG family
+    attacks: tuple = ("random-vertex", "mad", "critic")
     # the exported policy as a pure-torch function (the MLflow model runs it): "module:Class", built from the
     # ``load_policy`` blob; the MADDPG family's joint actors unless the algorithm says otherwise
     inference_path: str = "rma3c_ray.algorithms.maddpg.inference:JointPolicy"
@@ -45,9 +48,13 @@ class AlgoSpec:
         return self.config_class().default_algo()
 
     def policy_runner(self, policy: dict, perturb: str = "none", *, seed: int = 0, d: float | None = None,
-                      num_envs: int = 8):
-        """The algorithm's PolicyRunner (``common.family``) for an exported policy (``load_policy``'s blob)."""
-        return self.algo_class().policy_runner(policy, perturb, seed=seed, d=d, num_envs=num_envs)
+                      num_envs: int = 8, **kw):
+        """The algorithm's PolicyRunner (``common.family``) for an exported policy (``load_policy``'s blob);
+        ``kw``: threat, attack (``orchestration.evaluation.policy_runner``)."""
+        if perturb in ("random-vertex", "mad", "critic") and perturb not in self.attacks:
+            raise UserError(f"the {perturb} attack is not available for {self.name.upper()} policies (its attacks: "
+                            f"{', '.join(self.attacks)})")
+        return self.algo_class().policy_runner(policy, perturb, seed=seed, d=d, num_envs=num_envs, **kw)
 
     def inference_policy(self, policy: dict):
         """The exported policy (``load_policy``'s blob) as torch functions: ``action_probs(obs list)`` and, with
@@ -67,6 +74,7 @@ ALGORITHMS: dict[str, AlgoSpec] = {
     "mappo": AlgoSpec("mappo", "rma3c_ray.algorithms.mappo.config:MAPPOConfig", on_policy=True,
                       cooperative_only=True, precisions=("fp32",),
                       no_best_response="its shared discrete actor does not fit the RMA3C adversary trainer",
+                      attacks=("random-vertex", "mad"),
                       inference_path="rma3c_ray.algorithms.mappo.inference:SharedPolicy",
                       search_space=(("actor_lr", "log", 1e-4, 3e-3), ("critic_lr", "log", 1e-4, 3e-3),
                                     ("entropy_coeff", "log", 1e-3, 5e-2), ("clip_param", "float", 0.1, 0.3))),

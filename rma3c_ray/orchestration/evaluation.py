@@ -22,16 +22,21 @@ from rma3c_ray.runs.settings import build_config
 
 
 def policy_runner(checkpoint: str, perturb: str = "none", *, seed: int = 0, d: float | None = None,
-                  num_envs: int = 8):
-    """A local runner acting with the checkpoint's policy under ``perturb`` (``episode_returns``, ``stop``)."""
+                  num_envs: int = 8, threat: dict | None = None, attack: dict | None = None):
+    """A local runner acting with the checkpoint's policy under ``perturb`` (``episode_returns``, ``stop``):
+    a ``--perturb`` spec or a per-state attack (``perturbation.attacks.ATTACKS``, ``attack``: its steps and step
+    size); ``threat``: threat-model settings over the policy's own (``envs.threat``)."""
     blob = load_policy(checkpoint)
-    return get_algorithm(blob["meta"].get("algo")).policy_runner(blob, perturb, seed=seed, d=d, num_envs=num_envs)
+    kw = {k: v for k, v in (("threat", threat), ("attack", attack)) if v}
+    return get_algorithm(blob["meta"].get("algo")).policy_runner(blob, perturb, seed=seed, d=d, num_envs=num_envs,
+                                                                 **kw)
 
 
 def evaluate(checkpoint: str, perturb: str = "none", episodes: int = 100, *, seed: int = 0,
-             d: float | None = None, num_envs: int = 8) -> np.ndarray:
+             d: float | None = None, num_envs: int = 8, threat: dict | None = None,
+             attack: dict | None = None) -> np.ndarray:
     """Episode returns (sum over agents and steps) of ``episodes`` test episodes (any registered algorithm)."""
-    runner = policy_runner(checkpoint, perturb, seed=seed, d=d, num_envs=num_envs)
+    runner = policy_runner(checkpoint, perturb, seed=seed, d=d, num_envs=num_envs, threat=threat, attack=attack)
     try:
         return runner.episode_returns(episodes)
     finally:
@@ -60,11 +65,13 @@ def best_response_untrained(br_episodes: int, policy_settings: dict, br_settings
 
 
 def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, seed: int = 0,
-                        d: float | None = None, settings: dict | None = None, progress=None) -> str:
+                        d: float | None = None, settings: dict | None = None, progress=None,
+                        threat: dict | None = None, save_at: tuple = ()) -> str:
     """Train a fresh RMA3C adversary against the FROZEN policy of ``checkpoint`` (the adversaries' MDP of
     Prop 4.1, solved approximately with RMA3C's adversary update: critic steps + adversary ascent steps,
-    actors fixed). Returns a checkpoint directory whose policy.pt holds that adversary (usable as
-    ``adversary:<dir>``). Needs Ray initialised."""
+    actors fixed), under the policy's threat model (``threat`` over it). Returns a checkpoint directory whose
+    policy.pt holds that adversary (usable as ``adversary:<dir>``). ``save_at``: episode counts at which a
+    copy is also saved to ``<out_dir>_at<episodes>`` (the best-response budget curve). Needs Ray initialised."""
     blob = load_policy(checkpoint)
     meta = blob["meta"]
     spec = get_algorithm(meta.get("algo"))
@@ -74,36 +81,43 @@ def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, 
     reason = best_response_untrained(episodes, meta["settings"], settings)
     if reason:
         raise UserError(reason)
-    s = {k: v for k, v in meta["settings"].items() if k in ("hidden", "reward_mode", "episode_len")}
+    s = {k: v for k, v in meta["settings"].items()
+         if k in ("hidden", "reward_mode", "episode_len", "perturb_scope", "d_units", "attacked_agents")}
+    s.update(threat or {})
     s["d"] = meta["settings"]["d"] if d is None else d
     s.update(settings or {})
     s["train_actors"] = False
     cfg = build_config("rma3c", meta["task"], seed, "none", s)
     algo = cfg.build_algo()
+    pending = sorted(int(e) for e in save_at)
     try:
-        algo.load_actors(blob["state_dict"])
+        algo.load_actors({k: v for k, v in blob["state_dict"].items() if not k.startswith("nets.critics.")})
         while algo.counters["episodes"] < episodes:
             fam = algo.train()["family"]
             if progress:
                 progress(fam)
+            while pending and algo.counters["episodes"] >= pending[0]:
+                algo.save_to_path(f"{out_dir}_at{pending.pop(0)}")
         return algo.save_to_path(str(out_dir))
     finally:
         algo.stop()
 
 
-def _eval_run(checkpoint, perturb, episodes, seed, d):
-    return evaluate(checkpoint, perturb, episodes, seed=seed, d=d)
+def _eval_run(checkpoint, perturb, episodes, seed, d, threat=None, attack=None):
+    return evaluate(checkpoint, perturb, episodes, seed=seed, d=d, threat=threat, attack=attack)
 
 
 def evaluate_protocol(checkpoint: str, perturb: str = "none", *, episodes: int = 2000, runs: int = 10,
-                      seed: int = 0, d: float | None = None, parallel: bool = True, progress=None) -> dict:
+                      seed: int = 0, d: float | None = None, parallel: bool = True, progress=None,
+                      threat: dict | None = None, attack: dict | None = None) -> dict:
     """The paper's test protocol: ``runs`` independent test runs of ``episodes`` episodes each (different
     seeds), in parallel as Ray tasks when Ray is initialised. Returns mean/std over all episodes and over
-    the runs' means, in paper reward units. ``progress(done, runs, run_mean)`` is called as each run ends."""
+    the runs' means, in paper reward units. ``progress(done, runs, run_mean)`` is called as each run ends.
+    ``threat`` / ``attack``: see ``policy_runner``."""
     seeds = [seed + 1000 * r for r in range(runs)]
     if parallel and ray.is_initialized():
         task = ray.remote(num_cpus=1)(_eval_run)
-        refs = [task.remote(checkpoint, perturb, episodes, s, d) for s in seeds]
+        refs = [task.remote(checkpoint, perturb, episodes, s, d, threat, attack) for s in seeds]
         index, results, left = {r: i for i, r in enumerate(refs)}, {}, list(refs)
         while left:  # in completion order, for progress; the result keeps the seeds' order
             ready, left = ray.wait(left, num_returns=1)
@@ -114,7 +128,7 @@ def evaluate_protocol(checkpoint: str, perturb: str = "none", *, episodes: int =
     else:
         per_run = []
         for s in seeds:
-            per_run.append(_eval_run(checkpoint, perturb, episodes, s, d))
+            per_run.append(_eval_run(checkpoint, perturb, episodes, s, d, threat, attack))
             if progress is not None:
                 progress(len(per_run), runs, float(per_run[-1].mean()))
     allr = np.concatenate(per_run)

@@ -14,10 +14,19 @@ from rma3c_ray.perturbation.spec import check_budget, project_linf
 
 
 class Perturbation:
-    """Maps the true observations of the perturbed agents to admissible perturbed observations."""
+    """Maps the true observations of the perturbed agents to admissible perturbed observations. ``scale``
+    (agent -> per-coordinate b, ``envs.threat.budget_scale``; None: 1 everywhere) makes coordinate j's radius
+    d * b_j: the threat model's scope and units."""
 
     name = "none"
     d = 0.0
+    scale: Mapping[str, np.ndarray] | None = None
+
+    def radius(self, agent: str):
+        """The admissible radius of ``agent``'s coordinates: d, or d * b (an array)."""
+        if self.scale is None:
+            return self.d
+        return self.d * np.asarray(self.scale[agent], np.float64)
 
     def reset(self, seed: int | None) -> None:
         """Reseed any randomness (called on a seeded env reset)."""
@@ -32,8 +41,9 @@ class NoisePerturbation(Perturbation):
 
     name = "noise"
 
-    def __init__(self, d: float = 1.0, std: float = 0.5, low: float = -1.0, high: float = 1.0):
+    def __init__(self, d: float = 1.0, std: float = 0.5, low: float = -1.0, high: float = 1.0, scale=None):
         self.d = check_budget(d)
+        self.scale = scale
         self.noise = TruncatedNormal(std, low, high)
         self.std, self.low, self.high = self.noise.std, self.noise.low, self.noise.high
         self._inside = self.noise.inside_unit_ball
@@ -55,8 +65,11 @@ class NoisePerturbation(Perturbation):
         start = 0
         for a, n in zip(agents, sizes):
             o = obs[a]
-            rho = o + eps[start:start + n].astype(np.float32).reshape(o.shape)
-            out[a] = rho if self._inside else project_linf(o, rho, self.d)
+            e = eps[start:start + n].reshape(o.shape)
+            if self.scale is not None:
+                e = e * np.asarray(self.scale[a]).reshape(o.shape)
+            rho = o + e.astype(np.float32)
+            out[a] = rho if self._inside else project_linf(o, rho, self.radius(a))
             start += n
         return out
 
@@ -72,8 +85,10 @@ class AdversaryPerturbation(Perturbation):
 
     name = "adversary"
 
-    def __init__(self, fn: AdversaryFn | Mapping[str, Callable[[np.ndarray], np.ndarray]], d: float = 1.0):
+    def __init__(self, fn: AdversaryFn | Mapping[str, Callable[[np.ndarray], np.ndarray]], d: float = 1.0,
+                 scale=None):
         self.d = check_budget(d)
+        self.scale = scale
         if isinstance(fn, Mapping):
             table = dict(fn)
             self.fn = lambda agent, o: table[agent](o)
@@ -92,18 +107,18 @@ class AdversaryPerturbation(Perturbation):
         for a in agents:
             o = obs[a]
             delta = np.asarray(deltas[a], dtype=np.float64).reshape(o.shape)
-            out[a] = project_linf(o, o + delta, self.d)
+            out[a] = project_linf(o, o + delta, self.radius(a))
         return out
 
 
 def make_perturbation(mode: str = "none", *, d: float = 1.0, std: float = 0.5, low: float = -1.0,
-                      high: float = 1.0, adversary=None) -> Perturbation:
+                      high: float = 1.0, adversary=None, scale=None) -> Perturbation:
     if mode == "none":
         return Perturbation()
     if mode == "noise":
-        return NoisePerturbation(d=d, std=std, low=low, high=high)
+        return NoisePerturbation(d=d, std=std, low=low, high=high, scale=scale)
     if mode == "adversary":
         if adversary is None:
             raise UserError("perturbation 'adversary' needs an adversary callable")
-        return AdversaryPerturbation(adversary, d=d)
+        return AdversaryPerturbation(adversary, d=d, scale=scale)
     raise UserError(f"unknown perturbation mode {mode!r} inside an env; choose one of: none, noise, adversary")

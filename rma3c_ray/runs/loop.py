@@ -24,7 +24,7 @@ from rma3c_ray.runs.models import log_models
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import CHI_STAR_DIR, RunDir
 from rma3c_ray.runs.settings import TrainArgs, config_params
-from rma3c_ray.runs.tracking import close_dead_runs, open_experiment, owner_tags, redact
+from rma3c_ray.runs.tracking import close_dead_runs, code_version, open_experiment, owner_tags, redact
 from rma3c_ray.runs.transport import upload_run_dir
 
 # RMA3C: the adversary counts as collapsed to a constant +-d shift when its perturbation barely varies over the
@@ -130,7 +130,8 @@ def _continue_mlflow_run(client, args: TrainArgs, run_dir: RunDir, meta: dict, r
         raise UserError(f"MLflow run {run_id} of {run_dir.root.name} is not in {args.tracking_uri}: "
                         f"{str(e).strip().splitlines()[0][:160]}") from None
     mlflow.start_run(run_id=run_id)
-    mlflow.set_tags({"resumed_from": resumed_from or "scratch", **owner_tags()})
+    # the code that continues it: a table of results should know when one run was trained by two versions
+    mlflow.set_tags({"resumed_from": resumed_from or "scratch", **owner_tags(), **code_version(prefix="resume_")})
     if args.episodes != meta["episodes"] or (args.mlflow_state and not meta.get("snapshots")):
         run_dir.write_meta({**meta, "episodes": args.episodes,  # the raised budget is the run's from now on
                             **({"snapshots": True} if args.mlflow_state else {})})
@@ -142,7 +143,7 @@ def _start_mlflow_run(args: TrainArgs, run_dir: RunDir, exp_id: str, settings: d
     """A new run: its MLflow run (tags, params) and its run.json, which names that MLflow run."""
     tags = {"algo": args.algo, "task": args.env, "seed": str(args.seed), "train_mode": args.perturb,
             **({"chi_star_source": source} if source else {}),
-            **{k: str(v) for k, v in args.tags.items()}, **owner_tags()}
+            **{k: str(v) for k, v in args.tags.items()}, **owner_tags(), **code_version()}
     if args.parent_run_id:
         tags["mlflow.parentRunId"] = args.parent_run_id
     run = mlflow.start_run(experiment_id=exp_id, run_name=args.run_name(), tags=tags)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import socket
+import subprocess
 from pathlib import Path
 from urllib.parse import urlparse
 
@@ -107,6 +108,36 @@ def open_experiment(uri: str, name: str):
 
 def owner_tags() -> dict:
     return {HOST_TAG: socket.gethostname(), PID_TAG: str(os.getpid())}
+
+
+GIT_COMMIT_TAG, GIT_DIRTY_TAG = "git_commit", "git_dirty"
+
+
+def code_version(package_dir: str | Path | None = None, prefix: str = "") -> dict:
+    """MLflow tags of the code a run trains with: {git_commit: full sha of the checkout holding the package,
+    git_dirty: "true" / "false" (uncommitted changes, ``git status --porcelain``)}; "unknown" for both without
+    git or outside a checkout (an installed wheel). Never raises: a result without a version says so, a run
+    does not fail for it. ``prefix``: another pair of tags (a resume by other code)."""
+    where = Path(package_dir) if package_dir is not None else Path(__file__).resolve().parents[1]
+    env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0", "LC_ALL": "C"}  # status takes no index lock
+
+    def git(*args, ok=(0,)):
+        try:
+            r = subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True, timeout=10,
+                               env=env, stdin=subprocess.DEVNULL)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return r.stdout if r.returncode in ok else None
+
+    unknown = {prefix + GIT_COMMIT_TAG: "unknown", prefix + GIT_DIRTY_TAG: "unknown"}
+    sha = (git("rev-parse", "HEAD") or "").strip()
+    if len(sha) < 40 or any(c not in "0123456789abcdef" for c in sha):
+        return unknown
+    if git("check-ignore", "-q", str(where)) is not None:  # an install in a venv inside some checkout: not its code
+        return unknown
+    status = git("status", "--porcelain")
+    dirty = "unknown" if status is None else ("true" if status.strip() else "false")
+    return {prefix + GIT_COMMIT_TAG: sha, prefix + GIT_DIRTY_TAG: dirty}
 
 
 def pid_alive(pid: int) -> bool:

@@ -24,6 +24,7 @@ from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation.chi_star import POLICY_FILE, save_policy
 
 STATE_FILE = "family_state.json"
+THREAT_SETTINGS = ("perturb_scope", "d_units", "attacked_agents")
 
 
 class PolicyRunner(Protocol):
@@ -65,8 +66,14 @@ class FamilyAlgorithm:
         raise NotImplementedError
 
     def export_settings(self) -> dict:
-        """hook: the settings that rebuild this run's policy networks and envs (evaluation, w/ chi*)."""
+        """hook: the settings that rebuild this run's policy networks and envs (evaluation, w/ chi*); include
+        ``threat_settings()``."""
         raise NotImplementedError
+
+    def threat_settings(self) -> dict:
+        """The threat model the run trained under (``envs.threat``): its tests default to it."""
+        c = self.config
+        return {k: getattr(c, k) for k in THREAT_SETTINGS}
 
     @classmethod
     def policy_runner(cls, policy: dict, perturb: str = "none", *, seed: int = 0, d: float | None = None,
@@ -129,10 +136,14 @@ class FamilyAlgorithm:
         return restored
 
     # ------------------------------------------------------------------------------ checkpoints
-    def _module_state(self, module_id: str) -> dict:
-        """The learner's inference-only state of one RL module."""
+    def _module_state(self, module_id: str, inference_only: bool = True) -> dict:
+        """The learner's (inference-only) state of one RL module."""
         return self.learner_group.get_state(components=f"{COMPONENT_LEARNER}/{COMPONENT_RL_MODULE}/{module_id}",
-                                            inference_only=True)[COMPONENT_LEARNER][COMPONENT_RL_MODULE][module_id]
+                                            inference_only=inference_only)[COMPONENT_LEARNER][COMPONENT_RL_MODULE][module_id]
+
+    def _policy_state(self) -> dict:
+        """hook: what ``policy.pt`` holds: the inference state (what acts), plus what tests need."""
+        return self._module_state(self.POLICY_MODULE_ID)
 
     def policy_meta(self) -> dict:
         """What ``policy.pt`` records next to the weights, to rebuild and check them."""
@@ -153,7 +164,7 @@ class FamilyAlgorithm:
         tmp = p / (STATE_FILE + ".tmp")
         tmp.write_text(json.dumps(state))
         os.replace(tmp, p / STATE_FILE)
-        save_policy(p / POLICY_FILE, self._module_state(self.POLICY_MODULE_ID), self.policy_meta())
+        save_policy(p / POLICY_FILE, self._policy_state(), self.policy_meta())
         write_manifest(p)  # last: a checkpoint without a valid manifest is never loaded
         return path
 

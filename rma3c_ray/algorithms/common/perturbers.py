@@ -34,12 +34,19 @@ def adversary_network(state_dict: dict, obs_dims: Sequence[int]) -> StackedMLP:
     return net
 
 
-def chi_star_perturber(adversaries: StackedMLP, d: float) -> ChiStarPerturber:
-    """"w/ chi*" with these (frozen) adversaries; the mask marks each agent's real observation coordinates."""
-    mask = torch.zeros(adversaries.n, 1, adversaries.in_dim)
-    for i, k in enumerate(adversaries.in_dims):
-        mask[i, 0, :k] = 1.0
-    return ChiStarPerturber(d, mask, adversaries)
+def padded_budget(obs_dims: Sequence[int], scale=None) -> torch.Tensor:
+    """(n, 1, obs_max): 1 (or the threat model's scale b_i, ``envs.threat``) on each agent's real coordinates, 0
+    on the padding."""
+    mask = torch.zeros(len(obs_dims), 1, max(obs_dims))
+    for i, k in enumerate(obs_dims):
+        mask[i, 0, :k] = 1.0 if scale is None else torch.as_tensor(list(scale[i]), dtype=mask.dtype)
+    return mask
+
+
+def chi_star_perturber(adversaries: StackedMLP, d: float, scale=None) -> ChiStarPerturber:
+    """"w/ chi*" with these (frozen) adversaries; its budget marks each agent's real observation coordinates (times
+    the threat model's ``scale``, None: 1)."""
+    return ChiStarPerturber(d, padded_budget(adversaries.in_dims, scale), adversaries)
 
 
 def random_adversary_state(obs_dims: Sequence[int], seed: int) -> dict:
@@ -60,9 +67,11 @@ def chi_star_state(source: str, task_info: dict, resolve: Resolver | None = None
     return load_adversaries(source, {"obs_dims": task_info["obs_dims"]}, resolve)["state_dict"]
 
 
-def load_chi_star(source: str, task_info: dict, d: float, resolve: Resolver | None = None) -> ChiStarPerturber:
+def load_chi_star(source: str, task_info: dict, d: float, resolve: Resolver | None = None,
+                  scale=None) -> ChiStarPerturber:
     """``chi_star_perturber`` of a chi* source (``chi_star_state``)."""
-    return chi_star_perturber(adversary_network(chi_star_state(source, task_info, resolve), task_info["obs_dims"]), d)
+    return chi_star_perturber(adversary_network(chi_star_state(source, task_info, resolve), task_info["obs_dims"]),
+                              d, scale)
 
 
 def build_perturber(config, nets, device="cpu", rollouts: bool = False) -> TorchPerturber | None:
@@ -71,9 +80,9 @@ def build_perturber(config, nets, device="cpu", rollouts: bool = False) -> Torch
     spec = parse_perturb(config.train_perturb)
     if spec.mode == "none" or (rollouts and spec.mode == "noise" and not config.noise_in_rollouts):
         return None
-    noise = NoisePerturber(config.d, nets.obs_mask.detach(), noise_std=config.noise_std,
+    noise = NoisePerturber(config.d, nets.budget.detach(), noise_std=config.noise_std,
                            noise_low=config.noise_low, noise_high=config.noise_high)
     if spec.mode == "noise":
         return noise.to(device)
-    chi = load_chi_star(spec.source, config.task_info(), config.d)
+    chi = load_chi_star(spec.source, config.task_info(), config.d, scale=config.budget_scale())
     return (NoiseThenPerturber(noise, chi) if spec.mode == "noise+adversary" else chi).to(device)

@@ -10,6 +10,9 @@ from ray.rllib.algorithms.algorithm_config import NotProvided
 
 from rma3c_ray.algorithms.common.presets import PRESETS
 from rma3c_ray.envs import TASKS, MPETask
+from rma3c_ray.envs.threat import budget_scale as threat_scale
+from rma3c_ray.envs.threat import check_threat_model
+from rma3c_ray.envs.threat import is_default as is_default_threat
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation import check_budget, parse_perturb
 from rma3c_ray.perturbation.chi_star import load_adversaries
@@ -23,6 +26,9 @@ class TaskSettings:
     of "w/ N" (lambda 0.5, [-1, 1]); noise_in_rollouts true: a "w/ N" baseline also acts on noised observations
     (false: only its updates see the noise, as the authors' code); preset "none": a named bundle of these
     settings (``common.presets``: "authors" is the authors' code), applied before the other settings given.
+    perturb_scope "all" / d_units "abs" / attacked_agents null: the threat model (``rma3c_ray.envs.threat``:
+    which coordinates of which agents every perturbation may move, and d in absolute or per-coordinate std units;
+    the paper's is all, abs, every agent).
 
     What a user may set (``--set``, ``--config``, sweep files, Optuna spaces) is declared once per config class:
     ``TASK_SETTINGS`` + ``RLLIB_SETTINGS`` + the algorithm's own ``SETTINGS``. Every other attribute (RLlib's
@@ -30,7 +36,7 @@ class TaskSettings:
     ``train_perturb`` have their own flags."""
 
     TASK_SETTINGS = ("preset", "reward_mode", "episode_len", "d", "noise_std", "noise_low", "noise_high",
-                     "noise_in_rollouts")
+                     "noise_in_rollouts", "perturb_scope", "d_units", "attacked_agents")
     # RLlib's own settings that these algorithms do read: resources, sampling, fault tolerance
     RLLIB_SETTINGS = ("num_env_runners", "num_envs_per_env_runner", "num_gpus_per_learner", "num_learners",
                       "restart_failed_env_runners")
@@ -93,6 +99,7 @@ class TaskSettings:
         self.noise_std, self.noise_low, self.noise_high = 0.5, -1.0, 1.0
         self.noise_in_rollouts = True
         self.preset = "none"
+        self.perturb_scope, self.d_units, self.attacked_agents = "all", "abs", "all"
 
     def settings(self, **kwargs):
         """Set user settings by name (``user_settings()``); an unknown name is a UserError. A ``preset`` is applied
@@ -163,9 +170,32 @@ class TaskSettings:
             object.__setattr__(self, "_task_info_cache", cache)
         return cache[1]
 
+    def attacked(self) -> list[int] | None:
+        """``attacked_agents`` as indices (None: every agent, "all")."""
+        a = self.attacked_agents
+        if a == "all":
+            return None
+        if not isinstance(a, (list, tuple)):
+            raise UserError(f"attacked_agents must be all or a list of agent indices, got {a!r}")
+        return list(a)
+
+    def budget_scale(self) -> list | None:
+        """The threat model's per-agent, per-coordinate radius scale (``envs.threat.budget_scale``), None for the
+        paper's (1 everywhere)."""
+        if is_default_threat(self.perturb_scope, self.d_units, self.attacked()):
+            return None
+        info = self.task_info()
+        return [b.tolist() for b in threat_scale(self.task, info["agents"], info["obs_dims"], self.perturb_scope,
+                                                 self.d_units, self.attacked())]
+
     def validate_task_settings(self) -> None:
         if self.task not in TASKS:
             raise UserError(f"unknown task {self.task!r}; set task to one of {', '.join(TASKS)}")
+        if isinstance(self.attacked_agents, tuple):  # RLlib's copy of a config may make a list a tuple
+            self.attacked_agents = list(self.attacked_agents)
+        check_threat_model(self.perturb_scope, self.d_units, self.attacked(), len(self.task_info()["agents"]))
+        if self.d_units == "std":
+            self.budget_scale()  # the reference std must exist for this task: fail here, not in a worker
         if isinstance(self.d, bool):
             raise UserError(f"budget d must be a number, got {self.d!r}")
         check_budget(self.d)

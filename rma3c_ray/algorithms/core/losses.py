@@ -11,6 +11,8 @@ from typing import Iterable, Sequence
 
 import torch
 
+from rma3c_ray.perturbation.attacks import linf_pgd_step  # noqa: F401  the one PGD step (attacks and SA-DDPG's term)
+
 __all__ = ["gumbel_softmax", "sample_gumbel_softmax", "sample_uniform", "td_target", "critic_loss", "actor_loss",
            "adversary_loss", "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_",
            "clip_grad_norm_per_tensor_", "anchored_actor_loss", "smoothness_penalty", "saturation_penalty",
@@ -91,14 +93,6 @@ def smoothness_penalty(logits_clean: torch.Tensor, logits_pert: torch.Tensor) ->
     per agent mean_b || softmax(pi_i(o_b)) - softmax(pi_i(rho_b)) ||_2^2. (n, B, A) twice -> (n,)."""
     diff = torch.softmax(logits_clean, dim=-1) - torch.softmax(logits_pert, dim=-1)
     return diff.pow(2).sum(dim=-1).mean(dim=-1)
-
-
-def linf_pgd_step(delta: torch.Tensor, grad: torch.Tensor, step: float, d: float,
-                  mask: torch.Tensor) -> torch.Tensor:
-    """One step of projected sign-gradient ascent in the L-inf ball of radius d (Madry et al., "Towards Deep
-    Learning Models Resistant to Adversarial Attacks", ICLR 2018), the inner maximisation of SA-DDPG's
-    smoothness regulariser: clamp(delta + step * sign(grad), -d, d) * mask (padding stays 0). Shapes as delta."""
-    return (delta + step * torch.sign(grad)).clamp(-d, d) * mask
 
 
 def saturation_penalty(chi_out: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

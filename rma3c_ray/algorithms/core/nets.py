@@ -192,7 +192,7 @@ class JointNets(nn.Module):
 
     def __init__(self, obs_dims: Sequence[int], act_dim: int, hidden: Sequence[int] = (64, 64), *,
                  adversary: bool = False, generator: torch.Generator | None = None, device=None, dtype=None,
-                 init: str = "torch"):
+                 init: str = "torch", budget_scale: Sequence[Sequence[float]] | None = None):
         super().__init__()
         self.obs_dims = [int(k) for k in obs_dims]
         self.n = len(self.obs_dims)
@@ -215,6 +215,14 @@ class JointNets(nn.Module):
         for i, k in enumerate(self.obs_dims):
             mask[i, 0, :k] = 1.0
         self.register_buffer("obs_mask", mask)
+        # the threat model's per-coordinate radius scale b (``envs.threat``), padding 0: every perturbation (own
+        # adversary, w/ N, chi*, the smoothness PGD) moves coordinate j of agent i by at most d * b_ij. Derived
+        # from the config, so not part of the state (a policy file of the paper's threat model loads unchanged).
+        budget = mask.clone()
+        if budget_scale is not None:
+            for i, b in enumerate(budget_scale):
+                budget[i, 0, :self.obs_dims[i]] = torch.as_tensor(list(b), dtype=budget.dtype)
+        self.register_buffer("budget", budget, persistent=False)
         # flat index of every real observation coordinate in the (B, n * obs_max) layout, agent order
         idx = torch.cat([torch.arange(k) + i * self.obs_max for i, k in enumerate(self.obs_dims)])
         self.register_buffer("flat_index", idx.to(device), persistent=False)
@@ -241,6 +249,11 @@ class JointNets(nn.Module):
         """The dtype the networks' first layers multiply their input in (``set_precision``)."""
         return PRECISIONS[self.precision] or self.dtype
 
+    @property
+    def perturbable(self) -> torch.Tensor:
+        """1 where the threat model lets the adversary move a coordinate (b > 0), else 0; (n, 1, obs_max)."""
+        return (self.budget > 0).to(self.budget.dtype)
+
     def pad(self, obs_list: Sequence[torch.Tensor]) -> torch.Tensor:
         """Per-agent observations [(B, obs_dims[i])] -> zero-padded (n, B, obs_max)."""
         if len(obs_list) != self.n:
@@ -263,7 +276,7 @@ class JointNets(nn.Module):
         if self.adversaries is None:
             raise ValueError("these JointNets were built with adversary=False")
         net = self.target_adversaries if target else self.adversaries
-        return perturb_obs(obs, net(obs, frozen=frozen), d, self.obs_mask)
+        return perturb_obs(obs, net(obs, frozen=frozen), d, self.budget)
 
     def critic_input(self, flat_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """flat_obs (B, sum(obs_dims)) and joint actions (n_critics, B, n, A) (or (B, n, A), the same joint

@@ -323,7 +323,7 @@ def worst_smoothness_obs(nets: JointNets, obs: torch.Tensor, rho: torch.Tensor, 
     optimises Q, not this distance, and may have collapsed: smoothness against it alone leaves the rest of the
     ball unguarded. Actors frozen (no parameter gradient); the result carries no graph. ``logits_clean``: pi(o)
     if the caller has it (the actor step does), else computed here."""
-    mask = nets.obs_mask
+    mask = nets.budget
     with torch.no_grad():
         p_clean = torch.softmax(nets.actors(obs) if logits_clean is None else logits_clean, dim=-1)
     delta = (rho - obs).detach()
@@ -340,9 +340,9 @@ def penalised_adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: Update
                              generator, chi: torch.Tensor) -> Metrics:
     """``adversary_step`` plus the anti-saturation term: loss = mean Q_i(o, GS(pi_i(rho_i)), a_-i) +
     w chi^2 (``saturation_penalty``, w = ``saturation_weight``), chi = chi(o) live, rho built from it."""
-    rho = perturb_obs(p.obs, chi, cfg.d, nets.obs_mask)
+    rho = perturb_obs(p.obs, chi, cfg.d, nets.budget)
     a = gumbel_softmax(nets.actors(rho, frozen=True), _noise(nets, rho.shape[1], generator))
-    pen = saturation_penalty(chi, nets.obs_mask)
+    pen = saturation_penalty(chi, nets.perturbable)
     loss = adversary_loss(own.batch_mean(a)) + float(cfg.saturation_weight) * pen
     _zero_grad(nets.adversaries)
     loss.sum().backward()
@@ -377,7 +377,7 @@ def simultaneous_gda_step(nets: JointNets, opts: Mapping, p: PreparedBatch, cfg:
     adversary minimises Q alone. That term is the only difference in the objectives (besides the alternating
     version's adversary seeing the already-updated actor).
     """
-    rho = perturb_obs(p.obs, nets.adversaries(p.obs_in), cfg.d, nets.obs_mask, on_delta=grad_reverse)
+    rho = perturb_obs(p.obs, nets.adversaries(p.obs_in), cfg.d, nets.budget, on_delta=grad_reverse)
     logits = nets.actors(rho)
     a = gumbel_softmax(logits, _noise(nets, rho.shape[1], generator))
     q = own.batch_mean(a)
@@ -407,7 +407,7 @@ def adversary_diagnostics(nets: JointNets, obs: torch.Tensor) -> dict[str, torch
     shift of +-d, which the actor can learn to undo: the training return under such an adversary says nothing
     about robustness."""
     u = torch.tanh(nets.adversaries(obs, frozen=True))
-    mask = nets.obs_mask  # (n, 1, obs_max)
+    mask = nets.perturbable  # (n, 1, obs_max): the coordinates the adversary may move
     out = {"adversary_saturation": ((u.abs() > 0.99).to(u.dtype) * mask).sum() / (mask.sum() * obs.shape[1])}
     if obs.shape[1] > 1:
         out["adversary_spread"] = (u.std(dim=1, keepdim=True) * mask).sum() / mask.sum()

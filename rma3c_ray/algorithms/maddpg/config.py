@@ -75,7 +75,7 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
     def get_default_rl_module_spec(self):
         info = self.task_info()
         spec = RLModuleSpec(**module_spec_kwargs(info["obs_dims"], info["act_dim"], self.hidden,
-                                                 self.has_adversary, self.init))
+                                                 self.has_adversary, self.init, self.budget_scale()))
         return MultiRLModuleSpec(rl_module_specs={MODULE_ID: spec})
 
     def get_multi_rl_module_spec(self, *, env=None, spaces=None, inference_only=False):

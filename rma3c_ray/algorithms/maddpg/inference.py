@@ -9,6 +9,8 @@ import torch
 
 from rma3c_ray.algorithms.core import JointNets
 
+CRITIC_PREFIX = "nets.critics."  # policy files since the attack suite also hold the critics (``critic_q``)
+
 
 class JointPolicy:
     """Actors (and adversaries) of a ``policy.pt`` blob of the MADDPG family."""
@@ -21,6 +23,7 @@ class JointPolicy:
         self.act_dim = int(sd[f"nets.actors.weights.{last}"].shape[-1])
         self.d = float(meta["settings"]["d"])
         self.has_adversary = any(k.startswith("nets.adversaries.") for k in sd)
+        self.has_critics = any(k.startswith(CRITIC_PREFIX) for k in sd)
         self.nets = JointNets(self.obs_dims, self.act_dim, hidden=tuple(meta["settings"]["hidden"]),
                               adversary=self.has_adversary)
         own = {k[len("nets."):]: v for k, v in sd.items() if k.startswith("nets.")}
@@ -30,6 +33,15 @@ class JointPolicy:
         if needed or unexpected:
             raise ValueError(f"policy state does not match its networks: missing {needed}, unexpected {unexpected}")
         self.nets.eval()
+
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        """Padded (n, B, obs_max) -> the actors' logits (n, B, act_dim); differentiable in x (the attacks)."""
+        return self.nets.actors(x, frozen=True)
+
+    def critic_q(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Q_i(o, a) for padded TRUE observations (n, B, obs_max) and joint actions (n, B, act_dim) -> (n, B)."""
+        x = self.nets.critic_input(self.nets.flat_obs(obs), actions.transpose(0, 1))
+        return self.nets.critics(x, frozen=True).squeeze(-1)
 
     def _padded(self, obs: list[np.ndarray]) -> torch.Tensor:
         return self.nets.pad([torch.as_tensor(np.asarray(o, np.float32)) for o in obs])

@@ -21,9 +21,11 @@ from ray.rllib.policy.sample_batch import MultiAgentBatch, SampleBatch
 
 from rma3c_ray.algorithms.common.buffer import JointReplayBuffer
 from rma3c_ray.algorithms.common.env_runner import JointEnvRunner
-from rma3c_ray.algorithms.common.family import FamilyAlgorithm
+from rma3c_ray.algorithms.common.family import THREAT_SETTINGS, FamilyAlgorithm
 from rma3c_ray.algorithms.maddpg.config import MADDPGConfig
+from rma3c_ray.algorithms.maddpg.inference import CRITIC_PREFIX, JointPolicy
 from rma3c_ray.algorithms.maddpg.module import MODULE_ID
+from rma3c_ray.perturbation.attacks import ATTACKS, make_attack
 
 BUFFER_FILE = "replay_buffer.npz"
 
@@ -117,7 +119,16 @@ class MADDPG(FamilyAlgorithm, Algorithm):
     def export_settings(self) -> dict:
         c = self.config
         return {"hidden": list(c.hidden), "d": c.d, "reward_mode": c.reward_mode, "episode_len": c.episode_len,
-                "noise_std": c.noise_std, "noise_low": c.noise_low, "noise_high": c.noise_high}
+                "noise_std": c.noise_std, "noise_low": c.noise_low, "noise_high": c.noise_high,
+                **self.threat_settings()}
+
+    def _policy_state(self) -> dict:
+        """Actors (+ adversaries) and the centralized critics: the critic attack (``evaluate --perturb critic``)
+        lowers the policy's own Q. The targets stay out."""
+        full = self._module_state(self.POLICY_MODULE_ID, inference_only=False)
+        state = self._module_state(self.POLICY_MODULE_ID)
+        state.update({k: v for k, v in full.items() if k.startswith(CRITIC_PREFIX)})
+        return state
 
     def _save_extra(self, path: Path) -> dict:
         """The replay buffer and the sampling RNG, which new-stack checkpoints leave out."""
@@ -130,16 +141,27 @@ class MADDPG(FamilyAlgorithm, Algorithm):
 
     @classmethod
     def policy_runner(cls, policy: dict, perturb: str = "none", *, seed: int = 0, d: float | None = None,
-                      num_envs: int = 8) -> JointEnvRunner:
-        """A local JointEnvRunner acting with the policy's actors under ``perturb``. The actors are the same
-        network in MADDPG, M3DDPG and RMA3C, so a MADDPG config builds it for all three (an RMA3C policy is
-        tested WITHOUT its own adversary unless that is the test perturbation)."""
+                      num_envs: int = 8, threat: dict | None = None, attack: dict | None = None) -> JointEnvRunner:
+        """A local JointEnvRunner acting with the policy's actors under ``perturb`` (a ``--perturb`` spec or one
+        of the per-state ``ATTACKS``, with ``attack``: steps, step_size). The actors are the same network in
+        MADDPG, M3DDPG and RMA3C, so a MADDPG config builds it for all three (an RMA3C policy is tested WITHOUT
+        its own adversary unless that is the test perturbation). ``threat``: the threat model's settings over
+        the policy's own (``envs.threat``)."""
         meta = policy["meta"]
         # the test noise is the training run's (the authors' preset: std 1.0); older policies: the defaults
         settings = {k: v for k, v in meta["settings"].items()
-                    if k in ("hidden", "reward_mode", "episode_len", "noise_std", "noise_low", "noise_high")}
+                    if k in ("hidden", "reward_mode", "episode_len", "noise_std", "noise_low", "noise_high",
+                             *THREAT_SETTINGS)}
+        settings.update(threat or {})
         settings["d"] = meta["settings"]["d"] if d is None else d
         settings["num_envs_per_env_runner"] = num_envs
-        runner = JointEnvRunner(config=MADDPGConfig.for_task(meta["task"], seed, perturb, settings), worker_index=0)
-        runner.set_policy_state(policy["state_dict"])
+        is_attack = perturb in ATTACKS
+        cfg = MADDPGConfig.for_task(meta["task"], seed, "none" if is_attack else perturb, settings)
+        runner = JointEnvRunner(config=cfg, worker_index=0)
+        runner.set_policy_state({k: v for k, v in policy["state_dict"].items() if not k.startswith(CRITIC_PREFIX)})
+        if is_attack:
+            pol = JointPolicy(policy)
+            runner.perturber = make_attack(perturb, float(cfg.d), runner.module.nets.budget, actor_logits=pol.logits,
+                                           critic=pol.critic_q if pol.has_critics else None,
+                                           generator=runner.generator, **(attack or {}))
         return runner

@@ -17,12 +17,14 @@ LEARNER_ONLY = ("nets.critics", "nets.target_actors", "nets.target_critics", "ne
 
 
 class JointModule(TorchRLModule, InferenceOnlyAPI):
-    """model_config: obs_dims (list), act_dim, hidden (list), adversary (bool), init ("torch" | "glorot")."""
+    """model_config: obs_dims (list), act_dim, hidden (list), adversary (bool), init ("torch" | "glorot"),
+    budget_scale (per-agent lists, the threat model's radius scale; None: the paper's)."""
 
     def setup(self):
         cfg = self.model_config
         self.nets = JointNets(list(cfg["obs_dims"]), int(cfg["act_dim"]), hidden=tuple(cfg["hidden"]),
-                              adversary=bool(cfg["adversary"]), init=cfg.get("init", "torch"))
+                              adversary=bool(cfg["adversary"]), init=cfg.get("init", "torch"),
+                              budget_scale=cfg.get("budget_scale"))
         if self.inference_only:
             for attr in LEARNER_ONLY:
                 name = attr.split(".", 1)[1]
@@ -57,7 +59,7 @@ class JointModule(TorchRLModule, InferenceOnlyAPI):
         return torch.softmax(logits, dim=-1), seen
 
 
-def module_spec_kwargs(obs_dims, act_dim, hidden, adversary, init: str = "torch") -> dict:
+def module_spec_kwargs(obs_dims, act_dim, hidden, adversary, init: str = "torch", budget_scale=None) -> dict:
     """Arguments for an RLModuleSpec of JointModule (spaces are informational: the module reads model_config)."""
     total = int(np.sum(obs_dims))
     return dict(
@@ -65,5 +67,5 @@ def module_spec_kwargs(obs_dims, act_dim, hidden, adversary, init: str = "torch"
         observation_space=gym.spaces.Box(-np.inf, np.inf, (total,), np.float32),
         action_space=gym.spaces.Box(0.0, 1.0, (len(obs_dims) * act_dim,), np.float32),
         model_config={"obs_dims": list(map(int, obs_dims)), "act_dim": int(act_dim), "hidden": list(hidden),
-                      "adversary": bool(adversary), "init": init},
+                      "adversary": bool(adversary), "init": init, "budget_scale": budget_scale},
     )

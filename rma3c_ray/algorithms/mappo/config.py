@@ -138,6 +138,9 @@ class MAPPOConfig(TaskSettings, PPOConfig):
         """``RLlibMPEEnv`` keyword arguments: the task, discrete actions and the training perturbation."""
         cfg = {"task": self.task, "reward_mode": self.reward_mode, "max_cycles": self.episode_len,
                "action_mode": "discrete", "d": self.d}
+        scale = self.budget_scale()
+        if scale is not None:
+            cfg["budget_scale"] = dict(zip(self.task_info()["agents"], scale))
         spec = parse_perturb(self.train_perturb)
         if spec.mode == "noise" and not self.noise_in_rollouts:
             raise UserError("mappo perturbs inside the env, so its updates see what its rollouts saw; "
@@ -148,7 +151,8 @@ class MAPPOConfig(TaskSettings, PPOConfig):
             raise UserError("mappo perturbs inside the env, where noise+adversary is not built; test it under "
                             "noise or adversary:<chi*>")
         elif spec.mode == "adversary":
-            cfg.update(perturb="adversary", adversary=FrozenChiStar.from_checkpoint(spec.source, self.task_info(), self.d))
+            cfg.update(perturb="adversary", adversary=FrozenChiStar.from_checkpoint(spec.source, self.task_info(), self.d,
+                                                                                    scale=scale))
         return cfg
 
     def mappo_module_spec(self) -> MultiRLModuleSpec:

@@ -32,5 +32,9 @@ class SharedPolicy:
         """Per agent (B, obs_dim) -> (B, act_dim): softmax of the shared actor's logits (training samples them)."""
         return [torch.softmax(self.net.pi(torch.as_tensor(np.asarray(o, np.float32))), -1).numpy() for o in obs]
 
+    def logits(self, x: torch.Tensor) -> torch.Tensor:
+        """Padded (n, B, obs_max) -> the shared actor's logits per agent (n, B, act_dim); differentiable in x."""
+        return torch.stack([self.net.pi(x[i, :, :k]) for i, k in enumerate(self.obs_dims)])
+
     def perturbed(self, obs, d=None):
         raise ValueError("this policy has no adversaries (only RMA3C trains its own)")

@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import torch
 from ray.rllib.algorithms.ppo import PPO
 from ray.rllib.execution.rollout_ops import synchronous_parallel_sample
 from ray.rllib.utils.metrics import (
@@ -28,10 +29,13 @@ from ray.rllib.utils.metrics import (
     NUM_MODULE_STEPS_TRAINED_LIFETIME,
 )
 
-from rma3c_ray.algorithms.common.family import FamilyAlgorithm
+from rma3c_ray.algorithms.common.family import THREAT_SETTINGS, FamilyAlgorithm
+from rma3c_ray.algorithms.common.perturbers import padded_budget
 from rma3c_ray.algorithms.mappo.config import MAPPOConfig
 from rma3c_ray.algorithms.mappo.env_runner import MAPPOEnvRunner
+from rma3c_ray.algorithms.mappo.inference import SharedPolicy
 from rma3c_ray.algorithms.mappo.module import CRITIC_ID, POLICY_ID
+from rma3c_ray.perturbation.attacks import ATTACKS, EnvSideAttack, make_attack
 
 # learner metric (module, RLlib key) -> family metric
 LOSS_METRICS = [(POLICY_ID, "policy_loss", "loss/policy_loss"), (POLICY_ID, "actor_loss", "loss/actor_loss"),
@@ -143,7 +147,7 @@ class MAPPO(FamilyAlgorithm, PPO):
     def export_settings(self) -> dict:
         c = self.config
         return {"hidden": list(c.hidden), "layer_norm": c.layer_norm, "d": c.d, "reward_mode": c.reward_mode,
-                "episode_len": c.episode_len, "action_mode": "discrete"}
+                "episode_len": c.episode_len, "action_mode": "discrete", **self.threat_settings()}
 
     def policy_meta(self) -> dict:
         return {**super().policy_meta(), "act_dim": self.task_info["act_dim"]}
@@ -154,15 +158,28 @@ class MAPPO(FamilyAlgorithm, PPO):
 
     @classmethod
     def policy_runner(cls, policy: dict, perturb: str = "none", *, seed: int = 0, d: float | None = None,
-                      num_envs: int = 8) -> MAPPOEnvRunner:
+                      num_envs: int = 8, threat: dict | None = None, attack: dict | None = None) -> MAPPOEnvRunner:
         """A local MAPPOEnvRunner (RLlib's MultiAgentEnvRunner) acting with the policy's shared actor under
-        ``perturb``: same envs and perturbation modes as training, actions sampled as in training."""
+        ``perturb``: same envs and perturbation modes as training, actions sampled as in training; a per-state
+        attack (``random-vertex``, ``mad``) runs inside the env (``attacks.EnvSideAttack``). ``threat``: the
+        threat model's settings over the policy's own."""
         meta = policy["meta"]
         s = meta["settings"]
         episode_len = int(s["episode_len"])
         settings = {"hidden": s["hidden"], "layer_norm": bool(s["layer_norm"]), "reward_mode": s["reward_mode"],
                     "episode_len": episode_len, "d": float(s["d"] if d is None else d), "num_env_runners": 0,
-                    "num_envs_per_env_runner": int(num_envs), "steps_per_iteration": episode_len * int(num_envs)}
-        runner = MAPPOEnvRunner(config=MAPPOConfig.for_task(meta["task"], seed, perturb, settings), worker_index=0)
+                    "num_envs_per_env_runner": int(num_envs), "steps_per_iteration": episode_len * int(num_envs),
+                    **{k: s[k] for k in THREAT_SETTINGS if k in s}, **(threat or {})}
+        is_attack = perturb in ATTACKS
+        cfg = MAPPOConfig.for_task(meta["task"], seed, "none" if is_attack else perturb, settings)
+        if is_attack:
+            info = cfg.task_info()
+            pol = SharedPolicy(policy)
+            g = torch.Generator().manual_seed(int(seed) * 1000 + 17)
+            atk = make_attack(perturb, float(cfg.d), padded_budget(info["obs_dims"], cfg.budget_scale()),
+                              actor_logits=pol.logits, generator=g, **(attack or {}))
+            cfg.env_config = {**cfg.env_config, "perturb": "adversary",
+                              "adversary": EnvSideAttack(atk, info["agents"], info["obs_dims"])}
+        runner = MAPPOEnvRunner(config=cfg, worker_index=0)
         runner.module.set_state({POLICY_ID: {k: v.numpy() for k, v in policy["state_dict"].items()}})
         return runner

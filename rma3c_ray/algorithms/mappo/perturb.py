@@ -19,12 +19,12 @@ class FrozenChiStar(EnvSideChiStar):
     """chi*_i of an RMA3C checkpoint's adversaries (their StackedMLP state dict) for agents ``agents``;
     returns d * tanh(chi*_i(pad(o)))[:obs_dim_i] (float32, the shape of o)."""
 
-    def __init__(self, state_dict: dict, agents, obs_dims, d: float):
-        super().__init__(chi_star_perturber(adversary_network(state_dict, obs_dims), d), agents)
+    def __init__(self, state_dict: dict, agents, obs_dims, d: float, scale=None):
+        super().__init__(chi_star_perturber(adversary_network(state_dict, obs_dims), d, scale), agents)
 
     @classmethod
     def from_checkpoint(cls, source: str, task_info: dict, d: float,
-                        resolve: Resolver | None = None) -> "FrozenChiStar":
+                        resolve: Resolver | None = None, scale=None) -> "FrozenChiStar":
         """chi* of a checkpoint (``resolve``: see ``perturbation.chi_star.load_policy``), checked against the
-        task's observation sizes, or of ``random[:seed]``."""
-        return cls(chi_star_state(source, task_info, resolve), task_info["agents"], task_info["obs_dims"], d)
+        task's observation sizes, or of ``random[:seed]``; ``scale``: the threat model's (None: the paper's)."""
+        return cls(chi_star_state(source, task_info, resolve), task_info["agents"], task_info["obs_dims"], d, scale)

@@ -70,7 +70,7 @@ class RMA3CUpdate(MADDPGUpdate):
         # pass is shared: the actor step gets rho detached (adversary frozen), the adversary step
         # backpropagates through the same graph after the actor's update (identical values).
         chi = nets.adversaries(p.obs_in)
-        rho = perturb_obs(p.obs, chi, cfg.d, nets.obs_mask)
+        rho = perturb_obs(p.obs, chi, cfg.d, nets.budget)
         return [self.actor_gda(nets, opts["actor"], p, own, rho.detach(), generator),
                 self.adversary_gda(nets, opts["adversary"], p, own, rho, chi, generator)]
 

@@ -6,14 +6,15 @@ import datetime as _dt
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 from rma3c_ray.envs.rollout import idle_returns, random_returns
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import plots, tables
-from rma3c_ray.orchestration.report.data import (RECORDS_FILE, _one_line, merge_records, open_client, read_curves,
-                                                 read_trials, trial_records)
-from rma3c_ray.orchestration.report.stats import BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES
+from rma3c_ray.orchestration.report.data import (RECORDS_FILE, UNKNOWN, _one_line, merge_records, open_client,
+                                                 read_curves, read_trials, trial_records, version_warning)
+from rma3c_ray.orchestration.report.stats import BOOTSTRAP_SEED, CONFIDENCE, EXACT_SPLITS, N_RESAMPLES
 from rma3c_ray.runs.rundir import ensure_writable
 from rma3c_ray.runs.tracking import redact, reveal
 
@@ -67,13 +68,19 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
     return result
 
 
-def build_merged_report(paths: list[str], out_dir: str | Path, log=print) -> dict:
+def build_merged_report(paths: list[str], out_dir: str | Path, log=print, warn=None) -> dict:
     """The report of the union of several chunks of one sweep (their reports' trials.json), e.g. seeds run on
-    different machines. Nothing is read from or logged to MLflow: the records are the source."""
+    different machines. Nothing is read from or logged to MLflow: the records are the source. Chunks made by
+    different code (commits) or by dirty checkouts are merged, with one warning line (``warn``, default stderr)
+    naming each chunk's version: a table that mixes code versions should say so."""
     sweep, data = merge_records(paths)
     out = Path(out_dir)
     ensure_writable(out, "report directory")
     log(f"merging {len(data['trials'])} trial records of sweep {sweep['name']!r} from {len(paths)} file(s)")
+    warning = version_warning(data["sources"])
+    if warning:
+        (warn or (lambda msg: print(msg, file=sys.stderr, flush=True)))(warning)
+        data["version_warning"] = warning
     return _write_report(sweep, "", data, out, log)
 
 
@@ -84,22 +91,24 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     c = data["counts"]
     log(f"using {c['finished_used']} FINISHED trial runs; {c['missing_or_unfinished']} of the trials missing or "
         f"unfinished; {c['tests_missing']} test evaluation(s) of used trials missing")
-    random = reference_returns(sweep)  # the slow part that can fail (episodes played), before any file is written
-    still = reference_returns(sweep, idle_returns)
+    # the slow part that can fail (episodes played), before any file is written
+    random = reference_returns(sweep)
+    still = reference_returns(sweep, idle_returns, episodes=STILL_EPISODES)
+    random_task, still_task = _by_task(random), _by_task(still)
     grid = tables.Grid.build(trials)
     files: list[Path] = []
     table_list, table_info = _write_tables(grid, out, files, log)
-    robust_md = tables.robustness_md(grid)
+    robust_md = tables.robustness_md(grid, still_task)
     if robust_md:
-        for ext, text in (("md", robust_md), ("csv", tables.robustness_csv(grid))):
+        for ext, text in (("md", robust_md), ("csv", tables.robustness_csv(grid, still_task))):
             _write(out / f"{tables.ROBUSTNESS_NAME}.{ext}", text, files, log)
     stat_rows, stat_files = _write_stats(grid, out, files, log)
     if grid.cells:
         _write(out / "results.csv", tables.results_csv(grid), files, log)
-    plot_files = _write_plots(grid, out, log, {v["task"]: v["mean"] for v in random.values()},
-                              {v["task"]: v["mean"] for v in still.values()})
+    plot_files = _write_plots(grid, out, log, {k: v["mean"] for k, v in random_task.items()},
+                              {k: v["mean"] for k, v in still_task.items()})
     files += plot_files
-    vs_random = tables.vs_random_rows(grid, {v["task"]: v for v in random.values()})
+    vs_random = tables.vs_random_rows(grid, random_task)
     if vs_random:
         for ext, text in (("md", tables.vs_random_md(vs_random)), ("csv", tables.vs_random_csv(vs_random))):
             _write(out / f"{tables.VS_RANDOM_NAME}.{ext}", text, files, log)
@@ -108,6 +117,9 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     summary["random_policy"] = random
     summary["stand_still"] = still
     summary["vs_random"] = vs_random
+    summary["margins_over_mixture"] = [
+        dict(r, group=rk[0], task=rk[1], d=rk[2], perturb_scope=rk[3], d_units=rk[4], method=m)
+        for (rk, m), r in tables.margins(grid, still_task).items()]
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out, robust_md)
     report_md += (_reference_md(random, "a uniformly random policy")
                   + ("\n" + tables.vs_random_md(vs_random) if vs_random else "")
@@ -172,15 +184,23 @@ def _summary(sweep: dict, uri: str, data: dict, grid, trials, stat_rows: list, t
         "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "counts": data["counts"], "missing": data["missing"], "missing_tests": data["missing_tests"],
         "adversary_collapsed": {t.key: t.adversary_collapsed for t in trials if t.adversary_collapsed},
+        "code_versions": code_versions(trials),
+        **({"version_warning": data["version_warning"]} if data.get("version_warning") else {}),
         "conventions": {
             "cell": "mean over seeds; std_seeds = sample std (ddof=1) of the per-seed values",
             "std_episodes": "std over all test episodes of all seeds, pooled from per-seed means and "
                             "population stds (ddof=0) weighted by episodes x runs",
-            "ci95": f"percentile bootstrap of the mean over seeds, {N_RESAMPLES} resamples, seed "
-                    f"{BOOTSTRAP_SEED}, confidence {CONFIDENCE}; null with fewer than 2 seeds",
+            "ci95": f"Student t interval of the mean over seeds, mean +- t({0.5 + CONFIDENCE / 2}, n-1) s / "
+                    "sqrt(n); null with fewer than 2 seeds",
+            "worst": "per seed, the minimum test mean over its attacks (every test tag but 'none'; restarts "
+                     "best_response_rK are inside best_response)",
+            "diff": "mean_RMA3C - mean_baseline, Welch 95% interval, Welch-Satterthwaite df (Welch 1947)",
+            "permutation_p": f"two-sided exact permutation test on the difference of means (all splits up to "
+                             f"{EXACT_SPLITS}, else exact Mann-Whitney U)",
             "improvement_pct": "(R_RMA3C - R_baseline) / |R_baseline| * 100",
-            "p_improvement": "P(X_RMA3C > X_baseline) over all seed pairs, ties 1/2; bootstrap CI resampling "
-                             "both sides",
+            "p_improvement": f"P(X_RMA3C > X_baseline) over all seed pairs, ties 1/2; percentile bootstrap CI "
+                             f"resampling both sides ({N_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}; descriptive)",
+            "margin_over_mixture": tables.MARGIN_LEGEND,
             "training_curve_band": "Student-t 95% interval of the mean over seeds on a common episode grid",
             "small_n": tables.SMALL_N_NOTE,
         },
@@ -197,25 +217,62 @@ def _summary(sweep: dict, uri: str, data: dict, grid, trials, stat_rows: list, t
     }
 
 
-REFERENCE_EPISODES = 500
+REFERENCE_EPISODES = 500  # the random policy: a floor to clear, its standard error (6.5 on cn) is in vs_random
+STILL_EPISODES = 1000  # the stand-still team: S sits in every margin over the mixture (standard error 4.8 on cn)
+REFERENCE_SEED = 0
+_REFERENCE_CACHE: dict = {}  # (policy, task, reward_mode, episode_len, episodes, seed) -> (mean, std): per process
 
 
-def reference_returns(sweep: dict, returns=random_returns) -> dict:
-    """A uniformly random policy's return per task (same reward mode as the trials, no perturbation): the floor
-    a trained policy should clear. ``returns``: another reference policy's rollouts (``idle_returns``)."""
+def _env_settings(trial: dict) -> tuple[str, int]:
+    """(reward_mode, episode_len) a trial's env ran with: its settings over its preset's over the defaults."""
+    from rma3c_ray.algorithms.common.presets import PRESETS
+
+    settings = trial.get("settings") or {}
+    merged = {**PRESETS.get(settings.get("preset") or "none", {}), **settings}
+    return str(merged.get("reward_mode", "paper")), int(merged.get("episode_len", 25))
+
+
+def reference_returns(sweep: dict, returns=random_returns, episodes: int = REFERENCE_EPISODES) -> dict:
+    """A reference policy's return per task and env settings of the trials (reward mode, episode length; no
+    perturbation): by default a uniformly random policy, the floor a trained policy should clear; ``returns=
+    idle_returns`` the team that stands still. Fixed seed, cached per (task, settings) in the process (a sweep's
+    report and its merged report play them once)."""
     out = {}
     for t in sweep.get("trials", []):
-        mode = (t.get("settings") or {}).get("reward_mode", "paper")
-        key = f"{t['task']} ({mode} rewards)"
-        if key not in out:
-            r = returns(t["task"], episodes=REFERENCE_EPISODES, seed=0, reward_mode=mode)
-            out[key] = {"task": t["task"], "reward_mode": mode, "mean": float(r.mean()), "std": float(r.std()),
-                        "episodes": REFERENCE_EPISODES}
+        mode, length = _env_settings(t)
+        key = f"{t['task']} ({mode} rewards" + (f", {length} steps)" if length != 25 else ")")
+        if key in out:
+            continue
+        ck = (returns.__name__, t["task"], mode, length, episodes, REFERENCE_SEED)
+        if ck not in _REFERENCE_CACHE:
+            r = returns(t["task"], episodes=episodes, seed=REFERENCE_SEED, reward_mode=mode, max_cycles=length)
+            _REFERENCE_CACHE[ck] = (float(r.mean()), float(r.std()))
+        mean, std = _REFERENCE_CACHE[ck]
+        out[key] = {"task": t["task"], "reward_mode": mode, "episode_len": length, "mean": mean, "std": std,
+                    "episodes": episodes, "seed": REFERENCE_SEED}
     return out
 
 
+def _by_task(ref: dict) -> dict:
+    """{task: reference} for the tasks with one env setting (a task run with two has no single reference line)."""
+    tasks: dict = {}
+    for v in ref.values():
+        tasks.setdefault(v["task"], []).append(v)
+    return {k: v[0] for k, v in tasks.items() if len(v) == 1}
+
+
+def code_versions(trials) -> dict:
+    """{code version: number of trials} ("<commit>", "<commit> (dirty)", "unknown": from before runs were tagged)."""
+    out: dict = {}
+    for t in trials:
+        for v in t.code_versions:
+            out[v] = out.get(v, 0) + 1
+    return dict(sorted(out.items()))
+
+
 STILL_TEXT = ("Every agent takes no-op every step. It reads nothing, so no perturbation changes its return: a "
-              "policy that stops when its input is perturbed gets this under any attack (the x on the frontier plot).")
+              "policy that stops when its input is perturbed gets this under any attack (the x on the frontier plot, "
+              "one end of the coin-flip segment, S in the margin over the mixture).")
 
 
 def _reference_md(ref: dict, who: str, text: str = "") -> str:
@@ -239,10 +296,17 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
     if data.get("sources"):  # a merged report: its trials come from earlier reports' records
         L += [f"- merged from {len(data['sources'])} chunk report(s) of the sweep (their `{RECORDS_FILE}`):"]
         L += [f"  - `{s['path']}`: {s['trials']} trials, seeds {_seeds(s['seeds'])}, parent run "
-              f"`{s['parent_run_id']}`" for s in data["sources"]]
+              f"`{s['parent_run_id']}`, code {', '.join(f'`{v}`' for v in s.get('code_versions') or [UNKNOWN])}"
+              for s in data["sources"]]
     else:
         L += [f"- MLflow experiment: `{sweep.get('experiment')}` (id {data['experiment_id']}), parent run "
               f"`{sweep.get('parent_run_id')}`", f"- tracking URI: `{uri}`"]
+    versions = code_versions(data["trials"])
+    L.append("- code version (git commit of each trial's training; `unknown`: trained before runs were tagged "
+             "with it): " + (", ".join(f"`{v}` ({k} trial{'s' if k != 1 else ''})" for v, k in versions.items())
+                             or "no trials"))
+    if data.get("version_warning"):
+        L.append(f"- **warning**: {data['version_warning'].removeprefix('rma3c-ray: warning: ')}")
     L += [f"- generated: {_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}", "",
          "## Trials", "",
          f"- trials in sweep.json: {c['expected']}; trial runs found in MLflow: {c['runs_found']}",
@@ -280,11 +344,18 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
           "- a seed value is one trial run's number: `train/return_last1000` (mean return of its last "
           "min(1000, all) training episodes) or `test/<mode>/mean` (mean over all its test episodes); returns are "
           "summed over agents and the 25 steps of an episode (paper units)",
-          "- table cell: mean over seeds ± std across seeds (sample std, ddof=1; n/a with one seed), n = seeds; "
+          "- table cell: mean over seeds ± std across seeds (sample std, ddof=1) [95% interval], n = seeds; "
           "test cells also give `ep. ±`, the std over all test episodes of all seeds, pooled from each seed's "
           "mean and episode std (the paper's ± is over episodes)",
-          "- 95% CIs: percentile bootstrap over seeds (`scipy.stats.bootstrap`, "
-          f"{N_RESAMPLES} resamples, fixed seed {BOOTSTRAP_SEED}); n/a with fewer than 2 seeds",
+          "- 95% intervals of a mean over seeds: Student t, mean ± t(0.975, n-1) s / sqrt(n) (none with one seed: "
+          "'n=1: no interval'). Not a percentile bootstrap: over 5 seeds that covers 72-84% instead of 95% "
+          "(issue 31; Agarwal et al. 2021 keep the bootstrap for aggregates over many runs)",
+          "- differences between methods: Welch's interval (Welch-Satterthwaite df) and an exact permutation "
+          "p-value; P(improvement) with its bootstrap interval is descriptive",
+          "- worst case: per seed, the minimum over its attacks (every test but the clean one); margin over the "
+          "mixture: see the robustness table",
+          "- threat model: every row is one (d, perturb_scope, d_units); runs from before those settings are "
+          "`all`/`abs` (the paper's)",
           f"- {tables.SMALL_N_NOTE}",
           "- empty cells (`-`): that evaluation was not run or no trial of that method finished", ""]
     if not grid.cells:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,8 +14,17 @@ import yaml
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY
 
-# test modes as MLflow metric keys (``sweep.spec.EVAL_METRIC_KEY``), in table order
-TEST_MODES = ("none", "noise", "own", "noise_own", "chistar", "noise_chistar", "chistar_random", "best_response")
+# test modes as MLflow metric keys (``sweep.spec.EVAL_METRIC_KEY``), in table order; a tag not listed here (a new
+# attack) is found in the runs' metrics ``test/<tag>/mean`` and placed after these (``order_tags``)
+TEST_MODES = ("none", "noise", "random_vertex", "own", "noise_own", "chistar", "noise_chistar", "chistar_random",
+              "mad", "critic", "best_response")
+CLEAN = "none"
+WORST = "worst"  # the per-seed minimum over a trial's attacks (every test tag but the clean one)
+# best response with restarts logs the worst of R as best_response and each restart as best_response_r<K>: the
+# restarts are already in best_response's minimum, and are not columns of their own
+RESTART_RE = re.compile(r"^(?P<base>.+)_r\d+$")
+THREAT_DEFAULTS = {"perturb_scope": "all", "d_units": "abs"}  # the paper's threat model: runs from before them
+UNKNOWN = "unknown"
 TEST_FIELDS = ("mean", "std_episodes", "std_runs", "episodes", "runs")
 TRAIN_METRIC = "train/return_last1000"
 TRAIN_EPISODES_METRIC = "train/episodes_last1000"
@@ -24,6 +34,22 @@ ALGO_LABELS = {"rma3c": "RMA3C", "maddpg": "MADDPG", "m3ddpg": "M3DDPG", "mappo"
 ALGO_ORDER = ("rma3c", "maddpg", "m3ddpg", "mappo")
 MODE_ORDER = ("none", "noise", "chi*", "random chi*")
 RMA3C = "RMA3C"
+
+
+def metric_key(mode: str) -> str:
+    """A sweep eval mode's MLflow tag (``test/<tag>/...``): the spec's name, else the mode with '*' -> 'star' and
+    '+', '-' -> '_' ("random-vertex" -> "random_vertex"), the rule the spec's names follow."""
+    return EVAL_METRIC_KEY.get(mode) or mode.replace("*", "star").replace("+", "_").replace("-", "_")
+
+
+def is_restart(tag: str) -> bool:
+    return RESTART_RE.match(tag) is not None
+
+
+def order_tags(tags) -> list:
+    """Test tags in table order: the known ones (``TEST_MODES``) first, then any other in name order."""
+    known = [t for t in TEST_MODES if t in tags]
+    return known + sorted(t for t in tags if t not in TEST_MODES)
 
 
 def _one_line(e: BaseException) -> str:
@@ -113,10 +139,50 @@ class Trial:
     metrics: dict = field(default_factory=dict)
     curve: tuple | None = None  # (episodes_lifetime array, episode_return_mean array)
     adversary_collapsed: str | None = None  # RMA3C: "iteration N" when its adversary became a constant shift
+    perturb_scope: str = THREAT_DEFAULTS["perturb_scope"]  # threat model: which coordinates an attack may move
+    d_units: str = THREAT_DEFAULTS["d_units"]  # ... and whether d is absolute or times each coordinate's std
+    git_commit: str = UNKNOWN  # the code version the training ran (``runs.tracking.code_version``)
+    git_dirty: str = UNKNOWN
+    resume_git_commit: str | None = None  # a resume by other code: that code's version
+    resume_git_dirty: str | None = None
 
     @property
     def method(self) -> str:
         return method_label(self.algo, self.train_mode)
+
+    @property
+    def row_key(self) -> tuple:
+        """(group, task, d, perturb_scope, d_units): trials of different threat models never share a row."""
+        return (self.group, self.task, self.d, self.perturb_scope, self.d_units)
+
+    @property
+    def code_versions(self) -> list:
+        """"<commit>" or "<commit> (dirty)" of its start, and of a resume by other code."""
+        out = [_version(self.git_commit, self.git_dirty)]
+        if self.resume_git_commit and (self.resume_git_commit, self.resume_git_dirty) != (self.git_commit,
+                                                                                         self.git_dirty):
+            out.append(_version(self.resume_git_commit, self.resume_git_dirty))
+        return out
+
+    def test_tags(self) -> list:
+        """Tags of the tests it has (``test/<tag>/mean`` finite), restarts (``<tag>_r<K>``) left out."""
+        tags = set()
+        for k, v in self.metrics.items():
+            parts = k.split("/")
+            if len(parts) == 3 and parts[0] == "test" and parts[2] == "mean" and math.isfinite(v):
+                tags.add(parts[1])
+        return order_tags({t for t in tags if not is_restart(t)})
+
+    def attack_tags(self) -> list:
+        return [t for t in self.test_tags() if t != CLEAN]
+
+    def worst(self) -> tuple[float, list] | None:
+        """Its worst case: the minimum test mean over its attacks (every test but the clean one), and those
+        tags; None without an attack test."""
+        tags = self.attack_tags()
+        if not tags:
+            return None
+        return min(self.metrics[f"test/{t}/mean"] for t in tags), tags
 
     def test(self, mode: str) -> dict | None:
         """The test results under ``mode`` (None if that evaluation was not done)."""
@@ -124,6 +190,11 @@ class Trial:
         if mean is None or not math.isfinite(mean):
             return None
         return {f: self.metrics.get(f"test/{mode}/{f}") for f in TEST_FIELDS}
+
+
+def _version(commit, dirty) -> str:
+    commit = commit or UNKNOWN
+    return f"{commit} (dirty)" if dirty == "true" else commit
 
 
 def mode_kind(train_mode: str) -> str:
@@ -251,7 +322,7 @@ def read_trials(client, sweep: dict, log=print) -> dict:
         # a finished training whose evaluation did not run (or not for every mode) drops out of those test
         # tables: say which, rather than just show a smaller n
         for mode in spec_trials.get(key, {}).get("eval_modes") or ():
-            k = EVAL_METRIC_KEY.get(mode, mode)
+            k = metric_key(mode)
             if f"test/{k}/mean" not in run.data.metrics:
                 missing_tests.append({"key": key, "mode": mode})
     counts = {"expected": len(spec_trials), "runs_found": len(runs) - chi_only, "chi_only_left_out": chi_only,
@@ -286,10 +357,23 @@ def _trial_from_run(run, key: str, spec: dict) -> Trial | None:
     metrics = {k: float(v) for k, v in run.data.metrics.items()}
     planned = spec.get("eval_modes")
     if planned is not None:  # only the sweep's own tests: one logged by hand (``evaluate``, another protocol) is left out
-        keep = {EVAL_METRIC_KEY.get(m, m) for m in planned}
-        metrics = {k: v for k, v in metrics.items() if not k.startswith("test/") or k.split("/")[1] in keep}
+        keep = {metric_key(m) for m in planned}
+
+        def planned_test(tag):
+            r = RESTART_RE.match(tag)
+            return tag in keep or (r is not None and r["base"] in keep)
+
+        metrics = {k: v for k, v in metrics.items() if not k.startswith("test/") or planned_test(k.split("/")[1])}
+    params, settings = run.data.params, spec.get("settings") or {}
+    threat = {}
+    for name, default in THREAT_DEFAULTS.items():  # a tag, else the run's param, else the sweep's setting
+        v = tags.get(name) or params.get(name) or settings.get(name)
+        threat[name] = str(v) if v not in (None, "") else default
     return Trial(key=key, run_id=run.info.run_id, group=group, algo=algo, task=task, seed=seed,
-                 train_mode=train_mode, d=d, metrics=metrics, adversary_collapsed=tags.get("adversary_collapsed"))
+                 train_mode=train_mode, d=d, metrics=metrics, adversary_collapsed=tags.get("adversary_collapsed"),
+                 git_commit=tags.get("git_commit") or UNKNOWN, git_dirty=tags.get("git_dirty") or UNKNOWN,
+                 resume_git_commit=tags.get("resume_git_commit"), resume_git_dirty=tags.get("resume_git_dirty"),
+                 **threat)
 
 
 def read_curves(client, trials: list[Trial]) -> int:
@@ -340,7 +424,10 @@ def trial_records(sweep: dict, uri: str, data: dict) -> dict:
                      "seed": t.seed, "train_mode": t.train_mode, "d": _finite(t.d),
                      "metrics": {k: v for k, v in t.metrics.items() if _finite(v) is not None},
                      "curve": [t.curve[0].tolist(), t.curve[1].tolist()] if t.curve is not None else None,
-                     "adversary_collapsed": t.adversary_collapsed})
+                     "adversary_collapsed": t.adversary_collapsed, "perturb_scope": t.perturb_scope,
+                     "d_units": t.d_units, "git_commit": t.git_commit, "git_dirty": t.git_dirty,
+                     **({"resume_git_commit": t.resume_git_commit, "resume_git_dirty": t.resume_git_dirty}
+                        if t.resume_git_commit else {})})
     return {"format": RECORDS_FORMAT, "sweep": sweep.get("name"), "experiment": sweep.get("experiment"),
             "parent_run_id": sweep.get("parent_run_id"), "tracking_uri": uri, "seeds": sweep.get("seeds"),
             "planned": sweep.get("trials", []), "counts": data["counts"], "missing": data["missing"],
@@ -360,7 +447,12 @@ def _trial_from_record(r: dict, where: str) -> Trial:
                      task=str(r["task"]), seed=int(r["seed"]), train_mode=str(r["train_mode"]),
                      d=math.nan if d is None else float(d),
                      metrics={str(k): float(v) for k, v in (r.get("metrics") or {}).items()}, curve=curve,
-                     adversary_collapsed=r.get("adversary_collapsed"))
+                     adversary_collapsed=r.get("adversary_collapsed"),
+                     # records from before the threat model and the code version: the paper's, and "unknown"
+                     perturb_scope=str(r.get("perturb_scope") or THREAT_DEFAULTS["perturb_scope"]),
+                     d_units=str(r.get("d_units") or THREAT_DEFAULTS["d_units"]),
+                     git_commit=str(r.get("git_commit") or UNKNOWN), git_dirty=str(r.get("git_dirty") or UNKNOWN),
+                     resume_git_commit=r.get("resume_git_commit"), resume_git_dirty=r.get("resume_git_dirty"))
     except (KeyError, TypeError, ValueError) as e:
         raise UserError(f"{where}: a trial record is malformed ({_one_line(e)})") from None
 
@@ -389,7 +481,7 @@ def merge_records(paths: list[str]) -> tuple[dict, dict]:
     names = sorted({r["sweep"] for r in recs})
     if len(names) > 1:
         raise UserError(f"--merge combines chunks of one sweep; these files come from sweeps {', '.join(names)}")
-    trials, planned, seen, seen_planned = [], [], {}, set()
+    trials, planned, seen, seen_planned, versions = [], [], {}, set(), {}
     counts = dict.fromkeys(_COUNT_KEYS, 0)
     missing, missing_tests = [], []
     for r in recs:
@@ -401,6 +493,7 @@ def merge_records(paths: list[str]) -> tuple[dict, dict]:
                 raise UserError(f"trial {t.key} is in both {seen[t.key]} and {r['path']}: merge each chunk once")
             seen[t.key] = r["path"]
             trials.append(t)
+            versions.setdefault(r["path"], set()).update(t.code_versions)
         for pt in r["planned"]:
             if isinstance(pt, dict) and isinstance(pt.get("key"), str) and pt["key"] not in seen_planned:
                 seen_planned.add(pt["key"])
@@ -416,5 +509,20 @@ def merge_records(paths: list[str]) -> tuple[dict, dict]:
              "merged_from": [r["path"] for r in recs]}
     data = {"trials": trials, "counts": counts, "missing": missing, "missing_tests": missing_tests,
             "experiment_id": None, "sources": [{"path": r["path"], "parent_run_id": r.get("parent_run_id"),
-                                                "seeds": r.get("seeds"), "trials": len(r["runs"])} for r in recs]}
+                                                "seeds": r.get("seeds"), "trials": len(r["runs"]),
+                                                "code_versions": sorted(versions.get(r["path"], ()))}
+                                               for r in recs]}
     return sweep, data
+
+
+def version_warning(sources: list) -> str | None:
+    """One line when merged chunks come from different code versions or from dirty checkouts (naming each
+    chunk's), else None. A chunk whose records predate the version field counts as "unknown"."""
+    all_versions = {v for s in sources for v in s.get("code_versions") or [UNKNOWN]}
+    commits = {v.split(" ")[0] for v in all_versions}
+    dirty = any(v.endswith("(dirty)") for v in all_versions)
+    if len(commits) <= 1 and not dirty:
+        return None
+    why = " and ".join(w for w, on in (("different commits", len(commits) > 1), ("dirty checkouts", dirty)) if on)
+    named = "; ".join(f"{s['path']}: {', '.join(s.get('code_versions') or [UNKNOWN])}" for s in sources)
+    return f"rma3c-ray: warning: the merged chunks come from {why}: {named}"

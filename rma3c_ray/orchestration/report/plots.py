@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from rma3c_ray.orchestration.report import stats
-from rma3c_ray.orchestration.report.data import TEST_MODES
-from rma3c_ray.orchestration.report.tables import EVAL_LABELS, TASK_LABELS, Grid, _fmt_d, task_sort_key
+from rma3c_ray.orchestration.report.data import WORST
+from rma3c_ray.orchestration.report.tables import (REFERENCE_METHOD, TASK_LABELS, Grid, _fmt_d, _seed_pairs,
+                                                   eval_label, task_sort_key, threat_label)
 
 GRID_POINTS = 200
 
@@ -44,18 +45,25 @@ def _label(m: str) -> str:
 
 
 def _row_title(grid: Grid, rk) -> str:
-    group, task, d = rk
+    group, task, d = rk[:3]
     t = TASK_LABELS.get(task, task)
     if math.isfinite(d):
         t += f", d = {_fmt_d(d)}"
+    t += f" ({threat_label(rk)})"
     if len(grid.groups) > 1:
         t += f" [{group}]"
     return t
 
 
 def _row_slug(grid: Grid, rk) -> str:
-    group, task, d = rk
-    return slug(group if len(grid.groups) > 1 else "", task, f"d{_fmt_d(d)}" if len(grid.d_values) > 1 else "")
+    group, task, d = rk[:3]
+    return slug(group if len(grid.groups) > 1 else "", task, f"d{_fmt_d(d)}" if len(grid.d_values) > 1 else "",
+                threat_label(rk).replace("/", "_") if grid.show_threat else "")
+
+
+def _half_width(c) -> float:
+    """Half width of a cell's 95% t interval (0 with one seed), for error bars."""
+    return 0.0 if c is None or c.ci is None else (c.ci[1] - c.ci[0]) / 2
 
 
 def _random_line(ax, random: dict | None, task: str, axis: str = "y") -> None:
@@ -82,7 +90,7 @@ def training_curves(grid: Grid, out: Path, log=print, random: dict | None = None
     for rk in grid.rows:
         per_method = {}
         for t in grid.trials:
-            if (t.group, t.task, t.d) == rk and t.curve is not None:
+            if t.row_key == rk and t.curve is not None:
                 per_method.setdefault(t.method, []).append(t.curve)
         if not per_method:
             continue
@@ -118,7 +126,7 @@ def training_curves(grid: Grid, out: Path, log=print, random: dict | None = None
 def robustness_bars(grid: Grid, out: Path, random: dict | None = None) -> list[Path]:
     files = []
     for rk in grid.rows:
-        modes = [e for e in TEST_MODES if any(grid.get(rk, m, e) for m in grid.methods)]
+        modes = [e for e in grid.test_tags + [WORST] if any(grid.get(rk, m, e) for m in grid.methods)]
         methods = [m for m in grid.methods if any(grid.get(rk, m, e) for e in modes)]
         if not modes:
             continue
@@ -128,15 +136,14 @@ def robustness_bars(grid: Grid, out: Path, random: dict | None = None) -> list[P
         x = np.arange(len(modes))
         for i, m in enumerate(methods):
             means = [grid.get(rk, m, e).mean if grid.get(rk, m, e) else np.nan for e in modes]
-            errs = [(grid.get(rk, m, e).std_seeds if grid.get(rk, m, e) and grid.get(rk, m, e).n >= 2 else 0.0)
-                    for e in modes]
+            errs = [_half_width(grid.get(rk, m, e)) for e in modes]
             ax.bar(x - 0.4 + width * (i + 0.5), means, width, yerr=errs, capsize=3, label=_label(m),
                    color=_color(grid, m))
         ax.set_xticks(x)
-        ax.set_xticklabels([_label(EVAL_LABELS[e]) for e in modes])
+        ax.set_xticklabels([_label(eval_label(e)) for e in modes], fontsize=7 if len(modes) > 6 else None)
         ax.set_xlabel("test perturbation")
         ax.set_ylabel("mean test episode return")
-        ax.set_title(f"Robustness: {_row_title(grid, rk)} (error bar: std across seeds)", fontsize=9)
+        ax.set_title(f"Robustness: {_row_title(grid, rk)} (error bar: 95% t interval over seeds)", fontsize=9)
         ax.axhline(0, color="black", lw=0.6)
         _random_line(ax, random, rk[1])
         ax.grid(axis="y", alpha=0.3)
@@ -147,10 +154,11 @@ def robustness_bars(grid: Grid, out: Path, random: dict | None = None) -> list[P
 
 
 def budget_plots(grid: Grid, out: Path, random: dict | None = None) -> list[Path]:
-    """Test return against the budget d, per task, where some method was run with more than one d."""
+    """Test return against the budget d, per task and threat model (d in its units), where some method was run
+    with more than one d."""
     files = []
-    for task in sorted({rk[1] for rk in grid.rows}, key=task_sort_key):
-        rows = [rk for rk in grid.rows if rk[1] == task and math.isfinite(rk[2])]
+    for task, threat in sorted({(rk[1], rk[3:5]) for rk in grid.rows}, key=lambda k: (task_sort_key(k[0]), k[1])):
+        rows = [rk for rk in grid.rows if rk[1] == task and rk[3:5] == threat and math.isfinite(rk[2])]
         modes = [e for e in ("chistar", "noise") if any(grid.get(rk, m, e) for rk in rows for m in grid.methods)]
         series = {}
         for m in grid.methods:
@@ -174,34 +182,35 @@ def budget_plots(grid: Grid, out: Path, random: dict | None = None) -> list[Path
                 style = ("-", "--", ":", "-.")[grid.groups.index(grp) % 4 if grp is not None else 0]
                 pts.sort(key=lambda p: p[0])
                 ax.errorbar([p[0] for p in pts], [p[1].mean for p in pts],
-                            yerr=[p[1].std_seeds if p[1].n >= 2 else 0.0 for p in pts], marker="o", capsize=3,
+                            yerr=[_half_width(p[1]) for p in pts], marker="o", capsize=3,
                             label=_label(label), color=_color(grid, m), ls=style)
             _random_line(ax, random, task)
-            ax.set_xlabel("perturbation budget d")
-            ax.set_ylabel("mean test episode return")
-            ax.set_title(f"{TASK_LABELS.get(task, task)}: test under {_label(EVAL_LABELS[e])}", fontsize=9)
+            ax.set_xlabel(f"perturbation budget d ({threat[0]}/{threat[1]})")
+            ax.set_ylabel("mean test episode return (95% t interval)")
+            ax.set_title(f"{TASK_LABELS.get(task, task)}: test under {_label(eval_label(e))}", fontsize=9)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
-        files.append(_save(fig, out / f"budget_{slug(task)}.png"))
+        files.append(_save(fig, out / f"budget_{slug(task, '_'.join(threat) if grid.show_threat else '')}.png"))
     return files
 
 
 def robustness_frontier(grid: Grid, out: Path, random: dict | None = None, still: dict | None = None) -> list[Path]:
-    """Clean test return (x) against best-response test return (y), per task: one small point per seed, and per
-    (group, method) the mean with its 95% bootstrap CI on both axes. Up and to the right is better; the random
-    policy's return is drawn on both axes, and ``still`` (a team that stands still: its return is the same under
-    any attack) as the point (still, still). The robustness frontier at a glance (issue #14)."""
+    """Clean test return (x) against the worst case (y: per seed, the minimum over its attacks), per task: one
+    small point per seed, and per (group, method) the mean with its 95% t interval on both axes. Up and to the
+    right is better. References: the random policy ((R, R): it reads nothing, so no attack moves it; also the
+    dashed lines), the team that stands still (``still``: (S, S)), and the segment of the team that flips a
+    coin per episode between standing still and the clean-trained MADDPG, from (S, S) to MADDPG's
+    (C_P, W_P): a method below that segment is less robust than a coin flip of the same clean return (issue 31;
+    the robustness table's margin over the mixture)."""
     files = []
     for task in sorted({rk[1] for rk in grid.rows}, key=task_sort_key):
         rows = [rk for rk in grid.rows if rk[1] == task]
         series = []
         for rk in rows:
             for m in grid.methods:
-                t_by_seed = {t.seed: t for t in grid.trials if (t.group, t.task, t.d) == rk and t.method == m}
-                pts = [(t.test("none")["mean"], t.test("best_response")["mean"]) for t in t_by_seed.values()
-                       if t.test("none") and t.test("best_response")]
-                if pts:
-                    series.append((rk, m, np.array(pts)))
+                clean, worst = _seed_pairs(grid, rk, m)
+                if clean:
+                    series.append((rk, m, np.column_stack([clean, worst])))
         if not series:
             continue
         fig = _figure(6.4, 5.0)
@@ -211,22 +220,36 @@ def robustness_frontier(grid: Grid, out: Path, random: dict | None = None, still
         for i, (rk, m, pts) in enumerate(series):
             where = [rk[0]] if len(grid.groups) > 1 else []
             where += [f"d = {_fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
+            where += [threat_label(rk)] if grid.show_threat else []
             label = _label(m) + (f" [{', '.join(where)}]" if where else "") + f" (n={len(pts)})"
             color, marker = (f"C{i % 10}" if many_rows else _color(grid, m)), markers[i % len(markers)]
             ax.scatter(pts[:, 0], pts[:, 1], s=12, color=color, alpha=0.45, marker=marker, lw=0)
             mx, my = pts.mean(axis=0)
-            cx, cy = stats.bootstrap_mean_ci(pts[:, 0]), stats.bootstrap_mean_ci(pts[:, 1])
+            cx, cy = stats.t_interval(pts[:, 0]), stats.t_interval(pts[:, 1])
             xerr = None if cx is None else [[mx - cx[0]], [cx[1] - mx]]
             yerr = None if cy is None else [[my - cy[0]], [cy[1] - my]]
             ax.errorbar([mx], [my], xerr=xerr, yerr=yerr, color=color, marker=marker, ms=7, capsize=3, label=label)
         _random_line(ax, random, task, "y")
         _random_line(ax, random, task, "x")
+        if random and task in random:
+            ax.scatter([random[task]], [random[task]], marker="P", s=60, color="dimgray", zorder=6,
+                       label="random policy (any attack)")
         if still and task in still:
-            ax.scatter([still[task]], [still[task]], marker="x", s=70, color="black", lw=2, zorder=6,
+            s = still[task]
+            ax.scatter([s], [s], marker="x", s=70, color="black", lw=2, zorder=6,
                        label="stand still (no-op; any attack)")
+            for rk in rows:  # one segment per MADDPG row (a d, a threat model) on this task
+                clean_p, worst_p = _seed_pairs(grid, rk, REFERENCE_METHOD)
+                if not clean_p or not np.mean(clean_p) > s:
+                    continue
+                cp, wp = float(np.mean(clean_p)), float(np.mean(worst_p))
+                where = [f"d = {_fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
+                where += [threat_label(rk)] if grid.show_threat else []
+                ax.plot([s, cp], [s, wp], color="black", lw=1.3, ls="-", zorder=4,
+                        label="coin flip: stand still or MADDPG" + (f" [{', '.join(where)}]" if where else ""))
         ax.set_xlabel("clean test return")
-        ax.set_ylabel("test return under the policy's own best response")
-        ax.set_title(f"Robustness frontier: {TASK_LABELS.get(task, task)} (mean, 95% bootstrap CI; dots: seeds)",
+        ax.set_ylabel("worst case: per seed, the minimum over its attacks")
+        ax.set_title(f"Robustness frontier: {TASK_LABELS.get(task, task)} (mean, 95% t interval; dots: seeds)",
                      fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)

@@ -28,7 +28,7 @@ from pathlib import Path
 
 from rma3c_ray.argtypes import add_json_flag, name_list, print_result, seed_list
 from rma3c_ray.errors import UserError, redact_log_records
-from rma3c_ray.orchestration.sweep.spec import (CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec,
+from rma3c_ray.orchestration.sweep.spec import (ATTACK_MODES, CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec,
                                                 parse_spec, select_chunk)
 from rma3c_ray.runs.ray_utils import init_ray, leave_ray
 from rma3c_ray.runs.rundir import RunDir, ensure_writable, lock_dir
@@ -300,15 +300,29 @@ def eval_job(config: dict, ctx: dict) -> None:
                 perturb = f"{mode.replace('own', 'adversary')}:{policy}"
             elif mode == "chi*-random":  # a fresh, frozen adversary: what the authors' "w/ chi*" baselines faced
                 perturb = f"adversary:random:{t.seed}"
-            else:  # best-response: a fresh adversary trained against this frozen policy (Prop 4.1's MDP)
-                br_dir = (work if remote else sd.eval_file(t.key, mode).parent) / "best_response_adversary"
-                train_best_response(policy, str(br_dir), episodes=t.br_episodes, seed=t.seed,
-                                    settings=dict(t.br_settings))
-                if remote:  # kept with the run: nothing of the node-local directory survives the job
-                    client.log_artifact(done["run_id"], str(br_dir / "policy.pt"), f"eval/{k}_adversary")
-                perturb = f"adversary:{br_dir}"
-            res = evaluate_protocol(policy, perturb, episodes=t.eval_episodes, runs=t.eval_runs,
-                                    seed=100_000 + t.seed, parallel=False)
+            elif mode in ATTACK_MODES:  # per-state attacks on the policy's own networks
+                perturb = mode
+            else:  # best-response: fresh adversaries trained against this frozen policy (Prop 4.1's MDP)
+                perturb = None
+            if perturb is None:
+                restarts = []
+                for r in range(t.br_restarts):  # the worst of br_restarts independently seeded adversaries
+                    br_dir = ((work if remote else sd.eval_file(t.key, mode).parent)
+                              / ("best_response_adversary" + (f"_r{r}" if r else "")))
+                    train_best_response(policy, str(br_dir), episodes=t.br_episodes, seed=t.seed + r,
+                                        settings=dict(t.br_settings))
+                    if remote:  # kept with the run: nothing of the node-local directory survives the job
+                        client.log_artifact(done["run_id"], str(br_dir / "policy.pt"),
+                                            f"eval/{k}_adversary" + (f"_r{r}" if r else ""))
+                    restarts.append(evaluate_protocol(policy, f"adversary:{br_dir}", episodes=t.eval_episodes,
+                                                      runs=t.eval_runs, seed=100_000 + t.seed, parallel=False))
+                for r, rr in enumerate(restarts if t.br_restarts > 1 else []):
+                    client.log_batch(done["run_id"], metrics=result_metrics(f"{k}_r{r}", rr))
+                res = {**min(restarts, key=lambda x: x["mean"]), "br_restarts": t.br_restarts,
+                       "restart_means": [x["mean"] for x in restarts]}
+            else:
+                res = evaluate_protocol(policy, perturb, episodes=t.eval_episodes, runs=t.eval_runs,
+                                        seed=100_000 + t.seed, parallel=False)
             client.log_batch(done["run_id"], metrics=result_metrics(k, res))
             client.set_tag(done["run_id"], f"test/{k}/protocol", f"{res['runs']}x{res['episodes']}")
             record = {**res, "mode": mode, "started": started, "ended": time.time()}

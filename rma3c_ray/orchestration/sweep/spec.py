@@ -60,19 +60,22 @@ def _merge_group(defaults: dict, g: dict) -> dict:
 GROUP_KEYS = ("name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
               "eval", "chi_group")
 TOP_KEYS = GROUP_KEYS + ("description", "experiment", "groups", "resources", "checkpoint_every")
-EVAL_KEYS = ("modes", "episodes", "runs", "br_episodes", "br_settings")
+EVAL_KEYS = ("modes", "episodes", "runs", "br_episodes", "br_settings", "br_restarts")
 RESOURCE_KEYS = ("cpus_per_trial", "max_concurrent")
 TRAIN_MODES = ("none", "noise", "chi*", "chi*-random")
-EVAL_MODES = ("none", "noise", "chi*", "noise+chi*", "own", "noise+own", "chi*-random", "best-response")
+EVAL_MODES = ("none", "noise", "chi*", "noise+chi*", "own", "noise+own", "chi*-random", "best-response",
+              "random-vertex", "mad", "critic")
+ATTACK_MODES = ("random-vertex", "mad", "critic")  # per-state attacks (``perturbation.attacks``; AlgoSpec.attacks)
 CHI_MODES = ("chi*", "noise+chi*")  # the eval modes that need the chi group's RMA3C adversary
 OWN_MODES = ("own", "noise+own")    # the policy's own co-trained adversary: algorithms with has_adversary only
 # MLflow metric names allow no '*' or '+': test/<metric key>/...
 EVAL_METRIC_KEY = {"none": "none", "noise": "noise", "chi*": "chistar", "noise+chi*": "noise_chistar", "own": "own",
-                   "noise+own": "noise_own", "chi*-random": "chistar_random", "best-response": "best_response"}
+                   "noise+own": "noise_own", "chi*-random": "chistar_random", "best-response": "best_response",
+                   "random-vertex": "random_vertex", "mad": "mad", "critic": "critic"}
 MODE_TAG = {"none": "none", "noise": "noise", "chi*": "chistar", "chi*-random": "chirandom"}
 NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")  # used with fullmatch: re.match(...$) accepted a trailing newline
 PAPER_EVAL = {"modes": ["none", "noise", "chi*"], "episodes": 2000, "runs": 10, "br_episodes": 2000,
-              "br_settings": {}}
+              "br_settings": {}, "br_restarts": 1}
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,7 @@ class Trial:
     br_episodes: int
     chi_group: str = ""  # the group whose RMA3C trial is this trial's chi* ("": its own group)
     br_settings: dict = dc_field(default_factory=dict)  # RMA3C settings of the best-response adversary's trainer
+    br_restarts: int = 1  # independently seeded best responses; the test result is the worst
     chi_only: bool = False  # trained only as a chunk's chi* source (sweep --train-chi): no tests, not reported
 
     @property
@@ -258,7 +262,7 @@ def _eval(w, field, v, has_rma3c) -> dict:
         out["modes"] = ["none", "noise"]
     out.update(v)
     out["modes"] = _names(w, f"{field}.modes", out["modes"], EVAL_MODES, "evaluation modes")
-    for k in ("episodes", "runs", "br_episodes"):
+    for k in ("episodes", "runs", "br_episodes", "br_restarts"):
         _pos_int(w, f"{field}.{k}", out[k])
     out["br_settings"] = dict(_mapping(w, f"{field}.br_settings", out["br_settings"]))
     return out
@@ -380,17 +384,23 @@ def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: lis
                     _check_best_response_budget(w, field("eval"), ev["br_episodes"], settings, ev["br_settings"])
                 a_modes = ["none"] if spec.has_adversary else modes  # it trains against its own adversary
                 a_eval = tuple(x for x in ev["modes"] if not (x == "best-response" and spec.no_best_response)
-                               and not (x in OWN_MODES and not spec.has_adversary))
+                               and not (x in OWN_MODES and not spec.has_adversary)
+                               and not (x in ATTACK_MODES and x not in spec.attacks))
                 for seed in seeds:
                     for m in a_modes:
                         trials.append(Trial(
                             key=trial_key(gname, a, task, seed, m, d), group=gname, algo=a, task=task,
                             seed=seed, train_mode=m, d=d, episodes=budgets[a], settings=settings,
                             eval_modes=a_eval, eval_episodes=ev["episodes"], eval_runs=ev["runs"],
-                            br_episodes=ev["br_episodes"], chi_group=chi_group, br_settings=ev["br_settings"]))
+                            br_episodes=ev["br_episodes"], chi_group=chi_group, br_settings=ev["br_settings"],
+                            br_restarts=ev["br_restarts"]))
                 if "best-response" in ev["modes"] and "best-response" not in a_eval:
                     skipped.append((f"{gname}: best-response test of {a} on {task}",
                                     f"not available: {spec.no_best_response}"))
+                for x in ev["modes"]:
+                    if x in ATTACK_MODES and x not in spec.attacks:
+                        skipped.append((f"{gname}: {x} test of {a} on {task}", f"{a} policies support "
+                                        f"{', '.join(spec.attacks)}"))
                 if any(m in OWN_MODES for m in ev["modes"]) and not spec.has_adversary:
                     skipped.append((f"{gname}: own-adversary tests of {a} on {task}", "it has no adversary of its own"))
 
