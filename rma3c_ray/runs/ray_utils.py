@@ -46,6 +46,14 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     # a CLI command that set one (SIGTERM = Ctrl-C: run marked KILLED, one line) gets it back
     main = threading.current_thread() is threading.main_thread()
     term = signal.getsignal(signal.SIGTERM) if main else None
+    # A local cluster's GCS and raylet are this process's children and share its process group, so a SIGTERM to
+    # the group (kill -TERM -PGID, a scheduler's stop) used to kill them with the driver, whose core worker then
+    # ended the process (exit 1, a Ray line) while it was still closing its MLflow runs. Ray starts them with
+    # SIGINT blocked (Ctrl-C to the group reaches the driver alone); SIGTERM is blocked the same way here, in the
+    # thread that forks them: both signals stop the command, and the command stops its cluster (``leave_ray``).
+    # The mask is inherited through exec (the raylet's workers too); it dies with this process (PR_SET_PDEATHSIG).
+    local = main and address in (None, "local")
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM}) if local else None
     try:
         ray.init(address=address, num_cpus=num_cpus if not address else None, include_dashboard=False,
                  log_to_driver=False, configure_logging=False)
@@ -54,8 +62,29 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     finally:
         if callable(term):
             signal.signal(signal.SIGTERM, term)
+        if mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a SIGTERM that came meanwhile is delivered now
+    if local:
+        _stop_without_sigterm()
     for name in ("ray", "ray.rllib", "ray.tune", "ray.train"):  # after init: Ray configures its loggers
         logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def _stop_without_sigterm() -> None:
+    """The processes of a cluster started with SIGTERM blocked (``init_ray``) ignore the SIGTERM that Ray's
+    shutdown sends first and would cost its 1 s grace per process: they get SIGKILL at once, after the driver
+    has disconnected (``ray.shutdown`` disconnects first; the raylet's workers exit when it is gone)."""
+    from ray._private import worker
+
+    node = worker._global_node
+    if node is None or not node.head:  # joined an existing cluster: nothing of ours to stop
+        return
+    kill_all = node.kill_all_processes
+
+    def kill_all_processes(check_alive=True, allow_graceful=False, wait=False):
+        return kill_all(check_alive=check_alive, allow_graceful=False, wait=wait)
+
+    node.kill_all_processes = kill_all_processes
 
 
 def leave_ray() -> None:
