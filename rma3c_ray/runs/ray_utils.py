@@ -52,11 +52,15 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     # SIGINT blocked (Ctrl-C to the group reaches the driver alone); SIGTERM is blocked the same way here, in the
     # thread that forks them: both signals stop the command, and the command stops its cluster (``leave_ray``).
     # The mask is inherited through exec (the raylet's workers too); it dies with this process (PR_SET_PDEATHSIG).
-    local = main and address in (None, "local")
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM}) if local else None
+    local = address in (None, "local")
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM}) if local and main else None
+    # Without an address, a cluster of its own: a plain ray.init() joins whatever `ray start` (or a
+    # ray.cluster_utils.Cluster) registered on the machine, someone else's or a dead one; "auto" joins on purpose.
+    # Its own temp dir too, so nothing of it (sessions, sockets) mixes with another cluster's.
+    own = {"_temp_dir": _private_temp_dir()} if local else {}
     try:
-        ray.init(address=address, num_cpus=num_cpus if not address else None, include_dashboard=False,
-                 log_to_driver=False, configure_logging=False)
+        ray.init(address="local" if local else address, num_cpus=num_cpus if local else None,
+                 include_dashboard=False, log_to_driver=False, configure_logging=False, **own)
     except (ConnectionError, ValueError, RuntimeError) as e:
         raise UserError(f"cannot reach Ray at {address!r}: {str(e).strip().splitlines()[0][:200]}") from None
     finally:
@@ -64,10 +68,27 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
             signal.signal(signal.SIGTERM, term)
         if mask is not None:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a SIGTERM that came meanwhile is delivered now
-    if local:
+    if local and main:
         _stop_without_sigterm()
     for name in ("ray", "ray.rllib", "ray.tune", "ray.train"):  # after init: Ray configures its loggers
         logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def _private_temp_dir() -> str:
+    """A fresh directory for this process's local cluster, removed when the process exits, after the cluster is
+    stopped (this exit hook runs before Ray's own, registered when ray was imported: atexit runs the last first)."""
+    import atexit
+    import shutil
+    import tempfile
+
+    d = tempfile.mkdtemp(prefix="rma3c-local-")
+
+    def remove():
+        leave_ray()
+        shutil.rmtree(d, ignore_errors=True)
+
+    atexit.register(remove)
+    return d
 
 
 def _stop_without_sigterm() -> None:

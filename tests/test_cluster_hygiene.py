@@ -1,0 +1,75 @@
+"""Commands never join a stranger's Ray (issue "Cluster hygiene", item 1): without --address each one starts a
+local cluster of its own in a private temp dir, beside a cluster that `ray start` or ray.cluster_utils registered
+on the machine (/tmp/ray/ray_current_cluster), or a stale registration of a dead one."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+import yaml
+
+CLI = [sys.executable, "-m", "rma3c_ray.cli"]
+TINY = ["--set", "warmup_steps=256", "--set", "steps_per_iteration=100", "--set", "train_batch_size_per_learner=64",
+        "--set", "hidden=[16,16]"]
+
+
+@pytest.fixture
+def registration():
+    """The machine's Ray registration file, restored after the test (whatever it held before)."""
+    from ray._common.utils import get_ray_address_file
+
+    f = Path(get_ray_address_file(None))
+    before = f.read_text() if f.is_file() else None
+    yield f
+    if before is None:
+        f.unlink(missing_ok=True)
+    else:
+        f.write_text(before)
+
+
+def _train(tmp_path, name: str) -> subprocess.CompletedProcess:
+    return subprocess.run(CLI + ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "40", "--num-cpus", "1",
+                                 "--name", name, "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", *TINY],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+
+
+def test_commands_start_their_own_ray_beside_a_registered_cluster(tmp_path, registration):
+    import ray
+    from ray.cluster_utils import Cluster
+
+    if ray.is_initialized():  # a module's cluster: one at a time on 2 cores
+        ray.shutdown()
+    temp_dirs = set(Path("/tmp").glob("rma3c-local-*"))
+    other = tempfile.mkdtemp(prefix="other-ray-")  # private, and short: Ray's socket paths must fit 107 bytes
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False,
+                                                            "temp_dir": other})
+    try:
+        assert registration.read_text() == cluster.address  # a plain ray.init() on this machine would join it
+        r = _train(tmp_path, "beside")
+        assert r.returncode == 0, r.stderr[-2000:]
+        (tmp_path / "s.yaml").write_text(yaml.safe_dump({
+            "name": "hy", "algorithms": ["maddpg"], "tasks": ["cn"], "seeds": [0], "train_modes": ["none"],
+            "episodes": 40, "settings": {"warmup_steps": 256, "steps_per_iteration": 100, "hidden": [16, 16],
+                                         "train_batch_size_per_learner": 64},
+            "eval": {"modes": ["none"], "episodes": 4, "runs": 1}}))
+        s = subprocess.run(CLI + ["sweep", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "out"), "--num-cpus", "1",
+                                  "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"],
+                           cwd=tmp_path, capture_output=True, text=True, timeout=600)
+        assert s.returncode == 0, s.stderr[-2000:]
+        ray.init(address=cluster.address, log_to_driver=False)
+        try:  # the other cluster saw one driver: this test's, none of the commands'
+            assert len(ray._private.state.jobs()) == 1
+        finally:
+            ray.shutdown()
+    finally:
+        cluster.shutdown()
+        shutil.rmtree(other, ignore_errors=True)
+    registration.write_text("127.0.0.1:9")  # a dead cluster's registration (one that died without its shutdown)
+    r = _train(tmp_path, "stale")
+    assert r.returncode == 0 and "cannot reach Ray" not in r.stderr, r.stderr[-2000:]
+    assert set(Path("/tmp").glob("rma3c-local-*")) <= temp_dirs  # each command removed its cluster's temp dir
