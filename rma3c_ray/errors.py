@@ -64,7 +64,7 @@ class CheckpointError(UserError):
 # can leave that connection holding the database's write lock: the run's own end_run(KILLED) in the finally
 # block then fails on "database is locked" with a traceback, and the MLflow run stays RUNNING (seen once with
 # SIGTERM mid-training on sqlite). So the interrupt waits until the main thread is out of such code.
-_DATABASE_CODE = ("sqlalchemy", "sqlite3", "alembic", "mlflow.store", "optuna.storages", "psycopg2", "pymysql")
+_DATABASE_CODE = ("sqlalchemy", "sqlite3", "alembic", "mlflow.store", "optuna.storages", "psycopg", "pymysql")
 _RETRY_S, _MAX_DEFERRALS = 0.02, 250  # at most 5 s: a database call that hangs must not make the process unkillable
 _deferrals = {}
 

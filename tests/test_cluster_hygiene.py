@@ -73,3 +73,35 @@ def test_commands_start_their_own_ray_beside_a_registered_cluster(tmp_path, regi
     r = _train(tmp_path, "stale")
     assert r.returncode == 0 and "cannot reach Ray" not in r.stderr, r.stderr[-2000:]
     assert set(Path("/tmp").glob("rma3c-local-*")) <= temp_dirs  # each command removed its cluster's temp dir
+
+
+def test_plain_postgresql_urls_work_with_the_installed_drivers(pg_database):
+    """``postgresql://`` as cluster/README.md and kuberay/mlflow.yaml write it: SQLAlchemy 2.1 reads it as psycopg 3,
+    which the project now installs (before: "No module named 'psycopg'"), for MLflow's store and Optuna's storage
+    on the machine's real PostgreSQL."""
+    import optuna
+    from mlflow.tracking import MlflowClient
+
+    plain = pg_database.replace("postgresql+psycopg2://", "postgresql://")
+    assert plain.startswith("postgresql://")
+    client = MlflowClient(plain)
+    run = client.create_run(client.create_experiment("plain-url"))
+    client.log_metric(run.info.run_id, "x", 1.5)
+    assert MlflowClient(plain).get_run(run.info.run_id).data.metrics == {"x": 1.5}
+    import psycopg
+
+    from conftest import PG
+
+    name = plain.rsplit("/", 1)[1] + "_optuna"  # its own database: MLflow and Optuna both keep alembic_version
+    with psycopg.connect(host=PG["host"], port=PG["port"], user=PG["user"], dbname=PG["dbname"],
+                         autocommit=True) as con:
+        con.execute(f'CREATE DATABASE "{name}"')
+    try:
+        url = plain.rsplit("/", 1)[0] + "/" + name
+        study = optuna.create_study(storage=url, study_name="plain-url")
+        study.optimize(lambda t: t.suggest_float("a", 0, 1), n_trials=2)
+        assert len(optuna.load_study(study_name="plain-url", storage=url).trials) == 2
+    finally:
+        with psycopg.connect(host=PG["host"], port=PG["port"], user=PG["user"], dbname=PG["dbname"],
+                             autocommit=True) as con:
+            con.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')

@@ -46,6 +46,8 @@ def test_environment_selects_the_task_and_training_takes_the_declared_settings()
     (lambda c: c.environment("CartPole-v1"), "environment(env=...) takes one of cn, cn4, cn6, et, ka, pd"),
     (lambda c: c.environment(env_config={"task": "zz"}), "env_config task must be one of"),
     (lambda c: c.training(actor_lrr=0.1), "unknown rma3c setting 'actor_lrr'; did you mean actor_lr?"),
+    # RLlib's generic lr would be taken and never read (actor_lr, critic_lr, adversary_lr govern): as --set lr=
+    (lambda c: c.training(lr=1e-3), "unknown rma3c setting 'lr'; did you mean actor_lr, critic_lr, adversary_lr"),
     (lambda c: c.training(clean_anchor=2.0).validate(), "clean_anchor must be a number in [0, 1]"),
 ])
 def test_bad_builder_calls_are_one_line_errors(call, needle):

@@ -152,6 +152,16 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     meta2 = json.loads((m2 / "runs/rma3c-cn-s2-none/run.json").read_text())
     assert meta2["episodes"] == 120 and meta2["snapshots"] and meta2["mlflow_run_id"] == r.info.run_id
     assert client.get_run(r.info.run_id).data.tags["rma3c.state"].split()[1] == Path(third["checkpoint"]).name
+    # as the README writes it: --resume --from-run RUN and its store alone (the run holds --algo, --env, --episodes)
+    m3 = tmp_path / "machine3"
+    m3.mkdir()
+    out4 = run(["train", "--resume", "--from-run", r.info.run_id, "--tracking-uri",
+                f"sqlite:///{tmp_path / 'mlflow.db'}", "--json"], m3)
+    assert out4.returncode == 0, out4.stderr[-2000:]
+    fourth = json.loads(out4.stdout)
+    assert fourth["run_id"] == r.info.run_id and fourth["iterations"] == third["iterations"]  # its budget was done
+    bare = run(["train", "--resume", "--episodes", "40"], m3)
+    assert bare.returncode == 2 and "train needs --algo, --env" in bare.stderr, bare.stderr
 
 
 def test_adversary_collapse_note():
@@ -166,6 +176,7 @@ def test_adversary_collapse_note():
 
 BAD_TRAIN_INPUT = [
     (["train", "--algo", "dqn", "--env", "cn", "--episodes", "5"], "unknown algorithm"),
+    (["train", "--env", "cn", "--episodes", "5"], "train needs --algo (only --resume --from-run RUN takes them"),
     (["train", "--algo", "maddpg", "--env", "zz", "--episodes", "5"], "unknown task"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "0"], "--episodes"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--seed", "x1"], "--seed"),

@@ -24,7 +24,7 @@ import pytest
 
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.ui import first_error_line, free_port, is_loopback, mlflow_runs_url, start_ui, stop_ui
-from tests.browser import is_loopback_only, listen_addresses, render, visible_text
+from tests.browser import BrowserError, find_chromium, is_loopback_only, listen_addresses, render, visible_text
 
 REPO = Path(__file__).resolve().parent.parent
 # SIGINT's default handler even when the test runner was started with SIGINT ignored (a background job)
@@ -188,6 +188,10 @@ def test_mlflow_ui_shows_sweep_runs_in_a_browser(mlflow_store, tmp_path):
         assert status == 200 and "report/summary.md" in body.decode(), body
 
         # every run of the experiment, children as their own rows, after the React app ran
+        try:
+            find_chromium()
+        except BrowserError as e:  # .ci/setup installs it where it can; a machine without one says so
+            pytest.skip(f"the page itself needs a browser: {e}")
         shot = tmp_path / "mlflow_runs.png"
         dom = render(mlflow_runs_url(url, mlflow_store["experiment_id"]), shot, expect=[PARENT, *CHILDREN])
         text = visible_text(dom)

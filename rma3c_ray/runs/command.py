@@ -7,16 +7,17 @@ import sys
 from rma3c_ray.algorithms import ALGORITHMS
 from rma3c_ray.argtypes import add_json_flag, print_result, seed_type
 from rma3c_ray.envs import TASKS, parse_perturb
-from rma3c_ray.errors import NumericalFault
+from rma3c_ray.errors import NumericalFault, UserError
 from rma3c_ray.runs.settings import TrainArgs
 from rma3c_ray.runs.tracking import DEFAULT_EXPERIMENT, DEFAULT_TRACKING_URI, TRACKING_ENV
 
 
 def add_train_parser(sub) -> None:
     p = sub.add_parser("train", help="train one algorithm on one task (local Ray, MLflow tracking)")
-    p.add_argument("--algo", required=True, help=f"one of {', '.join(ALGORITHMS)}")
-    p.add_argument("--env", required=True, help=f"task: one of {', '.join(TASKS)}")
-    p.add_argument("--episodes", type=int, required=True, help="training budget in episodes")
+    # required, except by --resume --from-run RUN, which takes all three from the run (checked in _cmd_train)
+    p.add_argument("--algo", help=f"one of {', '.join(ALGORITHMS)}")
+    p.add_argument("--env", help=f"task: one of {', '.join(TASKS)}")
+    p.add_argument("--episodes", type=int, help="training budget in episodes")
     p.add_argument("--seed", type=seed_type, default=None, help="default 0; --resume: the run's own")
     p.add_argument("--perturb", default=None, help="training perturbation: none (default) | noise | "
                    "adversary:<RMA3C checkpoint, run directory or MLflow run id>; --resume: the run's own")
@@ -53,6 +54,9 @@ def _cmd_train(a) -> int:
     from rma3c_ray.runs.resolve import resolve_perturb
     from rma3c_ray.runs.train import train
 
+    missing = [f for f, v in (("--algo", a.algo), ("--env", a.env), ("--episodes", a.episodes)) if v is None]
+    if missing and not (a.resume and a.from_run):
+        raise UserError(f"train needs {', '.join(missing)} (only --resume --from-run RUN takes them from the run)")
     if a.resume:  # seed and perturbation: the run's own (a different one given is refused); a malformed one errs
         seed, perturb = a.seed, (None if a.perturb is None else str(parse_perturb(a.perturb)))
     else:  # a run directory or MLflow run id as chi*'s source: its checkpoint, fixed once for every env runner

@@ -18,13 +18,14 @@ def refuse_changes_on_resume(args: TrainArgs, meta: dict, name: str) -> None:
     value that differs from the run's is an error, not silently dropped. Restating the run's own values is fine
     (a sweep resumes its trials that way)."""
     changed = [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in
-               (("algo", args.algo, meta["algo"]), ("env", args.env, meta["env"])) if mine != theirs]
+               (("algo", args.algo, meta["algo"]), ("env", args.env, meta["env"]))
+               if mine is not None and mine != theirs]  # None: not given (--from-run takes the run's)
     if args.seed is not None and args.seed != meta["seed"]:
         changed.append(f"--seed {args.seed} (the run: {meta['seed']})")
     own = [meta["perturb"]] + ([f"adversary:{meta['perturb_source']}"] if meta.get("perturb_source") else [])
     if args.perturb is not None and not any(same_perturbation(args.perturb, p, args.tracking_uri) for p in own):
         changed.append(f"--perturb {args.perturb} (the run: {meta['perturb']})")
-    if args.episodes < meta["episodes"]:
+    if args.episodes is not None and args.episodes < meta["episodes"]:
         changed.append(f"--episodes {args.episodes} (the run: {meta['episodes']}; a resume may raise the budget)")
     given_uri = redact(absolute_uri(args.tracking_uri)) if args.tracking_uri is not None else None  # run.json: redacted
     changed += [f"--{flag} {mine} (the run: {theirs})" for flag, mine, theirs in

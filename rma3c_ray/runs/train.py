@@ -25,7 +25,7 @@ __all__ = ["TrainArgs", "train", "RunDir", "build_config"]
 
 def train(args: TrainArgs) -> dict:
     """Run (or resume) one training; returns a summary dict."""
-    if not isinstance(args.episodes, int) or args.episodes < 1:
+    if not (args.episodes is None and args.from_run) and (not isinstance(args.episodes, int) or args.episodes < 1):
         raise UserError(f"--episodes must be a positive integer, got {args.episodes!r}")
     if args.checkpoint_every < 1:
         raise UserError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")

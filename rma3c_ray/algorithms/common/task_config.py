@@ -18,6 +18,12 @@ from rma3c_ray.perturbation import check_budget, parse_perturb
 from rma3c_ray.perturbation.chi_star import load_adversaries
 
 
+# RLlib's own structural training() arguments, which RLlib passes to it itself (AlgorithmConfig.update_from_dict
+# when a config travels as a dict): they go through; every other name is a setting or refused, as with --set
+RLLIB_STRUCTURE = ("model", "optimizer", "replay_buffer_config", "learner_class", "learner_connector",
+                   "add_default_connectors_to_learner_pipeline", "learner_config_dict")
+
+
 class TaskSettings:
     """task, reward_mode ("paper"), episode_len (25): the env (``rma3c_ray.envs``);
     train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint | random[:seed]>`` (baselines "w/ N",
@@ -143,6 +149,9 @@ class TaskSettings:
         """``.training(actor_lr=..., gda_steps=...)``: the declared settings (``user_settings()``) are set as
         ``--set`` would set them; RLlib's own training options pass through to RLlib."""
         ours = {k: v for k, v in kwargs.items() if k in self.user_settings()}
+        ignored = [k for k in kwargs if k not in ours and k not in RLLIB_STRUCTURE]
+        if ignored:  # e.g. lr: RLlib would take it and these algorithms would never read it (actor_lr governs)
+            raise UserError(unknown_setting(self.algo_name, ignored[0], self.user_settings(), self.SETTING_HINTS))
         self.settings(**ours)
         rest = {k: v for k, v in kwargs.items() if k not in ours}
         if not rest:
