@@ -183,16 +183,18 @@ def test_attacks_stay_admissible_and_mad_and_critic_beat_random_corners():
 
 
 def test_attack_suite_on_a_trained_maddpg(trained):
-    """The demo's clean-trained MADDPG (seed 0, 3000 episodes) at the paper's d = 1: the critic attack lowers the
-    return far more than uniform noise and random corners of the same ball; mad moves its own actor's action
-    distribution more than they do (checked on the states above); with the comm channel left out the critic attack
-    still bites; a one-agent attack is weaker than the all-agent one. Same seeds, 300 episodes each."""
+    """The demo's MADDPG (trained w/ N at d = 0.25, seed 0, 3000 episodes; the demo trains no clean one), tested
+    at the paper's d = 1: the critic attack lowers the return far more than the truncated-normal noise and random
+    corners of the same ball (measured: -999.7 against -590.6 and -594.2, standard errors 5-10); with the comm
+    channel left out it still bites (-989.5); attacking agent 0 alone is far weaker (-600.2). mad's own objective
+    is checked on fixed states above (on this task it barely moves the return: README, "Attacks"). Same seeds,
+    300 episodes each."""
     from rma3c_ray.orchestration.evaluation import evaluate
 
-    ck = trained[("maddpg", "none", 0)]["checkpoint"]
-    r = {p: evaluate(ck, p, 300, seed=7) for p in ("none", "noise", "random-vertex", "mad", "critic")}
-    r["critic-inf"] = evaluate(ck, "critic", 300, seed=7, threat={"perturb_scope": "informative"})
-    r["critic-one"] = evaluate(ck, "critic", 300, seed=7, threat={"attacked_agents": [0]})
+    ck = trained[("maddpg", "noise", 0)]["checkpoint"]
+    r = {p: evaluate(ck, p, 300, seed=7, d=1.0) for p in ("none", "noise", "random-vertex", "critic")}
+    r["critic-inf"] = evaluate(ck, "critic", 300, seed=7, d=1.0, threat={"perturb_scope": "informative"})
+    r["critic-one"] = evaluate(ck, "critic", 300, seed=7, d=1.0, threat={"attacked_agents": [0]})
     mean = {k: v.mean() for k, v in r.items()}
     se = {k: v.std() / np.sqrt(len(v)) for k, v in r.items()}
     print({k: round(float(v), 1) for k, v in mean.items()})
@@ -205,7 +207,7 @@ def test_attack_suite_on_a_trained_maddpg(trained):
 def test_evaluate_cli_runs_the_suite_and_refuses_what_a_policy_cannot(trained, tmp_path):
     from conftest import cli_in_process
 
-    ck = trained[("maddpg", "none", 0)]["checkpoint"]
+    ck = trained[("maddpg", "noise", 0)]["checkpoint"]
     r = cli_in_process(["evaluate", "--checkpoint", ck, "--perturb", "mad", "--episodes", "16", "--runs", "1",
                         "--attack-steps", "3", "--perturb-scope", "informative", "--d-units", "std", "--d", "0.1",
                         "--json"], tmp_path)
