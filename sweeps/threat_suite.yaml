@@ -10,6 +10,7 @@
 #   rma3c-ray report sweeps_out/threat_s0/threat_suite --out docs/results/threat_suite/s0
 # and the chunks merged with rma3c-ray report --merge docs/results/threat_suite/s*/trials.json --out
 # docs/results/threat_suite/merged (the margin over the MADDPG / stand-still mixture is in table7_robustness).
+# Done: seed 0 (commit 979768e, 75 min on 2 cores beside other work; docs/results/threat_suite/s0). To do: 1-4.
 name: threat_suite
 description: "issue #31: MADDPG vs anchor8pgd20, cn, 8k episodes, whole suite at d=1 all/abs and d=0.1, 0.25 informative/std"
 algorithms: [maddpg, rma3c]
