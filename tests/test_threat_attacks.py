@@ -156,9 +156,18 @@ def test_attacks_stay_admissible_and_mad_and_critic_beat_random_corners():
     budget = padded_budget([18] * 3, cfg.budget_scale())
     d = 0.5
 
-    def q(o, a):
-        x = nets.critic_input(nets.flat_obs(o), a.transpose(0, 1))
-        return nets.critics(x, frozen=True).squeeze(-1)
+    def q(o, joint):  # one joint action per critic (n, B, n, A), as the attack passes it
+        return nets.critics(nets.critic_input(nets.flat_obs(o), joint), frozen=True).squeeze(-1)
+
+    def own_q(rho):  # mean over agents of Q_i with agent i acting on rho_i, the others on o (the attack's target)
+        with torch.no_grad():
+            clean, pert = torch.softmax(nets.actors(obs), -1), torch.softmax(nets.actors(rho), -1)
+            qs = []
+            for i in range(3):
+                joint = clean.clone()
+                joint[i] = pert[i]
+                qs.append(q(obs, joint.transpose(0, 1).unsqueeze(0).expand(3, -1, -1, -1))[i])
+            return float(torch.stack(qs).mean())
 
     g = torch.Generator().manual_seed(0)
     out = {}
@@ -174,8 +183,8 @@ def test_attacks_stay_admissible_and_mad_and_critic_beat_random_corners():
     with torch.no_grad():
         kl = {k: _kl(nets, obs, v) for k, v in out.items()}
         assert kl["mad"] > 1.5 * max(kl["random-vertex"], _kl(nets, obs, start))
-        qs = {k: float(q(obs, torch.softmax(nets.actors(v), -1)).mean()) for k, v in out.items()}
-    assert qs["critic"] < qs["random-vertex"] and qs["critic"] < qs["mad"]
+    qs = {k: own_q(v) for k, v in out.items()}
+    assert qs["critic"] < qs["random-vertex"] and qs["critic"] < qs["mad"] and qs["critic"] < own_q(obs)
     with pytest.raises(UserError, match="critics"):
         make_attack("critic", d, budget, actor_logits=nets.actors, critic=None)
     with pytest.raises(UserError, match="unknown attack"):
@@ -185,8 +194,9 @@ def test_attacks_stay_admissible_and_mad_and_critic_beat_random_corners():
 def test_attack_suite_on_a_trained_maddpg(trained):
     """The demo's MADDPG (trained w/ N at d = 0.25, seed 0, 3000 episodes; the demo trains no clean one), tested
     at the paper's d = 1: the critic attack lowers the return far more than the truncated-normal noise and random
-    corners of the same ball (measured: -999.7 against -590.6 and -594.2, standard errors 5-10); with the comm
-    channel left out it still bites (-989.5); attacking agent 0 alone is far weaker (-600.2). mad's own objective
+    corners of the same ball; with the comm channel left out it still bites; attacking agent 0 alone is far
+    weaker (on a clean-trained MADDPG, 300 episodes: critic -933.6, noise -592.2, random corners -600.8, critic
+    informative -921.9, agent 0 alone -652.1; standard errors 5-9). mad's own objective
     is checked on fixed states above (on this task it barely moves the return: README, "Attacks"). Same seeds,
     300 episodes each."""
     from rma3c_ray.orchestration.evaluation import evaluate
@@ -221,3 +231,25 @@ def test_evaluate_cli_runs_the_suite_and_refuses_what_a_policy_cannot(trained, t
                       (["--perturb", "best-response", "--br-restarts", "0"], "--br-restarts")]:
         r = cli_in_process(["evaluate", "--checkpoint", ck, "--episodes", "4", "--runs", "1", *args], tmp_path)
         assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+
+
+def test_unattacked_agents_add_no_nan_and_the_exported_adversary_keeps_the_threat_model():
+    """An agent outside attacked_agents has no perturbable coordinate: its saturation penalty is 0 (was 0/0 = NaN,
+    which poisoned its adversary). The exported policy's adversary (the MLflow model's ``perturbed``) moves only
+    what the run's threat model lets it move."""
+    from rma3c_ray.algorithms.core import JointNets
+    from rma3c_ray.algorithms.core.losses import saturation_penalty
+    from rma3c_ray.algorithms.maddpg.inference import JointPolicy
+
+    cfg = _config(attacked_agents=[0])
+    nets = JointNets([18] * 3, 5, (8,), adversary=True, budget_scale=cfg.budget_scale())
+    pen = saturation_penalty(torch.ones(3, 4, 18), nets.perturbable)
+    assert torch.isfinite(pen).all() and pen.tolist() == [1.0, 0.0, 0.0]
+    nets = JointNets([18] * 3, 5, (8,), adversary=True)
+    blob = {"state_dict": {f"nets.{k}": v for k, v in nets.state_dict().items()},
+            "meta": {"task": "cn", "obs_dims": [18] * 3, "agents": ["agent_0", "agent_1", "agent_2"],
+                     "settings": {"hidden": [8], "d": 1.0, "perturb_scope": "informative"}}}
+    obs = [np.random.default_rng(i).normal(size=(5, 18)).astype(np.float32) for i in range(3)]
+    rho = JointPolicy(blob).perturbed(obs)
+    assert all(np.array_equal(r[:, CN_COMM], o[:, CN_COMM]) and not np.allclose(r[:, :14], o[:, :14])
+               for r, o in zip(rho, obs))

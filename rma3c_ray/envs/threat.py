@@ -13,7 +13,8 @@ Two settings refine that, each declared by every config and logged with every ru
 
 Both are folded into one per-agent, per-coordinate scale b_i (0 where the attacker may not move): the admissible
 set becomes {rho : |rho_ij - o_ij| <= d b_ij}. The paper's protocol is ``all`` + ``abs`` (b = 1); the robust
-protocol is ``informative`` + ``std``. ``attacked_agents`` (indices; None: all) zeroes the other agents' rows.
+protocol is ``informative`` + ``std``. ``attacked_agents`` (indices; the setting's "all" is None here) zeroes the
+other agents' rows.
 
 The reference std file is made by ``python -m rma3c_ray.envs.threat --write`` (1000 episodes of a uniformly
 random team per task, seed 0) and committed.
@@ -48,7 +49,7 @@ def check_threat_model(scope, units, attacked_agents=None, n_agents: int | None 
     if (not isinstance(attacked_agents, (list, tuple)) or not attacked_agents
             or any(not isinstance(i, int) or isinstance(i, bool) or i < 0 for i in attacked_agents)
             or len(set(attacked_agents)) != len(attacked_agents)):
-        raise UserError(f"attacked_agents must be a non-empty list of distinct agent indices >= 0 (null: all), "
+        raise UserError(f"attacked_agents must be all or a non-empty list of distinct agent indices >= 0, "
                         f"got {attacked_agents!r}")
     if n_agents is not None and max(attacked_agents) >= n_agents:
         raise UserError(f"attacked_agents {list(attacked_agents)}: the task has agents 0..{n_agents - 1}")

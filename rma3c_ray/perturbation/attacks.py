@@ -9,8 +9,8 @@ policy (``orchestration.evaluation``).
 - ``mad``: maximal action difference, projected gradient ascent on KL(pi(o) || pi(o + delta)) of each agent's
   own actor, from a uniform random start, ``steps`` signed steps of ``step_size`` * d (Madry et al., ICLR 2018);
 - ``critic``: the same PGD lowering the policy's own centralized critics, sum over attacked agents i of
-  Q_i(o, pi_1(o_1 + delta_1), ..., pi_n(o_n + delta_n)) (actions: the actors' softmax, the mean of the
-  Gumbel-softmax they were trained with).
+  Q_i(o, a_1, .., pi_i(o_i + delta_i), .., a_n), the others' actions clean (actions: the actors' softmax, the
+  mean of the Gumbel-softmax they were trained with).
 
 The attacker sees only the state, as the paper's adversary does (Def. 3.1), but it also sees the policy's weights
 (a white-box attack): it bounds robustness from the other side of a learned attacker.
@@ -30,7 +30,8 @@ DEFAULT_STEPS = 10
 DEFAULT_STEP_SIZE = 0.25  # x d per step: 10 steps cross the box 2.5 times (SA-DDPG's 2.5 eps / K)
 
 Logits = Callable[[torch.Tensor], torch.Tensor]  # padded (n, B, obs_max) -> (n, B, act_dim)
-Critic = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # true obs (n, B, obs_max), actions (n, B, A) -> (n, B)
+# true obs (n, B, obs_max), one joint action per critic (n, B, n, A) -> Q_i (n, B)
+Critic = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 def linf_pgd_step(delta: torch.Tensor, grad: torch.Tensor, step: float, d: float,
@@ -100,8 +101,10 @@ class MADAttack(PGDAttack):
 
 
 class CriticAttack(PGDAttack):
-    """Lower the policy's own critics: ascend -sum_i Q_i(o, softmax pi(o + delta)) over the attacked agents
-    (rows of ``budget`` that are not all 0)."""
+    """Lower each attacked agent's own critic through its own perturbation alone: ascend
+    -sum_i Q_i(o, a_1, .., pi_i(o_i + delta_i), .., a_n) over the attacked agents (rows of ``budget`` that are not
+    all 0), the other agents' actions a_j their clean ones. Per agent, so that in the competitive tasks (ka, pd)
+    agent i's perturbation is not also pushed to raise its opponents' Q_j."""
 
     mode = "critic"
 
@@ -111,7 +114,12 @@ class CriticAttack(PGDAttack):
         self.register_buffer("attacked", (budget.abs().sum(dim=(1, 2)) > 0).to(budget.dtype))
 
     def objective(self, obs, seen, logp_clean):
-        q = self.critic(obs, torch.softmax(self.actor_logits(seen), dim=-1))  # (n, B)
+        n = obs.shape[0]
+        clean = logp_clean.exp()  # (n, B, A), no graph
+        own = torch.softmax(self.actor_logits(seen), dim=-1)
+        eye = torch.eye(n, dtype=obs.dtype).view(n, 1, n, 1)  # critic i's joint action: agent i's own perturbed
+        joint = eye * own.transpose(0, 1).unsqueeze(0) + (1 - eye) * clean.transpose(0, 1).unsqueeze(0)
+        q = self.critic(obs, joint)  # (n, B)
         return -(q * self.attacked.unsqueeze(1)).sum()
 
 

@@ -32,7 +32,7 @@ class TaskSettings:
     of "w/ N" (lambda 0.5, [-1, 1]); noise_in_rollouts true: a "w/ N" baseline also acts on noised observations
     (false: only its updates see the noise, as the authors' code); preset "none": a named bundle of these
     settings (``common.presets``: "authors" is the authors' code), applied before the other settings given.
-    perturb_scope "all" / d_units "abs" / attacked_agents null: the threat model (``rma3c_ray.envs.threat``:
+    perturb_scope "all" / d_units "abs" / attacked_agents "all" (or a list of indices): the threat model (``rma3c_ray.envs.threat``:
     which coordinates of which agents every perturbation may move, and d in absolute or per-coordinate std units;
     the paper's is all, abs, every agent).
 

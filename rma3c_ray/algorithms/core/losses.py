@@ -101,7 +101,8 @@ def saturation_penalty(chi_out: torch.Tensor, mask: torch.Tensor) -> torch.Tenso
     weight, it keeps |chi| where tanh still has a gradient, so the adversary cannot freeze into a constant +-d
     shift (docs/algorithms.md, "Why d = 1 is hard"). chi_out (n, B, obs_max) -> (n,)."""
     per_coord = chi_out.pow(2) * mask
-    return per_coord.sum(dim=(1, 2)) / (mask.sum(dim=(1, 2)) * chi_out.shape[1])
+    # an agent the threat model does not attack has no coordinate to count: 0, not 0/0 (attacked_agents)
+    return per_coord.sum(dim=(1, 2)) / (mask.sum(dim=(1, 2)).clamp_min(1) * chi_out.shape[1])
 
 
 def replace_own_action(buffer_actions: torch.Tensor, new_actions: torch.Tensor) -> torch.Tensor:

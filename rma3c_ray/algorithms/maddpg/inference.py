@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from rma3c_ray.algorithms.core import JointNets
+from rma3c_ray.envs.threat import budget_scale
 
 CRITIC_PREFIX = "nets.critics."  # policy files since the attack suite also hold the critics (``critic_q``)
 
@@ -24,8 +25,12 @@ class JointPolicy:
         self.d = float(meta["settings"]["d"])
         self.has_adversary = any(k.startswith("nets.adversaries.") for k in sd)
         self.has_critics = any(k.startswith(CRITIC_PREFIX) for k in sd)
-        self.nets = JointNets(self.obs_dims, self.act_dim, hidden=tuple(meta["settings"]["hidden"]),
-                              adversary=self.has_adversary)
+        s = meta["settings"]
+        threat = (s.get("perturb_scope", "all"), s.get("d_units", "abs"), s.get("attacked_agents", "all"))
+        scale = None if threat == ("all", "abs", "all") else budget_scale(  # perturbed(): the run's threat model
+            meta["task"], self.agents, self.obs_dims, threat[0], threat[1], None if threat[2] == "all" else threat[2])
+        self.nets = JointNets(self.obs_dims, self.act_dim, hidden=tuple(s["hidden"]), adversary=self.has_adversary,
+                              budget_scale=scale)
         own = {k[len("nets."):]: v for k, v in sd.items() if k.startswith("nets.")}
         # the export holds what the env runners act with (actors, adversaries, the mask): no critics or targets
         missing, unexpected = self.nets.load_state_dict(own, strict=False)
@@ -38,9 +43,10 @@ class JointPolicy:
         """Padded (n, B, obs_max) -> the actors' logits (n, B, act_dim); differentiable in x (the attacks)."""
         return self.nets.actors(x, frozen=True)
 
-    def critic_q(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Q_i(o, a) for padded TRUE observations (n, B, obs_max) and joint actions (n, B, act_dim) -> (n, B)."""
-        x = self.nets.critic_input(self.nets.flat_obs(obs), actions.transpose(0, 1))
+    def critic_q(self, obs: torch.Tensor, joint: torch.Tensor) -> torch.Tensor:
+        """Q_i(o, a^i) for padded TRUE observations (n, B, obs_max) and one joint action per critic
+        (n, B, n, act_dim) -> (n, B)."""
+        x = self.nets.critic_input(self.nets.flat_obs(obs), joint)
         return self.nets.critics(x, frozen=True).squeeze(-1)
 
     def _padded(self, obs: list[np.ndarray]) -> torch.Tensor:
