@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from rma3c_ray.envs import TASKS, make_env
-from rma3c_ray.envs.rollout import random_action
+from rma3c_ray.envs.rollout import random_action, random_team_observations
 from rma3c_ray.envs.threat import REFERENCE_STD_FILE, budget_scale, measure_reference_std, uninformative_coords
 from rma3c_ray.errors import UserError
 
@@ -19,16 +19,7 @@ CN_COMM = list(range(14, 18))  # cn (3 agents): the others' communication, silen
 
 
 def _rollout_obs(task: str, episodes: int = 20, seed: int = 0) -> dict[str, np.ndarray]:
-    env = make_env(task)
-    rng = np.random.default_rng(seed)
-    seen = {a: [] for a in env.possible_agents}
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=seed + ep)
-        while env.agents:
-            for a in env.agents:
-                seen[a].append(obs[a])
-            obs, *_ = env.step({a: random_action(env.action_space(a), rng) for a in env.agents})
-    return {a: np.asarray(v) for a, v in seen.items()}
+    return random_team_observations(task, episodes, seed)
 
 
 @pytest.mark.parametrize("task", list(TASKS))

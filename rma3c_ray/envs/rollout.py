@@ -52,3 +52,18 @@ def idle_returns(task: str, episodes: int = 100, seed: int = 0, **env_options) -
     perturbation of its observations changes it: a policy that stops when its input is perturbed gets this under
     any attack, which is how a policy can look robust while doing little (README, the robust variant)."""
     return _episode_returns(task, episodes, seed, lambda space, rng: idle_action(space), **env_options)
+
+
+def random_team_observations(task: str, episodes: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Every state's observation per agent (agent -> (states, obs_dim)) over ``episodes`` episodes of a uniformly
+    random team: the reference distribution of ``envs.threat`` (d_units std) and of its layout tests."""
+    env = make_env(task)
+    rng = np.random.default_rng(seed)
+    seen: dict[str, list[np.ndarray]] = {a: [] for a in env.possible_agents}
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        while env.agents:
+            for a in env.agents:
+                seen[a].append(obs[a])
+            obs, *_ = env.step({a: random_action(env.action_space(a), rng) for a in env.agents})
+    return {a: np.asarray(v, np.float64) for a, v in seen.items()}

@@ -115,22 +115,13 @@ def measure_reference_std(task: str, episodes: int = REFERENCE_EPISODES, seed: i
     """Each agent's per-coordinate std over all states of ``episodes`` episodes of a uniformly random team (the
     reference of ``d_units: std``). Coordinates the task declares uninformative are written as exactly 0 (their
     float32 std is rounding noise of a constant)."""
-    from rma3c_ray.envs import make_env
-    from rma3c_ray.envs.rollout import random_action
+    from rma3c_ray.envs.rollout import random_team_observations
 
-    env = make_env(task)
-    rng = np.random.default_rng(seed)
-    seen: dict[str, list[np.ndarray]] = {a: [] for a in env.possible_agents}
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=seed + ep)
-        while env.agents:
-            for a in env.agents:
-                seen[a].append(obs[a])
-            obs, *_ = env.step({a: random_action(env.action_space(a), rng) for a in env.agents})
-    agents = list(env.possible_agents)
+    seen = random_team_observations(task, episodes, seed)
+    agents = list(seen)
     out = {}
     for a, dead in zip(agents, uninformative_coords(task, agents)):
-        std = np.asarray(seen[a], np.float64).std(axis=0)
+        std = seen[a].std(axis=0)
         std[dead] = 0.0
         out[a] = [round(float(v), 6) for v in std]
     return out
