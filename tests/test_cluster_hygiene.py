@@ -75,6 +75,27 @@ def test_commands_start_their_own_ray_beside_a_registered_cluster(tmp_path, regi
     assert set(Path("/tmp").glob("rma3c-local-*")) <= temp_dirs  # each command removed its cluster's temp dir
 
 
+def test_an_empty_address_is_local_and_the_private_dir_follows_ray_tmpdir(registration):
+    """``--address ""`` (an unset variable in a script) starts a local cluster like no address, not a join of the
+    registered (here: dead) one; the cluster's private temp dir lies under $RAY_TMPDIR when it is set (Ray's own
+    variable for its root), and is gone when the command exits."""
+    import os
+
+    root = tempfile.mkdtemp(prefix="rt-")  # short: Ray's socket paths must fit 107 bytes
+    registration.write_text("127.0.0.1:9")
+    code = ("import ray; from rma3c_ray.runs.ray_utils import init_ray; init_ray(address='', num_cpus=1); "
+            "print(ray._private.worker._global_node.get_session_dir_path())")
+    try:
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=180,
+                           env={**os.environ, "RAY_TMPDIR": root})
+        assert r.returncode == 0, r.stderr[-2000:]
+        session = Path(r.stdout.strip().splitlines()[-1])
+        assert session.parent.parent == Path(root) and session.parent.name.startswith("rma3c-local-")
+        assert list(Path(root).iterdir()) == []  # removed at exit
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def test_plain_postgresql_urls_work_with_the_installed_drivers(pg_database):
     """``postgresql://`` as cluster/README.md and kuberay/mlflow.yaml write it: SQLAlchemy 2.1 reads it as psycopg 3,
     which the project now installs (before: "No module named 'psycopg'"), for MLflow's store and Optuna's storage

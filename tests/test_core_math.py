@@ -622,6 +622,15 @@ def test_numpy_and_torch_noise_share_the_truncated_normal():
     assert eps_np.min() >= -0.5 and eps_np.max() <= 1.0
     with pytest.raises(ValueError, match="low < high"):
         NoisePerturber(1.0, torch.ones(1, 1, 3), noise_low=1.0, noise_high=-1.0)
+    # bounds wider than +-1: both samplers project rho onto the ball of radius d (Def. 3.1), the same way
+    obs = torch.zeros(1, 1, 2000, dtype=F64)
+    wide_np = NoisePerturbation(d=0.5, std=2.0, low=-3.0, high=3.0)
+    wide_np.reset(3)
+    rho_np = wide_np({"a": obs[0, 0].numpy()}, ["a"])["a"]
+    rho_t = NoisePerturber(0.5, torch.ones(1, 1, 2000, dtype=F64), noise_std=2.0, noise_low=-3.0,
+                           noise_high=3.0, generator=gen(3))(None, obs)
+    for rho in (np.asarray(rho_np), rho_t.numpy()):
+        assert np.abs(rho).max() <= 0.5 + 1e-7 and (np.abs(rho) > 0.499).mean() > 0.5  # std 2: mostly clipped
 
 
 def test_m3ddpg_with_zero_step_sizes_is_maddpg():

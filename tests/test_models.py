@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ import torch
 from conftest import cli_in_process, tiny_config
 from rma3c_ray.algorithms import ALGORITHMS
 
+REPO = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
 TINY_SETS = ["--set", "warmup_steps=256", "--set", "buffer_size=5000", "--set", "train_batch_size_per_learner=64",
              "--set", "steps_per_iteration=200", "--set", "train_every=50", "--set", "gda_steps=2",
@@ -139,7 +142,7 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
 
     # bad input, one line each (exit 2): a run without adversaries, an unknown alias, a reserved
     # alias, and a tampered cache (refused, not loaded)
-    cached = tmp_path / "cache/models/chi-cn_1/artifacts/policy.pt"
+    [cached] = (tmp_path / "cache/models").glob("chi-cn_1-*/artifacts/policy.pt")  # one entry: store + version
     cached.write_bytes(cached.read_bytes() + b"x")
     cmds = [[*CLI, "register", "--run-id", json.loads(base.stdout)["run_id"], "--name", "x", "--model", "adversary",
              "--tracking-uri", uri],
@@ -153,3 +156,49 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
         p = run(cmd[len(CLI):], tmp_path)
         assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, p.stderr[-1500:]
         assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def _store_with_model(tmp_path: Path, store: str, scale: float) -> str:
+    """A sqlite store at ``tmp_path/store.db`` whose registered model ``secpol`` version 1 is the committed clean
+    MADDPG policy with its actors' first weights times ``scale`` (other stores: other content, same name)."""
+    import mlflow
+
+    from rma3c_ray.runs.models import log_models, register
+
+    blob = torch.load(REPO / "docs/results/attacks/maddpg-cn-s0-3000.policy.pt", weights_only=True)
+    blob["state_dict"]["nets.actors.weights.0"] = blob["state_dict"]["nets.actors.weights.0"] * scale
+    ckpt = tmp_path / f"{store}_ckpt"
+    ckpt.mkdir()
+    torch.save(blob, ckpt / "policy.pt")
+    uri = f"sqlite:///{tmp_path / f'{store}.db'}"
+    mlflow.set_tracking_uri(uri)
+    with mlflow.start_run() as run:
+        log_models(ckpt)
+    register(run.info.run_id, name="secpol", tracking_uri=uri)
+    return uri
+
+
+def test_the_model_cache_is_per_store_and_safe_across_processes(tmp_path, monkeypatch):
+    """models:/secpol/1 of two stores are two models: each store's fetch gets its own bytes (before: the second
+    store silently got the first's cached copy). Three processes fetching one model into an empty cache at once
+    all get it, every round (before: the cache deleted the entry and swapped in a new one with no lock, and a
+    reader between the two failed with FileNotFoundError)."""
+    from rma3c_ray.checkpoints import sha256_file
+    from rma3c_ray.runs.models import fetch_policy
+
+    monkeypatch.setenv("RMA3C_RAY_CACHE", str(tmp_path / "cache"))
+    a, b = _store_with_model(tmp_path, "a", 1.0), _store_with_model(tmp_path, "b", 2.0)
+    fa, fb = fetch_policy("models:/secpol/1", a), fetch_policy("models:/secpol/1", b)
+    assert fa != fb and sha256_file(fa) != sha256_file(fb)
+    assert torch.load(fb, weights_only=True)["state_dict"]["nets.actors.weights.0"].abs().sum() > \
+        torch.load(fa, weights_only=True)["state_dict"]["nets.actors.weights.0"].abs().sum()
+    assert fetch_policy("models:/secpol/1", a) == fa  # a hit: the same entry
+    code = "import sys; from rma3c_ray.runs.models import fetch_policy; print(fetch_policy('models:/secpol/1', sys.argv[1]))"
+    for rnd in range(3):
+        env = {**__import__("os").environ, "RMA3C_RAY_CACHE": str(tmp_path / f"cache{rnd}")}
+        procs = [subprocess.Popen([sys.executable, "-c", code, a], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True) for _ in range(3)]
+        outs = [(p.communicate(timeout=180), p.returncode) for p in procs]
+        assert all(rc == 0 for _, rc in outs), [e[-800:] for (_, e), _ in outs]
+        paths = {o.strip().splitlines()[-1] for (o, _), _ in outs}
+        assert len(paths) == 1 and sha256_file(paths.pop()) == sha256_file(fa)

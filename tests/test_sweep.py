@@ -400,8 +400,8 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
     """A sweep on a two-node ray.cluster_utils.Cluster (1 CPU each) whose jobs share no filesystem: each works in
     a node-local scratch directory, deleted when the job ends, and everything later stages need travels through
     a real MLflow server on PostgreSQL with a proxied artifact store. Trainings spread over both nodes; the
-    baseline w/ chi* trains against the RMA3C run's logged model; evaluation (clean, chi*, best response) and
-    the report work; the driver is SIGKILLed mid-training and --resume continues the interrupted training from
+    baseline w/ chi* trains against the RMA3C run's logged model; evaluation (clean, chi*, the stronger of two
+    best responses) and the report work; the driver is SIGKILLed mid-training and --resume continues the interrupted training from
     its snapshot, in the same MLflow run."""
     from mlflow.tracking import MlflowClient
     from ray.cluster_utils import Cluster
@@ -413,7 +413,7 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
     # are run again on resume, and logged once (the metrics wait for the snapshot that holds them)
     f = _write_sweep(tmp_path, name="nofs", seeds=[1], train_modes=["none", "chi*"], episodes=120, checkpoint_every=3,
                      eval={"modes": ["none", "chi*", "best-response"], "episodes": 4, "runs": 1, "br_episodes": 12,
-                           "br_settings": {**br, "gda_steps": 1}})
+                           "br_restarts": 2, "br_settings": {**br, "gda_steps": 1}})
     out, scratch = tmp_path / "out", tmp_path / "scratch"
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
     try:
@@ -473,7 +473,9 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
         for m in ("none", "chistar", "best_response"):
             assert f"test/{m}/mean" in x.data.metrics, (x.data.tags["trial"], m)
         files = {a.path for a in client.list_artifacts(x.info.run_id, "eval")}
-        assert "eval/best_response_adversary" in files
+        assert {"eval/best_response_adversary", "eval/best_response_adversary_r1"} <= files
+        # the strongest of the 2 restarts was chosen on selection episodes, each restart's mean logged beside it
+        assert {f"test/best_response/restart_select_mean_r{r}" for r in (0, 1)} <= set(x.data.metrics)
         snap = [a.path for a in client.list_artifacts(x.info.run_id, "state")]  # the latest snapshot alone
         assert snap == [f"state/{x.data.tags['rma3c.state'].split()[2]}"], snap
     rep = cli_in_process(["report", str(out / "nofs"), "--out", str(tmp_path / "report")], tmp_path)  # no Ray

@@ -5,6 +5,7 @@ and (for the return-level checks) the demo's trained MADDPG policies."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from rma3c_ray.envs.rollout import random_action, random_team_observations
 from rma3c_ray.envs.threat import REFERENCE_STD_FILE, budget_scale, measure_reference_std, uninformative_coords
 from rma3c_ray.errors import UserError
 
+REPO = Path(__file__).resolve().parents[1]
 CN_COMM = list(range(14, 18))  # cn (3 agents): the others' communication, silent agents (GUIDE section 10)
 
 
@@ -222,6 +224,21 @@ def test_evaluate_cli_runs_the_suite_and_refuses_what_a_policy_cannot(trained, t
                       (["--perturb", "best-response", "--br-restarts", "0"], "--br-restarts")]:
         r = cli_in_process(["evaluate", "--checkpoint", ck, "--episodes", "4", "--runs", "1", *args], tmp_path)
         assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+
+
+def test_the_strongest_restart_is_chosen_on_episodes_no_test_plays():
+    """Best-response restarts are ranked on selection episodes (seed + SELECT_SEED_OFFSET) and only the chosen one
+    is tested: its index is the argmin of those selection means, and they are not the test episodes' means (three
+    fresh random adversaries stand in for trained ones: same interface, seconds instead of minutes)."""
+    from rma3c_ray.orchestration.evaluation import SELECT_SEED_OFFSET, evaluate, strongest_adversary
+
+    ck = str(REPO / "docs" / "results" / "attacks" / "maddpg-cn-s0-3000.policy.pt")  # a committed clean MADDPG
+    advs = ["random:1", "random:2", "random:3"]
+    chosen, means = strongest_adversary(ck, advs, episodes=24, seed=5)
+    again = [evaluate(ck, f"adversary:{a}", 24, seed=5 + SELECT_SEED_OFFSET).mean() for a in advs]
+    test = [evaluate(ck, f"adversary:{a}", 24, seed=5).mean() for a in advs]
+    np.testing.assert_allclose(means, again)
+    assert chosen == int(np.argmin(again)) and not np.allclose(means, test)
 
 
 def test_unattacked_agents_add_no_nan_and_the_exported_adversary_keeps_the_threat_model():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 
 from rma3c_ray.argtypes import seed_type
@@ -169,8 +170,11 @@ def _check_attack(name: str, policy: dict) -> None:
 
 def _best_response(a, ckpt: Path, threat: dict, say, train_best_response, evaluate_protocol) -> dict:
     """``--br-restarts`` independently seeded best-response adversaries (seeds seed, seed + 1, ...), each trained
-    ``--br-episodes`` and tested with the protocol; the result is the worst restart's (its mean is the lowest),
-    with every restart's mean, training curve and final saturation and spread beside it."""
+    ``--br-episodes``; with more than one, the strongest is chosen on selection episodes no test run plays
+    (``strongest_adversary``: choosing on the test episodes would bias the worst case low), and only it is tested
+    with the protocol. Every restart's selection mean, training curve and final saturation and spread are kept."""
+    from rma3c_ray.orchestration.evaluation import strongest_adversary  # deferred with the rest of evaluation
+
     restarts = []
     for r in range(a.br_restarts):
         br_dir = (ckpt.parent / f"best_response_{ckpt.name}" if ckpt.is_dir()  # a model's policy.pt: beside it
@@ -190,16 +194,21 @@ def _best_response(a, ckpt: Path, threat: dict, say, train_best_response, evalua
             f"({a.br_episodes} episodes)...")
         train_best_response(str(ckpt), str(br_dir), episodes=a.br_episodes, seed=a.seed + r, d=a.d,
                             threat=threat or None, progress=on_iter)
-        say(f"evaluating {ckpt} under best response {r + 1}: {a.runs} runs x {a.episodes} episodes ...")
-        res = evaluate_protocol(str(ckpt), f"adversary:{br_dir}", episodes=a.episodes, runs=a.runs, seed=a.seed,
-                                d=a.d, threat=threat or None,
-                                progress=lambda k, n, m: say(f"  run {k}/{n} done: mean {m:.2f}"))
-        restarts.append({**res, "seed": a.seed + r, "adversary": str(br_dir), "curve": curve, **last})
-    worst = min(restarts, key=lambda x: x["mean"])
-    out = {k: v for k, v in worst.items() if k not in ("curve", "seed", "adversary", "adversary_saturation",
-                                                       "adversary_spread")}
-    out.update(br_episodes=a.br_episodes, br_restarts=a.br_restarts, worst_restart=restarts.index(worst),
-               restarts=restarts, restart_spread=float(max(x["mean"] for x in restarts) - worst["mean"]))
+        restarts.append({"seed": a.seed + r, "adversary": str(br_dir), "curve": curve, **last})
+    chosen = 0
+    if len(restarts) > 1:
+        say(f"choosing the strongest of {len(restarts)} adversaries on {a.episodes} selection episodes ...")
+        chosen, means = strongest_adversary(str(ckpt), [x["adversary"] for x in restarts], episodes=a.episodes,
+                                            seed=a.seed, d=a.d, threat=threat or None)
+        for x, m in zip(restarts, means):
+            x["select_mean"] = m
+    say(f"evaluating {ckpt} under best response {chosen + 1}: {a.runs} runs x {a.episodes} episodes ...")
+    out = evaluate_protocol(str(ckpt), f"adversary:{restarts[chosen]['adversary']}", episodes=a.episodes,
+                            runs=a.runs, seed=a.seed, d=a.d, threat=threat or None,
+                            progress=lambda k, n, m: say(f"  run {k}/{n} done: mean {m:.2f}"))
+    out.update(br_episodes=a.br_episodes, br_restarts=a.br_restarts, worst_restart=chosen, restarts=restarts)
+    if len(restarts) > 1:
+        out["restart_spread"] = float(max(x["select_mean"] for x in restarts) - min(x["select_mean"] for x in restarts))
     return out
 
 
@@ -225,7 +234,8 @@ def _check_best_response_budget(br_episodes: int, policy_settings: dict) -> None
 
 
 def _log_to_mlflow(meta: dict, a, res: dict) -> None:
-    from mlflow.tracking import MlflowClient  # deferred: start-up time (see the top)
+    from mlflow.entities import Metric  # deferred: start-up time (see the top)
+    from mlflow.tracking import MlflowClient
 
     from rma3c_ray.orchestration.evaluation import result_metrics  # deferred: start-up time (torch, Ray)
 
@@ -258,8 +268,9 @@ def _log_to_mlflow(meta: dict, a, res: dict) -> None:
             return
         client.log_batch(run_id, metrics=result_metrics(tag, res))
         client.set_tag(run_id, f"test/{tag}/protocol", proto)
-        for k, r in enumerate(res.get("restarts", [])):  # each best-response restart beside the worst one
-            client.log_batch(run_id, metrics=result_metrics(f"{tag}_r{k}", r))
-            client.set_tag(run_id, f"test/{tag}_r{k}/protocol", f"{proto} seed={r['seed']}")
+        select = [Metric(f"test/{tag}/restart_select_mean_r{k}", r["select_mean"], int(time.time() * 1000), 0)
+                  for k, r in enumerate(res.get("restarts", [])) if "select_mean" in r]
+        if select:  # each best-response restart's selection mean beside the tested strongest one
+            client.log_batch(run_id, metrics=select)
     except Exception as e:  # noqa: BLE001
         raise UserError(f"evaluation done but not logged to MLflow ({uri}): {str(e).splitlines()[0][:200]}") from None

@@ -103,6 +103,20 @@ def train_best_response(checkpoint: str, out_dir: str, *, episodes: int = 2000, 
         algo.stop()
 
 
+SELECT_SEED_OFFSET = 10_000_000  # restarts are ranked on episodes of these seeds, which no test run uses
+
+
+def strongest_adversary(checkpoint: str, adversaries: list, *, episodes: int, seed: int, d: float | None = None,
+                        threat: dict | None = None) -> tuple[int, list[float]]:
+    """(index of the strongest of ``adversaries`` (best-response checkpoint directories), every one's mean):
+    each ranked on ``episodes`` selection episodes from seed ``seed + SELECT_SEED_OFFSET``, disjoint from the test
+    seeds. Ranking on the test episodes themselves would report the minimum of noisy means, an estimate biased
+    below the chosen adversary's true return; testing the chosen one afresh is unbiased for it."""
+    means = [float(evaluate(checkpoint, f"adversary:{a}", episodes, seed=seed + SELECT_SEED_OFFSET, d=d,
+                            threat=threat).mean()) for a in adversaries]
+    return int(np.argmin(means)), means
+
+
 def _eval_run(checkpoint, perturb, episodes, seed, d, threat=None, attack=None):
     return evaluate(checkpoint, perturb, episodes, seed=seed, d=d, threat=threat, attack=attack)
 

@@ -70,6 +70,8 @@ class NoisePerturber(TorchPerturber):
             return obs
         u = torch.rand(obs.shape, generator=generator or self.generator, device=obs.device, dtype=obs.dtype)
         eps = self.noise.from_uniform(u, torch.special.ndtri, torch.clamp)
+        if not self.noise.inside_unit_ball:  # bounds wider than +-1: projected onto the ball, as the numpy twin
+            eps = eps.clamp(-1.0, 1.0)
         return obs + self.d * eps * self.obs_mask
 
 

@@ -7,7 +7,7 @@ policy has adversaries (RMA3C), ``adversary`` (observations in, the perturbed ob
 o_i + d tanh(chi_i(o_i)) out; ``d`` a predict parameter, default the training budget). Both are pyfunc models
 from code (``model_code.py``, no pickled object) around the run's ``policy.pt``; the file's sha256 is recorded in
 the model, checked when the model loads and when a ``models:/`` source is fetched (into a local cache,
-``$RMA3C_RAY_CACHE`` or ~/.cache/rma3c-ray, one directory per immutable model version)."""
+``$RMA3C_RAY_CACHE`` or ~/.cache/rma3c-ray, one directory per model version and store: ``cache_entry``)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ import numpy as np
 from rma3c_ray import __version__
 from rma3c_ray.algorithms import get_algorithm
 from rma3c_ray.checkpoints import sha256_file
-from rma3c_ray.errors import UserError
+from rma3c_ray.errors import UserError, redact
 from rma3c_ray.perturbation.chi_star import POLICY_FILE, load_policy
 
 MODEL_CODE = Path(__file__).with_name("model_code.py")
@@ -117,7 +117,9 @@ def cache_root() -> Path:
 
 
 def _pinned(uri: str, client) -> tuple[str, str]:
-    """(an immutable URI for ``uri``, a cache key): an alias is resolved to its current version."""
+    """(an immutable URI for ``uri``, what identifies its content in the store): an alias is resolved to its
+    current version, and a version is named with the logged model it points at (a registered model deleted and
+    made again reuses version 1 for other content)."""
     ref = uri[len(MODELS_PREFIX):]
     if "@" in ref:
         name, alias = ref.split("@", 1)
@@ -127,32 +129,62 @@ def _pinned(uri: str, client) -> tuple[str, str]:
             raise UserError(f"{uri}: no registered model {name!r} with alias {alias!r} "
                             f"({str(e).strip().splitlines()[0][:120]})") from None
         ref = f"{name}/{mv.version}"
-    key = re.sub(r"[^A-Za-z0-9_.\-]", "_", ref)
-    return MODELS_PREFIX + ref, key
+    name, sep, version = ref.rpartition("/")
+    source = ref
+    if sep and version.isdigit():
+        try:
+            mv = client.get_model_version(name, version)
+            source = f"{ref} {mv.source} {mv.run_id}"
+        except Exception as e:  # noqa: BLE001 - no such model or version
+            raise UserError(f"{uri}: no registered model version {ref!r} ({str(e).strip().splitlines()[0][:120]})"
+                            ) from None
+    return MODELS_PREFIX + ref, source
+
+
+def cache_entry(uri: str, tracking_uri: str, source: str) -> Path:
+    """The cache directory of one model's content in one store: keyed by the store (its URI, absolute, without
+    its password) and by what the store says the model is, so a same-named model of another store, or of the
+    same store made again, is never taken for it. Entries are written once and never replaced."""
+    import hashlib
+
+    from rma3c_ray.runs.tracking import absolute_uri
+
+    store = redact(absolute_uri(tracking_uri))
+    digest = hashlib.sha256(f"{store}\n{source}".encode()).hexdigest()[:20]
+    readable = re.sub(r"[^A-Za-z0-9_.\-]", "_", uri[len(MODELS_PREFIX):])[:80]
+    return cache_root() / "models" / f"{readable}-{digest}"
 
 
 def fetch_policy(uri: str, tracking_uri: str) -> str:
-    """The local ``policy.pt`` of a ``models:/`` URI: fetched once into the cache (written aside, renamed into
-    place), checked against the sha256 its model records on every use."""
+    """The local ``policy.pt`` of a ``models:/`` URI: fetched once into its cache entry (``cache_entry``) under a
+    file lock, so processes that fetch it at once download it once and none reads a half-made entry (written
+    aside, renamed into place, never replaced), and checked against the sha256 its model records on every use."""
+    import fcntl
+
     import mlflow
     from mlflow.models import Model
     from mlflow.tracking import MlflowClient
 
-    pinned, key = _pinned(uri, MlflowClient(tracking_uri, registry_uri=tracking_uri))
-    root = cache_root() / "models" / key
+    pinned, source = _pinned(uri, MlflowClient(tracking_uri, registry_uri=tracking_uri))
+    root = cache_entry(pinned, tracking_uri, source)
     if not (root / "MLmodel").is_file():
         root.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=key + ".", dir=root.parent))
-        try:
-            # models:/ URIs resolve through the process's tracking and registry stores, not the argument's
-            mlflow.set_tracking_uri(tracking_uri)
-            mlflow.set_registry_uri(tracking_uri)
-            mlflow.artifacts.download_artifacts(artifact_uri=pinned, dst_path=str(tmp), tracking_uri=tracking_uri)
-            shutil.rmtree(root, ignore_errors=True)
-            os.replace(tmp, root)
-        except Exception as e:  # noqa: BLE001 - unknown model, unreachable store
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise UserError(f"cannot fetch {uri}: {str(e).strip().splitlines()[0][:200]}") from None
+        with open(root.parent / f"{root.name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, also if this process dies
+            if not (root / "MLmodel").is_file():  # another process may have fetched it while this one waited
+                tmp = Path(tempfile.mkdtemp(prefix=root.name + ".", dir=root.parent))
+                try:
+                    # models:/ URIs resolve through the process's tracking and registry stores, not the argument's
+                    mlflow.set_tracking_uri(tracking_uri)
+                    mlflow.set_registry_uri(tracking_uri)
+                    mlflow.artifacts.download_artifacts(artifact_uri=pinned, dst_path=str(tmp),
+                                                        tracking_uri=tracking_uri)
+                    if root.exists():  # an entry without its MLmodel: left by a fetch from before entries had locks
+                        shutil.rmtree(root)
+                    os.rename(tmp, root)
+                except Exception as e:  # noqa: BLE001 - unknown model, unreachable store
+                    shutil.rmtree(tmp, ignore_errors=True)
+                    raise UserError(f"cannot fetch {uri}: {str(e).strip().splitlines()[0][:200]}") from None
     try:
         sha = (Model.load(str(root / "MLmodel")).metadata or {}).get("policy_sha256")
     except Exception:  # noqa: BLE001

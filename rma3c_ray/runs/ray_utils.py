@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import socket
 import sys
@@ -52,7 +53,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     # SIGINT blocked (Ctrl-C to the group reaches the driver alone); SIGTERM is blocked the same way here, in the
     # thread that forks them: both signals stop the command, and the command stops its cluster (``leave_ray``).
     # The mask is inherited through exec (the raylet's workers too); it dies with this process (PR_SET_PDEATHSIG).
-    local = address in (None, "local")
+    local = not address or address == "local"  # None, "" (an unset $RAY_ADDRESS-style flag) or "local"
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM}) if local and main else None
     # Without an address, a cluster of its own: a plain ray.init() joins whatever `ray start` (or a
     # ray.cluster_utils.Cluster) registered on the machine, someone else's or a dead one; "auto" joins on purpose.
@@ -81,7 +82,7 @@ def _private_temp_dir() -> str:
     import shutil
     import tempfile
 
-    d = tempfile.mkdtemp(prefix="rma3c-local-")
+    d = tempfile.mkdtemp(prefix="rma3c-local-", dir=os.environ.get("RAY_TMPDIR") or None)  # Ray's own root var
 
     def remove():
         leave_ray()

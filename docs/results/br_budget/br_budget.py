@@ -1,13 +1,18 @@
 """Best-response strength against its own training budget (issue #31, item 3): for each policy, R independently
 seeded best-response adversaries (RMA3C's adversary update against the frozen policy, Prop 4.1's MDP), each
-trained to the largest budget with a copy saved at every smaller one, every copy tested with the same protocol.
-The protocol's br_episodes and br_restarts are justified where the worst restart's curve flattens.
+trained to the largest budget with a copy saved at every smaller one. At every budget each copy is played on
+selection episodes and on the test protocol's episodes; the strongest restart is the one with the lowest
+selection mean (``evaluation.strongest_adversary``'s rule, so the bold line is not the minimum of R noisy test
+means) and the line shows its test mean. The protocol's br_episodes and br_restarts are justified where that
+line flattens and where the restarts' spread shows what one restart misses.
 
-    python docs/results/br_budget/br_budget.py LABEL=CHECKPOINT [LABEL=CHECKPOINT ...] \
-        [--budgets 1000,2500,5000,10000] [--restarts 3] [--episodes 400] [--runs 2] [--out docs/results/br_budget]
+    python docs/results/br_budget/br_budget.py LABEL=CHECKPOINT [LABEL=CHECKPOINT ...] [--d D] \
+        [--perturb-scope all|informative] [--d-units abs|std] [--budgets 1000,2500,5000,10000] [--restarts 3] \
+        [--episodes 400] [--runs 2] [--out docs/results/br_budget]
 
-writes results.json (every restart's return at every budget, with the command and the commit) and
-br_budget.png (return against budget: one thin line per restart, the worst restart bold, per policy).
+Restarts run as Ray tasks, one CPU each. Writes results.json (every restart's selection and test return at every
+budget, the threat model, the command and the commit; a later call adds its labels to the same file) and
+br_budget.png (test return against budget: one thin line per restart, the chosen restart bold, per policy).
 """
 
 from __future__ import annotations
@@ -17,48 +22,89 @@ import json
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
+
+
+def restart_curve(ckpt: str, seed: int, budgets: list, threat: dict, d, episodes: int, runs: int) -> dict:
+    """One restart: a best response trained to budgets[-1] (copies at the others), each copy's selection mean
+    (seeds no test plays) and test mean (the sweep's test seeds)."""
+    from rma3c_ray.orchestration.evaluation import SELECT_SEED_OFFSET, evaluate, evaluate_protocol, \
+        train_best_response
+
+    t0 = time.time()
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp) / "br"
+        train_best_response(ckpt, str(base), episodes=budgets[-1], seed=seed, d=d, threat=threat or None,
+                            save_at=tuple(budgets[:-1]))
+        select, test = [], []
+        for b in budgets:
+            adv = f"adversary:{base if b == budgets[-1] else Path(f'{base}_at{b}')}"
+            select.append(float(evaluate(ckpt, adv, episodes, seed=100_000 + SELECT_SEED_OFFSET, d=d,
+                                         threat=threat or None).mean()))
+            test.append(evaluate_protocol(ckpt, adv, episodes=episodes, runs=runs, seed=100_000, d=d,
+                                          threat=threat or None, parallel=False)["mean"])
+    return {"seed": seed, "select": select, "test": test, "seconds": time.time() - t0}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("policies", nargs="+", help="LABEL=CHECKPOINT (a checkpoint directory holding policy.pt)")
+    ap.add_argument("--d", type=float, default=None, help="budget (default: the policy's own)")
+    ap.add_argument("--perturb-scope", choices=("all", "informative"), default=None)
+    ap.add_argument("--d-units", choices=("abs", "std"), default=None)
     ap.add_argument("--budgets", default="1000,2500,5000,10000")
     ap.add_argument("--restarts", type=int, default=3)
     ap.add_argument("--episodes", type=int, default=400)
     ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--num-cpus", type=int, default=2)
     ap.add_argument("--out", default=str(Path(__file__).parent))
     a = ap.parse_args(argv)
     budgets = sorted(int(b) for b in a.budgets.split(","))
-    from rma3c_ray.orchestration.evaluation import evaluate_protocol, train_best_response
+    threat = {k: v for k, v in (("perturb_scope", a.perturb_scope), ("d_units", a.d_units)) if v}
+    import ray
+
     from rma3c_ray.runs.ray_utils import init_ray
 
-    init_ray(num_cpus=2)
+    init_ray(num_cpus=a.num_cpus)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).parent).stdout.strip() or "unknown"
-    res = {"command": " ".join(["python", *sys.argv]), "commit": commit, "budgets": budgets,
-           "protocol": f"{a.runs}x{a.episodes}", "policies": {}}
+    here = Path(__file__).parent
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=here).stdout.strip()
+    dirty = bool(subprocess.run(["git", "status", "--porcelain", "--", "rma3c_ray"], capture_output=True,
+                                text=True, cwd=here).stdout.strip())
+    path = out / "results.json"
+    res = json.loads(path.read_text()) if path.is_file() else {"policies": {}}
+    if res.get("budgets", budgets) != budgets:
+        raise SystemExit(f"br_budget: {path} holds budgets {res['budgets']}, not {budgets}: use another --out")
+    res.update(budgets=budgets, protocol=f"{a.runs}x{a.episodes}", select_episodes=a.episodes)
+    task = ray.remote(num_cpus=1)(restart_curve)
+    jobs = {}
     for item in a.policies:
         label, _, ckpt = item.partition("=")
-        rows = []
         for r in range(a.restarts):
-            with tempfile.TemporaryDirectory() as tmp:
-                base = Path(tmp) / "br"
-                train_best_response(ckpt, str(base), episodes=budgets[-1], seed=r, save_at=tuple(budgets[:-1]))
-                curve = []
-                for b in budgets:
-                    src = base if b == budgets[-1] else Path(f"{base}_at{b}")
-                    m = evaluate_protocol(ckpt, f"adversary:{src}", episodes=a.episodes, runs=a.runs, seed=100_000)
-                    curve.append(m["mean"])
-                    print(f"{label} restart {r}: {b} episodes -> {m['mean']:.1f}", flush=True)
-            rows.append(curve)
-        res["policies"][label] = {"checkpoint": ckpt, "restarts": rows,
-                                  "worst": [min(c[i] for c in rows) for i in range(len(budgets))]}
-        (out / "results.json").write_text(json.dumps(res, indent=1))
+            jobs[task.remote(ckpt, r, budgets, threat, a.d, a.episodes, a.runs)] = (label, ckpt, r)
+    rows: dict = {}
+    left = list(jobs)
+    while left:
+        ready, left = ray.wait(left, num_returns=1)
+        label, ckpt, r = jobs[ready[0]]
+        c = ray.get(ready[0])
+        rows.setdefault(label, {})[r] = c
+        print(f"{label} restart {r} ({c['seconds'] / 60:.0f} min): test "
+              + ", ".join(f"{b}: {m:.1f}" for b, m in zip(budgets, c["test"])), flush=True)
+    for item in a.policies:
+        label, _, ckpt = item.partition("=")
+        rs = [rows[label][r] for r in range(a.restarts)]
+        chosen = [min(range(len(rs)), key=lambda r: rs[r]["select"][i]) for i in range(len(budgets))]
+        res["policies"][label] = {
+            "checkpoint": ckpt, "d": a.d, "threat": threat or "the policy's own",
+            "command": " ".join(["python", *sys.argv]), "commit": commit + (" (dirty)" if dirty else ""),
+            "restarts": [x["test"] for x in rs], "select": [x["select"] for x in rs], "chosen_restart": chosen,
+            "strongest": [rs[r]["test"][i] for i, r in enumerate(chosen)]}
+    path.write_text(json.dumps(res, indent=1))
     _plot(res, out / "br_budget.png")
-    print(f"wrote {out / 'results.json'} and {out / 'br_budget.png'}")
+    print(f"wrote {path} and {out / 'br_budget.png'}")
     return 0
 
 
@@ -68,18 +114,18 @@ def _plot(res: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
     for k, (label, p) in enumerate(res["policies"].items()):
         color = f"C{k}"
         for curve in p["restarts"]:
             ax.plot(res["budgets"], curve, color=color, alpha=0.35, lw=1)
-        ax.plot(res["budgets"], p["worst"], color=color, lw=2.5, marker="o", label=f"{label} (worst of "
-                                                                                 f"{len(p['restarts'])})")
+        ax.plot(res["budgets"], p["strongest"], color=color, lw=2.5, marker="o",
+                label=f"{label} (strongest of {len(p['restarts'])} on selection episodes)")
     ax.set_xscale("log")
     ax.set_xlabel("best-response training episodes")
-    ax.set_ylabel(f"test return under it ({res['protocol']})")
+    ax.set_ylabel(f"test return under it ({res['protocol']} episodes)")
     ax.set_title("best-response strength against its budget (cn)")
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
 

@@ -20,8 +20,9 @@ TEST_MODES = ("none", "noise", "random_vertex", "own", "noise_own", "chistar", "
               "mad", "critic", "best_response")
 CLEAN = "none"
 WORST = "worst"  # the per-seed minimum over a trial's attacks (every test tag but the clean one)
-# best response with restarts logs the worst of R as best_response and each restart as best_response_r<K>: the
-# restarts are already in best_response's minimum, and are not columns of their own
+# best response with restarts logs the strongest of R as best_response (each restart's selection mean as
+# test/best_response/restart_select_mean_r<K>); runs from before held each restart as best_response_r<K>: inside
+# best_response's minimum, never columns of their own
 RESTART_RE = re.compile(r"^(?P<base>.+)_r\d+$")
 THREAT_DEFAULTS = {"perturb_scope": "all", "d_units": "abs"}  # the paper's threat model: runs from before them
 UNKNOWN = "unknown"

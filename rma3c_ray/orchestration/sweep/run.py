@@ -275,7 +275,10 @@ def eval_job(config: dict, ctx: dict) -> None:
     from mlflow.tracking import MlflowClient
     from ray import tune
 
-    from rma3c_ray.orchestration.evaluation import evaluate_protocol, result_metrics, train_best_response
+    from mlflow.entities import Metric
+
+    from rma3c_ray.orchestration.evaluation import (evaluate_protocol, result_metrics, strongest_adversary,
+                                                    train_best_response)
 
     client = MlflowClient(reveal(ctx["tracking_uri"]))
     sd = sweep_state(ctx, client)
@@ -305,8 +308,8 @@ def eval_job(config: dict, ctx: dict) -> None:
             else:  # best-response: fresh adversaries trained against this frozen policy (Prop 4.1's MDP)
                 perturb = None
             if perturb is None:
-                restarts = []
-                for r in range(t.br_restarts):  # the worst of br_restarts independently seeded adversaries
+                dirs = []
+                for r in range(t.br_restarts):  # the strongest of br_restarts independently seeded adversaries
                     br_dir = ((work if remote else sd.eval_file(t.key, mode).parent)
                               / ("best_response_adversary" + (f"_r{r}" if r else "")))
                     train_best_response(policy, str(br_dir), episodes=t.br_episodes, seed=t.seed + r,
@@ -314,12 +317,16 @@ def eval_job(config: dict, ctx: dict) -> None:
                     if remote:  # kept with the run: nothing of the node-local directory survives the job
                         client.log_artifact(done["run_id"], str(br_dir / "policy.pt"),
                                             f"eval/{k}_adversary" + (f"_r{r}" if r else ""))
-                    restarts.append(evaluate_protocol(policy, f"adversary:{br_dir}", episodes=t.eval_episodes,
-                                                      runs=t.eval_runs, seed=100_000 + t.seed, parallel=False))
-                for r, rr in enumerate(restarts if t.br_restarts > 1 else []):
-                    client.log_batch(done["run_id"], metrics=result_metrics(f"{k}_r{r}", rr))
-                res = {**min(restarts, key=lambda x: x["mean"]), "br_restarts": t.br_restarts,
-                       "restart_means": [x["mean"] for x in restarts]}
+                    dirs.append(br_dir)
+                chosen, select = (strongest_adversary(policy, dirs, episodes=t.eval_episodes, seed=100_000 + t.seed)
+                                  if len(dirs) > 1 else (0, []))
+                res = evaluate_protocol(policy, f"adversary:{dirs[chosen]}", episodes=t.eval_episodes,
+                                        runs=t.eval_runs, seed=100_000 + t.seed, parallel=False)
+                res.update(br_restarts=t.br_restarts, worst_restart=chosen, restart_select_means=select)
+                if select:
+                    client.log_batch(done["run_id"], metrics=[
+                        Metric(f"test/{k}/restart_select_mean_r{r}", m, int(time.time() * 1000), 0)
+                        for r, m in enumerate(select)])
             else:
                 res = evaluate_protocol(policy, perturb, episodes=t.eval_episodes, runs=t.eval_runs,
                                         seed=100_000 + t.seed, parallel=False)
