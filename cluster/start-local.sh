@@ -70,10 +70,26 @@ case "$TMPD" in
   ""|/|/tmp|/tmp/ray|/tmp/ray/*) die "refusing temp dir '$TMPD': use a private one (e.g. /tmp/rma3c-ray-\$UID)" ;;
 esac
 [ ${#TMPD} -le 60 ] || die "temp dir '$TMPD' is too long (${#TMPD} > 60 chars; Ray's socket paths would overflow)"
-mkdir -p "$TMPD"
+# DIR is ours: made here (or an empty one adopted, kept by --purge), or marked by an earlier start. A directory
+# with someone else's files is refused: stop-local.sh --purge would delete them.
+marker=$TMPD/.rma3c-ray-cluster
+if [ -e "$TMPD" ] || [ -L "$TMPD" ]; then
+  [ -d "$TMPD" ] && [ ! -L "$TMPD" ] || die "temp dir '$TMPD' exists and is not a directory"
+  if [ ! -f "$marker" ]; then
+    [ -z "$(ls -A "$TMPD" 2>/dev/null)" ] ||
+      die "temp dir '$TMPD' exists, is not empty and was not made by start-local.sh: give a new or empty one"
+    made=adopted  # empty: --purge empties it and leaves the directory
+  fi
+else
+  (umask 077 && mkdir -p "$TMPD") || die "cannot create temp dir '$TMPD'"
+  made=created
+fi
 chmod 700 "$TMPD"
 # the marker stop-local.sh requires before it stops or deletes anything under DIR
-echo "rma3c-ray local cluster dir, made by cluster/start-local.sh on $(date -u +%FT%TZ)" > "$TMPD/.rma3c-ray-cluster"
+if [ ! -f "$marker" ]; then
+  { echo "rma3c-ray local cluster dir, made by cluster/start-local.sh on $(date -u +%FT%TZ)"; echo "dir: $made"; } \
+    > "$marker"
+fi
 
 if [ -z "${RAY:-}" ]; then
   if [ -x "$repo/.venv/bin/ray" ]; then RAY=$repo/.venv/bin/ray; else RAY=$(command -v ray || true); fi
@@ -122,6 +138,37 @@ else
   token_note="token file $RAY_AUTH_TOKEN_PATH"
 fi
 
+# What this script starts, by PID: the processes pointing into DIR that were not there before (Ray's daemons
+# detach from `ray start`, so they are found by their --temp-dir argument), appended after each `ray start`;
+# cleanup and stop-local.sh act on those and their descendants only.
+self_and_parents=" $$ "
+p=$$
+while [ "$p" -gt 1 ] 2>/dev/null; do
+  p=$(awk '{print $4}' "/proc/$p/stat" 2>/dev/null || echo 1)
+  self_and_parents="$self_and_parents$p "
+done
+pointing_into_dir() {
+  local d pid a args
+  for d in /proc/[0-9]*; do
+    pid=${d#/proc/}
+    case "$self_and_parents" in *" $pid "*) continue ;; esac
+    mapfile -d '' args < "$d/cmdline" 2>/dev/null || continue
+    case " ${args[*]} " in *start-local.sh*|*stop-local.sh*) continue ;; esac
+    for a in "${args[@]}"; do
+      case "$a" in *"=$TMPD/"*|"$TMPD/"*) echo "$pid"; break ;; esac
+    done
+  done
+}
+before=" $(pointing_into_dir | tr '\n' ' ') "
+: > "$TMPD/pids"
+record_started() {
+  local pid
+  for pid in $(pointing_into_dir); do
+    case "$before" in *" $pid "*) continue ;; esac
+    grep -qx "$pid" "$TMPD/pids" 2>/dev/null || echo "$pid" >> "$TMPD/pids"
+  done
+}
+
 common=(--temp-dir "$TMPD" --num-cpus "$CPUS" --num-gpus 0 --dashboard-agent-listen-port 0 --disable-usage-stats)
 if [ -n "$NODE_IP" ]; then common+=(--node-ip-address "$NODE_IP"); fi
 log=$TMPD/start-local.log
@@ -132,6 +179,7 @@ cleanup_on_error() {
   if [ "$started_ok" != 1 ]; then
     echo "start-local.sh: start failed; stopping what was started (log: $log)" >&2
     tail -n 15 "$log" >&2 || true
+    record_started
     RMA3C_RAY_TMP=$TMPD bash "$here/stop-local.sh" --temp-dir "$TMPD" >/dev/null 2>&1 || true
   fi
 }
@@ -147,6 +195,7 @@ else
   head_args+=(--include-dashboard false)
 fi
 "$RAY" start "${head_args[@]}" "${common[@]}" >> "$log" 2>&1 || die "ray start --head failed"
+record_started
 
 ADDR=""
 if [ -s "$TMPD/ray_current_cluster" ]; then ADDR=$(head -n 1 "$TMPD/ray_current_cluster" | tr -d ' \n'); fi
@@ -160,26 +209,11 @@ i=1
 while [ "$i" -le "$WORKERS" ]; do
   echo "starting Ray worker node $i/$WORKERS ($CPUS CPU) ..."
   "$RAY" start --address "$ADDR" "${common[@]}" >> "$log" 2>&1 || die "ray start (worker $i) failed"
+  record_started
   i=$((i + 1))
 done
 
-# Record the processes of this cluster (they carry the private temp dir on their command line).
-self_and_parents=" $$ "
-p=$$
-while [ "$p" -gt 1 ] 2>/dev/null; do
-  p=$(awk '{print $4}' "/proc/$p/stat" 2>/dev/null || echo 1)
-  self_and_parents="$self_and_parents$p "
-done
-: > "$TMPD/pids"
-for d in /proc/[0-9]*; do
-  pid=${d#/proc/}
-  case "$self_and_parents" in *" $pid "*) continue ;; esac
-  mapfile -d '' args < "$d/cmdline" 2>/dev/null || continue
-  case " ${args[*]} " in *start-local.sh*|*stop-local.sh*) continue ;; esac
-  for a in "${args[@]}"; do
-    case "$a" in *"=$TMPD/"*|"$TMPD/"*) echo "$pid" >> "$TMPD/pids"; break ;; esac
-  done
-done
+record_started
 
 {
   echo "# source this file to talk to the local Ray cluster started by cluster/start-local.sh"

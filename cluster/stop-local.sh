@@ -4,12 +4,13 @@
 #   cluster/stop-local.sh [--temp-dir DIR] [--purge]      (DIR defaults to RMA3C_RAY_TMP, else /tmp/rma3c-ray-$UID)
 #
 # Deliberately NOT `ray stop`: that kills every Ray process on the machine (other users' clusters, other
-# projects' `ray.init()` sessions). This script stops only the processes of THIS cluster: those recorded at
-# start (DIR/pids) and any whose command line points into DIR (Ray passes its session dir to each of them:
-# GCS, raylets, dashboard, agents; workers as the raylets' children). SIGTERM in Ray's order (raylets, the rest,
-# the GCS), SIGKILL for what is left after 8 s. --purge also deletes DIR. It acts only on a DIR that
-# start-local.sh made (its marker file DIR/.rma3c-ray-cluster): any other directory is refused, so a mistyped
-# --temp-dir (/usr, a home directory) can neither kill the processes using it nor be deleted.
+# projects' `ray.init()` sessions). This script stops only the processes start-local.sh started: the PIDs it
+# recorded (DIR/pids; one whose command line no longer points into DIR is a recycled PID and left alone) and
+# their descendants (Ray's workers, as the raylets' children). SIGTERM in Ray's order (raylets, the rest, the
+# GCS), SIGKILL for what is left after 8 s. --purge also deletes DIR (a DIR that existed empty before the start
+# is emptied and kept). It acts only on a DIR that start-local.sh made (its marker file DIR/.rma3c-ray-cluster):
+# any other directory is refused, so a mistyped --temp-dir (/usr, a home directory) can neither kill the
+# processes using it nor be deleted.
 set -euo pipefail
 
 TMPD=${RMA3C_RAY_TMP:-/tmp/rma3c-ray-$(id -u)}
@@ -61,7 +62,7 @@ alive() {  # pid -> 0 while it runs (a zombie has exited)
 
 comm_of() { cat "/proc/$1/comm" 2>/dev/null || true; }
 
-cluster_pids() {  # processes pointing into DIR, those recorded at start, and all their descendants
+cluster_pids() {  # the processes recorded at start (still pointing into DIR) and all their descendants
   local d pid s ppid roots=" " out=" " changed=1
   declare -A parent=()
   for d in /proc/[0-9]*; do
@@ -69,8 +70,6 @@ cluster_pids() {  # processes pointing into DIR, those recorded at start, and al
     s=$(cat "$d/stat" 2>/dev/null) || continue
     s=${s##*) }; s=${s#* }; ppid=${s%% *}
     parent[$pid]=$ppid
-    case "$self_and_parents" in *" $pid "*) continue ;; esac
-    points_into_dir "$pid" && roots="$roots$pid "
   done
   if [ -f "$TMPD/pids" ]; then  # recorded at start; a recycled pid no longer points into DIR
     while read -r pid; do
@@ -138,6 +137,11 @@ else
 fi
 rm -f "$TMPD/cluster.env" "$TMPD/pids"
 if [ "$PURGE" = 1 ] && [ -d "$TMPD" ]; then
-  rm -rf -- "$TMPD"
-  echo "removed $TMPD"
+  if grep -qx "dir: adopted" "$TMPD/.rma3c-ray-cluster" 2>/dev/null; then
+    find "$TMPD" -mindepth 1 -maxdepth 1 -exec rm -rf -- {} +  # it was empty before the start: emptied, kept
+    echo "emptied $TMPD"
+  else
+    rm -rf -- "$TMPD"
+    echo "removed $TMPD"
+  fi
 fi

@@ -15,7 +15,7 @@ import warnings
 
 from rma3c_ray import __version__
 from rma3c_ray.argtypes import _RESULTS, positive_int, seed_type
-from rma3c_ray.errors import UserError, raise_interrupt, redact, redact_log_records
+from rma3c_ray.errors import UserError, raise_interrupt, redact, redact_log_records, remember_secrets
 from rma3c_ray.runs.ray_utils import leave_ray
 
 # The commands' modules are imported inside build_parser and the _cmd_* functions, not here: importing this
@@ -166,6 +166,7 @@ def _signals_as_interrupt() -> None:
 def main(argv: list[str] | None = None) -> int:
     _quiet_libraries()
     try:
+        remember_secrets(*(sys.argv[1:] if argv is None else argv))  # masked in every text, in any spelling
         args = build_parser().parse_args(argv)
         if any(redact(x) != x for x in (sys.argv[1:] if argv is None else argv)):
             print("rma3c-ray: warning: a URL with a password on the command line shows in ps (and in Ray's job "

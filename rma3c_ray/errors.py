@@ -1,22 +1,101 @@
 """User-facing errors: the CLI prints them as one line and exits with code 2."""
 
+import os
 import re
+from urllib.parse import quote, quote_plus, unquote, unquote_plus
 
-# scheme://user:password@host...: the password part, wherever such a URL appears in a text (SQLAlchemy takes any
-# password without '@', '/' included); and a password given as a query parameter (?password=...)
-_URL_PASSWORD = re.compile(r"(?P<head>\b[A-Za-z][A-Za-z0-9+.-]*://[^\s/:@]*):(?P<pw>[^\s@]+)@")
-_QUERY_PASSWORD = re.compile(r"(?i)(?P<key>[?&;](?:password|passwd|pwd)=)[^&\s]+")
 REDACTED = "***"
+SECRET_ENVS = ("MLFLOW_TRACKING_URI", "OPTUNA_STORAGE")  # where a URL with a password is given (runs.tracking)
+_MIN_SECRET = 4  # a shorter password is masked inside its URL only: masking "ab" in every text would garble it
+
+# A URL inside a text (an error message, a traceback) ends where the text does not say: the password runs from
+# the user's ':' to the '@' that the host follows (any characters but a newline and '/'; '@' too, as urllib
+# takes the last '@' of the authority). A URL given whole (the store URLs this process was handed) is parsed
+# instead, and its password, in every spelling, is masked wherever it appears: see remember_secrets.
+_TEXT_URL_PASSWORD = re.compile(
+    r"(?P<head>\b[A-Za-z][A-Za-z0-9+.-]*://[^\s/:@]*):(?P<pw>[^\n/]{1,200}?)@(?=[^\s@/]*(?:[\s/'\"?#),;]|$))")
+_QUERY_PASSWORD = re.compile(r"(?i)(?P<key>[?&;](?:password|passwd|pwd)=)[^&;\s]+")
+_QUERY_KEYS = ("password", "passwd", "pwd")
+_WHOLE_URL = re.compile(r"(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://(?P<rest>[^\n]*)", re.S)
+_secrets: set[str] = set()
+_env_seen: dict = {}
+
+
+def url_password_spans(url: str) -> list[tuple[int, int]]:
+    """Where the passwords of ``url`` (one whole URL) lie in it, as the libraries that read such URLs parse it:
+    SQLAlchemy for a database URL (user ``[^:/]*``, password up to the first '@', '/' included), urllib (the authority's last
+    '@', so '@' and spaces included) and query parameters password / passwd / pwd (to the next '&' or ';')."""
+    m = _WHOLE_URL.fullmatch(url)
+    if not m:
+        return []
+    start, rest, spans = m.start("rest"), m["rest"], []
+    user = re.match(r"[^:/@]*:", rest)
+    if user:
+        web = m["scheme"].lower() in ("http", "https")
+        ends = [-1 if web else rest.find("@", user.end())]  # SQLAlchemy (a database URL): the first '@'
+        netloc = re.split(r"[/?#]", rest, maxsplit=1)[0]
+        if "@" in netloc and ":" in netloc.rpartition("@")[0]:
+            ends.append(netloc.rindex("@"))  # urllib: the authority's last '@'
+        end = max(ends)
+        if end >= user.end():
+            spans.append((start + user.end(), start + end))
+    q = rest.find("?", spans[-1][1] - start if spans else 0)
+    if q >= 0:
+        pos = start + q + 1
+        for part in re.split(r"([&;])", url[pos:]):
+            key, eq, _ = part.partition("=")
+            if eq and key.lower() in _QUERY_KEYS and len(part) > len(key) + 1:
+                spans.append((pos + len(key) + 1, pos + len(part)))
+            pos += len(part)
+    return spans
+
+
+def _mask_whole(url: str) -> str:
+    for a, b in sorted(url_password_spans(url), reverse=True):
+        url = url[:a] + REDACTED + url[b:]
+    return url
+
+
+def remember_secrets(*texts) -> None:
+    """The passwords of these URLs are masked from now on in every text this process redacts, in each spelling
+    they may be quoted in (as given, %-decoded, %-encoded): a password with spaces or '@' that a library prints
+    inside a longer message cannot be told from the text around it. Called for the command line and the
+    store variables (and by ``redact`` for those variables, so Ray workers, which inherit them, mask too)."""
+    for text in texts:
+        if not isinstance(text, str):
+            continue
+        for a, b in url_password_spans(text):
+            raw = text[a:b]
+            for form in (raw, unquote(raw), unquote_plus(raw), quote(unquote(raw), safe=""),
+                         quote_plus(unquote(raw))):
+                if len(form) >= _MIN_SECRET and form != REDACTED:
+                    _secrets.add(form)
+
+
+def _remember_env() -> None:
+    for env in SECRET_ENVS:
+        v = os.environ.get(env)
+        if v and _env_seen.get(env) != v:
+            _env_seen[env] = v
+            remember_secrets(v)
 
 
 def redact(text):
-    """``text`` with the password of every URL in it replaced by ``***`` (postgresql://u:pw@h/db ->
-    postgresql://u:***@h/db; ...?password=pw -> ...?password=***): for everything written down (run.json,
-    sweep.json, tags, summaries) or printed (progress, errors, log records). Anything but a string is returned
-    as it is."""
+    """``text`` with every password in it replaced by ``***``: of a URL given whole, parsed (postgresql://u:a
+    b@h/db -> postgresql://u:***@h/db; ...?password=pw -> ...?password=***); of URLs inside a longer text, by
+    pattern; and every password this process was handed (``remember_secrets``), wherever it appears. For
+    everything written down (run.json, sweep.json, tags, summaries) or printed (progress, errors, log records).
+    Anything but a string is returned as it is."""
     if not isinstance(text, str):
         return text
-    return _QUERY_PASSWORD.sub(rf"\g<key>{REDACTED}", _URL_PASSWORD.sub(rf"\g<head>:{REDACTED}@", text))
+    _remember_env()
+    if _WHOLE_URL.fullmatch(text):
+        text = _mask_whole(text)
+    for s in sorted(_secrets, key=len, reverse=True):
+        if s in text:
+            text = text.replace(s, REDACTED)
+    text = _TEXT_URL_PASSWORD.sub(rf"\g<head>:{REDACTED}@", text)
+    return _QUERY_PASSWORD.sub(rf"\g<key>{REDACTED}", text)
 
 
 def redact_log_records() -> None:

@@ -308,3 +308,67 @@ def test_nan_in_the_observations_stops_training_with_a_clear_error(tmp_path):
             algo.train()
     finally:
         algo.stop()
+
+
+def test_a_file_swapped_after_the_check_is_never_loaded_and_another_runs_checkpoint_is_refused(tmp_path,
+                                                                                               monkeypatch):
+    """Issue #34 items 1-2, with signing on. A pickle swapped into the checkpoint right after verification
+    (the hook sits between the check and the load) ran on ``--resume``; and run S2's signed checkpoint copied
+    into run S (under S's name for another iteration, or its own) was resumed from."""
+    import json
+    import shutil
+
+    from rma3c_ray import checkpoints
+    from rma3c_ray.errors import CheckpointError
+    from rma3c_ray.runs.loop import _restore
+    from rma3c_ray.runs.rundir import RunDir
+
+    monkeypatch.setenv(checkpoints.KEY_ENV, "k" * 32)
+    runs = {}
+    for name in ("S", "S2"):
+        rd = RunDir(tmp_path / name)
+        rd.root.mkdir()
+        rd.write_meta({"mlflow_run_id": f"run-{name}"})
+        runs[name] = rd
+    algo = tiny_config("maddpg").build_algo()
+    other = tiny_config("maddpg").build_algo()
+    try:
+        algo.train()
+        own = runs["S"].save(algo)  # S's ckpt_000001
+        algo.train()
+        foreign = runs["S2"].save(algo)  # S2's ckpt_000002
+        marker = tmp_path / "pwned"
+        planted = f"cos\nsystem\n(S'touch {marker}'\ntR.".encode()
+        swapped = []
+
+        def swap(original):
+            (original / "learner_group" / "learner" / "state.pkl").write_bytes(planted)
+            swapped.append(original)
+
+        monkeypatch.setattr(checkpoints, "AFTER_VERIFY", swap)
+        r = _restore(other, runs["S"])  # the resume's own code path
+        assert swapped == [own] and r.path == str(own) and not marker.exists()
+        assert other.counters["env_steps"] > 0  # it restored what was checked (the fresh one has sampled none)
+        monkeypatch.setattr(checkpoints, "AFTER_VERIFY", None)
+        with pytest.raises(CheckpointError, match="does not match its sha256"):  # the swap was real
+            _restore(other, runs["S"])
+        assert not marker.exists()
+
+        shutil.rmtree(own)
+        for as_name in ("ckpt_000007", "ckpt_000002"):  # another iteration's name; S2's own iteration
+            shutil.copytree(foreign, runs["S"].ckpts / as_name)
+            (runs["S"].root / "latest").write_text(as_name)
+            with pytest.raises(CheckpointError, match=r"belongs to run run-S2 at iteration 2, not to this run "
+                                                      r"\(run-S\)") as e:
+                _restore(other, runs["S"])
+            assert "\n" not in str(e.value)
+        # a manifest's binding rewritten without the key breaks its signature
+        forged = runs["S"].ckpts / "ckpt_000002"
+        m = json.loads((forged / checkpoints.MANIFEST).read_text())
+        m["bind"]["run"] = "run-S"
+        (forged / checkpoints.MANIFEST).write_text(json.dumps(m))
+        with pytest.raises(CheckpointError, match="wrongly signed"):
+            _restore(other, runs["S"])
+    finally:
+        algo.stop()
+        other.stop()

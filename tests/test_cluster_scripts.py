@@ -177,6 +177,52 @@ def test_stop_refuses_a_directory_start_did_not_make(tmp_path):
         sleeper.kill()
 
 
+def test_start_makes_its_own_directory_and_its_cleanup_stops_only_what_it_started():
+    """Issue #34 item 3: given an existing directory, start-local.sh took it over (mode 700, its marker); when Ray
+    failed to start, its cleanup killed the unrelated processes using that directory, and stop-local.sh --purge
+    then deleted the files that were there before."""
+    import shutil
+
+    tmp_path = Path(tempfile.mkdtemp(prefix="rma3c-s", dir="/tmp"))  # short: the scripts refuse long paths
+    victim = tmp_path / "data"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("mine")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    sleepers = [subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)", str(d / "x")])
+                for d in (victim, empty)]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY")}
+    try:
+        r = subprocess.run(["bash", str(CLUSTER / "start-local.sh"), "--temp-dir", str(victim), "--no-dashboard"],
+                           capture_output=True, text=True, timeout=60, env={**env, "RAY": "/bin/false"})
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert "exists, is not empty and was not made by start-local.sh" in r.stderr
+        assert sorted(p.name for p in victim.iterdir()) == ["keep.txt"] and oct(victim.stat().st_mode)[-3:] != "000"
+        # an empty directory is adopted; Ray fails to start there (RAY=/bin/false): the cleanup stops what the
+        # script started, which is nothing, not the process that was using the directory
+        r = subprocess.run(["bash", str(CLUSTER / "start-local.sh"), "--temp-dir", str(empty), "--no-dashboard"],
+                           capture_output=True, text=True, timeout=60, env={**env, "RAY": "/bin/false"})
+        assert r.returncode == 2 and "ray start --head failed" in r.stderr, r.stderr
+        assert all(p.poll() is None for p in sleepers)
+        (empty / "theirs-later.txt").write_text("x")  # written there by start-local's own run, as far as it knows
+        s = subprocess.run(["bash", str(CLUSTER / "stop-local.sh"), "--temp-dir", str(empty), "--purge"],
+                           capture_output=True, text=True, timeout=60, env=env)
+        assert s.returncode == 0 and "emptied" in s.stdout, s.stdout + s.stderr
+        assert empty.is_dir() and not list(empty.iterdir())  # it existed before: emptied, kept
+        assert all(p.poll() is None for p in sleepers)
+        fresh = tmp_path / "fresh"  # made by the script: removed by --purge
+        r = subprocess.run(["bash", str(CLUSTER / "start-local.sh"), "--temp-dir", str(fresh), "--no-dashboard"],
+                           capture_output=True, text=True, timeout=60, env={**env, "RAY": "/bin/false"})
+        assert r.returncode == 2 and oct(fresh.stat().st_mode & 0o777) == "0o700"
+        s = subprocess.run(["bash", str(CLUSTER / "stop-local.sh"), "--temp-dir", str(fresh), "--purge"],
+                           capture_output=True, text=True, timeout=60, env=env)
+        assert s.returncode == 0 and not fresh.exists(), s.stdout + s.stderr
+    finally:
+        for p in sleepers:
+            p.kill()
+        shutil.rmtree(tmp_path, ignore_errors=True)
+
+
 # ----------------------------------------------------------------------------------- manifests
 
 def _walk(node, path=""):

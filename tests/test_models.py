@@ -132,13 +132,16 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
     for k, v in sd.items():  # it trained against exactly the registered run's adversaries
         if k.startswith("nets.adversaries."):
             assert torch.equal(copied["state_dict"][k], v)
-    assert bmeta["perturb_source"].startswith(str(tmp_path / "cache"))
+    # lineage names the model as given, which any machine can fetch, not this one's cache path (issue #33)
+    assert bmeta["perturb_source"] == "models:/chi-cn@s0"
+    assert client.get_run(json.loads(base.stdout)["run_id"]).data.tags["chi_star_source"] == "models:/chi-cn@s0"
 
     ev = run(["evaluate", "--model", "models:/pol-cn@best", "--episodes", "4", "--runs", "1", "--perturb",
               "adversary:models:/chi-cn/1", "--tracking-uri", uri, "--json"], tmp_path)
     assert ev.returncode == 0, ev.stderr[-2000:]
     assert json.loads(ev.stdout)["runs"] == 1
     assert "test/adversary/mean" in client.get_run(res["run_id"]).data.metrics  # logged to the model's run
+    assert client.get_run(res["run_id"]).data.tags["test/adversary/protocol"] == "1x4 source=models:/chi-cn/1"
 
     # bad input, one line each (exit 2): a run without adversaries, an unknown alias, a reserved
     # alias, and a tampered cache (refused, not loaded)
@@ -156,6 +159,20 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
         p = run(cmd[len(CLI):], tmp_path)
         assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, p.stderr[-1500:]
         assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+    # a run trained on another node without a shared filesystem: its checkpoint_path is not here, so --run-id
+    # and adversary:<run id> go through the model it logged (before: "no exported policy at '.../scratch/...'")
+    Path(res["checkpoint"]).parent.parent.rename(tmp_path / "elsewhere")
+    ev = run(["evaluate", "--run-id", res["run_id"], "--episodes", "4", "--runs", "1", "--tracking-uri", uri,
+              "--json"], tmp_path)
+    assert ev.returncode == 0, ev.stderr[-2000:]
+    assert json.loads(ev.stdout)["checkpoint"].startswith(str(tmp_path / "cache"))
+    assert "test/none/mean" in client.get_run(res["run_id"]).data.metrics
+    ev = run(["evaluate", "--model", "models:/pol-cn@best", "--episodes", "4", "--runs", "1", "--perturb",
+              f"adversary:{res['run_id']}", "--tracking-uri", uri, "--json"], tmp_path)
+    assert ev.returncode == 0, ev.stderr[-2000:]
+    # the run holds the models:/chi-cn/1 result: this one (the run id named as given) is not logged over it
+    assert f"(1x4 source=models:/chi-cn/1; this one: 1x4 source={res['run_id']})" in ev.stderr, ev.stderr
 
 
 def _store_with_model(tmp_path: Path, store: str, scale: float) -> str:

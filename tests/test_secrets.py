@@ -24,7 +24,9 @@ from rma3c_ray.runs.tracking import reveal
 
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
 PG = {"host": "127.0.0.1", "port": 5432, "user": "postgres", "dbname": "test"}
-PW = f"planted-{secrets.token_hex(6)}"
+# a password SQLAlchemy takes as it is written in the URL: a space, '@' %-escaped (PW is what the server gets)
+PW = f"planted {secrets.token_hex(6)}@pw"
+PW_IN_URL = PW.replace("@", "%40")
 
 
 def test_redact_and_reveal_hand_values(monkeypatch):
@@ -32,8 +34,22 @@ def test_redact_and_reveal_hand_values(monkeypatch):
     assert redact("a http://x:y@h/p and mysql://r:z@h/d.") == "a http://x:***@h/p and mysql://r:***@h/d."
     assert redact("postgresql://u:a/b@h/db") == "postgresql://u:***@h/db"  # SQLAlchemy takes '/' in a password
     assert redact("mysql://h/db?user=u&Password=zz&x=1") == "mysql://h/db?user=u&Password=***&x=1"
-    for same in ("sqlite:////tmp/m.db", "postgresql://u@h/db", "http://h:5000", "git@github.com:o/r", "x:y@z"):
+    for same in ("sqlite:////tmp/m.db", "postgresql://u@h/db", "http://h:5000", "git@github.com:o/r", "x:y@z",
+                 "http://h:5000/p@x", "see http://localhost:5000/p then mail x@y.com"):
         assert redact(same) == same
+    # a URL given whole is parsed: any characters (issue #34 item 6), as SQLAlchemy and urllib read them
+    assert redact("postgresql://postgres:s3cret PW@127.0.0.1:5432/test") == "postgresql://postgres:***@127.0.0.1:5432/test"
+    assert redact("http://u:p@ss word@h:5000/x") == "http://u:***@h:5000/x"  # urllib: the authority's last '@'
+    assert redact("postgresql://u:p%40ss%25@h/db") == "postgresql://u:***@h/db"
+    assert redact("mysql://h/db?user=u&password=a b&c;pwd=%20x&y=1") == "mysql://h/db?user=u&password=***&c;pwd=***&y=1"
+    # inside a longer text, up to the '@' a host follows
+    assert redact("cannot reach 'postgresql://u:s3 cret@h:5432/db': refused") == \
+        "cannot reach 'postgresql://u:***@h:5432/db': refused"
+    # a password this process was handed is masked wherever a library quotes it, in each spelling
+    from rma3c_ray.errors import remember_secrets
+
+    remember_secrets("postgresql://u:odd pass%2Fw@h/db")
+    assert redact('password "odd pass/w" (odd%20pass%2Fw) rejected') == 'password "***" (***) rejected'
     import logging
 
     from rma3c_ray.errors import redact_log_records
@@ -75,7 +91,7 @@ def databases():
         for n in names:
             cur.execute(f'CREATE DATABASE "{n}"')
     try:
-        yield {k: f"postgresql+psycopg2://postgres:{PW}@127.0.0.1:5432/{n}" for k, n in zip(("mlflow", "optuna"),
+        yield {k: f"postgresql+psycopg2://postgres:{PW_IN_URL}@127.0.0.1:5432/{n}" for k, n in zip(("mlflow", "optuna"),
                                                                                             names)} | {"names": names}
     finally:
         with con.cursor() as cur:
@@ -157,16 +173,17 @@ def test_a_planted_password_appears_nowhere(databases, tmp_path):
         proc, _ = start_ui(uri, kind=kind)  # ready = it answered after reading the store
         try:
             lines = _group_cmdlines(proc.pid)
-            assert lines and not [c for c in lines if PW in c], lines
+            assert lines and not [c for c in lines if PW.split()[1] in c], lines
         finally:
             stop_ui(proc)
 
-    leaks = [t for t in texts if PW in t]
+    secret = PW.split()[1]  # the random part, in any spelling of the password
+    leaks = [t for t in texts if secret in t]
     assert not leaks, leaks[0][-1500:]
     written = [p for p in tmp_path.rglob("*") if p.is_file()]
     assert any(p.name == "sweep.json" for p in written) and any(p.name == "run.json" for p in written)
-    assert not [p for p in written if PW.encode() in p.read_bytes()]
+    assert not [p for p in written if secret.encode() in p.read_bytes()]
     for name in databases["names"]:
         dump = _dump(name)
         assert "sec" in dump or "maddpg" in dump  # it holds the runs / the study
-        assert PW not in dump, name
+        assert secret not in dump, name

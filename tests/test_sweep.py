@@ -396,16 +396,21 @@ def _tune_trial_processes(cluster) -> list[int]:
 
 
 @pytest.mark.slow
-def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server):
+def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server, monkeypatch):
     """A sweep on a two-node ray.cluster_utils.Cluster (1 CPU each) whose jobs share no filesystem: each works in
     a node-local scratch directory, deleted when the job ends, and everything later stages need travels through
     a real MLflow server on PostgreSQL with a proxied artifact store. Trainings spread over both nodes; the
     baseline w/ chi* trains against the RMA3C run's logged model; evaluation (clean, chi*, the stronger of two
-    best responses) and the report work; the driver is SIGKILLed mid-training and --resume continues the interrupted training from
-    its snapshot, in the same MLflow run."""
+    best responses, whose trainer runs a remote env runner inside the job's placement group) and the report work;
+    the driver is SIGKILLed mid-training and --resume continues the interrupted training from its snapshot, in
+    the same MLflow run."""
     from mlflow.tracking import MlflowClient
     from ray.cluster_utils import Cluster
 
+    from rma3c_ray.checkpoints import KEY_ENV
+
+    # every node holds the signing key (their raylets inherit it): snapshots come back only signed (issue #34)
+    monkeypatch.setenv(KEY_ENV, "two-node-key")
     uri = mlflow_server["uri"]
     client = MlflowClient(uri)
     br = {k: TINY[k] for k in ("warmup_steps", "buffer_size", "train_batch_size_per_learner", "steps_per_iteration")}
@@ -413,11 +418,17 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
     # are run again on resume, and logged once (the metrics wait for the snapshot that holds them)
     f = _write_sweep(tmp_path, name="nofs", seeds=[1], train_modes=["none", "chi*"], episodes=120, checkpoint_every=3,
                      eval={"modes": ["none", "chi*", "best-response"], "episodes": 4, "runs": 1, "br_episodes": 12,
-                           "br_restarts": 2, "br_settings": {**br, "gda_steps": 1}})
+                           "br_restarts": 2, "br_settings": {**br, "gda_steps": 1, "num_env_runners": 1}})
     out, scratch = tmp_path / "out", tmp_path / "scratch"
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    # each node its own model cache and scratch root, as on separate machines (their raylets' environment; the
+    # driver's cache is a third), so a file one node leaves for another cannot make the test pass (issue #33)
+    own = {n: {"RMA3C_RAY_CACHE": str(tmp_path / f"cache-{n}"), "RMA3C_RAY_SCRATCH": str(tmp_path / f"scratch-{n}")}
+           for n in ("head", "worker")}
+    monkeypatch.setenv("RMA3C_RAY_CACHE", str(tmp_path / "cache-driver"))
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False,
+                                                            "env_vars": own["head"]})
     try:
-        cluster.add_node(num_cpus=1)
+        cluster.add_node(num_cpus=1, env_vars=own["worker"])
         cluster.wait_for_nodes()
         cmd = CLI + ["sweep", str(f), "--out", str(out), "--address", cluster.address, "--tracking-uri", uri,
                      "--no-shared-fs", "--scratch", str(scratch)]
@@ -436,6 +447,7 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
         assert caught is not None and p.poll() is None, p.stdout.read() if p.poll() is not None else "not caught"
         _kill_session(p.pid)
         p.wait()
+        first_output = p.stdout.read()
         deadline = time.time() + 60  # the killed driver's trial workers are reaped by Ray
         while _tune_trial_processes(cluster) and time.time() < deadline:
             time.sleep(0.5)
@@ -452,8 +464,17 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server)
     finally:
         cluster.shutdown()
 
+    # no job needed Tune's retry (a failed first attempt, hidden by the retry, used to pass)
+    assert "RETRY" not in first_output and "RETRY" not in r.stderr, (first_output + r.stderr)[-3000:]
+    # each node worked in its own scratch root and left nothing there; --scratch (overridden on both) unused
+    for n in own:
+        assert (tmp_path / f"scratch-{n}").is_dir()
+        left = [q for q in (tmp_path / f"scratch-{n}").rglob("*") if q.is_file()]
+        assert not left, left[:5]
+    assert not scratch.exists() or not [q for q in scratch.rglob("*") if q.is_file()]
+    # the baseline's node fetched the RMA3C model into its own cache
+    assert any((tmp_path / f"cache-{n}" / "models").is_dir() for n in own)
     # nothing of a job stayed on a node, or went to the driver's output directory
-    assert not [q for q in scratch.rglob("*") if q.is_file()], sorted(scratch.rglob("*"))[:5]
     assert {q.name for q in (out / "nofs").iterdir()} <= {"sweep.json", "summary.json", "tune"}
     trial_runs = [x for x in client.search_runs([client.get_experiment_by_name("sweep-nofs").experiment_id])
                   if x.data.tags.get("rma3c.role") == "trial" and x.info.status == "FINISHED"]
@@ -535,10 +556,14 @@ def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
 
 def test_unusable_tracking_uri_is_one_line_and_writes_nothing(tmp_path):
     f = _write_sweep(tmp_path, name="badtrack")
-    uris = ("bogus://x", "http://127.0.0.1:9")  # no such store; a server that is not there
+    # no such store; a server that is not there; a database server that is not there (MLflow's store retried it
+    # for 101 s with a warning each time) and one that is, without the database
+    uris = ("bogus://x", "http://127.0.0.1:9", "postgresql://postgres:s3cret PW@127.0.0.1:9/test",
+            "postgresql://postgres@127.0.0.1:5432/rma3c_no_such_db")
     cmds = [CLI + ["sweep", str(f), "--num-cpus", "1", "--tracking-uri", uri] for uri in uris]
     for r, seconds in _side_by_side(cmds, tmp_path, 180):
         assert r.returncode == 2 and "MLflow tracking URI" in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+        assert "s3cret" not in r.stderr and "WARNING" not in r.stderr and "Traceback" not in r.stderr
         assert seconds < 90
     assert not (tmp_path / "sweeps_out").exists()
 
@@ -674,3 +699,26 @@ def test_resume_needs_the_same_file_and_a_sweep(tmp_path):
     f = _write_sweep(tmp_path, name="rs")
     r = subprocess.run(CLI + ["sweep", str(f), "--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "nothing to resume" in r.stderr
+
+
+def test_every_job_reserves_the_actors_it_starts_and_check_refuses_what_cannot_be_placed(tmp_path, capsys):
+    """Issue #33 item 4: an evaluation's best-response trainer with ``br_settings: {num_env_runners: 1}`` started an
+    env runner outside its job's placement group ("placement group bundle index 1 is invalid", on every attempt)
+    after ``--check`` passed. The job now reserves it, and --check (as a run) refuses a job the cluster cannot
+    hold instead of letting Tune wait for it."""
+    from rma3c_ray.cli import main
+    from rma3c_ray.orchestration.sweep.run import job_bundles
+
+    br = {k: TINY[k] for k in ("warmup_steps", "buffer_size", "train_batch_size_per_learner", "steps_per_iteration")}
+    f = _write_sweep(tmp_path, name="pg", algorithms=["rma3c"], train_modes=["none"], seeds=1,
+                     eval={"modes": ["none", "best-response"], "episodes": 4, "runs": 1, "br_episodes": 12,
+                           "br_settings": {**br, "gda_steps": 1, "num_env_runners": 1}})
+    [t] = load_spec(f).trials
+    assert job_bundles(t, 1.0, training=False) == [{"CPU": 1.0}, {"CPU": 1}]
+    assert job_bundles(t, 1.0, training=True) == [{"CPU": 1.0}]  # TINY trains with env runners in the job's process
+    assert main(["sweep", str(f), "--check", "--num-cpus", "2"]) == 0
+    capsys.readouterr()
+    assert main(["sweep", str(f), "--check", "--num-cpus", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot place eval:main.rma3c-cn-s0-none-d0.5 needs 2 CPUs (2 bundles, the largest 1)" in err, err
+    assert err.count("\n") == 1

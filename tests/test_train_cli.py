@@ -140,8 +140,13 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     (tmp_path / "runs/rma3c-cn-s2-none").rename(tmp_path / "gone")
     m2 = tmp_path / "machine2"
     m2.mkdir()
+    # its checkpoints are pickles from the store: refused without the signing key or --trust-store (issue #34)
+    untrusted = run([*args[:6], "120", *args[7:], "--resume", "--from-run", r.info.run_id, "--out", "runs",
+                     "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"], m2)
+    assert untrusted.returncode == 2 and "--trust-store" in untrusted.stderr, untrusted.stderr
+    assert untrusted.stderr.count("\n") == 1 and list(m2.iterdir()) == []
     out3 = run([*args[:6], "120", *args[7:], "--resume", "--from-run", r.info.run_id, "--out", "runs",
-                "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", "--json"], m2)
+                "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}", "--json", "--trust-store"], m2)
     assert out3.returncode == 0, out3.stderr[-2000:]
     third = json.loads(out3.stdout)
     assert third["run_id"] == r.info.run_id and third["run_dir"] == str(m2 / "runs/rma3c-cn-s2-none")
@@ -156,7 +161,7 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     m3 = tmp_path / "machine3"
     m3.mkdir()
     out4 = run(["train", "--resume", "--from-run", r.info.run_id, "--tracking-uri",
-                f"sqlite:///{tmp_path / 'mlflow.db'}", "--json"], m3)
+                f"sqlite:///{tmp_path / 'mlflow.db'}", "--json", "--trust-store"], m3)
     assert out4.returncode == 0, out4.stderr[-2000:]
     fourth = json.loads(out4.stdout)
     assert fourth["run_id"] == r.info.run_id and fourth["iterations"] == third["iterations"]  # its budget was done

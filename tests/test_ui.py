@@ -399,3 +399,61 @@ def test_saved_views_are_valid_mlflow_searches(mlflow_store):
     assert sorted(found["sweep-trials"]) == sorted(CHILDREN)
     assert found["seeds-of-one-configuration"] == ["trial-maddpg-cn-s0", "trial-maddpg-cn-s1"]
     assert found["failed-or-interrupted"] == [] and found["running"] == []
+
+
+# the Host-header rule of both UIs (dashboard_server.host_patterns): (Host header, --allowed-hosts, passes)
+HOST_RULE = [
+    ("localhost", [], True), ("localhost:5000", [], True), ("127.0.0.1", [], True), ("127.0.0.1:8080", [], True),
+    ("127.1.2.3:80", [], True), ("[::1]", [], True), ("[::1]:5000", [], True),
+    ("10.1.2.3", [], True), ("10.1.2.3:5000", [], True), ("192.168.0.7:8080", [], True), ("172.16.0.1", [], True),
+    ("172.31.255.255:1", [], True), ("[fd12:3456::1]:8080", [], True), ("[fc00::1]", [], True),
+    ("172.15.0.1", [], False), ("172.32.0.1:5000", [], False), ("8.8.8.8", [], False), ("8.8.8.8:5000", [], False),
+    ("0.0.0.0:5000", [], False), ("169.254.1.1", [], False), ("[2001:db8::1]:80", [], False), ("[fe80::1]", [], False),
+    ("attacker.example", [], False), ("attacker.example:5000", [], False), ("10.evil.example", [], False),
+    ("10.0.0.1.evil.example:80", [], False), ("localhost.evil.example", [], False), ("", [], False), (None, [], False),
+    ("mlflow.example.org", ["mlflow.example.org"], True), ("mlflow.example.org:443", ["Mlflow.Example.org"], True),
+    ("other.example.org", ["mlflow.example.org"], False), ("a.example.org:5000", ["*.example.org"], True),
+    ("example.org", ["*.example.org"], False), ("ui.example.org:8443", ["ui.example.org:8443"], True),
+    ("ui.example.org:80", ["ui.example.org:8443"], False), ("ui.example.org", ["ui.example.org:8443"], False),
+    ("203.0.113.9:5000", ["203.0.113.9"], True), ("203.0.113.10", ["203.0.113.9"], False),
+]
+
+
+@pytest.fixture(scope="module")
+def mlflow_host_check():
+    """MLflow's own Host-header matcher (the MLflow server applies it to its --allowed-hosts)."""
+    return pytest.importorskip("mlflow.server.security_utils").is_allowed_host_header
+
+
+@pytest.mark.parametrize("host,allowed,want", HOST_RULE)
+def test_host_rule_of_both_uis(host, allowed, want, mlflow_host_check):
+    """One rule: the Optuna wrapper's check (``host_allowed``) and the MLflow server's, given the list
+    ``start_ui`` passes it (``host_patterns``), answer alike: loopback names and addresses and private IPs pass on
+    any port, other hosts only by --allowed-hosts (a name without a port on any port)."""
+    from rma3c_ray.orchestration.dashboard_server import host_allowed, host_patterns
+
+    assert host_allowed(host, allowed) is want
+    assert mlflow_host_check(host_patterns(allowed), host) is want
+
+
+def test_start_ui_passes_the_host_rule_to_both_servers(tmp_path, monkeypatch):
+    """The command start_ui builds hands each server ``host_patterns`` of the --allowed-hosts given (no server
+    starts: the spawn is replaced)."""
+    from rma3c_ray.orchestration import ui
+    from rma3c_ray.orchestration.dashboard_server import host_patterns
+
+    class Spawned(Exception):
+        pass
+
+    def spawn(cmd, env, log, kind, name):
+        raise Spawned(cmd)
+
+    monkeypatch.setattr(ui, "_spawn", spawn)
+    for allowed in ("mlflow.example.org", None):
+        with pytest.raises(Spawned) as e:
+            start_ui(f"sqlite:///{tmp_path / 'mlflow.db'}", allowed_hosts=allowed)
+        cmd = e.value.args[0]
+        assert cmd[cmd.index("--allowed-hosts") + 1] == ",".join(host_patterns([allowed] if allowed else []))
+    cmd, _ = ui._server_command("optuna", "sqlite:///o.db", None, "127.0.0.1", 8080,
+                                allowed_hosts=host_patterns(["o.example.org"]), artifacts_destination=None, workers=1)
+    assert cmd[cmd.index("--allowed-hosts") + 1].split(",") == host_patterns(["o.example.org"])

@@ -5,9 +5,8 @@ rma3c_ray.orchestration.dashboard_server --host H --port P [--allowed-hosts ...]
 ``optuna-dashboard`` command, for two reasons:
 
 - optuna-dashboard answers any Host header, so a web page on a rebinding DNS name could reach a dashboard on
-  127.0.0.1 and delete studies. This wrapper applies the MLflow UI's rule: loopback names and private IP
-  addresses (with any port) pass, plus the patterns of ``--allowed-hosts`` (``fnmatch`` wildcards); any other
-  Host gets 403.
+  127.0.0.1 and delete studies. This wrapper applies the Host-header rule of both UIs (``host_patterns``, which
+  ``rma3c-ray ui`` also hands to the MLflow server as its ``--allowed-hosts``); any other Host gets 403.
 - the storage URL may hold a database password: it comes from ``$RMA3C_RAY_UI_STORE``, never from the command
   line, where ``ps`` would show it.
 """
@@ -18,39 +17,75 @@ import argparse
 import fnmatch
 import ipaddress
 import os
+import re
 import socket
 import sys
 from socketserver import ThreadingMixIn
 from wsgiref.simple_server import WSGIRequestHandler, WSGIServer, make_server
 
 STORE_ENV = "RMA3C_RAY_UI_STORE"
-_LOOPBACK = {"localhost", "localhost.localdomain", "ip6-localhost", "ip6-loopback"}
+
+# ---- the Host-header rule of both UIs (against DNS rebinding), as one list of patterns
+# Loopback names and addresses and private IP addresses pass on any port: localhost (and the other loopback names
+# of /etc/hosts), 127.0.0.0/8 and [::1]; the RFC 1918 ranges 10/8, 172.16/12, 192.168/16 and the RFC 4193 range
+# fc00::/7 (as Host headers write IPv6 addresses: in brackets, e.g. [fd12::1]:8080). Nothing else does
+# (0.0.0.0, link-local and public addresses, other names), unless it matches a pattern of --allowed-hosts.
+LOOPBACK_NAMES = ("localhost", "localhost.localdomain", "ip6-localhost", "ip6-loopback", "[::1]")
+IP_PATTERNS = ("127.*", "10.*", "192.168.*", *(f"172.{i}.*" for i in range(16, 32)),  # any port: * takes it
+               "[[]f[cd][0-9a-f][0-9a-f]:*")
+# a pattern shaped like an IPv4 prefix ("10.*", "192.168.*:5000") matches IPv4 addresses only, not the host
+# name 10.example.org: MLflow's own rule (mlflow.server.security_utils), which the MLflow UI applies to this list
+_IPV4_PREFIX_GLOB = re.compile(r"(?:[0-9]+\.)+\*(?:\.(?:[0-9]+|\*))*(?::[0-9*]+)?")
 
 
-def split_host(header: str) -> str:
-    """The host name of a Host header, without port or IPv6 brackets, lower case."""
-    h = header.strip().lower()
-    if h.startswith("["):
-        return h[1:h.find("]")] if "]" in h else h[1:]
-    return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
+def _any_port(pattern: str) -> str:
+    """``pattern`` on any port: a literal name is escaped for fnmatch first (``[::1]`` -> ``[[]::1]:*``)."""
+    return (pattern if "*" in pattern else re.sub(r"([\[?])", r"[\1]", pattern)) + ":*"
 
 
-def host_allowed(header: str | None, allowed: list[str]) -> bool:
-    """The MLflow UI's rule: loopback names and private IP literals pass; then the ``allowed`` patterns,
-    matched against the whole header (name:port) and the bare name."""
+def _has_port(pattern: str) -> bool:
+    return "]:" in pattern if pattern.startswith("[") else ":" in pattern
+
+
+def host_patterns(allowed=()) -> list[str]:
+    """The Host-header allow list of both UIs: the loopback names and addresses and the private IP ranges above,
+    on any port, then the ``allowed`` patterns (``--allowed-hosts``, lower-cased; a pattern without a port also
+    passes on any port). A pattern with ``*`` is an ``fnmatch`` wildcard, any other is compared whole (name or
+    name:port). The Optuna wrapper matches Host headers against this list (``host_allowed``); ``rma3c-ray ui``
+    passes it to the MLflow server as ``--allowed-hosts``, whose matcher is the same."""
+    out = [p for name in LOOPBACK_NAMES for p in (name, _any_port(name))] + list(IP_PATTERNS)
+    for p in allowed or ():
+        p = p.strip().lower()
+        if p:
+            out += [p] if _has_port(p) else [p, _any_port(p)]
+    return list(dict.fromkeys(out))
+
+
+def _is_ipv4(text: str) -> bool:
+    try:
+        ipaddress.IPv4Address(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _matches(host: str, pattern: str) -> bool:
+    """MLflow's matcher (``mlflow.server.security_utils.is_allowed_host_header``): whole-string comparison, or
+    fnmatch for a pattern with ``*``, an IPv4-prefix pattern matching IPv4 addresses only."""
+    if "*" not in pattern:
+        return host == pattern
+    if not fnmatch.fnmatchcase(host, pattern):
+        return False
+    return _is_ipv4(host.partition(":")[0]) if _IPV4_PREFIX_GLOB.fullmatch(pattern) else True
+
+
+def host_allowed(header: str | None, allowed=()) -> bool:
+    """Whether a request with this Host header passes the rule of both UIs (``host_patterns``). The header is
+    compared as sent (browsers send host names in lower case), as the MLflow server compares it."""
     if not header:
         return False
-    name = split_host(header)
-    if name in _LOOPBACK:
-        return True
-    try:
-        ip = ipaddress.ip_address(name)
-        if ip.is_loopback or ip.is_private:
-            return True
-    except ValueError:
-        pass
-    h = header.strip().lower()
-    return any(fnmatch.fnmatchcase(h, p.lower()) or fnmatch.fnmatchcase(name, p.lower()) for p in allowed)
+    header = header.strip()
+    return any(_matches(header, p) for p in host_patterns(allowed))
 
 
 class HostCheck:

@@ -12,7 +12,7 @@ from rma3c_ray.envs import check_budget, parse_perturb
 from rma3c_ray.errors import UserError
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import RunDir
-from rma3c_ray.runs.tracking import checkpoint_of_run, default_tracking_uri, reveal
+from rma3c_ray.runs.tracking import default_tracking_uri, reveal
 
 OWN = {"own": "adversary", "noise+own": "noise+adversary"}  # an RMA3C policy's own co-trained adversary
 ATTACKS = ("random-vertex", "mad", "critic")  # per-state attacks (``perturbation.attacks``; no torch import here)
@@ -85,9 +85,14 @@ def _cmd_evaluate(a) -> int:
     if a.model:
         ckpt, meta = _model_source(a)
     elif a.run_id:
-        ckpt = Path(checkpoint_of_run(a.run_id, a.tracking_uri))
+        from rma3c_ray.runs.resolve import run_checkpoint  # deferred: start-up time (torch)
+        from rma3c_ray.runs.tracking import absolute_uri, redact
+
+        ckpt = Path(run_checkpoint(a.run_id, a.tracking_uri))  # its logged model where the path is not here
         rd_meta = ckpt.parent.parent / "run.json"
-        meta = json.loads(rd_meta.read_text()) if rd_meta.is_file() else None
+        meta = (json.loads(rd_meta.read_text()) if rd_meta.is_file() else
+                {"mlflow_run_id": a.run_id, "tracking_uri": redact(absolute_uri(a.tracking_uri or
+                                                                                default_tracking_uri()))})
     elif a.run_dir:
         rd = RunDir(Path(a.run_dir).resolve())
         if not rd.meta_file.is_file():
@@ -102,7 +107,7 @@ def _cmd_evaluate(a) -> int:
         if rd_meta.is_file():
             meta = json.loads(rd_meta.read_text())
     from rma3c_ray.perturbation.chi_star import ADVERSARY_PREFIX, load_policy  # deferred: start-up time (torch)
-    from rma3c_ray.runs.resolve import resolve_perturb  # deferred: start-up time (torch)
+    from rma3c_ray.runs.resolve import resolve_perturb, source_as_given  # deferred: start-up time (torch)
 
     policy = load_policy(str(ckpt))  # verifies the manifest; one-line error if bad
     own = a.perturb if a.perturb in OWN else None  # reported as "own" / "noise+own" (its source is the checkpoint)
@@ -116,7 +121,9 @@ def _cmd_evaluate(a) -> int:
     elif a.perturb in ATTACKS:
         _check_attack(a.perturb, policy)
     else:
+        given = a.perturb
         a.perturb = resolve_perturb(a.perturb, a.tracking_uri, obs_dims=policy.get("meta", {}).get("obs_dims"))
+        a.perturb_origin = source_as_given(given, a.perturb)  # lineage: models:/... or a run id, not a cache path
     init_ray()
     from rma3c_ray.orchestration.evaluation import evaluate_protocol, train_best_response  # deferred: torch, Ray
 
@@ -244,6 +251,7 @@ def _log_to_mlflow(meta: dict, a, res: dict) -> None:
     tag = mode.replace("+", "_").replace("-", "_")  # MLflow metric names take no '+'; tags as the sweep's
     if source and source == res.get("checkpoint"):  # the policy's own adversary: test/own, test/noise_own
         tag, source = {"adversary": "own", "noise+adversary": "noise_own"}[mode], ""
+    source = getattr(a, "perturb_origin", None) or source
     # what makes two results comparable: the sweep's "10x2000", plus the budget, the threat model, the attack and
     # the adversary when not default
     th = res.get("threat", {})

@@ -33,7 +33,7 @@ from pathlib import Path
 
 from rma3c_ray.argtypes import positive_int
 from rma3c_ray.errors import UserError
-from rma3c_ray.orchestration.dashboard_server import STORE_ENV
+from rma3c_ray.orchestration.dashboard_server import STORE_ENV, host_patterns
 from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, OPTUNA_ENV, TRACKING_ENV, default_tracking_uri, redact,
                                     reveal)
 
@@ -235,7 +235,7 @@ def _server_command(kind: str, uri: str, db: Path | None, host: str, port: int, 
         if allowed_hosts:
             cmd += ["--allowed-hosts", ",".join(allowed_hosts)]
         return cmd, {"MLFLOW_BACKEND_STORE_URI": uri}
-    # optuna-dashboard itself has no Host check: this wrapper adds the MLflow UI's rule
+    # optuna-dashboard itself has no Host check: this wrapper applies the same list (host_patterns)
     cmd = [sys.executable, "-m", "rma3c_ray.orchestration.dashboard_server", "--host", host, "--port", str(port),
            "--allowed-hosts", ",".join(allowed_hosts)]
     return cmd, {STORE_ENV: uri}
@@ -319,8 +319,10 @@ def start_ui(tracking_uri: str | None = None, host: str = DEFAULT_HOST, port: in
     (``kind="optuna"``, on the Optuna storage ``tracking_uri``) and wait until it answers HTTP and has read the
     store. Returns (process, base URL ending in "/"); stop it with :func:`stop_ui`.
 
-    ``port=0`` picks a free port. A non-loopback ``host`` needs ``expose=True``. ``allowed_hosts`` (MLflow only)
-    become MLflow's ``--allowed-hosts`` (Host header check; loopback names are added). The server's output goes
+    ``port=0`` picks a free port. A non-loopback ``host`` needs ``expose=True``. Both UIs check the Host header
+    against ``host_patterns(allowed_hosts)`` (``dashboard_server``: loopback names and addresses and private IP
+    addresses, on any port, plus ``allowed_hosts``): MLflow's server gets that list as its ``--allowed-hosts``,
+    the Optuna wrapper applies it itself. The server's output goes
     to ``log`` (default: a new temp file; its path is ``proc.ui_log``). The server runs in its own process
     group and gets SIGTERM if the thread that started it dies. UserError (one line) when it cannot start.
     """
@@ -332,8 +334,7 @@ def start_ui(tracking_uri: str | None = None, host: str = DEFAULT_HOST, port: in
     else:
         _check_port(host, port)
     url = f"http://{_url_host(host)}:{port}/"
-    if allowed_hosts:
-        allowed_hosts += [h for p in ("localhost", "127.0.0.1") for h in (p, f"{p}:{port}") if h not in allowed_hosts]
+    allowed_hosts = host_patterns(allowed_hosts)  # always: MLflow's own default list differs (e.g. 0.0.0.0)
     cmd, store_env = _server_command(kind, uri, db, host, port, allowed_hosts=allowed_hosts,
                                      artifacts_destination=artifacts_destination, workers=workers)
     proc, log_path = _spawn(cmd, {**(os.environ if env is None else env), **store_env}, log, kind, name)
@@ -480,8 +481,9 @@ Both UIs have no authentication of their own and let anyone who reaches them rea
 also edits runs and serves artifacts; optuna-dashboard can delete studies). They bind 127.0.0.1 unless you
 pass --expose with another --host; for access from another machine prefer an SSH tunnel
 (ssh -L 5000:127.0.0.1:5000 host), and otherwise put them behind a reverse proxy with authentication and TLS.
-With --expose the MLflow UI checks Host headers: --allowed-hosts lists the names clients use
-(default: MLflow's, localhost and private IPs).
+Both UIs check the Host header (against DNS rebinding): loopback names and addresses (localhost, 127.x, [::1])
+and private IP addresses (10.x, 172.16-31.x, 192.168.x, fc00::/7) pass on any port; --allowed-hosts adds the
+names clients use (a name without a port passes on any port; * is a wildcard); any other Host gets 403.
 """
 
 
@@ -506,8 +508,8 @@ def _add_ui_arguments(p) -> None:
     p.add_argument("--expose", action="store_true",
                    help="allow a non-loopback --host (no authentication: put it behind an authenticating proxy)")
     p.add_argument("--allowed-hosts", default=None, metavar="H[:PORT],...",
-                   help="Host-header allow list (names clients use to reach the UI; wildcards allowed); loopback "
-                        "names and private IPs always pass")
+                   help="Host-header allow list (names clients use to reach the UI; * wildcards; without a port: "
+                        "any port); loopback names and addresses and private IP addresses always pass, on any port")
     p.add_argument("--artifacts-destination", default=None, metavar="URI",
                    help="where the MLflow server stores proxied artifacts (default <store dir>/mlartifacts)")
     p.add_argument("--workers", type=positive_int, default=1, help="MLflow server worker processes (default 1)")
@@ -556,7 +558,7 @@ def _cmd_ui(a) -> int:
               f"authentication.",
               file=sys.stderr, flush=True)
         if kind == "mlflow" and not a.allowed_hosts:
-            print("WARNING: no --allowed-hosts: MLflow accepts only localhost and private-IP Host headers",
+            print("WARNING: no --allowed-hosts: the MLflow UI accepts only loopback and private-IP Host headers",
                   file=sys.stderr, flush=True)
     print(f"starting the {name} on {redact(uri)} ...", flush=True)
     old_term = signal.signal(signal.SIGTERM, _on_sigterm)

@@ -41,7 +41,11 @@ def add_train_parser(sub) -> None:
                         "artifact store that machine reaches (an mlflow server); a resumed run keeps doing it")
     p.add_argument("--from-run", metavar="RUN_ID", default=None,
                    help="with --resume: rebuild the run directory under --out from that MLflow run's latest "
-                        "snapshot (see --snapshots) and continue the run (the same MLflow run)")
+                        "snapshot (see --snapshots) and continue the run (the same MLflow run); needs the "
+                        "checkpoint signing key the run was trained with ($RMA3C_RAY_CHECKPOINT_KEY) or --trust-store")
+    p.add_argument("--trust-store", action="store_true",
+                   help="with --from-run: restore the snapshot without a signing key; its checkpoints are pickles, so "
+                        "whoever can write to the MLflow store could run code here")
     p.add_argument("--num-cpus", type=int, default=None)
     p.add_argument("--address", default=None, help="Ray address (default: start a local cluster)")
     p.add_argument("--quiet", action="store_true")
@@ -51,7 +55,7 @@ def add_train_parser(sub) -> None:
 
 def _cmd_train(a) -> int:
     # deferred for start-up time: both bring torch (and the loop MLflow), and every command builds this parser
-    from rma3c_ray.runs.resolve import resolve_perturb
+    from rma3c_ray.runs.resolve import resolve_perturb, source_as_given
     from rma3c_ray.runs.train import train
 
     missing = [f for f, v in (("--algo", a.algo), ("--env", a.env), ("--episodes", a.episodes)) if v is None]
@@ -61,11 +65,13 @@ def _cmd_train(a) -> int:
         seed, perturb = a.seed, (None if a.perturb is None else str(parse_perturb(a.perturb)))
     else:  # a run directory or MLflow run id as chi*'s source: its checkpoint, fixed once for every env runner
         seed, perturb = (0 if a.seed is None else a.seed), resolve_perturb(a.perturb or "none", a.tracking_uri)
+    origin = source_as_given(a.perturb, perturb)
     args = TrainArgs(algo=a.algo, env=a.env, episodes=a.episodes, seed=seed, perturb=perturb,
                      config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
                      experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,
                      resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet,
-                     mlflow_state=a.snapshots, from_run=a.from_run)
+                     mlflow_state=a.snapshots, from_run=a.from_run,
+                     trust_store=a.trust_store, perturb_origin=origin)
     try:
         summary = train(args)
     except NumericalFault as e:

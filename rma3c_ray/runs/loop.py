@@ -105,19 +105,19 @@ def _copy_chi_star(args: TrainArgs, cfg, run_dir: RunDir) -> str | None:
         return None
     source = spec.source
     args.perturb = cfg.train_perturb = f"adversary:{keep_chi_star(source, run_dir.root / CHI_STAR_DIR)}"
-    return source
+    return args.perturb_origin or source  # lineage: models:/... or the run id as given, not a local cache path
 
 
 def _restore(algo, run_dir: RunDir) -> _Restored:
     restored = _Restored()
     ckpt = run_dir.latest()
     if ckpt is not None:
-        algo.restore_from_path(str(ckpt))
+        read = algo.restore_from_path(str(ckpt), bind=run_dir.binding(ckpt),  # this run's own, at its iteration
+                                      extras=(WINDOW_FILE, PENDING_FILE))
         restored.path = str(ckpt)
-        if (ckpt / WINDOW_FILE).is_file():
-            restored.window.extend(json.loads((ckpt / WINDOW_FILE).read_text()))
-        if (ckpt / PENDING_FILE).is_file():
-            restored.unsent = json.loads((ckpt / PENDING_FILE).read_text())
+        restored.window.extend(read.get(WINDOW_FILE, ()))
+        if PENDING_FILE in read:
+            restored.unsent = read[PENDING_FILE]
     return restored
 
 

@@ -13,6 +13,7 @@ import json
 import os
 import re
 import shutil
+import stat
 from pathlib import Path
 
 from rma3c_ray.checkpoints import write_manifest
@@ -90,24 +91,55 @@ class RunDir:
         return lock_dir(self.root, f"run directory {self.root} is in use: another rma3c-ray process is training "
                                    f"this run; wait for it to end or stop it, then --resume")
 
+    def checkpoints_dir(self, create: bool = False) -> Path:
+        """``checkpoints/``, which must be a real directory of this run: a link (to another run's, whose
+        checkpoints this run would then read, write and rotate) is refused."""
+        if create:
+            try:
+                self.ckpts.mkdir(parents=True, exist_ok=True)
+            except FileExistsError:
+                pass
+        if self.ckpts.is_symlink() or (self.ckpts.exists() and not self.ckpts.is_dir()):
+            raise CheckpointError(f"{self.ckpts} is not a directory of this run (a link or a file): refused")
+        return self.ckpts
+
+    def binding(self, ckpt: Path) -> dict | None:
+        """What checkpoint ``ckpt`` of this run must be bound to (``checkpoints.verify``): this run's MLflow run
+        and the iteration its name says; None for a run without run.json (no run to bind to)."""
+        try:
+            run = self.read_meta().get("mlflow_run_id")
+        except (OSError, ValueError):
+            return None
+        return {"run": run, "iteration": int(ckpt.name.split("_")[1].split(".")[0])} if run else None
+
     def latest(self) -> Path | None:
         """The newest complete checkpoint, as ``latest`` names it: one of this run's own checkpoint directories
-        (``ckpt_NNNNNN`` directly under checkpoints/, not a link); a pointer to anything else is refused."""
+        (``ckpt_NNNNNN`` directly under a real checkpoints/, not a link); ``latest`` itself must be a regular
+        file (a link or a FIFO is refused, never opened to block). A pointer to anything else is refused."""
         f = self.root / "latest"
-        if not f.exists():
+        try:
+            fd = os.open(f, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except FileNotFoundError:
             return None
-        name = f.read_text().strip()
-        p = self.ckpts / name
+        except OSError as e:  # a symlink (ELOOP)
+            raise CheckpointError(f"{f} is not a regular file of this run ({e.strerror}): refused") from None
+        with os.fdopen(fd, "rb") as fh:
+            if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+                raise CheckpointError(f"{f} is not a regular file of this run: refused")
+            name = fh.read(64).decode(errors="replace").strip()
+        ckpts = self.checkpoints_dir()
+        p = ckpts / name
         if not CKPT_NAME.fullmatch(name) or p.is_symlink() or (p.exists() and not p.is_dir()):
             raise CheckpointError(f"{f} names {name!r}, which is not a checkpoint directory of this run: refused")
         if p.is_dir():
             return p
         old = p.with_name(p.name + ".old")  # a re-save of the same iteration was cut off before its rename
-        return old if old.is_dir() else None
+        return old if old.is_dir() and not old.is_symlink() else None
 
     def save(self, algo, keep: int = 2, extra: dict | None = None) -> Path:
-        """Checkpoint into a temp dir, rename it into place, then point ``latest`` at it (atomic)."""
-        self.ckpts.mkdir(parents=True, exist_ok=True)
+        """Checkpoint into a temp dir, rename it into place, then point ``latest`` at it (atomic). Its manifest
+        is bound to this run and iteration (``binding``)."""
+        self.checkpoints_dir(create=True)
         name = f"ckpt_{algo.iteration:06d}"
         final = self.ckpts / name
         tmp = self.ckpts / (name + ".tmp")
@@ -116,8 +148,7 @@ class RunDir:
             algo.save_to_path(str(tmp))
             for fname, obj in (extra or {}).items():  # driver-side state (e.g. the training-return window)
                 (tmp / fname).write_text(json.dumps(obj))
-            if extra:
-                write_manifest(tmp)  # the manifest lists exactly the files: these too
+            write_manifest(tmp, self.binding(final))  # lists exactly the files (these too), names run and iteration
             old = final.with_name(name + ".old")
             if final.exists():  # the same iteration again: set the complete one aside (``latest`` finds it)
                 shutil.rmtree(old, ignore_errors=True)

@@ -37,6 +37,8 @@ class TrainArgs:
     on_iteration: object = None  # callable(family_metrics) after every iteration (sweeps report progress)
     mlflow_state: bool = False  # snapshot the run directory into its MLflow run (no shared FS: runs.transport)
     from_run: str | None = None  # resume: rebuild the run directory from this MLflow run's snapshot first
+    trust_store: bool = False  # from_run without a signing key: the snapshot's pickles are trusted (runs.transport)
+    perturb_origin: str | None = None  # the adversary source as given (models:/..., a run id) before it was fetched
 
     def run_name(self) -> str:
         spec = parse_perturb(self.perturb or "none")
@@ -95,7 +97,7 @@ def given_settings(args: TrainArgs) -> dict:
 def build_config(algo: str, task: str, seed: int, perturb: str = "none", settings: dict | None = None):
     """The algorithm's validated config for one run; any bad value is a one-line UserError."""
     spec = get_algorithm(algo)
-    get_task(task)
+    task_spec = get_task(task)
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**32:
         raise UserError(f"seed must be an integer in [0, 2**32), got {seed!r}")
     parse_perturb(perturb)
@@ -107,7 +109,7 @@ def build_config(algo: str, task: str, seed: int, perturb: str = "none", setting
         if key in ("task", "seed", "train_perturb"):
             raise UserError(f"set {key} with its own flag, not as a setting")
     cfg.settings(**(settings or {}))  # the config's declared user settings; anything else is refused
-    if spec.cooperative_only and not cfg.task_info()["cooperative"]:
+    if spec.cooperative_only and not task_spec.cooperative:  # the spec's: task_info would build the env first
         raise UserError(f"{algo} supports cooperative tasks only (cn, cn4, cn6, et), as in the paper; got {task!r}")
     return cfg.checked()
 

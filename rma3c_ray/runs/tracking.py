@@ -59,16 +59,52 @@ def absolute_uri(uri: str) -> str:
     return uri
 
 
+PROBE_S = 5  # a store that does not answer within this is refused (MLflow's clients retry for minutes)
+_CONNECT_TIMEOUT = {"postgresql": "connect_timeout", "mysql": "connect_timeout", "mariadb": "connect_timeout"}
+
+
 def check_tracking_server(uri: str) -> None:
-    """An http(s) tracking server that does not accept connections is refused within seconds (MLflow's client
-    would retry with backoff for minutes)."""
+    """A tracking store that does not accept connections is refused within seconds, in one line: an http(s)
+    server by a TCP connect, a database (PostgreSQL, MySQL) by a real connect with a short timeout (MLflow's
+    store would retry with backoff for about 100 s, printing a warning each time, even for a wrong password)."""
     u = urlparse(uri)
     if u.scheme in ("http", "https"):
         port = u.port or (443 if u.scheme == "https" else 80)
         try:
-            socket.create_connection((u.hostname or "", port), timeout=5).close()
+            socket.create_connection((u.hostname or "", port), timeout=PROBE_S).close()
         except OSError as e:
             raise UserError(f"MLflow tracking URI {uri!r} is not usable: {e.strerror or e}") from None
+    elif u.scheme.split("+")[0] in _CONNECT_TIMEOUT:
+        probe_database(uri, "MLflow tracking URI")
+
+
+def probe_database(uri: str, what: str) -> None:
+    """Connect to the database ``uri`` names, once, within ``PROBE_S`` seconds: a closed port, a wrong password,
+    a missing database or driver is a one-line UserError (``what`` names the store)."""
+    import sqlalchemy
+
+    try:
+        url = sqlalchemy.engine.make_url(uri)
+        dialect = url.get_backend_name()
+        if url.host and url.host != "localhost" or url.port:  # a socket path needs no TCP probe
+            socket.create_connection((url.host or "127.0.0.1", url.port or _DEFAULT_PORT.get(dialect, 0)),
+                                     timeout=PROBE_S).close()
+        arg = _CONNECT_TIMEOUT.get(dialect)
+        engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool,
+                                          connect_args={arg: PROBE_S} if arg else {})
+        try:
+            with engine.connect():
+                pass
+        finally:
+            engine.dispose()
+    except OSError as e:
+        raise UserError(f"{what} {uri!r} is not usable: {e.strerror or e}") from None
+    except Exception as e:  # noqa: BLE001 - a driver's error: bad password, no such database, no driver
+        msg = str(getattr(e, "orig", None) or e).strip().splitlines()
+        raise UserError(f"{what} {uri!r} is not usable: {(msg[0] if msg else type(e).__name__)[:200]}") from None
+
+
+_DEFAULT_PORT = {"postgresql": 5432, "mysql": 3306, "mariadb": 3306}
 
 
 # MLflow 3's UI opens an experiment without this tag in its GenAI view ("send your first trace"); with it, on

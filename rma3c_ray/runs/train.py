@@ -73,7 +73,7 @@ def _fetch_run_dir(args: TrainArgs) -> None:
     at the snapshot's checkpoint or later is used as it is (the fast path); one holding another run is refused."""
     from mlflow.tracking import MlflowClient
 
-    from rma3c_ray.runs.transport import STATE_TAG, download_run_dir
+    from rma3c_ray.runs.transport import STATE_TAG, check_snapshot_trust, download_run_dir
 
     uri = absolute_uri(reveal(args.tracking_uri) if args.tracking_uri else default_tracking_uri())
     check_tracking_server(uri)
@@ -99,8 +99,9 @@ def _fetch_run_dir(args: TrainArgs) -> None:
             return  # this machine's directory is as far as the snapshot (names ckpt_<iteration>: they sort)
         with run_dir.lock():  # refused while a live process trains it; the rebuild below replaces it
             pass
+    check_snapshot_trust(args.trust_store, f"--from-run {args.from_run}")  # before anything is written here
     ensure_writable(run_dir.root.parent, "--out directory")
-    download_run_dir(MlflowClient(uri), run, run_dir)
+    download_run_dir(MlflowClient(uri), run, run_dir, args.trust_store)
     run_dir.write_meta({**run_dir.read_meta(), "tracking_uri": redact(uri), "snapshots": True})  # the store it came
     #                                                                      from; it travels on with snapshots
 

@@ -11,7 +11,8 @@ line flattens and where the restarts' spread shows what one restart misses.
         [--episodes 400] [--runs 2] [--out docs/results/br_budget]
 
 Restarts run as Ray tasks, one CPU each. Writes results.json (every restart's selection and test return at every
-budget, the threat model, the command and the commit; a later call adds its labels to the same file) and
+budget, the threat model, the command and the commit; a later call adds its labels to the same file; each restart
+is saved as it ends, so the same command after an interruption runs only the missing ones) and
 br_budget.png (test return against budget: one thin line per restart, the chosen restart bold, per policy).
 """
 
@@ -79,29 +80,37 @@ def main(argv=None) -> int:
         raise SystemExit(f"br_budget: {path} holds budgets {res['budgets']}, not {budgets}: use another --out")
     res.update(budgets=budgets, protocol=f"{a.runs}x{a.episodes}", select_episodes=a.episodes)
     task = ray.remote(num_cpus=1)(restart_curve)
+    runs = res.setdefault("restart_runs", {})  # every finished restart, kept as it ends: a killed call resumes
     jobs = {}
     for item in a.policies:
         label, _, ckpt = item.partition("=")
+        key = {"checkpoint": ckpt, "d": a.d, "threat": threat}
+        done = runs.get(label, {})
+        if done.get("key", key) != key:
+            raise SystemExit(f"br_budget: {path} holds {label} for {done['key']}, not {key}: use another label")
         for r in range(a.restarts):
-            jobs[task.remote(ckpt, r, budgets, threat, a.d, a.episodes, a.runs)] = (label, ckpt, r)
-    rows: dict = {}
+            if str(r) not in done.get("curves", {}):
+                jobs[task.remote(ckpt, r, budgets, threat, a.d, a.episodes, a.runs)] = (label, key, r)
     left = list(jobs)
+    print(f"{len(left)} restart(s) to run", flush=True)
     while left:
         ready, left = ray.wait(left, num_returns=1)
-        label, ckpt, r = jobs[ready[0]]
+        label, key, r = jobs[ready[0]]
         c = ray.get(ready[0])
-        rows.setdefault(label, {})[r] = c
+        runs.setdefault(label, {"key": key, "curves": {}})["curves"][str(r)] = c
+        path.write_text(json.dumps(res, indent=1))
         print(f"{label} restart {r} ({c['seconds'] / 60:.0f} min): test "
               + ", ".join(f"{b}: {m:.1f}" for b, m in zip(budgets, c["test"])), flush=True)
     for item in a.policies:
         label, _, ckpt = item.partition("=")
-        rs = [rows[label][r] for r in range(a.restarts)]
+        rs = [runs[label]["curves"][str(r)] for r in range(a.restarts)]
         chosen = [min(range(len(rs)), key=lambda r: rs[r]["select"][i]) for i in range(len(budgets))]
         res["policies"][label] = {
             "checkpoint": ckpt, "d": a.d, "threat": threat or "the policy's own",
             "command": " ".join(["python", *sys.argv]), "commit": commit + (" (dirty)" if dirty else ""),
             "restarts": [x["test"] for x in rs], "select": [x["select"] for x in rs], "chosen_restart": chosen,
-            "strongest": [rs[r]["test"][i] for i, r in enumerate(chosen)]}
+            "strongest": [rs[r]["test"][i] for i, r in enumerate(chosen)],
+            "minutes_per_restart": [round(x["seconds"] / 60, 1) for x in rs]}
     path.write_text(json.dumps(res, indent=1))
     _plot(res, out / "br_budget.png")
     print(f"wrote {path} and {out / 'br_budget.png'}")

@@ -19,7 +19,7 @@ from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_RL_MODULE
 from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, EPISODE_RETURN_MEAN, NUM_ENV_STEPS_SAMPLED_LIFETIME,
                                      NUM_EPISODES)
 
-from rma3c_ray.checkpoints import verify, write_manifest
+from rma3c_ray.checkpoints import verified_copy, write_manifest
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation.chi_star import POLICY_FILE, save_policy
 
@@ -168,17 +168,23 @@ class FamilyAlgorithm:
         write_manifest(p)  # last: a checkpoint without a valid manifest is never loaded
         return path
 
-    def restore_from_path(self, path, *args, **kwargs):
-        p = Path(path)
-        verify(p)  # before anything is unpickled
-        f = p / STATE_FILE
-        if not f.is_file():
-            raise UserError(f"{path} is not a {self.config.algo_name} checkpoint (no {STATE_FILE})")
-        state = json.loads(f.read_text())
-        if state["obs_dims"] != self.task_info["obs_dims"] or state["act_dim"] != self.task_info["act_dim"]:
-            raise UserError(f"checkpoint {path} is from task {state['task']!r} (observation sizes "
-                            f"{state['obs_dims']}), this run is on {self.config.task!r} ({self.task_info['obs_dims']})")
-        super().restore_from_path(path, *args, **kwargs)
+    def restore_from_path(self, path, *args, bind: dict | None = None, extras: tuple = (), **kwargs) -> dict:
+        """Restore from a verified private copy of ``path`` (``checkpoints.verified_copy``: nothing is read
+        from files that could change after the check). ``bind``: the run and iteration it must belong to.
+        Returns the JSON files named in ``extras`` (the driver's own, ``RunDir.save``'s ``extra``) from that
+        copy ({name: value}, the missing left out)."""
+        with verified_copy(path, bind) as p:
+            f = p / STATE_FILE
+            if not f.is_file():
+                raise UserError(f"{path} is not a {self.config.algo_name} checkpoint (no {STATE_FILE})")
+            state = json.loads(f.read_text())
+            if state["obs_dims"] != self.task_info["obs_dims"] or state["act_dim"] != self.task_info["act_dim"]:
+                raise UserError(f"checkpoint {path} is from task {state['task']!r} (observation sizes "
+                                f"{state['obs_dims']}), this run is on {self.config.task!r} "
+                                f"({self.task_info['obs_dims']})")
+            super().restore_from_path(str(p), *args, **kwargs)
+            self._restore_extra(p, state)
+            read = {n: json.loads((p / n).read_text()) for n in extras if (p / n).is_file()}
         self.counters.update(state["counters"])
-        self._restore_extra(p, state)
         self._sync_policy()
+        return read

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import difflib
 import inspect
+import math
 
 from ray.rllib.algorithms.algorithm_config import NotProvided
 
@@ -200,16 +201,16 @@ class TaskSettings:
     def validate_task_settings(self) -> None:
         if self.task not in TASKS:
             raise UserError(f"unknown task {self.task!r}; set task to one of {', '.join(TASKS)}")
+        if not (isinstance(self.episode_len, int) and not isinstance(self.episode_len, bool) and self.episode_len >= 1):
+            raise UserError(f"episode_len must be a positive integer (paper: 25), got {self.episode_len!r}")
         if isinstance(self.attacked_agents, tuple):  # RLlib's copy of a config may make a list a tuple
             self.attacked_agents = list(self.attacked_agents)
         check_threat_model(self.perturb_scope, self.d_units, self.attacked(), len(self.task_info()["agents"]))
         if self.d_units == "std":
             self.budget_scale()  # the reference std must exist for this task: fail here, not in a worker
-        if isinstance(self.d, bool):
+        if isinstance(self.d, bool) or not isinstance(self.d, (int, float)):  # "0.5" would stay text in the config
             raise UserError(f"budget d must be a number, got {self.d!r}")
         check_budget(self.d)
-        if not (isinstance(self.episode_len, int) and not isinstance(self.episode_len, bool) and self.episode_len >= 1):
-            raise UserError(f"episode_len must be a positive integer (paper: 25), got {self.episode_len}")
         self._validate_rllib_settings()
         if not isinstance(self.noise_in_rollouts, bool):
             raise UserError(f"noise_in_rollouts must be true or false, got {self.noise_in_rollouts!r}")
@@ -217,11 +218,15 @@ class TaskSettings:
         if self.has_adversary and spec.mode != "none":
             raise UserError(f"{self.algo_name} trains its own adversary; set train_perturb to 'none' "
                             f"(got {self.train_perturb!r})")
-        num = (int, float)
+        def finite(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
         noisy = spec.mode in ("noise", "noise+adversary")
-        if noisy and not (isinstance(self.noise_std, num) and isinstance(self.noise_low, num)
-                          and isinstance(self.noise_high, num) and self.noise_std > 0 and self.noise_low < self.noise_high):
-            raise UserError("noise needs noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1)")
+        if noisy and not (finite(self.noise_std) and finite(self.noise_low) and finite(self.noise_high)
+                          and self.noise_std > 0 and self.noise_low < self.noise_high):
+            raise UserError(f"noise needs finite noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1), got "
+                            f"noise_std {self.noise_std!r}, noise_low {self.noise_low!r}, "
+                            f"noise_high {self.noise_high!r}")
         if spec.uses_adversary and spec.random_seed is None:  # fail now, not in a worker: a missing or wrong chi*
             load_adversaries(spec.source, {"obs_dims": self.task_info()["obs_dims"]})
 
@@ -238,8 +243,8 @@ class TaskSettings:
             raise UserError(f"{self.algo_name} trains on one learner (its update rounds are not data-parallel); set "
                             f"num_learners to 0 (in the driver) or 1 (a remote learner actor), got {self.num_learners!r}")
         g = self.num_gpus_per_learner
-        if not (isinstance(g, (int, float)) and not isinstance(g, bool) and g >= 0):
-            raise UserError(f"num_gpus_per_learner must be a number >= 0, got {g!r}")
+        if not (isinstance(g, (int, float)) and not isinstance(g, bool) and 0 <= g < float("inf")):
+            raise UserError(f"num_gpus_per_learner must be a finite number >= 0, got {g!r}")
         if not isinstance(self.restart_failed_env_runners, bool):
             raise UserError(f"restart_failed_env_runners must be true or false, got {self.restart_failed_env_runners!r}")
 

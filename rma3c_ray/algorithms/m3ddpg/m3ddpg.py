@@ -33,8 +33,11 @@ class M3DDPGConfig(MADDPGConfig):
 
     def validate(self) -> None:
         super().validate()
-        if not (self.adv_eps >= 0 and self.adv_eps_s >= 0):
-            raise UserError(f"adv_eps and adv_eps_s must be >= 0 (M3DDPG: 1e-3, 1e-5), got {self.adv_eps}, {self.adv_eps_s}")
+        for name in ("adv_eps", "adv_eps_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < float("inf")):
+                raise UserError(f"{name} must be a finite number >= 0 (M3DDPG: adv_eps 1e-3, adv_eps_s 1e-5), "
+                                f"got {v!r}")
 
 
 class M3DDPG(MADDPG):

@@ -111,10 +111,12 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
 
         for name in ("actor_lr", "critic_lr"):
             v = getattr(self, name)
-            need(number(v) and v > 0, f"{name} must be > 0 (paper: 0.01), got {v!r}")
+            need(number(v) and 0 < v < float("inf"),
+                 f"{name} must be a finite number > 0 (paper: 0.01), got {v!r}")
         need(number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma!r}")
         need(number(self.tau) and 0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau!r}")
-        need(number(self.grad_clip) and self.grad_clip > 0, f"grad_clip must be > 0 (paper: 0.5), got {self.grad_clip!r}")
+        need(number(self.grad_clip) and 0 < self.grad_clip < float("inf"),
+             f"grad_clip must be a finite number > 0 (paper: 0.5), got {self.grad_clip!r}")
         need(isinstance(self.grad_clip_per, str) and self.grad_clip_per in CLIPPERS,
              f"grad_clip_per must be 'network' (each agent's network as a whole) or 'tensor' (each weight and "
              f"bias on its own, as the authors' code), got {self.grad_clip_per!r}")
@@ -127,8 +129,8 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
             # the learner runs in this process: check this machine now (remote learners check their own node)
             why = bf16_unsupported("cuda" if self.num_gpus_per_learner else "cpu")
             need(why is None, f"precision bf16 refused: {why}; use precision fp32")
-        need(number(self.logits_reg) and self.logits_reg >= 0,
-             f"logits_reg must be >= 0 (paper: 1e-3), got {self.logits_reg!r}")
+        need(number(self.logits_reg) and 0 <= self.logits_reg < float("inf"),
+             f"logits_reg must be a finite number >= 0 (paper: 1e-3), got {self.logits_reg!r}")
         b = self.train_batch_size_per_learner
         need(isinstance(b, int) and not isinstance(b, bool) and b >= 1, f"train_batch_size_per_learner must be a positive int (paper: 1024), got {b}")
         need(isinstance(self.buffer_size, int) and self.buffer_size >= b,
@@ -136,9 +138,10 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         need(isinstance(self.warmup_steps, int) and b <= self.warmup_steps <= self.buffer_size,
              f"warmup_steps ({self.warmup_steps}) must lie between the batch size ({b}) and buffer_size "
              f"({self.buffer_size}); paper: 1024*25")
-        need(isinstance(self.train_every, int) and self.train_every >= 1,
+        need(isinstance(self.train_every, int) and not isinstance(self.train_every, bool) and self.train_every >= 1,
              f"train_every must be a positive integer of env steps (paper: 100), got {self.train_every}")
-        need(isinstance(self.steps_per_iteration, int) and self.steps_per_iteration >= 1,
+        need(isinstance(self.steps_per_iteration, int) and not isinstance(self.steps_per_iteration, bool)
+             and self.steps_per_iteration >= 1,
              f"steps_per_iteration must be a positive integer, got {self.steps_per_iteration}")
         need(isinstance(self.hidden, (list, tuple)) and len(self.hidden) >= 1
              and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in self.hidden),

@@ -198,33 +198,42 @@ class MAPPOConfig(TaskSettings, PPOConfig):
              f"to 'paper' (got {self.reward_mode!r})")
         for name in ("actor_lr", "critic_lr"):
             v = getattr(self, name)
-            need(number(v) and v > 0, f"{name} must be > 0 (marlbenchmark MPE: 7e-4), got {v!r}")
-        need(number(self.opti_eps) and self.opti_eps > 0, f"opti_eps must be > 0 (marlbenchmark: 1e-5), got {self.opti_eps!r}")
+            need(number(v) and 0 < v < float("inf"),
+                 f"{name} must be a finite number > 0 (marlbenchmark MPE: 7e-4), got {v!r}")
+        need(number(self.opti_eps) and 0 < self.opti_eps < float("inf"),
+             f"opti_eps must be a finite number > 0 (marlbenchmark: 1e-5), got {self.opti_eps!r}")
         need(number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (marlbenchmark: 0.99), got {self.gamma!r}")
         need(number(self.lambda_) and 0.0 <= self.lambda_ <= 1.0,
              f"lambda_ (GAE lambda) must be in [0, 1] (marlbenchmark: 0.95), got {self.lambda_!r}")
         need(number(self.clip_param) and self.clip_param > 0, f"clip_param must be > 0 (marlbenchmark: 0.2), got {self.clip_param!r}")
         need(number(self.vf_clip_param) and self.vf_clip_param > 0,
              f"vf_clip_param (value clipping) must be > 0 (marlbenchmark: 0.2), got {self.vf_clip_param!r}")
-        need(isinstance(self.num_epochs, int) and self.num_epochs >= 1,
+        need(isinstance(self.num_epochs, int) and not isinstance(self.num_epochs, bool) and self.num_epochs >= 1,
              f"num_epochs must be a positive integer (marlbenchmark ppo_epoch: 10), got {self.num_epochs!r}")
-        need(isinstance(self.num_mini_batch, int) and self.num_mini_batch >= 1,
+        need(isinstance(self.num_mini_batch, int) and not isinstance(self.num_mini_batch, bool)
+             and self.num_mini_batch >= 1,
              f"num_mini_batch must be a positive integer (marlbenchmark MPE: 1), got {self.num_mini_batch!r}")
-        need(number(self.entropy_coeff) and self.entropy_coeff >= 0,
-             f"entropy_coeff must be >= 0 (marlbenchmark: 0.01), got {self.entropy_coeff!r}")
-        need(number(self.grad_clip) and self.grad_clip > 0,
-             f"grad_clip (max grad norm) must be > 0 (marlbenchmark: 10), got {self.grad_clip!r}")
-        need(number(self.vf_loss_coeff) and self.vf_loss_coeff > 0,
-             f"vf_loss_coeff must be > 0 (marlbenchmark value_loss_coef: 1), got {self.vf_loss_coeff!r}")
-        need(number(self.huber_delta) and self.huber_delta > 0, f"huber_delta must be > 0 (marlbenchmark: 10), got {self.huber_delta!r}")
+        need(number(self.entropy_coeff) and 0 <= self.entropy_coeff < float("inf"),
+             f"entropy_coeff must be a finite number >= 0 (marlbenchmark: 0.01), got {self.entropy_coeff!r}")
+        need(number(self.grad_clip) and 0 < self.grad_clip < float("inf"),
+             f"grad_clip (max grad norm) must be a finite number > 0 (marlbenchmark: 10), got {self.grad_clip!r}")
+        need(number(self.vf_loss_coeff) and 0 < self.vf_loss_coeff < float("inf"),
+             f"vf_loss_coeff must be a finite number > 0 (marlbenchmark value_loss_coef: 1), "
+             f"got {self.vf_loss_coeff!r}")
+        need(number(self.huber_delta) and 0 < self.huber_delta < float("inf"),
+             f"huber_delta must be a finite number > 0 (marlbenchmark: 10), got {self.huber_delta!r}")
         need(number(self.value_norm_beta) and 0 < self.value_norm_beta < 1,
              f"value_norm_beta must be in (0, 1) (marlbenchmark: 0.99999), got {self.value_norm_beta!r}")
-        need(isinstance(self.steps_per_iteration, int) and self.steps_per_iteration >= 1,
+        need(isinstance(self.steps_per_iteration, int) and not isinstance(self.steps_per_iteration, bool)
+             and self.steps_per_iteration >= 1,
              f"steps_per_iteration must be a positive integer of env steps (marlbenchmark: 128 x 25 = 3200), "
              f"got {self.steps_per_iteration!r}")
         hidden = self.hidden
-        need(isinstance(hidden, (list, tuple)) and len(hidden) >= 1 and all(isinstance(h, int) and h > 0 for h in hidden),
+        need(isinstance(hidden, (list, tuple)) and len(hidden) >= 1
+             and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden),
              f"hidden must be a list of positive layer sizes (paper: [64]), got {hidden!r}")
+        need(isinstance(self.use_valuenorm, bool), f"use_valuenorm must be true or false, got {self.use_valuenorm!r}")
+        need(isinstance(self.layer_norm, bool), f"layer_norm must be true or false, got {self.layer_norm!r}")
         need(self.use_kl_loss is False, "mappo has no KL penalty (marlbenchmark); set use_kl_loss to False")
         info = self.task_info()
         need(len(set(info["obs_dims"])) == 1 and len(set(info["act_dims"])) == 1,

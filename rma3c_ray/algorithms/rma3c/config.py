@@ -63,8 +63,11 @@ class RMA3CConfig(MADDPGConfig):
         def number(v):
             return isinstance(v, (int, float)) and not isinstance(v, bool)
 
-        if not (number(self.adversary_lr) and self.adversary_lr > 0):
-            raise UserError(f"adversary_lr must be > 0 (paper: 0.001), got {self.adversary_lr!r}")
+        if not (number(self.adversary_lr) and 0 < self.adversary_lr < float("inf")):
+            raise UserError(f"adversary_lr must be a finite number > 0 (paper: 0.001), got {self.adversary_lr!r}")
+        for name in ("simultaneous_gda", "train_actors"):
+            if not isinstance(getattr(self, name), bool):
+                raise UserError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.gda_steps, int) and not isinstance(self.gda_steps, bool) and self.gda_steps >= 1):
             raise UserError(f"gda_steps must be a positive integer (paper: 20), got {self.gda_steps!r}")
         if not (number(self.clean_anchor) and 0.0 <= self.clean_anchor <= 1.0):

@@ -158,9 +158,13 @@ def sweep_state(ctx: dict, client=None):
     return MlflowSweepState(client, ctx["experiment_id"], ctx["parent_run_id"])
 
 
+SCRATCH_ENV = "RMA3C_RAY_SCRATCH"  # a node's own scratch root (set where the node starts), over --scratch
+
+
 def scratch_dir(ctx: dict, key: str, node_id: str) -> Path:
-    """A job's node-local working directory (no shared FS), emptied before and removed after the job."""
-    return Path(ctx["scratch"]) / node_id[:12] / ctx["name"] / key
+    """A job's node-local working directory (no shared FS), emptied before and removed after the job: under the
+    node's ``$RMA3C_RAY_SCRATCH`` when its raylet has one, else the sweep's --scratch."""
+    return Path(os.environ.get(SCRATCH_ENV) or ctx["scratch"]) / node_id[:12] / ctx["name"] / key
 
 
 # ------------------------------------------------------------------------------------------ jobs (in Tune)
@@ -190,7 +194,7 @@ def _fetch_trial_dir(sd: MlflowSweepState, t: Trial, ctx: dict, node: str) -> tu
     run_dir = scratch_dir(ctx, t.key, node)
     shutil.rmtree(run_dir, ignore_errors=True)  # what a killed attempt on this node left: MLflow has the truth
     run = sd.run(t.key)
-    resumed = run is not None and download_run_dir(sd.client, run, RunDir(run_dir))
+    resumed = run is not None and download_run_dir(sd.client, run, RunDir(run_dir), bool(ctx.get("trust_store")))
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     return run_dir, resumed
 
@@ -389,20 +393,62 @@ class _Progress:
                 self.failed += 1
                 print(f"[{stage}] FAILED {self._name(trial)}: see {trial.local_path}", flush=True)
 
+            def on_trial_recover(self, iteration, trials, trial, **info):  # Tune retries it (max_failures=1)
+                print(f"[{stage}] RETRY {self._name(trial)} after a failure (its error: {trial.local_path})",
+                      flush=True)
+
         return Progress()
 
 
 def job_bundles(t: Trial, cpus: float, training: bool) -> list[dict]:
-    """What Tune reserves for one job, as placement-group bundles: the job's own process, and for a training
-    every env-runner and learner actor its algorithm config starts (RLlib's defaults: 1 CPU each). Reserving
-    only the first, a full cluster never fits the actors the jobs start, and waits forever."""
+    """What Tune reserves for one job, as placement-group bundles: the job's own process, and every env-runner
+    and learner actor it starts (RLlib's defaults: 1 CPU each): a training's algorithm, an evaluation's
+    best-response trainer (``br_settings`` over RMA3C's defaults; its restarts run one after another).
+    Reserving only the first, a full cluster never fits the actors the jobs start, and waits forever; an actor
+    beyond the reserved bundles fails ("placement group bundle index 1 is invalid")."""
     bundles = [{"CPU": cpus}]
     if training:
         cfg = build_config(t.algo, t.task, t.seed, "none", dict(t.settings))
-        per_learner = 1 if cfg.num_cpus_per_learner == "auto" else cfg.num_cpus_per_learner
-        bundles += [{"CPU": cfg.num_cpus_per_env_runner}] * cfg.num_env_runners
-        bundles += [{"CPU": per_learner}] * cfg.num_learners
+    elif "best-response" in t.eval_modes:
+        cfg = build_config("rma3c", t.task, t.seed, "none", dict(t.br_settings))
+    else:
+        return bundles
+    per_learner = 1 if cfg.num_cpus_per_learner == "auto" else cfg.num_cpus_per_learner
+    bundles += [{"CPU": cfg.num_cpus_per_env_runner}] * cfg.num_env_runners
+    bundles += [{"CPU": per_learner}] * cfg.num_learners
     return bundles
+
+
+def placement_problems(spec: SweepSpec, node_cpus: list[float]) -> list[str]:
+    """The jobs whose placement group no cluster with these nodes' CPUs can hold (Tune would wait for it
+    forever): more CPUs than the cluster has, or a bundle larger than its largest node (bundles may spread over
+    nodes; each one sits on one)."""
+    total, largest = sum(node_cpus), max(node_cpus, default=0.0)
+    out = []
+    for t in spec.trials:
+        for training in (True, False):
+            if not training and not t.eval_modes:
+                continue
+            b = [x["CPU"] for x in job_bundles(t, spec.cpus_per_trial, training)]
+            if sum(b) > total or max(b) > largest:
+                out.append(f"{'train' if training else 'eval'}:{t.key} needs {sum(b):g} CPUs ({len(b)} bundles, "
+                           f"the largest {max(b):g}) and the cluster has {total:g} (largest node {largest:g})")
+    return out
+
+
+def check_placement(spec: SweepSpec, node_cpus: list[float]) -> None:
+    """One-line UserError naming the first job that cannot be placed (and how many more)."""
+    bad = placement_problems(spec, node_cpus)
+    if bad:
+        more = f" (and {len(bad) - 1} more job(s))" if len(bad) > 1 else ""
+        raise UserError(f"cannot place {bad[0]}{more}: lower num_env_runners / num_learners in settings or "
+                        f"br_settings, or add CPUs")
+
+
+def alive_node_cpus() -> list[float]:
+    import ray
+
+    return [float(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n["Alive"]]
 
 
 JOBS = {"train": train_job, "eval": eval_job}
@@ -533,14 +579,17 @@ def sweep_source(path: str, out: str | None, resume: bool) -> tuple[SweepSpec, s
 def run_sweep(path: str, *, out: str | None = None, address: str | None = None, resume: bool = False,
               tracking_uri: str | None = None, num_cpus: int | None = None, quiet: bool = False,
               seeds: list[int] | None = None, groups: list[str] | None = None, no_shared_fs: bool | None = None,
-              scratch: str | None = None, chi_from: str | None = None, train_chi: bool = False) -> dict:
+              scratch: str | None = None, chi_from: str | None = None, train_chi: bool = False,
+              trust_store: bool = False) -> dict:
     """Run (or with ``resume`` continue) a sweep file. ``tracking_uri``: default sqlite:///mlflow.db; a resumed
     sweep stays in its own store (another one given is an error). ``seeds`` / ``groups``: run only the trials of
     these seeds and groups (a chunk of the sweep; a resume keeps the chunk it started with). ``no_shared_fs``:
     the jobs keep nothing under ``out`` (which only the driver's machine sees) but work in ``scratch`` on their
     node and pass everything through MLflow (``MlflowSweepState``); a resume keeps the mode. ``chi_from``: a
     directory of chi* copies (an earlier chunk's ``chi/``) for the chi* trials this chunk does not train;
-    ``train_chi``: the chunk trains those itself, for their adversaries only (``select_chunk``)."""
+    ``train_chi``: the chunk trains those itself, for their adversaries only (``select_chunk``).
+    ``trust_store``: without a shared filesystem, restore trials' run directories from the store without a
+    signing key (``runs.transport``: their checkpoints are pickles)."""
     spec, out = sweep_source(path, out, resume)
     sd = SweepDir(Path(out).resolve() / spec.name)
     sweep_file = sd.root / SWEEP_FILE
@@ -594,6 +643,11 @@ def run_sweep(path: str, *, out: str | None = None, address: str | None = None, 
     if no_shared_fs and not tracking_uri.startswith(("http://", "https://")):
         raise UserError(f"--no-shared-fs needs an MLflow tracking server (http://host:port) that every node reaches; "
                         f"{redact(tracking_uri)} is not one (its artifacts would stay on the node that wrote them)")
+    if no_shared_fs:
+        from rma3c_ray.runs.transport import check_snapshot_trust
+
+        check_snapshot_trust(trust_store, "sweep --no-shared-fs")  # before anything runs, not in each trial
+        transport["trust_store"] = bool(trust_store)
     export_secret(tracking_uri)  # the trials get the redacted URI and reveal it from their inherited environment
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "1")
@@ -605,6 +659,7 @@ def run_sweep(path: str, *, out: str | None = None, address: str | None = None, 
         # and re-summarises its runs, so it starts none (seconds, not the ~10-20 s of a local Ray start)
         if not (resume and not transport["no_shared_fs"] and _nothing_left(spec, sd)):
             init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
+            check_placement(spec, alive_node_cpus())  # a job the cluster cannot hold: refused, not waited for
         client = _mlflow_client(tracking_uri)
         ensure_writable(sd.root, "sweep directory")
         with held or lock_dir(sd.root, in_use):
@@ -765,12 +820,12 @@ def _clean_scratch(ctx: dict) -> None:
     import ray
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    def clean(path: str) -> None:
-        shutil.rmtree(path, ignore_errors=True)
+    def clean(node_id: str) -> None:  # on the node: its own scratch root
+        shutil.rmtree(scratch_dir(ctx, "", node_id), ignore_errors=True)
 
     task = ray.remote(num_cpus=0)(clean)
     refs = [task.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False)).remote(
-        str(Path(ctx["scratch"]) / n["NodeID"][:12] / ctx["name"])) for n in ray.nodes() if n["Alive"]]
+        n["NodeID"]) for n in ray.nodes() if n["Alive"]]
     ray.get(refs, timeout=300)
 
 
@@ -859,6 +914,10 @@ def add_sweep_parser(sub) -> None:
                    help="the nodes share no filesystem: jobs work in node-local --scratch and pass checkpoints, "
                         "policies and results through the MLflow server (needs an http tracking URI with an "
                         "artifact store; cluster/README.md); a --resume keeps the mode")
+    p.add_argument("--trust-store", action="store_true",
+                   help="--no-shared-fs: restore trials' run directories from the MLflow store without a checkpoint "
+                        "signing key ($RMA3C_RAY_CHECKPOINT_KEY on every node): their checkpoints are pickles, so "
+                        "whoever can write to the store could run code on the nodes")
     p.add_argument("--scratch", default=None,
                    help=f"--no-shared-fs: each node's working directory (default {DEFAULT_SCRATCH})")
     p.add_argument("--chi-from", metavar="DIR", default=None,
@@ -886,11 +945,18 @@ def _cmd_sweep(a) -> int:
         for what, why in spec.skipped:
             print(f"skipped {what}: {why}")
         print(f"{len(spec.trials)} trainings")
+        # what the jobs' placement groups need against the cluster named (--address) or this machine's CPUs
+        if a.address:
+            init_ray(a.address, None)
+            nodes = alive_node_cpus()
+        else:
+            nodes = [float(a.num_cpus or os.cpu_count() or 1)]
+        check_placement(spec, nodes)
         return 0
     summary = run_sweep(a.file, out=a.out, address=a.address, resume=a.resume, tracking_uri=a.tracking_uri,
                         num_cpus=a.num_cpus, quiet=a.quiet, seeds=a.seeds, groups=a.groups,
                         no_shared_fs=a.no_shared_fs, scratch=a.scratch, chi_from=a.chi_from,
-                        train_chi=a.train_chi)
+                        train_chi=a.train_chi, trust_store=a.trust_store)
     print_result(summary)
     if summary["status"] != "FINISHED":
         print(f"rma3c-ray: error: sweep unfinished: {summary['trainings_failed']} training(s), "
