@@ -32,7 +32,6 @@ sets), so the thresholds are set against that spread, not against the exact valu
 
 from __future__ import annotations
 
-import json
 
 import pytest
 

@@ -175,8 +175,8 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
     assert f"(1x4 source=models:/chi-cn/1; this one: 1x4 source={res['run_id']})" in ev.stderr, ev.stderr
 
 
-def _store_with_model(tmp_path: Path, store: str, scale: float) -> str:
-    """A sqlite store at ``tmp_path/store.db`` whose registered model ``secpol`` version 1 is the committed clean
+def _store_with_model(tmp_path: Path, store: str, scale: float, uri: str | None = None) -> str:
+    """A store (``uri``; default sqlite at ``tmp_path/store.db``) whose registered model ``secpol`` version 1 is the committed clean
     MADDPG policy with its actors' first weights times ``scale`` (other stores: other content, same name)."""
     import mlflow
 
@@ -187,7 +187,7 @@ def _store_with_model(tmp_path: Path, store: str, scale: float) -> str:
     ckpt = tmp_path / f"{store}_ckpt"
     ckpt.mkdir()
     torch.save(blob, ckpt / "policy.pt")
-    uri = f"sqlite:///{tmp_path / f'{store}.db'}"
+    uri = uri or f"sqlite:///{tmp_path / f'{store}.db'}"
     mlflow.set_tracking_uri(uri)
     with mlflow.start_run() as run:
         log_models(ckpt)
@@ -195,22 +195,25 @@ def _store_with_model(tmp_path: Path, store: str, scale: float) -> str:
     return uri
 
 
-def test_the_model_cache_is_per_store_and_safe_across_processes(tmp_path, monkeypatch):
-    """models:/secpol/1 of two stores are two models: each store's fetch gets its own bytes (before: the second
-    store silently got the first's cached copy). Three processes fetching one model into an empty cache at once
-    all get it, every round (before: the cache deleted the entry and swapped in a new one with no lock, and a
-    reader between the two failed with FileNotFoundError)."""
+def test_the_model_cache_is_per_store_and_safe_across_processes(tmp_path, monkeypatch, pg_database):
+    """models:/secpol/1 of two stores (sqlite and a real PostgreSQL) are two models: each store's fetch gets its
+    own bytes (before: the second store silently got the first's cached copy). Three processes fetching one
+    model into an empty cache at once all get it, and one of them downloads it, every round (before: the cache
+    deleted the entry and swapped in a new one with no lock, and a reader between the two failed with
+    FileNotFoundError)."""
     from rma3c_ray.checkpoints import sha256_file
     from rma3c_ray.runs.models import fetch_policy
 
     monkeypatch.setenv("RMA3C_RAY_CACHE", str(tmp_path / "cache"))
-    a, b = _store_with_model(tmp_path, "a", 1.0), _store_with_model(tmp_path, "b", 2.0)
+    a, b = _store_with_model(tmp_path, "a", 1.0), _store_with_model(tmp_path, "b", 2.0, uri=pg_database)
     fa, fb = fetch_policy("models:/secpol/1", a), fetch_policy("models:/secpol/1", b)
     assert fa != fb and sha256_file(fa) != sha256_file(fb)
     assert torch.load(fb, weights_only=True)["state_dict"]["nets.actors.weights.0"].abs().sum() > \
         torch.load(fa, weights_only=True)["state_dict"]["nets.actors.weights.0"].abs().sum()
     assert fetch_policy("models:/secpol/1", a) == fa  # a hit: the same entry
-    code = "import sys; from rma3c_ray.runs.models import fetch_policy; print(fetch_policy('models:/secpol/1', sys.argv[1]))"
+    code = ("import logging, sys; logging.basicConfig(level=logging.WARNING); "
+            "logging.getLogger('rma3c_ray.runs.models').setLevel(logging.INFO); "
+            "from rma3c_ray.runs.models import fetch_policy; print(fetch_policy('models:/secpol/1', sys.argv[1]))")
     for rnd in range(3):
         env = {**__import__("os").environ, "RMA3C_RAY_CACHE": str(tmp_path / f"cache{rnd}")}
         procs = [subprocess.Popen([sys.executable, "-c", code, a], env=env, stdout=subprocess.PIPE,
@@ -219,3 +222,4 @@ def test_the_model_cache_is_per_store_and_safe_across_processes(tmp_path, monkey
         assert all(rc == 0 for _, rc in outs), [e[-800:] for (_, e), _ in outs]
         paths = {o.strip().splitlines()[-1] for (o, _), _ in outs}
         assert len(paths) == 1 and sha256_file(paths.pop()) == sha256_file(fa)
+        assert sum(e.count("fetched models:/secpol/1 into the cache entry") for (_, e), _ in outs) == 1, rnd

@@ -366,20 +366,20 @@ def test_artifacts_logged_to_parent(store, report):
 
 
 def test_budget_study_gets_d_column_and_plot(tmp_path):
-    from rma3c_ray.orchestration.report import tables
-    from rma3c_ray.orchestration.report.data import Trial
+    from rma3c_ray.orchestration.report import cells, tables
+    from rma3c_ray.orchestration.report.data import TrialResult
     from rma3c_ray.orchestration.report.plots import budget_plots
 
     trials = []
     for d in (0.1, 0.25, 0.5):
         for algo, mode in (("rma3c", "none"), ("maddpg", "noise")):
             for seed in (0, 1):
-                trials.append(Trial(key=f"{algo}{d}{seed}", run_id="r", group="budget", algo=algo, task="cn",
+                trials.append(TrialResult(key=f"{algo}{d}{seed}", run_id="r", group="budget", algo=algo, task="cn",
                                     seed=seed, train_mode=mode, d=d, metrics={
                                         "train/return_last1000": -400 - 100 * d - seed,
                                         "test/chistar/mean": -450 - 200 * d - seed,
                                         "test/chistar/std_episodes": 10.0}))
-    grid = tables.Grid.build(trials)
+    grid = cells.Grid.build(trials)
     t = next(t for t in tables.build_tables(grid) if t.name == "table3_test_chistar")
     assert t.show_d and [r[0][2] for r in t.rows] == [0.1, 0.25, 0.5]
     assert "| task | d | RMA3C | MADDPG w/ N |" in tables.table_md(t, grid)
@@ -477,8 +477,8 @@ def test_every_plot_draws_the_random_reference(tmp_path):
     it (and absent without, so the check sees the line, not the axes)."""
     from matplotlib.image import imread
 
-    from rma3c_ray.orchestration.report import plots, tables
-    from rma3c_ray.orchestration.report.data import Trial
+    from rma3c_ray.orchestration.report import cells, plots
+    from rma3c_ray.orchestration.report.data import TrialResult
 
     trials = []
     for d in (0.25, 1.0):
@@ -489,9 +489,9 @@ def test_every_plot_draws_the_random_reference(tmp_path):
                 for k, base in (("none", -560), ("noise", -600), ("chistar", -650), ("best_response", -900)):
                     m[f"test/{k}/mean"] = base - 7 * seed - 30 * d
                     m[f"test/{k}/std_episodes"] = 120.0
-                trials.append(Trial(key=f"{algo}{d}{seed}", run_id="r", group="g", algo=algo, task="cn", seed=seed,
+                trials.append(TrialResult(key=f"{algo}{d}{seed}", run_id="r", group="g", algo=algo, task="cn", seed=seed,
                                     train_mode=mode, d=d, metrics=m, curve=(x, -700 + 0.03 * x - seed)))
-    grid = tables.Grid.build(trials)
+    grid = cells.Grid.build(trials)
     kinds = (plots.training_curves, plots.robustness_bars, plots.budget_plots, plots.robustness_frontier)
     for fn in kinds:
         with_ref = fn(grid, tmp_path / "with", random={"cn": -690.0}) if (tmp_path / "with").mkdir() is None else []
@@ -508,13 +508,13 @@ def test_every_plot_draws_the_random_reference(tmp_path):
 
 def test_vs_random_margins_by_hand():
     """margin = mean - random mean; SE = sqrt((s/sqrt(n))^2 + (sigma/sqrt(N))^2); clearly above: margin > 2 SE."""
-    from rma3c_ray.orchestration.report import tables
-    from rma3c_ray.orchestration.report.data import Trial
+    from rma3c_ray.orchestration.report import cells, tables
+    from rma3c_ray.orchestration.report.data import TrialResult
 
     vals = {"maddpg": [-580.0, -600.0, -590.0], "rma3c": [-680.0, -700.0, -660.0]}
-    trials = [Trial(key=f"{a}{s}", run_id="r", group="g", algo=a, task="cn", seed=s, train_mode="none", d=0.25,
+    trials = [TrialResult(key=f"{a}{s}", run_id="r", group="g", algo=a, task="cn", seed=s, train_mode="none", d=0.25,
                     metrics={"test/none/mean": v}) for a, vs in vals.items() for s, v in enumerate(vs)]
-    rows = tables.vs_random_rows(tables.Grid.build(trials), {"cn": {"mean": -690.0, "std": 150.0, "episodes": 900}})
+    rows = tables.vs_random_rows(cells.Grid.build(trials), {"cn": {"mean": -690.0, "std": 150.0, "episodes": 900}})
     by = {r["method"]: r for r in rows}
     assert set(by) == {"MADDPG", "RMA3C"} and {r["evaluation"] for r in rows} == {"none"}
     # MADDPG: mean -590, std 10 (ddof 1) -> SE 10/sqrt(3); random SE 150/30 = 5

@@ -13,7 +13,7 @@ from types import SimpleNamespace
 import pytest
 
 from rma3c_ray.orchestration.report import stats
-from rma3c_ray.orchestration.report.data import Trial
+from rma3c_ray.orchestration.report.data import TrialResult
 
 # ---------------------------------------------------------------------------------------------- t and Welch
 
@@ -138,7 +138,7 @@ def test_margin_outside_the_segment_says_what_it_compares_with():
 
 
 def _trial(group, algo, seed, metrics, **kw):
-    return Trial(key=f"{group}.{algo}.{seed}.{kw.get('perturb_scope', 'all')}", run_id=f"r{seed}", group=group,
+    return TrialResult(key=f"{group}.{algo}.{seed}.{kw.get('perturb_scope', 'all')}", run_id=f"r{seed}", group=group,
                  algo=algo, task="cn", seed=seed, train_mode="none", d=1.0, metrics=metrics, **kw)
 
 
@@ -147,7 +147,7 @@ def _suite(clean, worst):
 
 
 def test_worst_case_is_the_minimum_over_a_data_driven_suite():
-    from rma3c_ray.orchestration.report import tables
+    from rma3c_ray.orchestration.report import cells, robustness
 
     m = {"test/none/mean": -500.0, "test/mad/mean": -600.0, "test/critic/mean": -650.0,
          "test/random_vertex/mean": -560.0, "test/best_response/mean": -700.0,
@@ -156,69 +156,69 @@ def test_worst_case_is_the_minimum_over_a_data_driven_suite():
     t = _trial("g", "maddpg", 0, m)
     assert t.test_tags() == ["none", "random_vertex", "mad", "critic", "best_response", "zz_new"]
     assert t.worst() == (-720.0, ["random_vertex", "mad", "critic", "best_response", "zz_new"])
-    grid = tables.Grid.build([t, _trial("g", "maddpg", 1, dict(m, **{"test/zz_new/mean": -500.0}))])
+    grid = cells.Grid.build([t, _trial("g", "maddpg", 1, dict(m, **{"test/zz_new/mean": -500.0}))])
     assert grid.evaluations == ["train", "none", "random_vertex", "mad", "critic", "best_response", "zz_new", "worst"]
     cell = grid.get(grid.rows[0], "MADDPG", "worst")
     assert cell.values == [-720.0, -700.0] and cell.mean == -710.0
-    md = tables.robustness_md(grid)
+    md = robustness.robustness_md(grid)
     assert "| clean | random vertex | MAD (PGD on KL) | critic PGD | best response | zz new | worst case |" in md
     assert "r0" not in md and "minimum over random vertex, MAD (PGD on KL), critic PGD, best response, zz new" in md
 
 
 def test_threat_models_never_share_a_row():
-    from rma3c_ray.orchestration.report import tables
+    from rma3c_ray.orchestration.report import cells, robustness, tables
 
     trials = [_trial("g", "maddpg", s, _suite(-500.0 - s, -900.0 - s), perturb_scope=scope, d_units=units)
               for s in range(2) for scope, units in (("all", "abs"), ("informative", "std"))]
-    grid = tables.Grid.build(trials)
+    grid = cells.Grid.build(trials)
     assert [rk[3:] for rk in grid.rows] == [("all", "abs"), ("informative", "std")] and grid.show_threat
     assert all(c.n == 2 for c in grid.cells.values())
     t = next(t for t in tables.build_tables(grid) if t.name == "table4_test_clean")
     md = tables.table_md(t, grid)
     assert "| task | threat (scope/units) | MADDPG |" in md and "| CN | informative/std |" in md
-    assert "| g | CN | 1 | all/abs | MADDPG |" in tables.robustness_md(grid)
+    assert "| g | CN | 1 | all/abs | MADDPG |" in robustness.robustness_md(grid)
     rows = tables.results_csv(grid).splitlines()
     assert rows[0].endswith(",perturb_scope,d_units") and sum(r.endswith(",informative,std") for r in rows) == 4
     # one threat model: said once, in the caption
-    one = tables.Grid.build([x for x in trials if x.perturb_scope == "all"])
+    one = cells.Grid.build([x for x in trials if x.perturb_scope == "all"])
     t1 = next(t for t in tables.build_tables(one) if t.name == "table4_test_clean")
     assert "threat model: perturb\\_scope all, d\\_units abs" in tables.table_md(t1, one)
 
 
 def _mixture_grid():
     """MADDPG in group 'paper', a variant's RMA3C in its own group (the robust sweep's layout)."""
-    from rma3c_ray.orchestration.report import tables
+    from rma3c_ray.orchestration.report import cells
 
     trials = [_trial("paper", "maddpg", s, _suite(c, w)) for s, (c, w) in enumerate(zip(P_CLEAN, P_WORST))]
     trials += [_trial("variant", "rma3c", s, _suite(c, w)) for s, (c, w) in
                enumerate(zip([-600.0, -620.0, -610.0], [-800.0, -780.0, -790.0]))]
-    return tables.Grid.build(trials)
+    return cells.Grid.build(trials)
 
 
 def test_robustness_table_margin_column_by_hand():
-    from rma3c_ray.orchestration.report import tables
+    from rma3c_ray.orchestration.report import comparison, robustness
 
     grid = _mixture_grid()
     still = {"cn": {"mean": S, "std": S_SE * math.sqrt(2000), "episodes": 2000}}
-    ms = tables.margins(grid, still)
+    ms = robustness.margins(grid, still)
     variant = ms[(("variant", "cn", 1.0, "all", "abs"), "RMA3C")]
     assert variant["reference"] == "paper" and variant["margin"] == pytest.approx(152.0)
     ref = stats.mixture_margin([-600.0, -620.0, -610.0], [-800.0, -780.0, -790.0], P_CLEAN, P_WORST, S, S_SE, 1999)
     assert variant["ci"] == pytest.approx(ref["ci"])
     assert ms[(("paper", "cn", 1.0, "all", "abs"), "MADDPG")]["why"] == "P of the mixture"
-    md = tables.robustness_md(grid, still)
+    md = robustness.robustness_md(grid, still)
     assert "margin over the mixture [95% CI]" in md
     lo, hi = ref["ci"]
     assert f"| +152.00 [{lo:.2f}, {hi:.2f}] (df {ref['df']:.1f}; **above 0**) |" in md
-    head, *rows = tables.robustness_csv(grid, still).splitlines()
+    head, *rows = robustness.robustness_csv(grid, still).splitlines()
     assert "margin,margin_ci95_low,margin_ci95_high,margin_df,margin_case" in head
     # the variant's RMA3C is compared with MADDPG of the other group, named in brackets
-    s = [r for r in tables.build_stats(grid) if r["evaluation"] == "worst"]
+    s = [r for r in comparison.build_stats(grid) if r["evaluation"] == "worst"]
     assert [(r["group"], r["baseline"], r["baseline_group"]) for r in s] == [("variant", "MADDPG", "paper")]
     w = stats.welch_interval([-800.0, -780.0, -790.0], P_WORST)
     assert s[0]["diff_ci95"] == pytest.approx(w["ci"]) and s[0]["permutation_p"] == pytest.approx(
         stats.permutation_test([-800.0, -780.0, -790.0], P_WORST)["p"])
-    assert "| variant | CN | worst case | MADDPG [paper] |" in tables.stats_md(s, grid)
+    assert "| variant | CN | worst case | MADDPG [paper] |" in comparison.stats_md(s, grid)
 
 
 def test_frontier_draws_the_mixture_segment_and_the_references(tmp_path, monkeypatch):

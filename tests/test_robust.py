@@ -326,8 +326,8 @@ def test_sweep_random_chi_train_mode_needs_no_rma3c_run():
 
 
 def test_robustness_table_and_frontier_plot_with_the_random_reference(tmp_path):
-    from rma3c_ray.orchestration.report import tables
-    from rma3c_ray.orchestration.report.data import Trial
+    from rma3c_ray.orchestration.report import cells, robustness
+    from rma3c_ray.orchestration.report.data import TrialResult
     from rma3c_ray.orchestration.report.plots import robustness_frontier
 
     trials = []
@@ -338,14 +338,14 @@ def test_robustness_table_and_frontier_plot_with_the_random_reference(tmp_path):
                  "test/none/std_episodes": 5.0, "test/best_response/std_episodes": 5.0}
             if algo == "rma3c":
                 m["test/own/mean"] = clean + 10
-            trials.append(Trial(key=f"{group}{algo}{seed}", run_id="r", group=group, algo=algo, task="cn",
+            trials.append(TrialResult(key=f"{group}{algo}{seed}", run_id="r", group=group, algo=algo, task="cn",
                                 seed=seed, train_mode="none", d=1.0, metrics=m))
-    grid = tables.Grid.build(trials)
-    md = tables.robustness_md(grid)
+    grid = cells.Grid.build(trials)
+    md = robustness.robustness_md(grid)
     assert "| group | task | d | method | clean | own adversary | best response |" in md
     assert md.count("\n| variant | CN | 1 | RMA3C |") == 1
     assert "-521.00 ± 1.00" in md  # the variant's clean mean over 3 seeds (-520, -521, -522), std 1
-    csv_text = tables.robustness_csv(grid)
+    csv_text = robustness.robustness_csv(grid)
     assert csv_text.splitlines()[0].startswith("group,task,d,method,none mean,none std_seeds,none n")
     files = robustness_frontier(grid, tmp_path, random={"cn": -684.0})
     assert [f.name for f in files] == ["frontier_cn.png"] and files[0].stat().st_size > 5000

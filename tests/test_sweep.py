@@ -523,7 +523,7 @@ def test_env_runner_actors_are_inside_each_jobs_reservation(tmp_path):
     """Each training with num_env_runners: 1 starts an env-runner actor (1 CPU) besides its own process. Tune
     used to reserve the process only: on 2 CPUs two trainings started, their env runners found no CPU, and the
     sweep waited forever. Now a training's placement group holds both: one at a time, and it finishes."""
-    from rma3c_ray.orchestration.sweep.run import job_bundles
+    from rma3c_ray.orchestration.sweep.jobs import job_bundles
 
     settings = {k: v for k, v in TINY.items() if k != "gda_steps"} | {"num_env_runners": 1}
     f = _write_sweep(tmp_path, name="pg", algorithms=["maddpg"], seeds=2, train_modes=["none"], episodes=16,
@@ -707,7 +707,7 @@ def test_every_job_reserves_the_actors_it_starts_and_check_refuses_what_cannot_b
     after ``--check`` passed. The job now reserves it, and --check (as a run) refuses a job the cluster cannot
     hold instead of letting Tune wait for it."""
     from rma3c_ray.cli import main
-    from rma3c_ray.orchestration.sweep.run import job_bundles
+    from rma3c_ray.orchestration.sweep.jobs import job_bundles
 
     br = {k: TINY[k] for k in ("warmup_steps", "buffer_size", "train_batch_size_per_learner", "steps_per_iteration")}
     f = _write_sweep(tmp_path, name="pg", algorithms=["rma3c"], train_modes=["none"], seeds=1,

@@ -23,7 +23,8 @@ from pathlib import Path
 import pytest
 
 from rma3c_ray.errors import UserError
-from rma3c_ray.orchestration.ui import first_error_line, free_port, is_loopback, mlflow_runs_url, start_ui, stop_ui
+from rma3c_ray.orchestration.ui import mlflow_runs_url, start_ui, stop_ui
+from rma3c_ray.orchestration.ui_checks import first_error_line, free_port, is_loopback
 from tests.browser import BrowserError, find_chromium, is_loopback_only, listen_addresses, render, visible_text
 
 REPO = Path(__file__).resolve().parent.parent

@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 
 from rma3c_ray.orchestration.report import build_report, resolve_sweep
-from rma3c_ray.orchestration.sweep.run import SWEEP_FILE, run_sweep
+from rma3c_ray.orchestration.sweep.run import run_sweep
+from rma3c_ray.orchestration.sweep.state import SWEEP_FILE
 from rma3c_ray.orchestration.sweep.spec import load_spec
 
 DEMO_SPEC = Path(__file__).parent / "sweep" / "demo.yaml"

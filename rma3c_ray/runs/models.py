@@ -12,6 +12,7 @@ the model, checked when the model loads and when a ``models:/`` source is fetche
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 import shutil
@@ -25,6 +26,8 @@ from rma3c_ray.algorithms import get_algorithm
 from rma3c_ray.checkpoints import sha256_file
 from rma3c_ray.errors import UserError, redact
 from rma3c_ray.perturbation.chi_star import POLICY_FILE, load_policy
+
+log = logging.getLogger(__name__)
 
 MODEL_CODE = Path(__file__).with_name("model_code.py")
 MODELS = ("policy", "adversary")  # the logged models' names in a run
@@ -182,6 +185,7 @@ def fetch_policy(uri: str, tracking_uri: str) -> str:
                     if root.exists():  # an entry without its MLmodel: left by a fetch from before entries had locks
                         shutil.rmtree(root)
                     os.rename(tmp, root)
+                    log.info("fetched %s into the cache entry %s", uri, root)
                 except Exception as e:  # noqa: BLE001 - unknown model, unreachable store
                     shutil.rmtree(tmp, ignore_errors=True)
                     raise UserError(f"cannot fetch {uri}: {str(e).strip().splitlines()[0][:200]}") from None

@@ -11,8 +11,8 @@ from pathlib import Path
 
 from rma3c_ray.envs.rollout import idle_returns, random_returns
 from rma3c_ray.errors import UserError
-from rma3c_ray.orchestration.report import plots, tables
-from rma3c_ray.orchestration.report.data import (RECORDS_FILE, UNKNOWN, _one_line, merge_records, open_client,
+from rma3c_ray.orchestration.report import cells, comparison, formatting, plots, robustness, tables
+from rma3c_ray.orchestration.report.data import (RECORDS_FILE, UNKNOWN, merge_records, one_line, open_client,
                                                  read_curves, read_trials, trial_records, version_warning)
 from rma3c_ray.orchestration.report.stats import BOOTSTRAP_SEED, CONFIDENCE, EXACT_SPLITS, N_RESAMPLES
 from rma3c_ray.runs.rundir import ensure_writable
@@ -63,7 +63,7 @@ def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = No
         for p in result["files"]:
             client.log_artifact(parent_id, p, ARTIFACT_PATH)
     except Exception as e:  # noqa: BLE001
-        raise UserError(f"report written to {out} but not logged to MLflow run {parent_id}: {_one_line(e)}") from None
+        raise UserError(f"report written to {out} but not logged to MLflow run {parent_id}: {one_line(e)}") from None
     log(f"logged {len(result['files'])} files to MLflow run {parent_id} under {ARTIFACT_PATH}/")
     return result
 
@@ -95,13 +95,13 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     random = reference_returns(sweep)
     still = reference_returns(sweep, idle_returns, episodes=STILL_EPISODES)
     random_task, still_task = _by_task(random), _by_task(still)
-    grid = tables.Grid.build(trials)
+    grid = cells.Grid.build(trials)
     files: list[Path] = []
     table_list, table_info = _write_tables(grid, out, files, log)
-    robust_md = tables.robustness_md(grid, still_task)
+    robust_md = robustness.robustness_md(grid, still_task)
     if robust_md:
-        for ext, text in (("md", robust_md), ("csv", tables.robustness_csv(grid, still_task))):
-            _write(out / f"{tables.ROBUSTNESS_NAME}.{ext}", text, files, log)
+        for ext, text in (("md", robust_md), ("csv", robustness.robustness_csv(grid, still_task))):
+            _write(out / f"{robustness.ROBUSTNESS_NAME}.{ext}", text, files, log)
     stat_rows, stat_files = _write_stats(grid, out, files, log)
     if grid.cells:
         _write(out / "results.csv", tables.results_csv(grid), files, log)
@@ -119,7 +119,7 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     summary["vs_random"] = vs_random
     summary["margins_over_mixture"] = [
         dict(r, group=rk[0], task=rk[1], d=rk[2], perturb_scope=rk[3], d_units=rk[4], method=m)
-        for (rk, m), r in tables.margins(grid, still_task).items()]
+        for (rk, m), r in robustness.margins(grid, still_task).items()]
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out, robust_md)
     report_md += (_reference_md(random, "a uniformly random policy")
                   + ("\n" + tables.vs_random_md(vs_random) if vs_random else "")
@@ -151,11 +151,11 @@ def _write_tables(grid, out: Path, files: list, log) -> tuple[list, dict]:
 
 def _write_stats(grid, out: Path, files: list, log) -> tuple[list, list]:
     """RMA3C against each baseline (when the grid has both), as Markdown, CSV and LaTeX."""
-    stat_rows = tables.build_stats(grid)
+    stat_rows = comparison.build_stats(grid)
     stat_files = []
     if stat_rows:
-        for ext, text in (("md", tables.stats_md(stat_rows, grid)), ("csv", tables.stats_csv(stat_rows)),
-                          ("tex", tables.stats_tex(stat_rows, grid))):
+        for ext, text in (("md", comparison.stats_md(stat_rows, grid)), ("csv", comparison.stats_csv(stat_rows)),
+                          ("tex", comparison.stats_tex(stat_rows, grid))):
             p = out / f"stats.{ext}"
             _write(p, text, files, log)
             stat_files.append(p)
@@ -200,9 +200,9 @@ def _summary(sweep: dict, uri: str, data: dict, grid, trials, stat_rows: list, t
             "improvement_pct": "(R_RMA3C - R_baseline) / |R_baseline| * 100",
             "p_improvement": f"P(X_RMA3C > X_baseline) over all seed pairs, ties 1/2; percentile bootstrap CI "
                              f"resampling both sides ({N_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}; descriptive)",
-            "margin_over_mixture": tables.MARGIN_LEGEND,
+            "margin_over_mixture": robustness.MARGIN_LEGEND,
             "training_curve_band": "Student-t 95% interval of the mean over seeds on a common episode grid",
-            "small_n": tables.SMALL_N_NOTE,
+            "small_n": comparison.SMALL_N_NOTE,
         },
         "methods": grid.methods,
         "cells": [dict(c.as_dict(), group=rk[0], task=rk[1], d=rk[2]) for (rk, _, _), c in grid.cells.items()],
@@ -323,21 +323,21 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
     if collapsed:
         rma3c = sum(1 for t in data["trials"] if t.algo == "rma3c")
         L.append(f"- RMA3C trials whose adversary collapsed to a constant +-d shift during training: "
-                 f"**{len(collapsed)} of {rma3c}** ({', '.join(tables._md_escape(t.key) for t in collapsed[:10])}"
+                 f"**{len(collapsed)} of {rma3c}** ({', '.join(formatting.md_escape(t.key) for t in collapsed[:10])}"
                  f"{', ...' if len(collapsed) > 10 else ''}). Their training return is measured under a shift the "
                  f"actor can undo, not under a working adversary: read their test rows (clean, N, chi*, "
                  f"best response) instead")
     if data["missing"]:
         L += ["", "| trial | status |", "|---|---|"]
         for m in data["missing"][:MAX_MISSING_LISTED]:
-            L.append(f"| {tables._md_escape(m['key'])} | {m['status']} |")
+            L.append(f"| {formatting.md_escape(m['key'])} | {m['status']} |")
         if len(data["missing"]) > MAX_MISSING_LISTED:
             L.append(f"| ... {len(data['missing']) - MAX_MISSING_LISTED} more (see summary.json) | |")
     if data["missing_tests"]:
         L += ["", f"- test evaluations missing for used trials (those cells have a smaller n): "
                   f"**{c['tests_missing']}**", "", "| trial | test mode |", "|---|---|"]
         for m in data["missing_tests"][:MAX_MISSING_LISTED]:
-            L.append(f"| {tables._md_escape(m['key'])} | {m['mode']} |")
+            L.append(f"| {formatting.md_escape(m['key'])} | {m['mode']} |")
         if len(data["missing_tests"]) > MAX_MISSING_LISTED:
             L.append(f"| ... {len(data['missing_tests']) - MAX_MISSING_LISTED} more (see summary.json) | |")
     L += ["", "## Statistics conventions", "",
@@ -356,7 +356,7 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
           "mixture: see the robustness table",
           "- threat model: every row is one (d, perturb_scope, d_units); runs from before those settings are "
           "`all`/`abs` (the paper's)",
-          f"- {tables.SMALL_N_NOTE}",
+          f"- {comparison.SMALL_N_NOTE}",
           "- empty cells (`-`): that evaluation was not run or no trial of that method finished", ""]
     if not grid.cells:
         L += ["No finished trial run has results yet.", ""]
@@ -367,9 +367,9 @@ def _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_f
             L += [f"Files: [{t.name}.csv]({t.name}.csv), [{t.name}.tex]({t.name}.tex), "
                   f"all cells with CIs in [results.csv](results.csv)", ""]
     if robust_md:
-        L += [robust_md, f"Files: [{tables.ROBUSTNESS_NAME}.csv]({tables.ROBUSTNESS_NAME}.csv)", ""]
+        L += [robust_md, f"Files: [{robustness.ROBUSTNESS_NAME}.csv]({robustness.ROBUSTNESS_NAME}.csv)", ""]
     if stat_rows:
-        L += [tables.stats_md(stat_rows, grid).replace("### ", "## ", 1),
+        L += [comparison.stats_md(stat_rows, grid).replace("### ", "## ", 1),
               "Files: " + ", ".join(f"[{p.name}]({p.name})" for p in stat_files), ""]
     if plot_files:
         L += ["## Plots", ""]

@@ -53,7 +53,7 @@ def order_tags(tags) -> list:
     return known + sorted(t for t in tags if t not in TEST_MODES)
 
 
-def _one_line(e: BaseException) -> str:
+def one_line(e: BaseException) -> str:
     text = str(e).strip().splitlines()
     return (text[0] if text else type(e).__name__)[:200]
 
@@ -67,7 +67,7 @@ def _load_json(path: Path):
     except OSError as e:
         raise UserError(f"cannot read {path}: {e.strerror}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UserError(f"{path} is not valid JSON: {_one_line(e)}") from None
+        raise UserError(f"{path} is not valid JSON: {one_line(e)}") from None
 
 
 def _read_sweep_json(path: Path) -> dict:
@@ -109,7 +109,7 @@ def resolve_sweep(arg: str, sweeps_out: str = "sweeps_out") -> dict:
             except OSError as e:
                 raise UserError(f"cannot read sweep file {arg}: {e.strerror}") from None
             except (yaml.YAMLError, UnicodeDecodeError) as e:
-                raise UserError(f"sweep file {arg} is not valid YAML: {_one_line(e)}") from None
+                raise UserError(f"sweep file {arg} is not valid YAML: {one_line(e)}") from None
             name = spec.get("name") if isinstance(spec, dict) else None
             if not isinstance(name, str) or not name.strip() or "/" in name or name in (".", ".."):
                 raise UserError(f"sweep file {arg} has no valid top-level 'name:'")
@@ -127,7 +127,7 @@ def resolve_sweep(arg: str, sweeps_out: str = "sweeps_out") -> dict:
 # ---------------------------------------------------------------------------------------------- MLflow
 
 @dataclass
-class Trial:
+class TrialResult:
     """One FINISHED trial run, with the numbers the report uses."""
     key: str
     run_id: str
@@ -245,7 +245,7 @@ def open_client(uri: str):
     try:
         return MlflowClient(tracking_uri=uri)
     except Exception as e:  # noqa: BLE001
-        raise UserError(f"MLflow tracking URI {uri!r} is not usable: {_one_line(e)}") from None
+        raise UserError(f"MLflow tracking URI {uri!r} is not usable: {one_line(e)}") from None
 
 
 def _search_all(client, experiment_ids: list[str], filter_string: str) -> list:
@@ -262,7 +262,7 @@ def _search_all(client, experiment_ids: list[str], filter_string: str) -> list:
 
 
 def read_trials(client, sweep: dict, log=print) -> dict:
-    """Trial runs of the sweep: {"trials": [Trial] (FINISHED, one per key), "parent": Run, "counts": {...},
+    """Trial runs of the sweep: {"trials": [TrialResult] (FINISHED, one per key), "parent": Run, "counts": {...},
     "missing": [{"key", "status"}], "experiment_id"}."""
     name = sweep["experiment"]
     try:
@@ -275,7 +275,7 @@ def read_trials(client, sweep: dict, log=print) -> dict:
         if exp is None or exp.name != name:
             exp = client.get_experiment_by_name(name)
     except Exception as e:  # noqa: BLE001
-        raise UserError(f"cannot read MLflow experiment {name!r}: {_one_line(e)}") from None
+        raise UserError(f"cannot read MLflow experiment {name!r}: {one_line(e)}") from None
     if exp is None:
         raise UserError(f"MLflow experiment {name!r} not found in the tracking store")
     parent_id = sweep["parent_run_id"]
@@ -290,7 +290,7 @@ def read_trials(client, sweep: dict, log=print) -> dict:
     try:
         runs = _search_all(client, [exp.experiment_id], flt)
     except Exception as e:  # noqa: BLE001
-        raise UserError(f"cannot search the runs of sweep {sweep['name']!r}: {_one_line(e)}") from None
+        raise UserError(f"cannot search the runs of sweep {sweep['name']!r}: {one_line(e)}") from None
     log(f"reading {len(runs)} trial runs of sweep {sweep['name']!r} (experiment {name!r}) ...")
 
     spec_trials = {t["key"]: t for t in sweep["trials"]}
@@ -336,7 +336,7 @@ def read_trials(client, sweep: dict, log=print) -> dict:
             "missing_tests": missing_tests, "experiment_id": exp.experiment_id}
 
 
-def _trial_from_run(run, key: str, spec: dict) -> Trial | None:
+def _trial_from_run(run, key: str, spec: dict) -> TrialResult | None:
     tags = run.data.tags
 
     def get(name):
@@ -370,14 +370,14 @@ def _trial_from_run(run, key: str, spec: dict) -> Trial | None:
     for name, default in THREAT_DEFAULTS.items():  # a tag, else the run's param, else the sweep's setting
         v = tags.get(name) or params.get(name) or settings.get(name)
         threat[name] = str(v) if v not in (None, "") else default
-    return Trial(key=key, run_id=run.info.run_id, group=group, algo=algo, task=task, seed=seed,
+    return TrialResult(key=key, run_id=run.info.run_id, group=group, algo=algo, task=task, seed=seed,
                  train_mode=train_mode, d=d, metrics=metrics, adversary_collapsed=tags.get("adversary_collapsed"),
                  git_commit=tags.get("git_commit") or UNKNOWN, git_dirty=tags.get("git_dirty") or UNKNOWN,
                  resume_git_commit=tags.get("resume_git_commit"), resume_git_dirty=tags.get("resume_git_dirty"),
                  **threat)
 
 
-def read_curves(client, trials: list[Trial]) -> int:
+def read_curves(client, trials: list[TrialResult]) -> int:
     """Fill each trial's training curve from the metric histories; returns how many have one."""
     n = 0
     for t in trials:
@@ -435,7 +435,7 @@ def trial_records(sweep: dict, uri: str, data: dict) -> dict:
             "missing_tests": data["missing_tests"], "runs": runs}
 
 
-def _trial_from_record(r: dict, where: str) -> Trial:
+def _trial_from_record(r: dict, where: str) -> TrialResult:
     try:
         curve = r.get("curve")
         if curve is not None:
@@ -444,7 +444,7 @@ def _trial_from_record(r: dict, where: str) -> Trial:
                 raise ValueError("curve: x and y differ in length")
             curve = (x, y)
         d = r.get("d")
-        return Trial(key=str(r["key"]), run_id=str(r["run_id"]), group=str(r["group"]), algo=str(r["algo"]),
+        return TrialResult(key=str(r["key"]), run_id=str(r["run_id"]), group=str(r["group"]), algo=str(r["algo"]),
                      task=str(r["task"]), seed=int(r["seed"]), train_mode=str(r["train_mode"]),
                      d=math.nan if d is None else float(d),
                      metrics={str(k): float(v) for k, v in (r.get("metrics") or {}).items()}, curve=curve,
@@ -455,7 +455,7 @@ def _trial_from_record(r: dict, where: str) -> Trial:
                      git_commit=str(r.get("git_commit") or UNKNOWN), git_dirty=str(r.get("git_dirty") or UNKNOWN),
                      resume_git_commit=r.get("resume_git_commit"), resume_git_dirty=r.get("resume_git_dirty"))
     except (KeyError, TypeError, ValueError) as e:
-        raise UserError(f"{where}: a trial record is malformed ({_one_line(e)})") from None
+        raise UserError(f"{where}: a trial record is malformed ({one_line(e)})") from None
 
 
 def _read_records(path: str) -> dict:

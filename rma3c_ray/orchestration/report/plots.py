@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 
 from rma3c_ray.orchestration.report import stats
+from rma3c_ray.orchestration.report.cells import Grid, REFERENCE_METHOD, TASK_LABELS, eval_label, task_sort_key
 from rma3c_ray.orchestration.report.data import WORST
-from rma3c_ray.orchestration.report.tables import (REFERENCE_METHOD, TASK_LABELS, Grid, _fmt_d, _seed_pairs,
-                                                   eval_label, task_sort_key, threat_label)
+from rma3c_ray.orchestration.report.robustness import seed_pairs
+from rma3c_ray.orchestration.report.tables import threat_label
+from rma3c_ray.orchestration.report.formatting import fmt_d
 
 GRID_POINTS = 200
 
@@ -48,7 +50,7 @@ def _row_title(grid: Grid, rk) -> str:
     group, task, d = rk[:3]
     t = TASK_LABELS.get(task, task)
     if math.isfinite(d):
-        t += f", d = {_fmt_d(d)}"
+        t += f", d = {fmt_d(d)}"
     t += f" ({threat_label(rk)})"
     if len(grid.groups) > 1:
         t += f" [{group}]"
@@ -57,7 +59,7 @@ def _row_title(grid: Grid, rk) -> str:
 
 def _row_slug(grid: Grid, rk) -> str:
     group, task, d = rk[:3]
-    return slug(group if len(grid.groups) > 1 else "", task, f"d{_fmt_d(d)}" if len(grid.d_values) > 1 else "",
+    return slug(group if len(grid.groups) > 1 else "", task, f"d{fmt_d(d)}" if len(grid.d_values) > 1 else "",
                 threat_label(rk).replace("/", "_") if grid.show_threat else "")
 
 
@@ -208,7 +210,7 @@ def robustness_frontier(grid: Grid, out: Path, random: dict | None = None, still
         series = []
         for rk in rows:
             for m in grid.methods:
-                clean, worst = _seed_pairs(grid, rk, m)
+                clean, worst = seed_pairs(grid, rk, m)
                 if clean:
                     series.append((rk, m, np.column_stack([clean, worst])))
         if not series:
@@ -219,7 +221,7 @@ def robustness_frontier(grid: Grid, out: Path, random: dict | None = None, still
         many_rows = len({s[0] for s in series}) > 1  # groups (variants) or budgets: one colour per series
         for i, (rk, m, pts) in enumerate(series):
             where = [rk[0]] if len(grid.groups) > 1 else []
-            where += [f"d = {_fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
+            where += [f"d = {fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
             where += [threat_label(rk)] if grid.show_threat else []
             label = _label(m) + (f" [{', '.join(where)}]" if where else "") + f" (n={len(pts)})"
             color, marker = (f"C{i % 10}" if many_rows else _color(grid, m)), markers[i % len(markers)]
@@ -239,11 +241,11 @@ def robustness_frontier(grid: Grid, out: Path, random: dict | None = None, still
             ax.scatter([s], [s], marker="x", s=70, color="black", lw=2, zorder=6,
                        label="stand still (no-op; any attack)")
             for rk in rows:  # one segment per MADDPG row (a d, a threat model) on this task
-                clean_p, worst_p = _seed_pairs(grid, rk, REFERENCE_METHOD)
+                clean_p, worst_p = seed_pairs(grid, rk, REFERENCE_METHOD)
                 if not clean_p or not np.mean(clean_p) > s:
                     continue
                 cp, wp = float(np.mean(clean_p)), float(np.mean(worst_p))
-                where = [f"d = {_fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
+                where = [f"d = {fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
                 where += [threat_label(rk)] if grid.show_threat else []
                 ax.plot([s, cp], [s, wp], color="black", lw=1.3, ls="-", zorder=4,
                         label="coin flip: stand still or MADDPG" + (f" [{', '.join(where)}]" if where else ""))

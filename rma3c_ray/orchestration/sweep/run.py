@@ -21,336 +21,22 @@ import json
 import os
 import re
 import shutil
-import sys
-import tempfile
 import time
 from pathlib import Path
 
-from rma3c_ray.argtypes import add_json_flag, name_list, print_result, seed_list
-from rma3c_ray.errors import UserError, redact_log_records
-from rma3c_ray.orchestration.sweep.spec import (ATTACK_MODES, CHI_MODES, EVAL_METRIC_KEY, SweepSpec, Trial, load_spec,
-                                                parse_spec, select_chunk)
+from rma3c_ray.errors import UserError
+from rma3c_ray.orchestration.sweep.jobs import alive_node_cpus, check_placement, job_bundles, keep_chi_copy, sweep_job
+from rma3c_ray.orchestration.sweep.spec import CHI_MODES, SweepSpec, load_spec, parse_spec, select_chunk
+from rma3c_ray.orchestration.sweep.state import (CHI_DIR, DEFAULT_OUT, DEFAULT_SCRATCH, SWEEP_FILE, SweepDir, read_json,
+                                                 scratch_dir, sweep_state, write_json)
 from rma3c_ray.runs.ray_utils import init_ray, leave_ray
-from rma3c_ray.runs.rundir import RunDir, ensure_writable, lock_dir
-from rma3c_ray.runs.settings import TrainArgs, build_config
-from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, TRACKING_ENV, absolute_uri, check_tracking_server,
-                                    close_dead_runs, default_tracking_uri, export_secret, get_or_create_experiment,
-                                    redact, reveal)
+from rma3c_ray.runs.rundir import ensure_writable, lock_dir
+from rma3c_ray.runs.tracking import (absolute_uri, check_tracking_server, close_dead_runs, default_tracking_uri,
+                                    export_secret, get_or_create_experiment, redact, reveal)
 
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
 # the CLI imports this module to build its parser.
 
-DEFAULT_OUT = "sweeps_out"
-DEFAULT_SCRATCH = os.path.join(tempfile.gettempdir(), "rma3c-ray-scratch")  # --no-shared-fs: on each node
-SWEEP_FILE = "sweep.json"
-DONE_FILE = "done.json"
-CHI_DIR = "chi"  # the sweep's chi* adversaries, one checkpoint-like directory per RMA3C trial key
-
-
-def _write_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=str))
-    os.replace(tmp, path)
-
-
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-class SweepDir:
-    """The sweep's record on a filesystem every node shares: done.json and eval files under the output dir."""
-
-    def __init__(self, root: Path):
-        self.root = root
-
-    def trial_dir(self, key: str) -> Path:
-        return self.root / "trials" / key
-
-    def done(self, key: str) -> dict | None:
-        return _read_json(self.trial_dir(key) / DONE_FILE)
-
-    def eval_file(self, key: str, mode: str) -> Path:
-        return self.root / "eval" / key / f"{EVAL_METRIC_KEY[mode]}.json"
-
-    def eval_result(self, key: str, mode: str) -> dict | None:
-        return _read_json(self.eval_file(key, mode))
-
-    def evals_done(self, t: Trial) -> bool:
-        return all(self.eval_file(t.key, m).is_file() for m in t.eval_modes)
-
-    def run_id(self, key: str) -> str | None:
-        """The MLflow run of trial ``key`` (its run.json's), None before its training started."""
-        meta = _read_json(self.trial_dir(key) / "run.json")
-        return meta["mlflow_run_id"] if meta else None
-
-    def refresh(self) -> None:
-        """Nothing cached: every question reads the files."""
-
-
-DONE_TAG = "rma3c.done"  # no shared FS: a finished training's done record (JSON), on its MLflow run
-EVAL_TAG = "rma3c.eval/{}"  # ... and each finished evaluation's result (JSON), by its metric key
-
-
-class MlflowSweepState:
-    """The sweep's record in MLflow, for clusters without a shared filesystem (``sweep --no-shared-fs``): what
-    SweepDir keeps in files is kept in tags of each trial's MLflow run (``DONE_TAG``, ``EVAL_TAG``), the run
-    directories travel as snapshots (``runs.transport``) and the policies as MLflow models (``runs.models``).
-    The trial runs are read in one search under the sweep's parent run and cached until ``refresh``."""
-
-    def __init__(self, client, experiment_id: str, parent_run_id: str):
-        self.client, self.experiment_id, self.parent_run_id = client, experiment_id, parent_run_id
-        self._runs: dict | None = None
-
-    def refresh(self) -> None:
-        self._runs = None
-
-    def runs(self) -> dict[str, list]:
-        """Trial key -> its MLflow runs (a training killed before its first snapshot leaves one behind)."""
-        if self._runs is None:
-            found = self.client.search_runs([self.experiment_id],
-                                            f"tags.`mlflow.parentRunId` = '{self.parent_run_id}'", max_results=50000)
-            self._runs = {}
-            for r in found:
-                if "trial" in r.data.tags:
-                    self._runs.setdefault(r.data.tags["trial"], []).append(r)
-        return self._runs
-
-    def run(self, key: str):
-        """The run trial ``key`` continues in: its finished one, else the newest with a snapshot, else None."""
-        from rma3c_ray.runs.transport import has_snapshot
-
-        rs = sorted(self.runs().get(key, []), key=lambda r: r.info.start_time, reverse=True)
-        for pick in (lambda r: DONE_TAG in r.data.tags, has_snapshot):
-            for r in rs:
-                if pick(r):
-                    return r
-        return None
-
-    def done(self, key: str) -> dict | None:
-        r = self.run(key)
-        return json.loads(r.data.tags[DONE_TAG]) if r is not None and DONE_TAG in r.data.tags else None
-
-    def eval_result(self, key: str, mode: str) -> dict | None:
-        r = self.run(key)
-        tag = EVAL_TAG.format(EVAL_METRIC_KEY[mode])
-        return json.loads(r.data.tags[tag]) if r is not None and tag in r.data.tags else None
-
-    def evals_done(self, t: Trial) -> bool:
-        return all(self.eval_result(t.key, m) is not None for m in t.eval_modes)
-
-    def run_id(self, key: str) -> str | None:
-        r = self.run(key)
-        return r.info.run_id if r is not None else None
-
-
-def sweep_state(ctx: dict, client=None):
-    """The record of the sweep of ``ctx``: its directory, or (no shared FS) its MLflow runs."""
-    if not ctx.get("no_shared_fs"):
-        return SweepDir(Path(ctx["dir"]))
-    if client is None:
-        from mlflow.tracking import MlflowClient
-
-        client = MlflowClient(reveal(ctx["tracking_uri"]))
-    return MlflowSweepState(client, ctx["experiment_id"], ctx["parent_run_id"])
-
-
-SCRATCH_ENV = "RMA3C_RAY_SCRATCH"  # a node's own scratch root (set where the node starts), over --scratch
-
-
-def scratch_dir(ctx: dict, key: str, node_id: str) -> Path:
-    """A job's node-local working directory (no shared FS), emptied before and removed after the job: under the
-    node's ``$RMA3C_RAY_SCRATCH`` when its raylet has one, else the sweep's --scratch."""
-    return Path(os.environ.get(SCRATCH_ENV) or ctx["scratch"]) / node_id[:12] / ctx["name"] / key
-
-
-# ------------------------------------------------------------------------------------------ jobs (in Tune)
-def _rma3c_checkpoint(sd: SweepDir, t: Trial, ctx: dict) -> str:
-    """The chi* source of trial ``t``: its chi trial's final checkpoint, else (``--chi-from``) its copy."""
-    key = t.chi_key
-    done = sd.done(key)
-    if done is None:
-        if key in ctx.get("chi_sources", {}):
-            return ctx["chi_sources"][key]
-        raise RuntimeError(f"{t.key} needs the adversary of {key}, which has not finished")
-    return done["checkpoint"]
-
-
-def _local_policy(ref: str, ctx: dict) -> str:
-    """A finished training's policy as a local path: itself, or (no shared FS) its MLflow model, fetched."""
-    from rma3c_ray.runs.models import fetch_policy, is_model_uri  # deferred: MLflow, torch (see train_job)
-
-    return fetch_policy(ref, reveal(ctx["tracking_uri"])) if is_model_uri(ref) else ref
-
-
-def _fetch_trial_dir(sd: MlflowSweepState, t: Trial, ctx: dict, node: str) -> tuple[Path, bool]:
-    """(the trial's node-local run directory, whether it resumes): rebuilt from its run's MLflow snapshot when
-    an earlier attempt (another node, a killed driver) left one, else empty."""
-    from rma3c_ray.runs.transport import download_run_dir  # deferred, as in train_job
-
-    run_dir = scratch_dir(ctx, t.key, node)
-    shutil.rmtree(run_dir, ignore_errors=True)  # what a killed attempt on this node left: MLflow has the truth
-    run = sd.run(t.key)
-    resumed = run is not None and download_run_dir(sd.client, run, RunDir(run_dir), bool(ctx.get("trust_store")))
-    run_dir.parent.mkdir(parents=True, exist_ok=True)
-    return run_dir, resumed
-
-
-def train_job(config: dict, ctx: dict) -> None:
-    """One training trial (a Tune function trainable): fresh, resumed, or skipped when already done."""
-    redact_log_records()  # this Ray worker's log records, as the driver's
-    # deferred for start-up time: the training loop brings torch, RLlib and MLflow, which `sweep --check` and
-    # `--help` never need (this runs in the Tune worker)
-    import ray
-    from ray import tune
-
-    from rma3c_ray.runs.resolve import resolve_perturb
-    from rma3c_ray.runs.train import train
-
-    sd = sweep_state(ctx)
-    t = Trial(**{**ctx["trials"][config["key"]], "eval_modes": ()})
-    if sd.done(t.key):
-        tune.report({"episodes": t.episodes, "skipped": 1})
-        return
-    perturb = {"none": "none", "noise": "noise", "chi*-random": f"adversary:random:{t.seed}"}.get(t.train_mode) \
-        or f"adversary:{_rma3c_checkpoint(sd, t, ctx)}"
-    node = ray.get_runtime_context().get_node_id()
-    tracking_uri = reveal(ctx["tracking_uri"])
-    tags = {"rma3c.role": "trial", "group": t.group, "trial": t.key, "train_mode": t.train_mode, "d": f"{t.d:g}",
-            "sweep": ctx["name"], "node_id": node}
-    if t.chi_only:
-        tags["chi_only"] = "true"  # the report leaves it out; the MLflow UI says why it has no tests
-    remote = bool(ctx.get("no_shared_fs"))
-    if remote:  # a node-local directory, from MLflow; chi* from the RMA3C run's model, fetched here
-        run_dir, resume = _fetch_trial_dir(sd, t, ctx, node)
-        if resume:
-            perturb = None  # the run's own (its chi* copy came back with its directory)
-        elif perturb.startswith("adversary:models:/"):
-            tags["chi_star_model"] = perturb.split(":", 1)[1]
-            perturb = resolve_perturb(perturb, tracking_uri)
-    else:
-        run_dir = sd.trial_dir(t.key)
-        resume = (run_dir / "run.json").is_file()
-    started = time.time()
-    last_report = [0.0]
-
-    def progress(fam):
-        now = time.time()
-        if now - last_report[0] >= 2.0:
-            last_report[0] = now
-            r = {"episodes": fam["episodes_lifetime"], "env_steps_per_s": fam["env_steps_per_s"]}
-            if "episode_return_mean" in fam:
-                r["episode_return_mean"] = fam["episode_return_mean"]
-            tune.report(r)
-
-    args = TrainArgs(algo=t.algo, env=t.task, episodes=t.episodes, seed=t.seed, perturb=perturb,
-                     settings=dict(t.settings), tracking_uri=tracking_uri, experiment=ctx["experiment"],
-                     out=str(run_dir.parent), name=t.key, checkpoint_every=ctx["checkpoint_every"],
-                     resume=resume, quiet=True, parent_run_id=ctx["parent_run_id"], tags=tags,
-                     on_iteration=progress, mlflow_state=remote)
-    try:
-        summary = train(args)
-    finally:
-        if remote:
-            shutil.rmtree(run_dir, ignore_errors=True)
-    record = {"run_id": summary["run_id"], "checkpoint": summary["checkpoint"],
-              "final_return": summary.get("final_return"), "started": started, "ended": time.time(),
-              "node_id": node, "resumed_from": summary.get("resumed_from")}
-    if remote:  # later stages on any node take the policy from its MLflow model
-        record["checkpoint"] = sd.client.get_run(summary["run_id"]).data.tags["model/policy"]
-        sd.client.set_tag(summary["run_id"], DONE_TAG, json.dumps(record))
-    else:
-        _write_json(run_dir / DONE_FILE, record)
-        if any(u.needs_chi and u.chi_key == t.key for u in (Trial(**d) for d in ctx["trials"].values())):
-            _keep_chi_copy(ctx, t.key, record["checkpoint"], record["run_id"])  # now: a chunk cut off later keeps it
-    tune.report({"episodes": summary["episodes"], "done": 1})
-
-
-def eval_job(config: dict, ctx: dict) -> None:
-    """Evaluate one trained policy under each of its evaluation modes; each finished mode is logged to the
-    trial's MLflow run and recorded (eval/<key>/<mode>.json; no shared FS: a tag of the run) and skipped when
-    recorded."""
-    redact_log_records()  # this Ray worker's log records, as the driver's
-    # deferred for start-up time, as in train_job (evaluation brings torch and RLlib)
-    import ray
-    from mlflow.tracking import MlflowClient
-    from ray import tune
-
-    from mlflow.entities import Metric
-
-    from rma3c_ray.orchestration.evaluation import (evaluate_protocol, result_metrics, strongest_adversary,
-                                                    train_best_response)
-
-    client = MlflowClient(reveal(ctx["tracking_uri"]))
-    sd = sweep_state(ctx, client)
-    t = Trial(**ctx["trials"][config["key"]])
-    done = sd.done(t.key)
-    if done is None:
-        raise RuntimeError(f"{t.key} has no finished training to evaluate")
-    remote = bool(ctx.get("no_shared_fs"))
-    work = scratch_dir(ctx, t.key + ".eval", ray.get_runtime_context().get_node_id()) if remote else None
-    started = time.time()
-    try:
-        policy = _local_policy(done["checkpoint"], ctx)
-        for i, mode in enumerate(t.eval_modes):
-            if sd.eval_result(t.key, mode) is not None:
-                continue
-            k = EVAL_METRIC_KEY[mode]
-            if mode in ("none", "noise"):
-                perturb = mode
-            elif mode in ("chi*", "noise+chi*"):  # the chi group's RMA3C adversary (RMA3C in its own group: its own)
-                perturb = f"{mode.replace('chi*', 'adversary')}:{_local_policy(_rma3c_checkpoint(sd, t, ctx), ctx)}"
-            elif mode in ("own", "noise+own"):  # the policy's own co-trained adversary (the authors' RMA3C columns)
-                perturb = f"{mode.replace('own', 'adversary')}:{policy}"
-            elif mode == "chi*-random":  # a fresh, frozen adversary: what the authors' "w/ chi*" baselines faced
-                perturb = f"adversary:random:{t.seed}"
-            elif mode in ATTACK_MODES:  # per-state attacks on the policy's own networks
-                perturb = mode
-            else:  # best-response: fresh adversaries trained against this frozen policy (Prop 4.1's MDP)
-                perturb = None
-            if perturb is None:
-                dirs = []
-                for r in range(t.br_restarts):  # the strongest of br_restarts independently seeded adversaries
-                    br_dir = ((work if remote else sd.eval_file(t.key, mode).parent)
-                              / ("best_response_adversary" + (f"_r{r}" if r else "")))
-                    train_best_response(policy, str(br_dir), episodes=t.br_episodes, seed=t.seed + r,
-                                        settings=dict(t.br_settings))
-                    if remote:  # kept with the run: nothing of the node-local directory survives the job
-                        client.log_artifact(done["run_id"], str(br_dir / "policy.pt"),
-                                            f"eval/{k}_adversary" + (f"_r{r}" if r else ""))
-                    dirs.append(br_dir)
-                chosen, select = (strongest_adversary(policy, dirs, episodes=t.eval_episodes, seed=100_000 + t.seed)
-                                  if len(dirs) > 1 else (0, []))
-                res = evaluate_protocol(policy, f"adversary:{dirs[chosen]}", episodes=t.eval_episodes,
-                                        runs=t.eval_runs, seed=100_000 + t.seed, parallel=False)
-                res.update(br_restarts=t.br_restarts, worst_restart=chosen, restart_select_means=select)
-                if select:
-                    client.log_batch(done["run_id"], metrics=[
-                        Metric(f"test/{k}/restart_select_mean_r{r}", m, int(time.time() * 1000), 0)
-                        for r, m in enumerate(select)])
-            else:
-                res = evaluate_protocol(policy, perturb, episodes=t.eval_episodes, runs=t.eval_runs,
-                                        seed=100_000 + t.seed, parallel=False)
-            client.log_batch(done["run_id"], metrics=result_metrics(k, res))
-            client.set_tag(done["run_id"], f"test/{k}/protocol", f"{res['runs']}x{res['episodes']}")
-            record = {**res, "mode": mode, "started": started, "ended": time.time()}
-            if remote:
-                record["perturb"] = mode  # its local paths mean nothing elsewhere
-                client.set_tag(done["run_id"], EVAL_TAG.format(k), json.dumps(record))
-            else:
-                _write_json(sd.eval_file(t.key, mode), record)
-            tune.report({"evaluated": i + 1, "of": len(t.eval_modes)})
-    finally:
-        if work is not None:
-            shutil.rmtree(work, ignore_errors=True)
-    client.set_tag(done["run_id"], "eval_modes", ",".join(t.eval_modes))
-    tune.report({"evaluated": len(t.eval_modes), "of": len(t.eval_modes), "done": 1})
-
-
-# ------------------------------------------------------------------------------------------ driver
 class _Progress:
     """Tune callback: a line per finished/failed job and, at most every ``every`` s, one status line."""
 
@@ -398,66 +84,6 @@ class _Progress:
                       flush=True)
 
         return Progress()
-
-
-def job_bundles(t: Trial, cpus: float, training: bool) -> list[dict]:
-    """What Tune reserves for one job, as placement-group bundles: the job's own process, and every env-runner
-    and learner actor it starts (RLlib's defaults: 1 CPU each): a training's algorithm, an evaluation's
-    best-response trainer (``br_settings`` over RMA3C's defaults; its restarts run one after another).
-    Reserving only the first, a full cluster never fits the actors the jobs start, and waits forever; an actor
-    beyond the reserved bundles fails ("placement group bundle index 1 is invalid")."""
-    bundles = [{"CPU": cpus}]
-    if training:
-        cfg = build_config(t.algo, t.task, t.seed, "none", dict(t.settings))
-    elif "best-response" in t.eval_modes:
-        cfg = build_config("rma3c", t.task, t.seed, "none", dict(t.br_settings))
-    else:
-        return bundles
-    per_learner = 1 if cfg.num_cpus_per_learner == "auto" else cfg.num_cpus_per_learner
-    bundles += [{"CPU": cfg.num_cpus_per_env_runner}] * cfg.num_env_runners
-    bundles += [{"CPU": per_learner}] * cfg.num_learners
-    return bundles
-
-
-def placement_problems(spec: SweepSpec, node_cpus: list[float]) -> list[str]:
-    """The jobs whose placement group no cluster with these nodes' CPUs can hold (Tune would wait for it
-    forever): more CPUs than the cluster has, or a bundle larger than its largest node (bundles may spread over
-    nodes; each one sits on one)."""
-    total, largest = sum(node_cpus), max(node_cpus, default=0.0)
-    out = []
-    for t in spec.trials:
-        for training in (True, False):
-            if not training and not t.eval_modes:
-                continue
-            b = [x["CPU"] for x in job_bundles(t, spec.cpus_per_trial, training)]
-            if sum(b) > total or max(b) > largest:
-                out.append(f"{'train' if training else 'eval'}:{t.key} needs {sum(b):g} CPUs ({len(b)} bundles, "
-                           f"the largest {max(b):g}) and the cluster has {total:g} (largest node {largest:g})")
-    return out
-
-
-def check_placement(spec: SweepSpec, node_cpus: list[float]) -> None:
-    """One-line UserError naming the first job that cannot be placed (and how many more)."""
-    bad = placement_problems(spec, node_cpus)
-    if bad:
-        more = f" (and {len(bad) - 1} more job(s))" if len(bad) > 1 else ""
-        raise UserError(f"cannot place {bad[0]}{more}: lower num_env_runners / num_learners in settings or "
-                        f"br_settings, or add CPUs")
-
-
-def alive_node_cpus() -> list[float]:
-    import ray
-
-    return [float(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n["Alive"]]
-
-
-JOBS = {"train": train_job, "eval": eval_job}
-
-
-def sweep_job(config: dict, ctx: dict) -> None:
-    """One Tune trial of a stage: config["job"] = "train:<key>" or "eval:<key>"."""
-    kind, key = config["job"].split(":", 1)
-    JOBS[kind]({"key": key}, ctx)
 
 
 def _run_stage(stage: str, jobs: list[str], ctx: dict, spec: SweepSpec, quiet: bool) -> None:
@@ -561,7 +187,7 @@ def sweep_source(path: str, out: str | None, resume: bool) -> tuple[SweepSpec, s
     p = Path(path)
     if not p.is_dir():
         return load_spec(path), out or DEFAULT_OUT
-    stored = _read_json(p / SWEEP_FILE)
+    stored = read_json(p / SWEEP_FILE)
     if stored is None:
         raise UserError(f"{path} is a directory without {SWEEP_FILE}: give a sweep file (sweeps/*.yaml) or a "
                         "started sweep's directory")
@@ -593,7 +219,7 @@ def run_sweep(path: str, *, out: str | None = None, address: str | None = None, 
     spec, out = sweep_source(path, out, resume)
     sd = SweepDir(Path(out).resolve() / spec.name)
     sweep_file = sd.root / SWEEP_FILE
-    stored = _read_json(sweep_file)
+    stored = read_json(sweep_file)
     if resume:
         if stored is None:
             raise UserError(f"nothing to resume: {sd.root} holds no {SWEEP_FILE}; start without --resume")
@@ -710,19 +336,7 @@ def _export_chi(spec: SweepSpec, sd, ctx: dict) -> None:
     for key in sorted({t.chi_key for t in spec.trials if t.needs_chi}):
         done = sd.done(key)
         if done is not None:
-            _keep_chi_copy(ctx, key, done["checkpoint"], done["run_id"])
-
-
-def _keep_chi_copy(ctx: dict, key: str, checkpoint: str, run_id: str) -> None:
-    """``<sweep dir>/chi/<key>/`` from the finished chi* trial ``key`` (its training job writes it as it ends,
-    ``_export_chi`` any an older driver left out), once; ``origin.json`` tells a --train-chi source apart."""
-    from rma3c_ray.runs.loop import keep_chi_star  # deferred: torch
-
-    dst = Path(ctx["dir"]) / CHI_DIR / key
-    if not dst.exists():
-        origin = {"trial": key, "run_id": run_id, "sweep": ctx["name"],
-                  "chi_only": bool(ctx["trials"].get(key, {}).get("chi_only"))}
-        keep_chi_star(_local_policy(checkpoint, ctx), dst, origin)
+            keep_chi_copy(ctx, key, done["checkpoint"], done["run_id"])
 
 
 def _chunk_text(values: list | None) -> str:
@@ -760,7 +374,7 @@ def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | 
         summary.update({"status": status, "dir": str(out.root), "parent_run_id": parent_id,
                         "experiment": spec.experiment, "tracking_uri": redact(tracking_uri),
                         "no_shared_fs": transport["no_shared_fs"]})
-        _write_json(out.root / "summary.json", summary)
+        write_json(out.root / "summary.json", summary)
         return summary
     except KeyboardInterrupt:
         status = "KILLED"
@@ -786,7 +400,7 @@ def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | No
         parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}", tags=tags)
         parent_id = parent.info.run_id
         client.log_batch(parent_id, params=_params(spec))
-        _write_json(sd.root / SWEEP_FILE, {
+        write_json(sd.root / SWEEP_FILE, {
             "name": spec.name, "experiment": spec.experiment, "experiment_id": exp_id,
             "tracking_uri": redact(tracking_uri), "parent_run_id": parent_id,
             "spec": json.loads(json.dumps(spec.raw, default=str)), "seeds": chunk.get("seeds"),
@@ -892,74 +506,3 @@ def _parent_metrics(summary: dict):
     ts = int(time.time() * 1000)
     return [Metric(k, float(summary[k]), ts, 0) for k in
             ("trainings_done", "evaluations_done", "max_concurrent_trainings", "seconds")]
-
-
-# ------------------------------------------------------------------------------------------ CLI
-def add_sweep_parser(sub) -> None:
-    p = sub.add_parser("sweep", help="run a sweep file's trials on a Ray cluster (Ray Tune), tracked in MLflow")
-    p.add_argument("file", help="sweep YAML (see sweeps/); with --resume also a started sweep's directory")
-    p.add_argument("--address", default=None, help="Ray cluster: auto | host:port | ray://host:port (default: local)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep (finished jobs are kept)")
-    p.add_argument("--out", default=None, help=f"parent of the sweep's output directory (default {DEFAULT_OUT})")
-    p.add_argument("--tracking-uri", default=None,
-                   help=f"MLflow store (default ${TRACKING_ENV}, else {DEFAULT_TRACKING_URI}; --resume: the sweep's "
-                        f"own; one with a password: give it in ${TRACKING_ENV}, not here, where ps shows it)")
-    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local cluster (default: all)")
-    p.add_argument("--seeds", type=seed_list, default=None, metavar="S,S,...",
-                   help="run only these seeds of the file: a chunk of a sweep too long for one sitting; the chunks' "
-                        "reports combine with 'rma3c-ray report --merge' (a --resume keeps the chunk)")
-    p.add_argument("--groups", type=name_list, default=None, metavar="G,G,...",
-                   help="run only these groups of the file (a chunk, as --seeds; with its chi* tests' chi_group)")
-    p.add_argument("--no-shared-fs", action="store_true", default=None,
-                   help="the nodes share no filesystem: jobs work in node-local --scratch and pass checkpoints, "
-                        "policies and results through the MLflow server (needs an http tracking URI with an "
-                        "artifact store; cluster/README.md); a --resume keeps the mode")
-    p.add_argument("--trust-store", action="store_true",
-                   help="--no-shared-fs: restore trials' run directories from the MLflow store without a checkpoint "
-                        "signing key ($RMA3C_RAY_CHECKPOINT_KEY on every node): their checkpoints are pickles, so "
-                        "whoever can write to the store could run code on the nodes")
-    p.add_argument("--scratch", default=None,
-                   help=f"--no-shared-fs: each node's working directory (default {DEFAULT_SCRATCH})")
-    p.add_argument("--chi-from", metavar="DIR", default=None,
-                   help=f"take chi* for the trials whose chi group this chunk does not run from DIR/<RMA3C trial "
-                        f"key>/ (an earlier chunk's <sweep dir>/{CHI_DIR}/, e.g. committed); a --resume keeps it")
-    p.add_argument("--train-chi", action="store_true",
-                   help="train the chi* sources this chunk's chi* tests need and --chi-from does not hold (the chi "
-                        "group's RMA3C trials of its seeds), for their adversaries only: no tests, not reported, "
-                        "so the chunk merges with the chunk that reported them; a --resume keeps it")
-    p.add_argument("--check", action="store_true", help="validate the file and list its trials; run nothing")
-    p.add_argument("--quiet", action="store_true")
-    add_json_flag(p)
-    p.set_defaults(func=_cmd_sweep)
-
-
-def _cmd_sweep(a) -> int:
-    if a.num_cpus is not None and a.num_cpus < 1:
-        raise UserError(f"--num-cpus must be >= 1, got {a.num_cpus}")
-    if a.check:
-        spec = select_chunk(sweep_source(a.file, a.out, True)[0], a.seeds, a.groups,
-                            frozenset(chi_copies(a.chi_from)), a.train_chi)
-        for t in spec.trials:
-            tests = "for its chi* adversaries only, no tests" if t.chi_only else f"eval {', '.join(t.eval_modes)}"
-            print(f"{t.key}: {t.episodes} episodes, {tests}")
-        for what, why in spec.skipped:
-            print(f"skipped {what}: {why}")
-        print(f"{len(spec.trials)} trainings")
-        # what the jobs' placement groups need against the cluster named (--address) or this machine's CPUs
-        if a.address:
-            init_ray(a.address, None)
-            nodes = alive_node_cpus()
-        else:
-            nodes = [float(a.num_cpus or os.cpu_count() or 1)]
-        check_placement(spec, nodes)
-        return 0
-    summary = run_sweep(a.file, out=a.out, address=a.address, resume=a.resume, tracking_uri=a.tracking_uri,
-                        num_cpus=a.num_cpus, quiet=a.quiet, seeds=a.seeds, groups=a.groups,
-                        no_shared_fs=a.no_shared_fs, scratch=a.scratch, chi_from=a.chi_from,
-                        train_chi=a.train_chi, trust_store=a.trust_store)
-    print_result(summary)
-    if summary["status"] != "FINISHED":
-        print(f"rma3c-ray: error: sweep unfinished: {summary['trainings_failed']} training(s), "
-              f"{summary['evaluations_missing']} evaluation(s) missing; rerun with --resume", file=sys.stderr)
-        return 1
-    return 0
