@@ -456,7 +456,11 @@ def main(argv=None):
                     help="comma list of learner precisions to time side by side (fp32 first): fp32 or fp32,bf16")
     args = ap.parse_args(argv)
     precisions = args.precision.split(",")
-    if precisions[0] != "fp32" or any(p not in PRECISIONS for p in precisions) or len(set(precisions)) < len(precisions):
+    if (
+        precisions[0] != "fp32"
+        or any(p not in PRECISIONS for p in precisions)
+        or len(set(precisions)) < len(precisions)
+    ):
         ap.error(f"--precision: a comma list of {', '.join(PRECISIONS)} starting with fp32, got {args.precision!r}")
     torch.set_num_threads(args.threads)
     tuned = False if args.no_malloc_tune else tune_malloc()

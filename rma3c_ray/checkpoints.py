@@ -127,8 +127,10 @@ def _verify(root: Path, bind: dict | None, key_for: Path) -> None:
     if key is not None:
         sig = manifest.get("hmac_sha256")
         if not isinstance(sig, str) or not hmac.compare_digest(sig, _signature(key, files, bound)):
-            raise CheckpointError(f"checkpoint {root}: {MANIFEST} is {'not signed' if sig is None else 'wrongly signed'}"
-                                  f" with the key of {KEY_ENV}/{KEY_FILE_ENV}: refused")
+            raise CheckpointError(
+                f"checkpoint {root}: {MANIFEST} is {'not signed' if sig is None else 'wrongly signed'}"
+                f" with the key of {KEY_ENV}/{KEY_FILE_ENV}: refused"
+            )
     # a manifest from before runs were bound (no "bind") passes unsigned: without a key anyone could rewrite it
     if bind is not None and bound != bind and (bound is not None or key is not None):
         got = (f"run {bound.get('run')} at iteration {bound.get('iteration')}" if isinstance(bound, dict)

@@ -1,7 +1,10 @@
 """User-facing errors: the CLI prints them as one line and exits with code 2."""
 
+import logging
 import os
 import re
+import signal
+import threading
 from urllib.parse import quote, quote_plus, unquote, unquote_plus
 
 REDACTED = "***"
@@ -23,8 +26,9 @@ _env_seen: dict = {}
 
 def url_password_spans(url: str) -> list[tuple[int, int]]:
     """Where the passwords of ``url`` (one whole URL) lie in it, as the libraries that read such URLs parse it:
-    SQLAlchemy for a database URL (user ``[^:/]*``, password up to the first '@', '/' included), urllib (the authority's last
-    '@', so '@' and spaces included) and query parameters password / passwd / pwd (to the next '&' or ';')."""
+    SQLAlchemy for a database URL (user ``[^:/]*``, password up to the first '@', '/' included), urllib (the
+    authority's last '@', so '@' and spaces included) and query parameters password / passwd / pwd (to the next
+    '&' or ';')."""
     m = _WHOLE_URL.fullmatch(url)
     if not m:
         return []
@@ -101,8 +105,6 @@ def redact(text):
 def redact_log_records() -> None:
     """Every log record made in this process from now on carries redacted text (library messages quote URLs:
     MLflow's REST errors, Tune's trial tracebacks). Called by the CLI and by the Ray tasks that train."""
-    import logging
-
     make = logging.getLogRecordFactory()
     if getattr(make, "redacts", False):
         return
@@ -159,9 +161,6 @@ def _in_database_code(frame) -> bool:
 def raise_interrupt(signum, frame) -> None:
     """Signal handler (SIGINT / SIGTERM in the main thread): KeyboardInterrupt, except while database client
     code runs there (see above): then the same signal comes again ``_RETRY_S`` later, until it is out."""
-    import signal
-    import threading
-
     n = _deferrals.get(signum, 0)
     if n < _MAX_DEFERRALS and _in_database_code(frame):
         _deferrals[signum] = n + 1

@@ -6,7 +6,8 @@ addresses of a port (from /proc/net, no psutil needed).
 The MLflow UI (3.18) is a React single-page app: the HTML the server sends holds no run names; they appear
 once its scripts fetched them. ``render`` lets Chromium run them for ``wait_ms`` of *virtual* time (Chromium
 fast-forwards timers, and waits for network fetches, within that budget), then dumps the DOM and takes a
-screenshot, in one Chromium run. Use :func:`rma3c_ray.orchestration.ui.mlflow_runs_url` for the page: ``#/experiments/<id>``
+screenshot, in one Chromium run. Use :func:`rma3c_ray.orchestration.ui.mlflow_runs_url` for the page:
+``#/experiments/<id>``
 alone opens MLflow 3.18's GenAI "Overview" page, which lists no runs, and the default order folds child runs
 (a sweep's trials) under their parent, out of the DOM.
 """

@@ -13,11 +13,11 @@ import torch
 
 from rma3c_ray.algorithms import ALGORITHMS
 from rma3c_ray.envs import TASKS
+from rma3c_ray.errors import UserError
+from tests.conftest import tiny_config, train_until
 
 COOPERATIVE = [t for t, spec in TASKS.items() if spec.cooperative]
 OFF_POLICY = [n for n, spec in ALGORITHMS.items() if not spec.on_policy]  # the replay-buffer family
-from rma3c_ray.errors import UserError
-from tests.conftest import tiny_config, train_until
 
 pytestmark = pytest.mark.usefixtures("ray_local")
 
@@ -68,7 +68,11 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
         algo.train()
     path = tmp_path / "ckpt"
     algo.save_to_path(str(path))
-    state, buf, it = _module_state(algo), {k: v[: len(algo.buffer)].copy() for k, v in algo.buffer.data.items()}, algo.iteration
+    state, buf, it = (
+        _module_state(algo),
+        {k: v[: len(algo.buffer)].copy() for k, v in algo.buffer.data.items()},
+        algo.iteration,
+    )
     counters = dict(algo.counters)
     algo.stop()
     from rma3c_ray.orchestration.evaluation import evaluate, policy_runner
@@ -203,9 +207,15 @@ def test_baseline_trained_with_noise_and_with_chi_star(tmp_path):
 
 
 def test_bad_configs_are_user_errors():
-    for settings, needle in [({"actor_lr": -1}, "actor_lr"), ({"gamma": 1.5}, "gamma"), ({"d": -0.1}, "budget d"),
-                             ({"warmup_steps": 10}, "warmup_steps"), ({"bogus": 1}, "unknown maddpg setting"),
-                             ({"gda_steps": 0}, "unknown maddpg setting"), ({"grad_clip_per": "layer"}, "grad_clip_per")]:
+    for settings, needle in [
+        ({"actor_lr": -1}, "actor_lr"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"d": -0.1}, "budget d"),
+        ({"warmup_steps": 10}, "warmup_steps"),
+        ({"bogus": 1}, "unknown maddpg setting"),
+        ({"gda_steps": 0}, "unknown maddpg setting"),
+        ({"grad_clip_per": "layer"}, "grad_clip_per"),
+    ]:
         with pytest.raises(UserError, match=needle):
             tiny_config("maddpg", **settings)
     with pytest.raises(UserError, match="gda_steps"):

@@ -125,6 +125,7 @@ def test_sigterm_stops_any_command_like_ctrl_c():
 
     p = subprocess.Popen([sys.executable, "-m", "rma3c_ray.cli", "envs", "cn", "--rollout", "1000000"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
     def catches_sigterm() -> bool:  # the kernel's view: a handler for SIGTERM is installed
         status = open(f"/proc/{p.pid}/status").read()
         mask = int(next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1], 16)

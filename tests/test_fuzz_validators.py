@@ -400,9 +400,14 @@ SWEEP_KEYS = ["name", "algorithms", "tasks", "seeds", "train_modes", "episodes",
 LEAF = st.one_of(st.integers(-3, 50), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=6),
                  st.booleans(), st.none(),
                  st.sampled_from(["rma3c", "maddpg", "mappo", "cn", "ka", "chi*", "noise", "best-response"]))
-NODE = st.recursive(LEAF, lambda inner: st.one_of(st.lists(inner, max_size=3),
-                                                  st.dictionaries(st.sampled_from(SWEEP_KEYS + KEYS + ["modes", "runs"]),
-                                                                  inner, max_size=3)), max_leaves=8)
+NODE = st.recursive(
+    LEAF,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=3),
+        st.dictionaries(st.sampled_from(SWEEP_KEYS + KEYS + ["modes", "runs"]), inner, max_size=3),
+    ),
+    max_leaves=8,
+)
 GOOD = {"name": "f", "algorithms": ["rma3c", "maddpg"], "tasks": ["cn"], "episodes": 1100, "seeds": 2,
         "train_modes": ["none", "chi*"]}  # 1100 episodes: past the default replay warm-up
 

@@ -115,13 +115,22 @@ def test_competitive_tasks_are_refused():
 
 
 def test_bad_configs_are_user_errors(tmp_path):
-    for settings, needle in [({"actor_lr": -1}, "actor_lr must be > 0"), ({"critic_lr": 0}, "critic_lr"),
-                             ({"gamma": 1.5}, "gamma must be in"), ({"lambda_": 2.0}, "lambda_"),
-                             ({"clip_param": 0}, "clip_param"), ({"num_epochs": 0}, "num_epochs"),
-                             ({"num_mini_batch": 0}, "num_mini_batch"), ({"entropy_coeff": -0.1}, "entropy_coeff"),
-                             ({"grad_clip": 0}, "grad_clip"), ({"d": -0.5}, "budget d"), ({"hidden": ()}, "hidden"),
-                             ({"reward_mode": "mpe2"}, "reward_mode"), ({"steps_per_iteration": 0}, "steps_per_iteration"),
-                             ({"num_learners": 2}, "num_learners")]:
+    for settings, needle in [
+        ({"actor_lr": -1}, "actor_lr must be > 0"),
+        ({"critic_lr": 0}, "critic_lr"),
+        ({"gamma": 1.5}, "gamma must be in"),
+        ({"lambda_": 2.0}, "lambda_"),
+        ({"clip_param": 0}, "clip_param"),
+        ({"num_epochs": 0}, "num_epochs"),
+        ({"num_mini_batch": 0}, "num_mini_batch"),
+        ({"entropy_coeff": -0.1}, "entropy_coeff"),
+        ({"grad_clip": 0}, "grad_clip"),
+        ({"d": -0.5}, "budget d"),
+        ({"hidden": ()}, "hidden"),
+        ({"reward_mode": "mpe2"}, "reward_mode"),
+        ({"steps_per_iteration": 0}, "steps_per_iteration"),
+        ({"num_learners": 2}, "num_learners"),
+    ]:
         with pytest.raises(UserError, match=needle):
             mappo_config(**settings)
     with pytest.raises(UserError, match="unknown perturbation"):
@@ -163,7 +172,9 @@ def test_smoke_every_cooperative_task(task):
             assert np.isfinite(fam[k]), k
         assert len([k for k in fam if k.startswith("agent_return/")]) == n
         # shared team reward: every agent's return is the same, their sum is the episode return
-        assert sum(fam[f"agent_return/{a}"] for a in cfg.task_info()["agents"]) == pytest.approx(fam["episode_return_mean"])
+        assert sum(fam[f"agent_return/{a}"] for a in cfg.task_info()["agents"]) == pytest.approx(
+            fam["episode_return_mean"]
+        )
         assert algo.counters["episodes"] == 8 and algo.counters["env_steps"] == 200
     finally:
         algo.stop()

@@ -74,6 +74,7 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("RMA3C_RAY_CACHE", str(tmp_path / "cache"))  # the fetched models' cache, for every command
+
     def run(args, cwd):  # in this process, on one Ray cluster (conftest.cli_in_process)
         return cli_in_process(args, cwd)
 
@@ -147,12 +148,34 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
     # alias, and a tampered cache (refused, not loaded)
     [cached] = (tmp_path / "cache/models").glob("chi-cn_1-*/artifacts/policy.pt")  # one entry: store + version
     cached.write_bytes(cached.read_bytes() + b"x")
-    cmds = [[*CLI, "register", "--run-id", json.loads(base.stdout)["run_id"], "--name", "x", "--model", "adversary",
-             "--tracking-uri", uri],
-            [*CLI, "evaluate", "--model", "models:/chi-cn@nope", "--episodes", "4", "--tracking-uri", uri],
-            [*CLI, "register", "--run-id", res["run_id"], "--name", "chi-cn", "--alias", "latest", "--tracking-uri", uri],
-            [*CLI, "evaluate", "--checkpoint", res["checkpoint"], "--episodes", "4", "--perturb",
-             "adversary:models:/chi-cn@s0", "--tracking-uri", uri]]
+    cmds = [
+        [
+            *CLI,
+            "register",
+            "--run-id",
+            json.loads(base.stdout)["run_id"],
+            "--name",
+            "x",
+            "--model",
+            "adversary",
+            "--tracking-uri",
+            uri,
+        ],
+        [*CLI, "evaluate", "--model", "models:/chi-cn@nope", "--episodes", "4", "--tracking-uri", uri],
+        [*CLI, "register", "--run-id", res["run_id"], "--name", "chi-cn", "--alias", "latest", "--tracking-uri", uri],
+        [
+            *CLI,
+            "evaluate",
+            "--checkpoint",
+            res["checkpoint"],
+            "--episodes",
+            "4",
+            "--perturb",
+            "adversary:models:/chi-cn@s0",
+            "--tracking-uri",
+            uri,
+        ],
+    ]
     needles = ["has no logged adversary model", "no registered model 'chi-cn' with alias 'nope'", "reserved",
                "does not match the sha256"]
     for cmd, needle in zip(cmds, needles):
@@ -176,7 +199,8 @@ def test_logged_models_load_register_and_serve_as_sources(tmp_path, monkeypatch,
 
 
 def _store_with_model(tmp_path: Path, store: str, scale: float, uri: str | None = None) -> str:
-    """A store (``uri``; default sqlite at ``tmp_path/store.db``) whose registered model ``secpol`` version 1 is the committed clean
+    """A store (``uri``; default sqlite at ``tmp_path/store.db``) whose registered model ``secpol`` version 1 is the
+    committed clean
     MADDPG policy with its actors' first weights times ``scale`` (other stores: other content, same name)."""
     import mlflow
 

@@ -489,8 +489,20 @@ def test_every_plot_draws_the_random_reference(tmp_path):
                 for k, base in (("none", -560), ("noise", -600), ("chistar", -650), ("best_response", -900)):
                     m[f"test/{k}/mean"] = base - 7 * seed - 30 * d
                     m[f"test/{k}/std_episodes"] = 120.0
-                trials.append(TrialResult(key=f"{algo}{d}{seed}", run_id="r", group="g", algo=algo, task="cn", seed=seed,
-                                    train_mode=mode, d=d, metrics=m, curve=(x, -700 + 0.03 * x - seed)))
+                trials.append(
+                    TrialResult(
+                        key=f"{algo}{d}{seed}",
+                        run_id="r",
+                        group="g",
+                        algo=algo,
+                        task="cn",
+                        seed=seed,
+                        train_mode=mode,
+                        d=d,
+                        metrics=m,
+                        curve=(x, -700 + 0.03 * x - seed),
+                    )
+                )
     grid = cells.Grid.build(trials)
     kinds = (plots.training_curves, plots.robustness_bars, plots.budget_plots, plots.robustness_frontier)
     for fn in kinds:

@@ -36,39 +36,47 @@ def base(**over) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ spec
-@pytest.mark.parametrize("over, field", [
-    ({"algos": ["rma3c"]}, "unknown key 'algos' (did you mean 'algorithms'?)"),
-    ({"tasks": ["cn", "cn9"]}, "tasks[1]: unknown task 'cn9'"),
-    ({"algorithms": ["rma3c", "ppo"]}, "algorithms[1]: unknown algorithm 'ppo'"),
-    ({"seeds": [0, 1.5]}, "seeds[1]: seeds must be non-negative integers"),
-    ({"seeds": "ten"}, "seeds: must be a seed count or a non-empty list"),
-    ({"seeds": 0}, "seeds: a seed count must be >= 1"),
-    ({"episodes": 0}, "episodes: must be an integer >= 1"),
-    ({"episodes": {"rma3c": 10}}, "episodes: no budget for 'maddpg'"),
-    ({"d": -0.5}, "d: "),
-    ({"d": [0.5, "big"]}, "d[1]: budget d must be a number"),
-    ({"d": [0.1, 0.1000001]}, "d: a budget is listed twice"),  # the same trial key d0.1 (it skipped one)
-    ({"train_modes": ["none", "adversarial"]}, "train_modes[1]: unknown train mode 'adversarial'"),
-    ({"algorithms": ["maddpg"]}, "train_modes: chi* trains against RMA3C's adversary"),
-    ({"settings": {"warmup_step": 10}}, "settings: "),
-    ({"algo_settings": {"maddpg": {"gda_steps": 3}}}, "algo_settings: maddpg on cn: unknown maddpg setting 'gda_steps'"),
-    ({"settings": {"d": 0.3}}, "settings: 'd' is set by the sweep itself"),
-    ({"eval": {"modes": ["none", "worst"]}}, "eval.modes[1]: unknown evaluation mode 'worst'"),
-    ({"eval": {"runs": 0}}, "eval.runs: must be an integer >= 1"),
-    ({"eval": {"episode": 5}}, "eval: unknown key 'episode' (did you mean 'episodes'?)"),
-    ({"eval": {"modes": ["best-response"], "br_settings": {"hidden": [8]}}},
-     "eval.br_settings: hidden: set by the policy under test"),
-    ({"eval": {"modes": ["best-response"], "br_settings": {"warmup_step": 8}}}, "eval.br_settings: "),
-    ({"eval": {"br_settings": [1]}}, "eval.br_settings: must be a mapping"),
-    ({"resources": {"cpus_per_trial": 0}}, "resources.cpus_per_trial: must be a number in (0, 1024]"),
-    ({"name": "a b"}, "name: required, letters/digits"),
-    ({"name": "smoke\n"}, "name: required, letters/digits"),  # re.match(...$) let the newline through
-    ({"groups": [{"name": "g\n"}]}, "groups[0].name: required, letters/digits"),
-    ({"groups": [{"name": "g", "tasks": ["xx"]}]}, "groups[0].tasks[0]: unknown task 'xx'"),
-    ({"groups": [{"name": "g"}, {"name": "g"}]}, "groups[1].name: group 'g' is defined twice"),
-    ({"groups": [None]}, "groups[0]: must be a mapping, got null"),
-    ({"settings": [1]}, "settings: must be a mapping, got a list"),
-])
+@pytest.mark.parametrize(
+    "over, field",
+    [
+        ({"algos": ["rma3c"]}, "unknown key 'algos' (did you mean 'algorithms'?)"),
+        ({"tasks": ["cn", "cn9"]}, "tasks[1]: unknown task 'cn9'"),
+        ({"algorithms": ["rma3c", "ppo"]}, "algorithms[1]: unknown algorithm 'ppo'"),
+        ({"seeds": [0, 1.5]}, "seeds[1]: seeds must be non-negative integers"),
+        ({"seeds": "ten"}, "seeds: must be a seed count or a non-empty list"),
+        ({"seeds": 0}, "seeds: a seed count must be >= 1"),
+        ({"episodes": 0}, "episodes: must be an integer >= 1"),
+        ({"episodes": {"rma3c": 10}}, "episodes: no budget for 'maddpg'"),
+        ({"d": -0.5}, "d: "),
+        ({"d": [0.5, "big"]}, "d[1]: budget d must be a number"),
+        ({"d": [0.1, 0.1000001]}, "d: a budget is listed twice"),  # the same trial key d0.1 (it skipped one)
+        ({"train_modes": ["none", "adversarial"]}, "train_modes[1]: unknown train mode 'adversarial'"),
+        ({"algorithms": ["maddpg"]}, "train_modes: chi* trains against RMA3C's adversary"),
+        ({"settings": {"warmup_step": 10}}, "settings: "),
+        (
+            {"algo_settings": {"maddpg": {"gda_steps": 3}}},
+            "algo_settings: maddpg on cn: unknown maddpg setting 'gda_steps'",
+        ),
+        ({"settings": {"d": 0.3}}, "settings: 'd' is set by the sweep itself"),
+        ({"eval": {"modes": ["none", "worst"]}}, "eval.modes[1]: unknown evaluation mode 'worst'"),
+        ({"eval": {"runs": 0}}, "eval.runs: must be an integer >= 1"),
+        ({"eval": {"episode": 5}}, "eval: unknown key 'episode' (did you mean 'episodes'?)"),
+        (
+            {"eval": {"modes": ["best-response"], "br_settings": {"hidden": [8]}}},
+            "eval.br_settings: hidden: set by the policy under test",
+        ),
+        ({"eval": {"modes": ["best-response"], "br_settings": {"warmup_step": 8}}}, "eval.br_settings: "),
+        ({"eval": {"br_settings": [1]}}, "eval.br_settings: must be a mapping"),
+        ({"resources": {"cpus_per_trial": 0}}, "resources.cpus_per_trial: must be a number in (0, 1024]"),
+        ({"name": "a b"}, "name: required, letters/digits"),
+        ({"name": "smoke\n"}, "name: required, letters/digits"),  # re.match(...$) let the newline through
+        ({"groups": [{"name": "g\n"}]}, "groups[0].name: required, letters/digits"),
+        ({"groups": [{"name": "g", "tasks": ["xx"]}]}, "groups[0].tasks[0]: unknown task 'xx'"),
+        ({"groups": [{"name": "g"}, {"name": "g"}]}, "groups[1].name: group 'g' is defined twice"),
+        ({"groups": [None]}, "groups[0]: must be a mapping, got null"),
+        ({"settings": [1]}, "settings: must be a mapping, got a list"),
+    ],
+)
 def test_bad_sweep_fields_name_the_field(over, field):
     with pytest.raises(UserError) as e:
         parse_spec(base(**over), "s.yaml")
@@ -538,8 +546,6 @@ def test_env_runner_actors_are_inside_each_jobs_reservation(tmp_path):
     assert summary["trainings_done"] == 2 and summary["evaluations_done"] == 2
     assert summary["max_concurrent_trainings"] == 1  # what fits: 2 CPUs per training on 2 CPUs
     assert summary["max_concurrent_evaluations"] == 2  # evaluations run in their process alone
-
-
 
 
 def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):

@@ -183,7 +183,10 @@ def test_policy_gradient_matches_finite_differences(n_states, n_agents, n_act):
     grads, _ = policy_gradient(g, pi, adv.chi)
     D = [rng.normal(size=p.shape) for p in pi]
     D = [d - d.mean(axis=1, keepdims=True) for d in D]  # rows sum to zero: stays on the simplex
-    F = lambda t: worst_case_value(g, [p + t * d for p, d in zip(pi, D)])[1]
+
+    def F(t):
+        return worst_case_value(g, [p + t * d for p, d in zip(pi, D)])[1]
+
     fd = (F(1e-6) - F(-1e-6)) / 2e-6
     assert sum(float((gr * d).sum()) for gr, d in zip(grads, D)) == pytest.approx(fd, rel=1e-5, abs=1e-7)
 

@@ -17,7 +17,8 @@ from rma3c_ray.envs.threat import REFERENCE_STD_FILE, budget_scale, measure_refe
 from rma3c_ray.errors import UserError
 
 REPO = Path(__file__).resolve().parents[1]
-CN_COMM = list(range(14, 18))  # cn (3 agents): the others' communication, silent agents (GUIDE section 10)
+# cn (3 agents): the others' communication, silent agents (envs/threat.py, TaskSpec.uninformative)
+CN_COMM = list(range(14, 18))
 
 
 def _rollout_obs(task: str, episodes: int = 20, seed: int = 0) -> dict[str, np.ndarray]:

@@ -192,9 +192,15 @@ BAD_TRAIN_INPUT = [
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--set", "nonsense"], "key=value"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--set", "lrr=1"], "unknown maddpg setting"),
     (["train", "--algo", "rma3c", "--env", "cn", "--episodes", "5", "--set", "precision=fp16"], "precision must be"),
-    (["train", "--algo", "mappo", "--env", "cn", "--episodes", "5", "--set", "precision=bf16"], "unknown mappo setting"),
+    (
+        ["train", "--algo", "mappo", "--env", "cn", "--episodes", "5", "--set", "precision=bf16"],
+        "unknown mappo setting",
+    ),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--config", "missing.yaml"], "cannot read"),
-    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--perturb", "adversary:/nope"], "no exported policy"),
+    (
+        ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--perturb", "adversary:/nope"],
+        "no exported policy",
+    ),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--resume"], "nothing to resume"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--tracking-uri", "bogus://x"], "tracking URI"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--out", "/dev/null/x"], "cannot write"),

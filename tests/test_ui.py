@@ -1,6 +1,7 @@
 """`rma3c-ray ui`: real servers on real stores, checked from outside (bind address, HTTP, a real browser).
 
-The command runs as ``python -c "...rma3c_ray.orchestration.ui.main(...)"`` in a subprocess, exactly what ``rma3c-ray ui``
+The command runs as ``python -c "...rma3c_ray.orchestration.ui.main(...)"`` in a subprocess, exactly what ``rma3c-ray
+ui``
 runs. Set RMA3C_TEST_ARTIFACTS=DIR to keep the browser screenshots there (they always land in tmp_path).
 """
 

@@ -26,10 +26,24 @@ __all__ = [
 ]
 
 
-def make_env(name: str = "cn", *, reward_mode: str = "paper", action_mode: str = "soft", max_cycles: int = 25,
-             n_agents: int | None = None, physics: str | None = None, perturb: str | Perturbation = "none", d: float = 1.0,
-             noise_std: float = 0.5, noise_low: float = -1.0, noise_high: float = 1.0, adversary=None,
-             perturbed_agents=None, budget_scale=None, **mpe2_options: Any) -> PerturbedEnv:
+def make_env(
+    name: str = "cn",
+    *,
+    reward_mode: str = "paper",
+    action_mode: str = "soft",
+    max_cycles: int = 25,
+    n_agents: int | None = None,
+    physics: str | None = None,
+    perturb: str | Perturbation = "none",
+    d: float = 1.0,
+    noise_std: float = 0.5,
+    noise_low: float = -1.0,
+    noise_high: float = 1.0,
+    adversary=None,
+    perturbed_agents=None,
+    budget_scale=None,
+    **mpe2_options: Any,
+) -> PerturbedEnv:
     """Build task ``name`` (see ``TASKS``) as a PettingZoo ParallelEnv wrapped for state perturbation.
 
     perturb: ``none`` | ``noise`` | ``adversary`` (with ``adversary=`` a callable) or a Perturbation object;

@@ -42,7 +42,7 @@ class RLlibMPEEnv(MultiAgentEnv):
 
 def register() -> str:
     """Register the env with Ray Tune under ``ENV_NAME``; returns the name."""
-    from ray.tune.registry import register_env
+    from ray.tune.registry import register_env  # deferred: Ray is slow to import
 
     register_env(ENV_NAME, lambda cfg: RLlibMPEEnv(dict(cfg)))
     return ENV_NAME

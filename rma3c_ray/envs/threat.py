@@ -30,6 +30,8 @@ from typing import Sequence
 
 import numpy as np
 
+from rma3c_ray.envs.rollout import random_team_observations
+from rma3c_ray.envs.tasks import TASKS, get_task
 from rma3c_ray.errors import UserError
 
 PERTURB_SCOPES = ("all", "informative")
@@ -67,8 +69,6 @@ def parse_agent_list(text: str) -> list[int]:
 
 def uninformative_coords(task: str, agents: Sequence[str]) -> list[list[int]]:
     """Per agent, the coordinates ``TaskSpec.uninformative`` declares (tested against rollouts per task)."""
-    from rma3c_ray.envs.tasks import get_task
-
     spec = get_task(task)
     return [list(spec.uninformative(a, len(agents))) for a in agents]
 
@@ -115,8 +115,6 @@ def measure_reference_std(task: str, episodes: int = REFERENCE_EPISODES, seed: i
     """Each agent's per-coordinate std over all states of ``episodes`` episodes of a uniformly random team (the
     reference of ``d_units: std``). Coordinates the task declares uninformative are written as exactly 0 (their
     float32 std is rounding noise of a constant)."""
-    from rma3c_ray.envs.rollout import random_team_observations
-
     seen = random_team_observations(task, episodes, seed)
     agents = list(seen)
     out = {}
@@ -128,8 +126,6 @@ def measure_reference_std(task: str, episodes: int = REFERENCE_EPISODES, seed: i
 
 
 def main(argv=None) -> int:
-    from rma3c_ray.envs.tasks import TASKS
-
     p = argparse.ArgumentParser(description="per-coordinate observation std of a random team (d_units: std)")
     p.add_argument("--write", action="store_true", help=f"write {REFERENCE_STD_FILE.name} (else print it)")
     p.add_argument("--episodes", type=int, default=REFERENCE_EPISODES)

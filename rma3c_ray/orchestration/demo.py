@@ -1,6 +1,7 @@
 """``rma3c-ray demo``: the README's main job on embedded defaults (local Ray, sqlite MLflow).
 
-Runs the demo sweep (``rma3c_ray/orchestration/sweep/demo.yaml``: RMA3C and MADDPG on cn, 3 seeds, MADDPG trained w/ N and
+Runs the demo sweep (``rma3c_ray/orchestration/sweep/demo.yaml``: RMA3C and MADDPG on cn, 3 seeds, MADDPG trained w/ N
+and
 w/ chi*, everything tested clean / under N / under chi*), writes the report, prints its tables and which
 methods clearly beat a uniformly random policy, and the command that opens the MLflow UI on the runs.
 Rerunning it continues (or just re-reports) the same sweep.

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from rma3c_ray.argtypes import seed_type
 from rma3c_ray.envs import check_budget, parse_perturb
+from rma3c_ray.envs.threat import parse_agent_list
 from rma3c_ray.errors import UserError
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import RunDir
@@ -70,8 +71,6 @@ def _cmd_evaluate(a) -> int:
         check_budget(a.d)
     threat = {k: v for k, v in (("perturb_scope", a.perturb_scope), ("d_units", a.d_units)) if v is not None}
     if a.attacked_agents is not None:
-        from rma3c_ray.envs.threat import parse_agent_list
-
         threat["attacked_agents"] = parse_agent_list(a.attacked_agents)
     attack = None
     if a.perturb in ATTACKS[1:]:

@@ -82,7 +82,7 @@ def _open_study(name: str, storage, seed: int, episodes: int):
     """(study, whether this driver made it). Drivers started together all find the study without trials: the
     storage's unique study name elects one creator (create_study(load_if_exists=True) hid who won, and every
     driver then sampled with ``seed``: the same points, each trial run twice)."""
-    import optuna
+    import optuna  # deferred: Optuna is slow to import
 
     pruner = optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=episodes // 4)
     try:
@@ -117,7 +117,7 @@ def _objective(ctx: dict, number: int, params: dict, board) -> dict:
     import optuna
     import ray
 
-    from rma3c_ray.runs.train import train
+    from rma3c_ray.runs.train import train  # deferred: torch, RLlib and MLflow are slow to import
 
     tail: deque = deque(maxlen=max(1, ctx["episodes"] // 5))
 
@@ -159,7 +159,7 @@ class _Board:
 
 
 def _storage(url: str):
-    import optuna
+    import optuna  # deferred: Optuna is slow to import
     from sqlalchemy.exc import IntegrityError, ProgrammingError  # Optuna's RDB storage is SQLAlchemy's
 
     url = absolute_uri(url)
@@ -213,7 +213,7 @@ def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
     """Mark FAIL the RUNNING trials of ``st`` whose driver is gone (see the module doc); returns their numbers.
     Same host: the recorded pid no longer exists. Any host: the heartbeat is ``GRACE_S`` old, or (a driver
     killed between asking a trial and recording its owner) no owner was recorded ``GRACE_S`` after the start."""
-    import optuna
+    import optuna  # deferred: Optuna is slow to import
 
     me = _driver_id()
     host = me.rsplit(":", 1)[0]
@@ -243,7 +243,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     """Run ``trials`` new trials of the study (default ALGO-ENV), then report it; see the module doc.
     ``storage`` / ``tracking_uri`` default to $OPTUNA_STORAGE / $MLFLOW_TRACKING_URI, else the local sqlite files;
     what is printed or recorded carries them without their passwords."""
-    import optuna
+    import optuna  # deferred: Optuna, Ray are slow to import
     import ray
 
     spec = get_algorithm(algo)
@@ -359,7 +359,7 @@ def _run_trials(st, space, ctx: dict, trials: int, width: int, reap, interrupted
     intermediate values reach the pruner through the board, and a heartbeat is recorded on each running trial
     every ``HEARTBEAT_S`` (others' trials are reaped then). On an interrupt the running ones are told FAIL (their
     Ray tasks end with this driver)."""
-    import optuna
+    import optuna  # deferred: Optuna, Ray are slow to import
     import ray
 
     task = ray.remote(num_cpus=1, max_retries=0)(_objective)
@@ -397,7 +397,7 @@ def _run_trials(st, space, ctx: dict, trials: int, width: int, reap, interrupted
 
 def _to_pruner(board, trials: dict) -> None:
     """The running trials' new intermediate values to Optuna (step = episodes so far); the pruner's stops back."""
-    import ray
+    import ray  # deferred: Ray is slow to import
 
     for number, values in ray.get(board.take.remote()).items():
         tr = trials.get(number)
@@ -424,7 +424,7 @@ def _ask(st, space, study_name: str, quiet: bool):
 
 def _tell(st, tr, ref, study_name: str, quiet: bool) -> None:
     """Optuna learns how the finished trial ``tr`` (Ray task ``ref``) ended: a value, pruned, or FAIL."""
-    import optuna
+    import optuna  # deferred: Optuna, Ray are slow to import
     import ray
 
     try:
@@ -446,7 +446,7 @@ def _tell(st, tr, ref, study_name: str, quiet: bool) -> None:
 
 def _study_summary(st, client, parent_id: str, url: str, seconds: float) -> dict:
     """The study's counts and best trial (also recorded on the parent MLflow run)."""
-    import optuna
+    import optuna  # deferred: Optuna is slow to import
 
     done = [t for t in st.get_trials(deepcopy=False) if t.state == optuna.trial.TrialState.COMPLETE]
     summary = {"study": st.study_name, "storage": redact(url), "trials": len(st.trials), "complete": len(done),

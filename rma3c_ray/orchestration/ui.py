@@ -15,6 +15,7 @@ From Python (tests, other commands)::
 from __future__ import annotations
 
 import argparse
+import ctypes
 import importlib.util
 import json
 import os
@@ -70,8 +71,6 @@ def _server_command(kind: str, uri: str, db: Path | None, host: str, port: int, 
 
 def _die_with_parent() -> None:  # preexec_fn: SIGTERM to the server if the process that started it dies
     try:
-        import ctypes
-
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except Exception:  # noqa: BLE001 - not Linux: the caller's stop_ui is the only stop
         pass

@@ -7,6 +7,7 @@ import ipaddress
 import os
 import re
 import socket
+import sqlite3
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -95,8 +96,6 @@ def sqlite_path(uri: str) -> Path | None:
 
 
 def sqlite_tables(db: Path, uri: str) -> set[str]:
-    import sqlite3
-
     try:
         con = sqlite3.connect(f"{db.as_uri()}?mode=ro", uri=True)
         try:

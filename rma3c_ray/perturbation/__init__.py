@@ -14,6 +14,19 @@ from rma3c_ray.perturbation.noise import TruncatedNormal
 from rma3c_ray.perturbation.spec import (ADVERSARY_MODES, MAX_BUDGET, PERTURB_MODES, PerturbSpec, check_budget,
                                          is_admissible, parse_perturb, project_linf, ramped_budget)
 
-__all__ = ["ADVERSARY_MODES", "AdversaryPerturbation", "NoisePerturbation", "Perturbation", "make_perturbation", "MAX_BUDGET",
-           "PERTURB_MODES", "PerturbSpec", "TruncatedNormal", "check_budget", "is_admissible", "parse_perturb",
-           "project_linf", "ramped_budget"]
+__all__ = [
+    "ADVERSARY_MODES",
+    "AdversaryPerturbation",
+    "NoisePerturbation",
+    "Perturbation",
+    "make_perturbation",
+    "MAX_BUDGET",
+    "PERTURB_MODES",
+    "PerturbSpec",
+    "TruncatedNormal",
+    "check_budget",
+    "is_admissible",
+    "parse_perturb",
+    "project_linf",
+    "ramped_budget",
+]

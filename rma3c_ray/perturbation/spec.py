@@ -81,7 +81,8 @@ class PerturbSpec:
 # their action() adds the truncated-normal noise and then applies the agent's own adversary to the result)
 PERTURB_MODES = ("none", "noise", "adversary", "noise+adversary")
 ADVERSARY_MODES = ("adversary", "noise+adversary")
-RANDOM = "random"  # adversary:random[:seed]: what the authors' "w/ chi*" baselines most likely faced (GUIDE.md)
+# adversary:random[:seed]: what the authors' "w/ chi*" baselines most likely faced (docs/algorithms.md, chi* baselines)
+RANDOM = "random"
 
 
 def parse_perturb(text: str) -> PerturbSpec:

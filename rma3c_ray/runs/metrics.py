@@ -52,7 +52,9 @@ def log_checkpoint(path: Path) -> None:
     for f in sorted(path.rglob("*")):
         if f.is_file() and f.name != "replay_buffer.npz":
             rel = f.parent.relative_to(path)
-            mlflow.log_artifact(str(f), artifact_path=str(Path("checkpoint") / rel) if str(rel) != "." else "checkpoint")
+            mlflow.log_artifact(
+                str(f), artifact_path=str(Path("checkpoint") / rel) if str(rel) != "." else "checkpoint"
+            )
 
 
 def log_curve(client, run_id: str, title: str) -> None:
@@ -61,7 +63,7 @@ def log_curve(client, run_id: str, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: matplotlib is slow to import
 
     ret = {m.step: m.value for m in client.get_metric_history(run_id, "episode_return_mean")}
     eps = {m.step: m.value for m in client.get_metric_history(run_id, "episodes_lifetime")}

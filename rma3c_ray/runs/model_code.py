@@ -17,6 +17,7 @@ from mlflow.models import set_model
 
 class PolicyModel(mlflow.pyfunc.PythonModel):
     def load_context(self, context):
+        # deferred: MLflow runs this file as the model's code; these load with the model
         from rma3c_ray.algorithms import get_algorithm
         from rma3c_ray.checkpoints import sha256_file
 

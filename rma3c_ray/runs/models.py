@@ -11,6 +11,8 @@ the model, checked when the model loads and when a ``models:/`` source is fetche
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import json
 import logging
 import os
@@ -26,6 +28,7 @@ from rma3c_ray.algorithms import get_algorithm
 from rma3c_ray.checkpoints import sha256_file
 from rma3c_ray.errors import UserError, redact
 from rma3c_ray.perturbation.chi_star import POLICY_FILE, load_policy
+from rma3c_ray.runs.tracking import absolute_uri
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +51,7 @@ def model_io(blob: dict, what: str, rows: int = 2) -> tuple[dict, dict]:
 def log_models(ckpt: Path) -> dict:
     """Log the checkpoint's policy (and adversary) to the active MLflow run; returns {name: model URI}, also
     tagged on the run (``model/policy``, ``model/adversary``)."""
-    import mlflow
+    import mlflow  # deferred: MLflow is slow to import
     from mlflow.models import infer_signature
 
     f = Path(ckpt) / POLICY_FILE
@@ -56,7 +59,7 @@ def log_models(ckpt: Path) -> dict:
     meta = blob["meta"]
     has_adv = get_algorithm(meta["algo"]).inference_policy(blob).has_adversary
     sha = sha256_file(f)
-    import torch
+    import torch  # deferred: torch is slow to import
 
     reqs = [f"rma3c-ray=={__version__}", f"torch=={torch.__version__.split('+')[0]}", f"numpy=={np.__version__}"]
     uris = {}
@@ -85,7 +88,7 @@ def check_model_name(name: str) -> str:
 def register(run_id: str, *, name: str, what: str = "policy", aliases: tuple = (), tracking_uri: str) -> dict:
     """Register the ``what`` model of MLflow run ``run_id`` as a new version of ``name``, with ``aliases``
     (each moves to this version). Returns name, version, model URI and aliases."""
-    import mlflow
+    import mlflow  # deferred: MLflow is slow to import
     from mlflow.tracking import MlflowClient
 
     check_model_name(name)
@@ -148,10 +151,6 @@ def cache_entry(uri: str, tracking_uri: str, source: str) -> Path:
     """The cache directory of one model's content in one store: keyed by the store (its URI, absolute, without
     its password) and by what the store says the model is, so a same-named model of another store, or of the
     same store made again, is never taken for it. Entries are written once and never replaced."""
-    import hashlib
-
-    from rma3c_ray.runs.tracking import absolute_uri
-
     store = redact(absolute_uri(tracking_uri))
     digest = hashlib.sha256(f"{store}\n{source}".encode()).hexdigest()[:20]
     readable = re.sub(r"[^A-Za-z0-9_.\-]", "_", uri[len(MODELS_PREFIX):])[:80]
@@ -162,9 +161,8 @@ def fetch_policy(uri: str, tracking_uri: str) -> str:
     """The local ``policy.pt`` of a ``models:/`` URI: fetched once into its cache entry (``cache_entry``) under a
     file lock, so processes that fetch it at once download it once and none reads a half-made entry (written
     aside, renamed into place, never replaced), and checked against the sha256 its model records on every use."""
-    import fcntl
 
-    import mlflow
+    import mlflow  # deferred: MLflow is slow to import
     from mlflow.models import Model
     from mlflow.tracking import MlflowClient
 
@@ -204,7 +202,7 @@ def fetch_policy(uri: str, tracking_uri: str) -> str:
 
 def source_run_of(policy_file: str) -> str | None:
     """The MLflow run that logged the model a ``fetch_policy`` file came from (None: unknown)."""
-    from mlflow.models import Model
+    from mlflow.models import Model  # deferred: MLflow is slow to import
 
     try:
         return Model.load(str(Path(policy_file).parent.parent / "MLmodel")).run_id

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
+import shutil
 import signal
 import socket
 import sys
+import tempfile
 import threading
 
 from rma3c_ray.errors import UserError
@@ -78,10 +81,6 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
 def _private_temp_dir() -> str:
     """A fresh directory for this process's local cluster, removed when the process exits, after the cluster is
     stopped (this exit hook runs before Ray's own, registered when ray was imported: atexit runs the last first)."""
-    import atexit
-    import shutil
-    import tempfile
-
     d = tempfile.mkdtemp(prefix="rma3c-local-", dir=os.environ.get("RAY_TMPDIR") or None)  # Ray's own root var
 
     def remove():
@@ -96,7 +95,7 @@ def _stop_without_sigterm() -> None:
     """The processes of a cluster started with SIGTERM blocked (``init_ray``) ignore the SIGTERM that Ray's
     shutdown sends first and would cost its 1 s grace per process: they get SIGKILL at once, after the driver
     has disconnected (``ray.shutdown`` disconnects first; the raylet's workers exit when it is gone)."""
-    from ray._private import worker
+    from ray._private import worker  # deferred: Ray is slow to import
 
     node = worker._global_node
     if node is None or not node.head:  # joined an existing cluster: nothing of ours to stop

@@ -18,7 +18,8 @@ def resolve_perturb(perturb: str, tracking_uri: str | None, obs_dims=None) -> st
     """``adversary:<source>`` with the source made a checkpoint directory, once, here in the driver: a run
     directory of ``rma3c-ray train`` means its latest complete checkpoint, a 32-hex MLflow run id the final
     checkpoint that run recorded, a ``models:/`` URI the policy file of that model (``runs.models``). The
-    adversaries are then loaded and checked, so a bad source is one line before any Ray task starts. Other (valid) perturbations are returned as they are."""
+    adversaries are then loaded and checked, so a bad source is one line before any Ray task starts. Other (valid)
+    perturbations are returned as they are."""
     spec = parse_perturb(perturb)  # a malformed spec: one-line UserError
     if not spec.uses_adversary or spec.random_seed is not None:
         return perturb
@@ -48,7 +49,7 @@ def run_checkpoint(run_id: str, tracking_uri: str | None) -> str:
     path = checkpoint_of_run(run_id, tracking_uri)
     if Path(path).exists():
         return path
-    from mlflow.tracking import MlflowClient
+    from mlflow.tracking import MlflowClient  # deferred: MLflow is slow to import
 
     uri = absolute_uri(tracking_uri or default_tracking_uri())
     model = MlflowClient(uri).get_run(run_id).data.tags.get(MODEL_TAG.format("policy"))

@@ -162,9 +162,10 @@ class RunDir:
             shutil.rmtree(tmp, ignore_errors=True)
             (self.root / "latest.tmp").unlink(missing_ok=True)
             prev = self.latest()
-            raise CheckpointWriteError(f"cannot write checkpoint {final}: {e.strerror or e}; "
-                                       f"{'the last complete checkpoint ' + prev.name + ' stays' if prev else 'no checkpoint yet'}"
-                                       ) from None
+            raise CheckpointWriteError(
+                f"cannot write checkpoint {final}: {e.strerror or e}; "
+                f"{'the last complete checkpoint ' + prev.name + ' stays' if prev else 'no checkpoint yet'}"
+            ) from None
         # only this run's own checkpoints rotate (e.g. a best_response_ckpt_* written by evaluate stays)
         done = sorted(p for p in self.ckpts.iterdir() if p.is_dir() and CKPT_NAME.fullmatch(p.name))
         for old in done[:-keep]:

@@ -81,7 +81,7 @@ def check_tracking_server(uri: str) -> None:
 def probe_database(uri: str, what: str) -> None:
     """Connect to the database ``uri`` names, once, within ``PROBE_S`` seconds: a closed port, a wrong password,
     a missing database or driver is a one-line UserError (``what`` names the store)."""
-    import sqlalchemy
+    import sqlalchemy  # deferred: SQLAlchemy is slow to import
 
     try:
         url = sqlalchemy.engine.make_url(uri)
@@ -114,7 +114,7 @@ EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
 
 def get_or_create_experiment(client, name: str) -> str:
     """The id of experiment ``name``, made (as a model-training experiment) when missing."""
-    from mlflow.exceptions import MlflowException
+    from mlflow.exceptions import MlflowException  # deferred: MLflow is slow to import
 
     exp = client.get_experiment_by_name(name)
     if exp is not None:
@@ -131,7 +131,7 @@ def get_or_create_experiment(client, name: str) -> str:
 def open_experiment(uri: str, name: str):
     """(client, experiment id) of experiment ``name`` in the store ``uri``, made when missing; an unreachable
     or invalid store is a one-line UserError."""
-    from mlflow.tracking import MlflowClient
+    from mlflow.tracking import MlflowClient  # deferred: MLflow is slow to import
 
     check_tracking_server(uri)
     try:
@@ -197,8 +197,11 @@ def close_dead_runs(client, experiment_id: str, keep: str | None = None) -> list
             continue
         pid = int(tags[PID_TAG])
         if not pid_alive(pid):
-            client.set_tag(r.info.run_id, "failure_reason",
-                           f"its process {pid} on {host} ended without closing the run (killed?); resume it with --resume")
+            client.set_tag(
+                r.info.run_id,
+                "failure_reason",
+                f"its process {pid} on {host} ended without closing the run (killed?); resume it with --resume",
+            )
             client.set_terminated(r.info.run_id, "FAILED")
             closed.append(r.info.run_id)
     return closed
@@ -206,7 +209,7 @@ def close_dead_runs(client, experiment_id: str, keep: str | None = None) -> list
 
 def checkpoint_of_run(run_id: str, tracking_uri: str | None) -> str:
     """The final checkpoint a finished ``rma3c-ray train`` run recorded in its ``checkpoint_path`` tag."""
-    from mlflow.tracking import MlflowClient
+    from mlflow.tracking import MlflowClient  # deferred: MLflow is slow to import
 
     uri = absolute_uri(tracking_uri or default_tracking_uri())
     try:

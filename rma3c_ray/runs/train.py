@@ -17,6 +17,7 @@ from rma3c_ray.runs.rundir import RunDir, ensure_writable
 from rma3c_ray.runs.settings import TrainArgs, build_config, given_settings, parse_overrides
 from rma3c_ray.runs.tracking import (DEFAULT_EXPERIMENT, absolute_uri, check_tracking_server, default_tracking_uri,
                                      export_secret, redact, reveal)
+from rma3c_ray.runs.transport import STATE_TAG, check_snapshot_trust, download_run_dir
 
 # Still imported from here by modules outside the runs layer; their home is runs.settings / runs.rundir.
 _parse_overrides = parse_overrides
@@ -71,9 +72,7 @@ def _fetch_run_dir(args: TrainArgs) -> None:
     """``--resume --from-run ID``: the run directory of MLflow run ID under --out (named --name, else the run's
     name), rebuilt from the run's latest snapshot (``runs.transport``). A directory here that holds the same run
     at the snapshot's checkpoint or later is used as it is (the fast path); one holding another run is refused."""
-    from mlflow.tracking import MlflowClient
-
-    from rma3c_ray.runs.transport import STATE_TAG, check_snapshot_trust, download_run_dir
+    from mlflow.tracking import MlflowClient  # deferred: MLflow is slow to import
 
     uri = absolute_uri(reveal(args.tracking_uri) if args.tracking_uri else default_tracking_uri())
     check_tracking_server(uri)

@@ -66,6 +66,7 @@ def upload_run_dir(client, run_id: str, run_dir: RunDir) -> str:
 
 def _delete(client, run_id: str, path: str) -> None:
     """Best effort (not every artifact store deletes): a leftover old snapshot costs space, not correctness."""
+    # deferred: MLflow is slow to import
     from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 
     try:

@@ -132,10 +132,12 @@ def dominating_policy_exists(game: SAMG, candidates: Optional[dict] = None,
             break
     if out["nonexistence_proved"]:
         s = out["bound_argument"]["state"]
-        out["conclusion"] = (f"Vbar(s{s + 1}) = {B:g} is reached only by {len(out['bound_argument']['attaining_vbar'])} "
-                             f"deterministic policies, none of which matches the best candidate values "
-                             f"{[round(x, 6) for x in best.tolist()]} in every state: no state-robust totally "
-                             f"optimal agent policy exists (Thm 4.3)")
+        out["conclusion"] = (
+            f"Vbar(s{s + 1}) = {B:g} is reached only by {len(out['bound_argument']['attaining_vbar'])} "
+            f"deterministic policies, none of which matches the best candidate values "
+            f"{[round(x, 6) for x in best.tolist()]} in every state: no state-robust totally "
+            f"optimal agent policy exists (Thm 4.3)"
+        )
     elif dom:
         out["conclusion"] = f"candidates {dom} dominate the other candidates (not a proof over all policies)"
     else:
@@ -195,10 +197,12 @@ def stage_wise_conflict(game: SAMG, max_patterns: int = 100_000) -> dict:
     if conflict:
         req = "; ".join(f"s{e['state'] + 1}: Pr(a1=a2) in {e['pr_agree_in_state']}" for e in adv["per_state"]
                         if "pr_agree_in_state" in e)
-        out["conclusion"] = (f"each state reaches Vbar = {adv['per_state'][0]['bound']:g} on its own ({req}) but no agent "
-                             f"policy reaches it in all states at once: the stage-wise optima conflict, so no robust "
-                             f"total Nash equilibrium exists (Thm 4.7)"
-                             + ("; without adversaries a single policy does" if noadv["n_supports_attaining_all_states"] else ""))
+        out["conclusion"] = (
+            f"each state reaches Vbar = {adv['per_state'][0]['bound']:g} on its own ({req}) but no agent "
+            f"policy reaches it in all states at once: the stage-wise optima conflict, so no robust "
+            f"total Nash equilibrium exists (Thm 4.7)"
+            + ("; without adversaries a single policy does" if noadv["n_supports_attaining_all_states"] else "")
+        )
     else:
         out["conclusion"] = "no stage-wise conflict found by the bound argument"
     return out

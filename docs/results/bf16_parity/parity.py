@@ -6,7 +6,8 @@ and budget d, the final training return of each seed (the mean over its last 100
 Reads REPORT_DIR/trials.json and summary.json (``rma3c-ray report``); the bf16 runs come from --bf16's report
 when given (a chunk of the same sweep file run later), else from REPORT_DIR. Writes DIR/parity.md and
 DIR/parity_curves.png (fp32 and bf16 on one axis per algorithm and d, seed means with the seeds as thin lines,
-the random policy as a dashed line; DIR defaults to REPORT_DIR) and prints the table. Parity criterion (stated in the README):
+the random policy as a dashed line; DIR defaults to REPORT_DIR) and prints the table. Parity criterion (stated in the
+README):
 |mean(bf16) - mean(fp32)| <= the std over fp32's seeds, i.e. the precision moves the mean by no more than
 the seed does. With 3 seeds that test is strict (a difference of one fp32 std is about 1.2 standard errors),
 so the table also gives the difference's standard error (Welch: sqrt(s_fp32^2/n + s_bf16^2/n)).
@@ -62,9 +63,11 @@ def table(rows: dict, col: int = 1, what: str = "training return (last 1000 epis
         diff = statistics.mean(b) - statistics.mean(a)
         se = (sa ** 2 / len(a) + sb ** 2 / len(b)) ** 0.5
         d_txt = f"{d:g}" if algo == "rma3c" else "-"
-        out.append(f"| {algo} | {d_txt} | {', '.join(f'{x:.1f}' for x in a)} | {', '.join(f'{x:.1f}' for x in b)} | "
-                   f"{statistics.mean(a):.1f} +- {sa:.1f} | {statistics.mean(b):.1f} +- {sb:.1f} | {diff:+.1f} | {se:.1f} | "
-                   f"{'yes' if abs(diff) <= sa else 'no'} |")
+        out.append(
+            f"| {algo} | {d_txt} | {', '.join(f'{x:.1f}' for x in a)} | {', '.join(f'{x:.1f}' for x in b)} | "
+            f"{statistics.mean(a):.1f} +- {sa:.1f} | {statistics.mean(b):.1f} +- {sb:.1f} | {diff:+.1f} | {se:.1f} | "
+            f"{'yes' if abs(diff) <= sa else 'no'} |"
+        )
     return out
 
 

@@ -14,7 +14,8 @@ FIELDS = ("obs", "actions", "rewards", "next_obs", "terminateds")
 
 class JointReplayBuffer:
     """Ring buffer of joint transitions: obs/next_obs (n, obs_max) TRUE observations (zero padded),
-    actions (n, act_dim) soft actions, rewards (n,), terminateds () float (1 = the episode ended in a terminal state; 0 at time-limit truncation); uniform sampling."""
+    actions (n, act_dim) soft actions, rewards (n,), terminateds () float (1 = the episode ended in a terminal state;
+    0 at time-limit truncation); uniform sampling."""
 
     def __init__(self, capacity: int, n_agents: int, obs_dim: int, act_dim: int):
         if capacity < 1:

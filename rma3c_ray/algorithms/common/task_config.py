@@ -33,7 +33,8 @@ class TaskSettings:
     of "w/ N" (lambda 0.5, [-1, 1]); noise_in_rollouts true: a "w/ N" baseline also acts on noised observations
     (false: only its updates see the noise, as the authors' code); preset "none": a named bundle of these
     settings (``common.presets``: "authors" is the authors' code), applied before the other settings given.
-    perturb_scope "all" / d_units "abs" / attacked_agents "all" (or a list of indices): the threat model (``rma3c_ray.envs.threat``:
+    perturb_scope "all" / d_units "abs" / attacked_agents "all" (or a list of indices): the threat model
+    (``rma3c_ray.envs.threat``:
     which coordinates of which agents every perturbation may move, and d in absolute or per-coordinate std units;
     the paper's is all, abs, every agent).
 
@@ -218,6 +219,7 @@ class TaskSettings:
         if self.has_adversary and spec.mode != "none":
             raise UserError(f"{self.algo_name} trains its own adversary; set train_perturb to 'none' "
                             f"(got {self.train_perturb!r})")
+
         def finite(v):
             return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
@@ -240,13 +242,17 @@ class TaskSettings:
         if not integer(self.num_envs_per_env_runner, 1):
             raise UserError(f"num_envs_per_env_runner must be a positive integer, got {self.num_envs_per_env_runner!r}")
         if not (integer(self.num_learners, 0) and self.num_learners <= 1):
-            raise UserError(f"{self.algo_name} trains on one learner (its update rounds are not data-parallel); set "
-                            f"num_learners to 0 (in the driver) or 1 (a remote learner actor), got {self.num_learners!r}")
+            raise UserError(
+                f"{self.algo_name} trains on one learner (its update rounds are not data-parallel); set "
+                f"num_learners to 0 (in the driver) or 1 (a remote learner actor), got {self.num_learners!r}"
+            )
         g = self.num_gpus_per_learner
         if not (isinstance(g, (int, float)) and not isinstance(g, bool) and 0 <= g < float("inf")):
             raise UserError(f"num_gpus_per_learner must be a finite number >= 0, got {g!r}")
         if not isinstance(self.restart_failed_env_runners, bool):
-            raise UserError(f"restart_failed_env_runners must be true or false, got {self.restart_failed_env_runners!r}")
+            raise UserError(
+                f"restart_failed_env_runners must be true or false, got {self.restart_failed_env_runners!r}"
+            )
 
 
 def unknown_setting(algo: str, key: str, allowed, hints: dict | None = None) -> str:

@@ -116,7 +116,8 @@ def replace_own_action(buffer_actions: torch.Tensor, new_actions: torch.Tensor) 
 
 def m3ddpg_shift(actions: torch.Tensor, grad: torch.Tensor, rate: torch.Tensor) -> torch.Tensor:
     """M3DDPG's one linearised worst-case step (Li et al., "Robust Multi-Agent Reinforcement Learning
-    via Minimax Deep Deterministic Policy Gradient", AAAI 2019; paper appendix "MADDPG": a_-i = argmin Q_i, approximated by one normalised gradient step):
+    via Minimax Deep Deterministic Policy Gradient", AAAI 2019; paper appendix "MADDPG": a_-i = argmin Q_i,
+    approximated by one normalised gradient step):
     a_j <- a_j + rate[i, j] * g_ij / max(||g_ij||_2, 1e-12), g_ij = d(-Q_i)/d a_j (per sample, norm over the
     action dim). actions, grad: (n, B, n, A); rate (n, n) with rate[i, i] = 0 (agent i's own action stays).
     The caller passes a detached ``grad`` (the shift direction is a constant, tf.stop_gradient in their code).

@@ -1,7 +1,8 @@
 """Stacked per-agent networks: n independent MLPs evaluated with one batched matmul per layer.
 
 Every agent owns its own actor, centralized critic and (RMA3C) adversary, exactly as in openai/maddpg and the
-authors' "pmaddpg" trainer (docs/algorithms.md, RMA3C networks); nothing is shared between agents. Instead of n small networks and a
+authors' "pmaddpg" trainer (docs/algorithms.md, RMA3C networks); nothing is shared between agents. Instead of n small
+networks and a
 Python loop, the n networks' parameters are stacked along a leading agent dimension and evaluated with
 ``torch.baddbmm`` on inputs of shape (n, B, in). The agents' parameters stay disjoint, so the gradient of a sum of
 per-agent losses is each agent's own gradient, and an element-wise optimizer (Adam) over the stacked tensors is

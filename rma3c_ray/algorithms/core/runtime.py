@@ -55,7 +55,7 @@ def cpu_has_bf16(cpuinfo: str) -> bool:
 def bf16_unsupported(device=None) -> str | None:
     """Why bf16 matmuls would not be fast on ``device`` (None / "cpu": this machine's CPU), or None when they
     are: a CUDA device needs compute capability 8.0 or later, a CPU native bf16 units (``cpu_has_bf16``)."""
-    import torch
+    import torch  # deferred: torch is slow to import
 
     dev = torch.device(device or "cpu")
     if dev.type == "cuda":

@@ -39,8 +39,8 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
     algo_name = "maddpg"
     has_adversary = False
     SETTINGS = ("actor_lr", "critic_lr", "gamma", "tau", "hidden", "train_batch_size_per_learner", "buffer_size",
-                "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration", "init",
-                "precision")
+                "warmup_steps", "train_every", "grad_clip", "grad_clip_per", "logits_reg", "steps_per_iteration",
+                "init", "precision")
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or self.default_algo())
@@ -113,7 +113,9 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
             v = getattr(self, name)
             need(number(v) and 0 < v < float("inf"),
                  f"{name} must be a finite number > 0 (paper: 0.01), got {v!r}")
-        need(number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma!r}")
+        need(
+            number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (paper: 0.95), got {self.gamma!r}"
+        )
         need(number(self.tau) and 0.0 < self.tau <= 1.0, f"tau must be in (0, 1] (paper: 0.01), got {self.tau!r}")
         need(number(self.grad_clip) and 0 < self.grad_clip < float("inf"),
              f"grad_clip must be a finite number > 0 (paper: 0.5), got {self.grad_clip!r}")
@@ -132,7 +134,10 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         need(number(self.logits_reg) and 0 <= self.logits_reg < float("inf"),
              f"logits_reg must be a finite number >= 0 (paper: 1e-3), got {self.logits_reg!r}")
         b = self.train_batch_size_per_learner
-        need(isinstance(b, int) and not isinstance(b, bool) and b >= 1, f"train_batch_size_per_learner must be a positive int (paper: 1024), got {b}")
+        need(
+            isinstance(b, int) and not isinstance(b, bool) and b >= 1,
+            f"train_batch_size_per_learner must be a positive int (paper: 1024), got {b}",
+        )
         need(isinstance(self.buffer_size, int) and self.buffer_size >= b,
              f"buffer_size ({self.buffer_size}) must be an integer >= the batch size ({b})")
         need(isinstance(self.warmup_steps, int) and b <= self.warmup_steps <= self.buffer_size,

@@ -151,8 +151,10 @@ class MAPPOConfig(TaskSettings, PPOConfig):
             raise UserError("mappo perturbs inside the env, where noise+adversary is not built; test it under "
                             "noise or adversary:<chi*>")
         elif spec.mode == "adversary":
-            cfg.update(perturb="adversary", adversary=FrozenChiStar.from_checkpoint(spec.source, self.task_info(), self.d,
-                                                                                    scale=scale))
+            cfg.update(
+                perturb="adversary",
+                adversary=FrozenChiStar.from_checkpoint(spec.source, self.task_info(), self.d, scale=scale),
+            )
         return cfg
 
     def mappo_module_spec(self) -> MultiRLModuleSpec:
@@ -192,7 +194,8 @@ class MAPPOConfig(TaskSettings, PPOConfig):
             return isinstance(v, (int, float)) and not isinstance(v, bool)
 
         need(self.task in COOPERATIVE_TASKS,
-             f"mappo supports cooperative tasks only ({', '.join(COOPERATIVE_TASKS)}), as in the paper; got {self.task!r}")
+             f"mappo supports cooperative tasks only ({', '.join(COOPERATIVE_TASKS)}), as in the paper; "
+             f"got {self.task!r}")
         need(self.reward_mode == "paper",
              f"mappo's centralized value is shared by all agents and needs the shared team reward: set reward_mode "
              f"to 'paper' (got {self.reward_mode!r})")
@@ -202,10 +205,16 @@ class MAPPOConfig(TaskSettings, PPOConfig):
                  f"{name} must be a finite number > 0 (marlbenchmark MPE: 7e-4), got {v!r}")
         need(number(self.opti_eps) and 0 < self.opti_eps < float("inf"),
              f"opti_eps must be a finite number > 0 (marlbenchmark: 1e-5), got {self.opti_eps!r}")
-        need(number(self.gamma) and 0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1) (marlbenchmark: 0.99), got {self.gamma!r}")
+        need(
+            number(self.gamma) and 0.0 <= self.gamma < 1.0,
+            f"gamma must be in [0, 1) (marlbenchmark: 0.99), got {self.gamma!r}",
+        )
         need(number(self.lambda_) and 0.0 <= self.lambda_ <= 1.0,
              f"lambda_ (GAE lambda) must be in [0, 1] (marlbenchmark: 0.95), got {self.lambda_!r}")
-        need(number(self.clip_param) and self.clip_param > 0, f"clip_param must be > 0 (marlbenchmark: 0.2), got {self.clip_param!r}")
+        need(
+            number(self.clip_param) and self.clip_param > 0,
+            f"clip_param must be > 0 (marlbenchmark: 0.2), got {self.clip_param!r}",
+        )
         need(number(self.vf_clip_param) and self.vf_clip_param > 0,
              f"vf_clip_param (value clipping) must be > 0 (marlbenchmark: 0.2), got {self.vf_clip_param!r}")
         need(isinstance(self.num_epochs, int) and not isinstance(self.num_epochs, bool) and self.num_epochs >= 1,

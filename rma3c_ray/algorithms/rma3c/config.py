@@ -33,7 +33,9 @@ class RMA3CConfig(MADDPGConfig):
     has_adversary = True
     ROBUST_SETTINGS = ("clean_anchor", "smooth_weight", "smooth_pgd_steps", "saturation_weight",
                        "adversary_env_fraction", "d_ramp_episodes")
-    SETTINGS = MADDPGConfig.SETTINGS + ("adversary_lr", "gda_steps", "simultaneous_gda", "train_actors") + ROBUST_SETTINGS
+    SETTINGS = (
+        MADDPGConfig.SETTINGS + ("adversary_lr", "gda_steps", "simultaneous_gda", "train_actors") + ROBUST_SETTINGS
+    )
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class)
@@ -71,7 +73,9 @@ class RMA3CConfig(MADDPGConfig):
         if not (isinstance(self.gda_steps, int) and not isinstance(self.gda_steps, bool) and self.gda_steps >= 1):
             raise UserError(f"gda_steps must be a positive integer (paper: 20), got {self.gda_steps!r}")
         if not (number(self.clean_anchor) and 0.0 <= self.clean_anchor <= 1.0):
-            raise UserError(f"clean_anchor must be a number in [0, 1] (0: the paper's actor), got {self.clean_anchor!r}")
+            raise UserError(
+                f"clean_anchor must be a number in [0, 1] (0: the paper's actor), got {self.clean_anchor!r}"
+            )
         for name in ("smooth_weight", "saturation_weight"):
             v = getattr(self, name)
             if not (number(v) and 0.0 <= v < float("inf")):

@@ -6,8 +6,12 @@ matplotlib are imported only when a report is built, so adding the parser stays 
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
+from rma3c_ray.errors import UserError
+from rma3c_ray.orchestration.report.build import build_merged_report as _merged
+from rma3c_ray.orchestration.report.build import build_report as _build
 from rma3c_ray.orchestration.report.data import resolve_sweep
 
 __all__ = ["build_report", "build_merged_report", "resolve_sweep", "add_report_parser"]
@@ -16,15 +20,11 @@ __all__ = ["build_report", "build_merged_report", "resolve_sweep", "add_report_p
 def build_report(sweep: dict, out_dir: str | Path, tracking_uri: str | None = None, log=print) -> dict:
     """Write the report of ``sweep`` (the dict from :func:`resolve_sweep`) into ``out_dir``, log every file to
     the sweep's parent MLflow run (artifact path ``report``); returns {"files": [...], "tables": {...}, ...}."""
-    from rma3c_ray.orchestration.report.build import build_report as _build
-
     return _build(sweep, out_dir, tracking_uri=tracking_uri, log=log)
 
 
 def build_merged_report(paths: list[str], out_dir: str | Path, log=print) -> dict:
     """The report of several chunks of one sweep, from their reports' ``trials.json`` (no MLflow needed)."""
-    from rma3c_ray.orchestration.report.build import build_merged_report as _merged
-
     return _merged(paths, out_dir, log=log)
 
 
@@ -43,12 +43,8 @@ def add_report_parser(sub) -> None:
 
 
 def _cmd_report(args) -> int:
-    import logging
-
     for name in ("mlflow", "alembic"):
         logging.getLogger(name).setLevel(logging.ERROR)
-    from rma3c_ray.errors import UserError
-
     if args.merge is not None:
         if args.sweep is not None or args.tracking_uri is not None:
             raise UserError("--merge reads the chunks' trials.json: give no SWEEP and no --tracking-uri with it")

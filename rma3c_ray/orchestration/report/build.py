@@ -9,6 +9,7 @@ import os
 import sys
 from pathlib import Path
 
+from rma3c_ray.algorithms.common.presets import PRESETS
 from rma3c_ray.envs.rollout import idle_returns, random_returns
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import cells, comparison, formatting, plots, robustness, tables
@@ -225,8 +226,6 @@ _REFERENCE_CACHE: dict = {}  # (policy, task, reward_mode, episode_len, episodes
 
 def _env_settings(trial: dict) -> tuple[str, int]:
     """(reward_mode, episode_len) a trial's env ran with: its settings over its preset's over the defaults."""
-    from rma3c_ray.algorithms.common.presets import PRESETS
-
     settings = trial.get("settings") or {}
     merged = {**PRESETS.get(settings.get("preset") or "none", {}), **settings}
     return str(merged.get("reward_mode", "paper")), int(merged.get("episode_len", 25))

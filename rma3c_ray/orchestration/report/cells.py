@@ -18,8 +18,14 @@ EVAL_LABELS = {"train": "train (last 1000 ep.)", "none": "clean", "noise": "N", 
                "chistar_random": "random chi*", "best_response": "best response", "mad": "MAD (PGD on KL)",
                "critic": "critic PGD", "random_vertex": "random vertex", WORST: "worst case"}
 EVAL_LABELS_MD = dict(EVAL_LABELS, chistar="χ\\*", noise_chistar="N + χ\\*", chistar_random="random χ\\*")
-EVAL_LABELS_TEX = dict(EVAL_LABELS, noise=r"$\mathcal{N}$", chistar=r"$\chi^*$", noise_own=r"$\mathcal{N}$ + own adversary",
-                       noise_chistar=r"$\mathcal{N}$ + $\chi^*$", chistar_random=r"random $\chi^*$")
+EVAL_LABELS_TEX = dict(
+    EVAL_LABELS,
+    noise=r"$\mathcal{N}$",
+    chistar=r"$\chi^*$",
+    noise_own=r"$\mathcal{N}$ + own adversary",
+    noise_chistar=r"$\mathcal{N}$ + $\chi^*$",
+    chistar_random=r"random $\chi^*$",
+)
 REFERENCE_METHOD = "MADDPG"  # P of the mixture: the clean-trained MADDPG of the same task, d and threat model
 THREAT_COLUMNS = ["perturb_scope", "d_units"]  # last in every CSV (readers go by name)
 

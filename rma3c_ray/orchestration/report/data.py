@@ -249,7 +249,7 @@ def open_client(uri: str):
 
 
 def _search_all(client, experiment_ids: list[str], filter_string: str) -> list:
-    from mlflow.entities import ViewType
+    from mlflow.entities import ViewType  # deferred: MLflow is slow to import
 
     runs, token = [], None
     while True:
@@ -357,7 +357,8 @@ def _trial_from_run(run, key: str, spec: dict) -> TrialResult | None:
         return None
     metrics = {k: float(v) for k, v in run.data.metrics.items()}
     planned = spec.get("eval_modes")
-    if planned is not None:  # only the sweep's own tests: one logged by hand (``evaluate``, another protocol) is left out
+    # only the sweep's own tests: one logged by hand (``evaluate``, another protocol) is left out
+    if planned is not None:
         keep = {metric_key(m) for m in planned}
 
         def planned_test(tag):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 
-
 def fmt(x, digits=2) -> str:
     return "-" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 

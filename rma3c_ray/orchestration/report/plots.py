@@ -19,6 +19,7 @@ GRID_POINTS = 200
 
 
 def _figure(w=6.4, h=4.2):
+    # deferred: matplotlib is slow to import
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from itertools import combinations
 
 import numpy as np
 
@@ -117,7 +118,7 @@ def bootstrap_mean_ci(values: Sequence[float], confidence: float = CONFIDENCE, s
         return None
     if np.all(a == a[0]):  # every resample has the same mean
         return float(a[0]), float(a[0])
-    from scipy.stats import bootstrap
+    from scipy.stats import bootstrap  # deferred: SciPy is slow to import
 
     res = bootstrap((a,), np.mean, n_resamples=n_resamples, confidence_level=confidence, method="percentile",
                     vectorized=True, axis=-1, rng=np.random.default_rng(seed))
@@ -133,7 +134,7 @@ def bootstrap_prob_improvement_ci(x: Sequence[float], y: Sequence[float], confid
     a, b = _arr(x), _arr(y)
     if a.size < 2 or b.size < 2:
         return None
-    from scipy.stats import bootstrap
+    from scipy.stats import bootstrap  # deferred: SciPy is slow to import
 
     res = bootstrap((a, b), _prob_improvement_nd, n_resamples=n_resamples, confidence_level=confidence,
                     method="percentile", vectorized=True, paired=False, axis=-1,
@@ -148,7 +149,7 @@ def t_band(values: np.ndarray, confidence: float = CONFIDENCE) -> tuple[np.ndarr
     n = v.shape[0]
     if n < 2:
         return mean, mean.copy(), mean.copy()
-    from scipy.stats import t
+    from scipy.stats import t  # deferred: SciPy is slow to import
 
     half = t.ppf(0.5 + confidence / 2, n - 1) * v.std(axis=0, ddof=1) / math.sqrt(n)
     return mean, mean - half, mean + half
@@ -161,7 +162,7 @@ EXACT_SPLITS = 200_000  # permutation test: enumerate every split up to this man
 
 def t_quantile(df: float, confidence: float = CONFIDENCE) -> float:
     """The two-sided Student t critical value t(0.5 + confidence / 2, df)."""
-    from scipy.stats import t
+    from scipy.stats import t  # deferred: SciPy is slow to import
 
     return float(t.ppf(0.5 + confidence / 2, df))
 
@@ -201,7 +202,7 @@ def _t_result(est: float, components: list, confidence: float) -> dict:
     if se == 0:  # no spread on either side: the difference is what it is
         return {"estimate": est, "se": 0.0, "df": math.nan, "ci": (est, est), "t": math.nan,
                 "p": 1.0 if est == 0 else 0.0}
-    from scipy.stats import t
+    from scipy.stats import t  # deferred: SciPy is slow to import
 
     df = welch_df(components)
     half = t_quantile(df, confidence) * se
@@ -250,12 +251,10 @@ def permutation_test(x: Sequence[float], y: Sequence[float], max_splits: int = E
         return None
     splits = math.comb(n + m, n)
     if splits > max_splits:
-        from scipy.stats import mannwhitneyu
+        from scipy.stats import mannwhitneyu  # deferred: SciPy is slow to import
 
         p = float(mannwhitneyu(a, b, alternative="two-sided", method="exact").pvalue)
         return {"p": p, "method": "exact Mann-Whitney U", "splits": None}
-    from itertools import combinations
-
     z = np.concatenate([a, b])
     idx = np.fromiter((i for c in combinations(range(n + m), n) for i in c), dtype=np.int64,
                       count=splits * n).reshape(splits, n)

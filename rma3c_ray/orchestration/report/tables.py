@@ -9,7 +9,16 @@ import math
 from dataclasses import dataclass, field
 from rma3c_ray.orchestration.report.cells import (Cell, EVAL_LABELS_MD, Grid, RowKey, TASK_LABELS, THREAT_COLUMNS,
                                                   eval_label)
-from rma3c_ray.orchestration.report.formatting import ci_cells, ci_nums, fmt, fmt_d, md_escape, md_method, num, tex_escape
+from rma3c_ray.orchestration.report.formatting import (
+    ci_cells,
+    ci_nums,
+    fmt,
+    fmt_d,
+    md_escape,
+    md_method,
+    num,
+    tex_escape,
+)
 
 
 @dataclass
@@ -61,10 +70,21 @@ def build_tables(grid: Grid) -> list[Table]:
         if not rows:
             continue
         methods = [m for m in grid.methods if any(m in r[2] for r in rows)]
-        out.append(Table(name=name, title=title, title_tex=title_tex or tex_escape(title), with_evaluation=len(evals) > 1,
-                         test=any(e != "train" for e in evals), methods=methods, rows=rows,
-                         show_group=show_group, show_d=show_d, method_tex=grid.method_tex,
-                         show_threat=grid.show_threat))
+        out.append(
+            Table(
+                name=name,
+                title=title,
+                title_tex=title_tex or tex_escape(title),
+                with_evaluation=len(evals) > 1,
+                test=any(e != "train" for e in evals),
+                methods=methods,
+                rows=rows,
+                show_group=show_group,
+                show_d=show_d,
+                method_tex=grid.method_tex,
+                show_threat=grid.show_threat,
+            )
+        )
     return out
 
 

@@ -14,6 +14,7 @@ from rma3c_ray.orchestration.sweep.state import CHI_DIR, DEFAULT_OUT, DEFAULT_SC
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.tracking import DEFAULT_TRACKING_URI, TRACKING_ENV
 
+
 def add_sweep_parser(sub) -> None:
     p = sub.add_parser("sweep", help="run a sweep file's trials on a Ray cluster (Ray Tune), tracked in MLflow")
     p.add_argument("file", help="sweep YAML (see sweeps/); with --resume also a started sweep's directory")

@@ -19,6 +19,7 @@ from rma3c_ray.runs.tracking import reveal
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
 # the CLI imports this module to build its parser.
 
+
 def _rma3c_checkpoint(sd: SweepDir, t: Trial, ctx: dict) -> str:
     """The chi* source of trial ``t``: its chi trial's final checkpoint, else (``--chi-from``) its copy."""
     key = t.chi_key
@@ -70,6 +71,7 @@ def train_job(config: dict, ctx: dict) -> None:
     import ray
     from ray import tune
 
+    # deferred: torch, RLlib and MLflow are slow to import
     from rma3c_ray.runs.resolve import resolve_perturb
     from rma3c_ray.runs.train import train
 
@@ -142,8 +144,9 @@ def eval_job(config: dict, ctx: dict) -> None:
     from mlflow.tracking import MlflowClient
     from ray import tune
 
-    from mlflow.entities import Metric
+    from mlflow.entities import Metric  # deferred: MLflow is slow to import
 
+    # deferred: torch and RLlib are slow to import
     from rma3c_ray.orchestration.evaluation import (evaluate_protocol, result_metrics, strongest_adversary,
                                                     train_best_response)
 
@@ -259,7 +262,7 @@ def check_placement(spec: SweepSpec, node_cpus: list[float]) -> None:
 
 
 def alive_node_cpus() -> list[float]:
-    import ray
+    import ray  # deferred: Ray is slow to import
 
     return [float(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n["Alive"]]
 

@@ -24,24 +24,27 @@ import shutil
 import time
 from pathlib import Path
 
+from rma3c_ray.checkpoints import verify
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.jobs import alive_node_cpus, check_placement, job_bundles, keep_chi_copy, sweep_job
 from rma3c_ray.orchestration.sweep.spec import CHI_MODES, SweepSpec, load_spec, parse_spec, select_chunk
-from rma3c_ray.orchestration.sweep.state import (CHI_DIR, DEFAULT_OUT, DEFAULT_SCRATCH, SWEEP_FILE, SweepDir, read_json,
-                                                 scratch_dir, sweep_state, write_json)
+from rma3c_ray.orchestration.sweep.state import (CHI_DIR, DEFAULT_OUT, DEFAULT_SCRATCH, SWEEP_FILE, SweepDir,
+                                                 read_json, scratch_dir, sweep_state, write_json)
 from rma3c_ray.runs.ray_utils import init_ray, leave_ray
 from rma3c_ray.runs.rundir import ensure_writable, lock_dir
 from rma3c_ray.runs.tracking import (absolute_uri, check_tracking_server, close_dead_runs, default_tracking_uri,
-                                    export_secret, get_or_create_experiment, redact, reveal)
+                                     export_secret, get_or_create_experiment, redact, reveal)
+from rma3c_ray.runs.transport import check_snapshot_trust
 
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
 # the CLI imports this module to build its parser.
+
 
 class _Progress:
     """Tune callback: a line per finished/failed job and, at most every ``every`` s, one status line."""
 
     def __new__(cls, stage: str, total: int, quiet: bool, every: float = 10.0):
-        from ray import tune
+        from ray import tune  # deferred: Ray is slow to import
 
         class Progress(tune.Callback):
             def __init__(self):
@@ -90,7 +93,7 @@ def _run_stage(stage: str, jobs: list[str], ctx: dict, spec: SweepSpec, quiet: b
     """Run ``jobs`` ("train:<key>" / "eval:<key>", in the order Tune should start them) as one Tune run."""
     if not jobs:
         return
-    from ray import tune
+    from ray import tune  # deferred: Ray is slow to import
 
     if not quiet:
         print(f"[{stage}] {len(jobs)} job(s)", flush=True)
@@ -118,7 +121,7 @@ def _run_stage(stage: str, jobs: list[str], ctx: dict, spec: SweepSpec, quiet: b
 
 
 def _mlflow_client(uri: str):
-    from mlflow.tracking import MlflowClient
+    from mlflow.tracking import MlflowClient  # deferred: MLflow is slow to import
 
     check_tracking_server(uri)
     try:
@@ -270,8 +273,6 @@ def run_sweep(path: str, *, out: str | None = None, address: str | None = None, 
         raise UserError(f"--no-shared-fs needs an MLflow tracking server (http://host:port) that every node reaches; "
                         f"{redact(tracking_uri)} is not one (its artifacts would stay on the node that wrote them)")
     if no_shared_fs:
-        from rma3c_ray.runs.transport import check_snapshot_trust
-
         check_snapshot_trust(trust_store, "sweep --no-shared-fs")  # before anything runs, not in each trial
         transport["trust_store"] = bool(trust_store)
     export_secret(tracking_uri)  # the trials get the redacted URI and reveal it from their inherited environment
@@ -310,7 +311,7 @@ def chi_copies(chi_from: str | None) -> dict[str, str]:
     root = Path(chi_from).resolve()
     if not root.is_dir():
         raise UserError(f"--chi-from {chi_from}: not a directory (give an earlier sweep's {CHI_DIR}/ directory)")
-    from rma3c_ray.perturbation.chi_star import POLICY_FILE
+    from rma3c_ray.perturbation.chi_star import POLICY_FILE  # deferred: torch is slow to import
 
     return {p.name: str(p) for p in sorted(root.iterdir()) if (p / POLICY_FILE).is_file()}
 
@@ -318,8 +319,6 @@ def chi_copies(chi_from: str | None) -> dict[str, str]:
 def _chi_sources(spec: SweepSpec, provided: dict[str, str]) -> dict[str, str]:
     """The copies this chunk uses (the chi* trials it does not train itself), each integrity-checked now: a
     tampered or half-copied one is refused before anything runs."""
-    from rma3c_ray.checkpoints import verify
-
     keys = {t.key for t in spec.trials}
     used = {k: provided[k] for k in sorted({t.chi_key for t in spec.trials if t.needs_chi} - keys)}
     for path in used.values():
@@ -345,7 +344,7 @@ def _chunk_text(values: list | None) -> str:
 
 def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
                       quiet: bool, chunk: dict | None = None, transport: dict | None = None) -> dict:
-    import ray
+    import ray  # deferred: Ray is slow to import
 
     transport = transport or {"no_shared_fs": False, "scratch": None, "chi_from": None, "chi_sources": {}}
     exp_id, parent_id = _open_parent_run(spec, out, path, stored, tracking_uri, client, quiet, chunk or {}, transport)
@@ -431,7 +430,7 @@ def _print_plan(spec: SweepSpec, sd, tracking_uri: str, total_cpus: float | None
 def _clean_scratch(ctx: dict) -> None:
     """No shared FS: remove this sweep's scratch on every live node (before the stages, what jobs of a killed
     driver left; after them, anything a failed job left). Nothing of the sweep runs at these points."""
-    import ray
+    import ray  # deferred: Ray is slow to import
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     def clean(node_id: str) -> None:  # on the node: its own scratch root
@@ -447,6 +446,7 @@ def _run_stages(spec: SweepSpec, sd, ctx: dict, quiet: bool) -> None:
     """The three stages of the module doc, each with the jobs still pending once the one before has run."""
     if ctx.get("no_shared_fs"):
         _clean_scratch(ctx)
+
     def chi_ready(key: str) -> bool:  # its RMA3C trial finished here, or --chi-from holds its copy
         return sd.done(key) is not None or key in ctx.get("chi_sources", {})
 
@@ -471,7 +471,7 @@ def _run_stages(spec: SweepSpec, sd, ctx: dict, quiet: bool) -> None:
 
 
 def _params(spec: SweepSpec) -> list:
-    from mlflow.entities import Param
+    from mlflow.entities import Param  # deferred: MLflow is slow to import
 
     tested = [t for t in spec.trials if not t.chi_only]  # chi*-only sources: their own param
     algos = sorted({t.algo for t in tested})
@@ -501,7 +501,7 @@ def _summary(sd, spec: SweepSpec, seconds: float) -> dict:
 
 
 def _parent_metrics(summary: dict):
-    from mlflow.entities import Metric
+    from mlflow.entities import Metric  # deferred: MLflow is slow to import
 
     ts = int(time.time() * 1000)
     return [Metric(k, float(summary[k]), ts, 0) for k in

@@ -57,6 +57,7 @@ def _merge_group(defaults: dict, g: dict) -> dict:
                                           else s for a, s in mine.items()}}
     return out
 
+
 GROUP_KEYS = ("name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
               "eval", "chi_group")
 TOP_KEYS = GROUP_KEYS + ("description", "experiment", "groups", "resources", "checkpoint_every")

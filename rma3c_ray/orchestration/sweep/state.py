@@ -10,6 +10,7 @@ from pathlib import Path
 
 from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY, Trial
 from rma3c_ray.runs.tracking import reveal
+from rma3c_ray.runs.transport import has_snapshot
 
 # MLflow is imported inside the function that uses it: the CLI imports this module to build its parser.
 
@@ -94,8 +95,6 @@ class MlflowSweepState:
 
     def run(self, key: str):
         """The run trial ``key`` continues in: its finished one, else the newest with a snapshot, else None."""
-        from rma3c_ray.runs.transport import has_snapshot
-
         rs = sorted(self.runs().get(key, []), key=lambda r: r.info.start_time, reverse=True)
         for pick in (lambda r: DONE_TAG in r.data.tags, has_snapshot):
             for r in rs:
@@ -125,7 +124,7 @@ def sweep_state(ctx: dict, client=None):
     if not ctx.get("no_shared_fs"):
         return SweepDir(Path(ctx["dir"]))
     if client is None:
-        from mlflow.tracking import MlflowClient
+        from mlflow.tracking import MlflowClient  # deferred: MLflow is slow to import
 
         client = MlflowClient(reveal(ctx["tracking_uri"]))
     return MlflowSweepState(client, ctx["experiment_id"], ctx["parent_run_id"])
