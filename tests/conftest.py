@@ -35,6 +35,16 @@ def _no_store_from_the_environment():
 
 # ``mlflow.set_registry_uri`` (``register``, ``models:/`` sources) sets the registry's the same way
 STORE_VARS = ("MLFLOW_TRACKING_URI", "MLFLOW_REGISTRY_URI", "OPTUNA_STORAGE")
+TIERS = ("unit", "integration", "learning")  # pyproject.toml's markers: each test carries exactly one
+
+
+def pytest_collection_modifyitems(config, items):
+    """Refuse a collection in which a test has no tier or two: ``-m unit`` must select what it says."""
+    wrong = [f"{it.nodeid} ({', '.join(t) or 'none'})" for it in items
+             if len(t := [m.name for m in it.iter_markers() if m.name in TIERS]) != 1]
+    if wrong:
+        raise pytest.UsageError(f"{len(wrong)} test(s) without exactly one tier marker {TIERS}: "
+                                + "; ".join(wrong[:10]))
 RAY_FIXTURES = {"ray_local", "ray_per_test"}
 
 

@@ -19,7 +19,7 @@ from tests.conftest import tiny_config, train_until
 COOPERATIVE = [t for t, spec in TASKS.items() if spec.cooperative]
 OFF_POLICY = [n for n, spec in ALGORITHMS.items() if not spec.on_policy]  # the replay-buffer family
 
-pytestmark = pytest.mark.usefixtures("ray_local")
+pytestmark = [pytest.mark.usefixtures("ray_local"), pytest.mark.integration]
 
 
 def _module_state(algo):

@@ -6,9 +6,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.integration
 def test_import_contracts_hold():
     exe = shutil.which("lint-imports", path=str(Path(sys.executable).parent)) or shutil.which("lint-imports")
     assert exe, "import-linter is a dev dependency (pip install -e .[dev])"
@@ -17,6 +20,7 @@ def test_import_contracts_hold():
     assert "0 broken" in out.stdout
 
 
+@pytest.mark.integration
 def test_ruff_is_clean():
     exe = shutil.which("ruff", path=str(Path(sys.executable).parent)) or shutil.which("ruff")
     assert exe, "ruff is a dev dependency (pip install -e .[dev])"
@@ -51,6 +55,7 @@ def in_function_imports_without_a_reason(root: Path = ROOT / "rma3c_ray") -> lis
     return sorted(set(bad))
 
 
+@pytest.mark.unit
 def test_in_function_imports_say_why(tmp_path):
     assert in_function_imports_without_a_reason() == []
     # the check itself: it finds an import without a comment, and accepts one with a comment on either line
@@ -62,6 +67,24 @@ def test_in_function_imports_say_why(tmp_path):
     assert in_function_imports_without_a_reason(pkg) == ["rma3c_ray/m.py:2: import json"]
 
 
+@pytest.mark.integration
+def test_a_test_without_exactly_one_tier_is_refused(tmp_path):
+    """tests/conftest.py refuses a collection where a test has no tier marker or two, so ``-m unit`` (the quick
+    loop) and CI's full run select what they say."""
+    shutil.copy(ROOT / "tests" / "conftest.py", tmp_path / "conftest.py")
+    (tmp_path / "test_x.py").write_text("import pytest\n\n\ndef test_none():\n    pass\n\n\n"
+                                        "@pytest.mark.unit\n@pytest.mark.learning\ndef test_two():\n    pass\n\n\n"
+                                        "@pytest.mark.unit\ndef test_one():\n    pass\n")
+    ini = tmp_path / "pytest.ini"
+    ini.write_text("[pytest]\nmarkers =\n    unit: u\n    integration: i\n    learning: l\n")
+    run = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider",
+                          "-c", str(ini), str(tmp_path)], cwd=tmp_path, capture_output=True, text=True)
+    assert run.returncode != 0
+    assert "2 test(s) without exactly one tier marker" in run.stdout + run.stderr
+    assert "test_none (none)" in run.stdout + run.stderr and "test_two (unit, learning)" in run.stdout + run.stderr
+
+
+@pytest.mark.unit
 def test_no_code_cites_files_outside_the_repository():
     """GUIDE.md and the paper's folder lie outside the repository: a reader of the code does not have them."""
     hits = [f"{f.relative_to(ROOT)}:{i}" for f in sorted([*ROOT.glob("rma3c_ray/**/*.py"), *ROOT.glob("tests/**/*.py")])
@@ -70,6 +93,7 @@ def test_no_code_cites_files_outside_the_repository():
     assert hits == []
 
 
+@pytest.mark.unit
 def test_package_data_globs_match_files():
     """A wheel ships only what [tool.setuptools.package-data] matches: a moved data file (the demo's sweep)
     must not fall out of it silently."""

@@ -15,6 +15,8 @@ from rma3c_ray.checkpoints import KEY_ENV, KEY_FILE_ENV, MANIFEST, verify, write
 from rma3c_ray.errors import CheckpointError
 from rma3c_ray.runs.rundir import RunDir
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture
 def ckpt(tmp_path, monkeypatch):

@@ -14,6 +14,7 @@ def run(*args, **kw):
                           timeout=120, **kw)
 
 
+@pytest.mark.unit
 def test_toy_json_has_appendix_values():
     out = run("toy", "--json")
     assert out.returncode == 0, out.stderr
@@ -28,11 +29,13 @@ def test_toy_json_has_appendix_values():
     assert rep["robust_agent_policy"]["p0=s2"]["value"] == pytest.approx(100, rel=1e-12)
 
 
+@pytest.mark.unit
 def test_toy_plain_text():
     out = run("toy")
     assert out.returncode == 0 and "Robust agent policy" in out.stdout and "Thm 4.7" in out.stdout
 
 
+@pytest.mark.unit
 def test_envs_listing_and_rollout():
     out = run("envs")
     assert out.returncode == 0
@@ -45,6 +48,7 @@ def test_envs_listing_and_rollout():
     assert rows[0]["random_return"]["episodes"] == 5 and rows[0]["random_return"]["mean"] < 0
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("args, needle", [
     (["envs", "nope"], "unknown task"),
     (["envs", "--rollout", "-3"], "positive integer"),
@@ -63,6 +67,7 @@ def test_bad_input_one_line_exit_2(args, needle):
     assert len(lines) == 1 and needle in lines[0], out.stderr
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("content, needle", [
     ("{", "not valid JSON"),
     ('{"P": [[1]], "R": [1], "adm": "all", "gamma": 0.9}', "P"),
@@ -79,6 +84,7 @@ def test_solve_bad_game_files(tmp_path, content, needle):
     assert len(out.stderr.strip().splitlines()) == 1 and needle in out.stderr, out.stderr
 
 
+@pytest.mark.unit
 def test_solve_round_trip(tmp_path):
     from rma3c_ray.theory import two_state_game
 
@@ -91,6 +97,7 @@ def test_solve_round_trip(tmp_path):
     assert json.loads(out.stdout)["value"] == pytest.approx(100, rel=1e-12)
 
 
+@pytest.mark.integration
 def test_a_user_error_raised_in_a_ray_task_is_reported_in_one_line(monkeypatch, capsys):
     """Ray re-raises a task's exception as a RayTaskError that is also an instance of the original class, with
     the remote traceback as its text: the CLI reports the original's one line."""
@@ -117,6 +124,7 @@ def test_a_user_error_raised_in_a_ray_task_is_reported_in_one_line(monkeypatch, 
     assert capsys.readouterr().err == "rma3c-ray: error: bad source\n"
 
 
+@pytest.mark.integration
 def test_sigterm_stops_any_command_like_ctrl_c():
     """Every command, not just those that start Ray jobs: SIGTERM gives one line and exit 130 (evaluate
     printed a C++ stack and exited 1)."""
@@ -141,6 +149,7 @@ def test_sigterm_stops_any_command_like_ctrl_c():
     assert p.returncode == 130 and err == "rma3c-ray: interrupted\n", err
 
 
+@pytest.mark.unit
 def test_version_is_the_packages():
     from importlib.metadata import version
 
@@ -148,6 +157,7 @@ def test_version_is_the_packages():
     assert r.returncode == 0 and r.stdout.strip() == f"rma3c-ray {version('rma3c-ray')}"
 
 
+@pytest.mark.unit
 def test_an_interrupt_inside_database_code_waits_until_the_code_is_done(tmp_path):
     """SIGTERM mid-write used to raise inside SQLAlchemy's session code, which could leave the connection holding
     sqlite's write lock, so the run's own end_run(KILLED) failed on "database is locked" with a traceback.

@@ -13,6 +13,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+pytestmark = pytest.mark.integration
+
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
 TINY = ["--set", "warmup_steps=256", "--set", "steps_per_iteration=100", "--set", "train_batch_size_per_learner=64",
         "--set", "hidden=[16,16]"]

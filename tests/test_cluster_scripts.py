@@ -90,6 +90,7 @@ def ray_tmp():
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+@pytest.mark.integration
 def test_local_cluster_head_and_worker(ray_tmp):
     gcs_port, dash_port = _free_port(), _free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # no inherited address/token
@@ -149,6 +150,7 @@ def test_local_cluster_head_and_worker(ray_tmp):
     assert not (Path(ray_tmp) / "cluster.env").exists()
 
 
+@pytest.mark.integration
 def test_scripts_refuse_shared_temp_dirs():
     for script in ("start-local.sh", "stop-local.sh"):
         for bad in ("/tmp/ray", "/tmp"):
@@ -160,6 +162,7 @@ def test_scripts_refuse_shared_temp_dirs():
     assert r.returncode == 2 and "--workers" in r.stderr
 
 
+@pytest.mark.integration
 def test_stop_refuses_a_directory_start_did_not_make(tmp_path):
     """``--temp-dir /usr --purge`` used to kill every process with an argument under /usr, then rm -rf it."""
     victim = tmp_path / "data"
@@ -177,6 +180,7 @@ def test_stop_refuses_a_directory_start_did_not_make(tmp_path):
         sleeper.kill()
 
 
+@pytest.mark.integration
 def test_start_makes_its_own_directory_and_its_cleanup_stops_only_what_it_started():
     """Issue #34 item 3: given an existing directory, start-local.sh took it over (mode 700, its marker); when Ray
     failed to start, its cleanup killed the unrelated processes using that directory, and stop-local.sh --purge
@@ -256,6 +260,7 @@ def _containers(spec) -> list[dict]:
     return out
 
 
+@pytest.mark.unit
 def test_kuberay_manifests():
     sweep = "sweeps/paper.yaml"
     assert (REPO / sweep).is_file()
@@ -308,6 +313,7 @@ def test_kuberay_manifests():
     assert ray_pol["spec"]["ingress"] == [{"from": [{"podSelector": ray_pods}]}]  # only Ray pods of rma3c
 
 
+@pytest.mark.unit
 def test_cluster_launcher_config():
     cfg = yaml.safe_load((CLUSTER / "cluster.yaml").read_text())
     assert cfg["cluster_name"] and cfg["provider"]["type"] in ("aws", "gcp", "azure")
@@ -328,6 +334,7 @@ def test_cluster_launcher_config():
     assert "0.0.0.0/0" not in yaml.safe_dump(cfg)
 
 
+@pytest.mark.integration
 def test_security_group_script_admits_ssh_from_one_network_only():
     script = CLUSTER / "aws-security-group.sh"
     text = script.read_text()

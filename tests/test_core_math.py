@@ -24,6 +24,8 @@ from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
 from rma3c_ray.algorithms.rma3c.update_rule import RMA3CUpdate
 from rma3c_ray.perturbation.torch_perturber import ChiStarPerturber, NoisePerturber, perturb_obs
 
+pytestmark = pytest.mark.unit
+
 _BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_learner.py"
 _spec = importlib.util.spec_from_file_location("bench_learner", _BENCH)
 bench = importlib.util.module_from_spec(_spec)

@@ -25,6 +25,7 @@ def _runs(demo):
     return mlflow.search_runs(experiment_names=["sweep-demo"])
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_demo_sweep_runs_and_links(demo):
     r = demo["proc"]
@@ -55,6 +56,7 @@ def _table(path: Path) -> dict:
     return rows[0]
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_demo_report_matches_the_logged_metrics(demo):
     from mlflow.tracking import MlflowClient
@@ -97,6 +99,7 @@ def test_demo_report_matches_the_logged_metrics(demo):
     assert "uniformly random policy" in (rep / "report.md").read_text()
 
 
+@pytest.mark.learning
 @pytest.mark.slow
 def test_demo_shows_learning(demo):
     """The demo's report shows an algorithm clearly above a uniformly random policy (its margin over more than
@@ -130,6 +133,7 @@ def test_demo_shows_learning(demo):
         assert has_reference_line(imread(png)), png.name
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_mlflow_ui_shows_the_demo_runs_in_chromium(demo):
     from browser import render

@@ -19,6 +19,8 @@ from rma3c_ray.envs import (
 from rma3c_ray.envs.rollout import idle_action, idle_returns, random_action
 from rma3c_ray.errors import UserError
 
+pytestmark = pytest.mark.unit
+
 ALL_TASKS = list(TASKS)
 
 

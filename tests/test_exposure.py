@@ -14,6 +14,7 @@ import pytest
 PROBE = "import ray; ray.init(address={addr!r}); print('CONNECTED')"
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_local_cluster_keeps_token_authentication():
     import ray
@@ -117,6 +118,7 @@ PLANTED = [
 ]
 
 
+@pytest.mark.unit
 def test_the_auth_scan_finds_planted_lines(tmp_path):
     """The scan of the test below, run over a tree of planted files: it finds exactly the lines that turn
     authentication off, in every kind of file it reads, and nothing else."""
@@ -136,6 +138,7 @@ def test_the_auth_scan_finds_planted_lines(tmp_path):
     assert found == want, (f"missed: {sorted(want - found)}", f"wrongly flagged: {sorted(found - want)}")
 
 
+@pytest.mark.integration
 def test_no_code_of_ours_disables_ray_auth():
     """Every Python file of the repository but the tests (the package, benchmarks, tools), the CI scripts and the
     cluster scripts and manifests."""

@@ -21,6 +21,8 @@ from rma3c_ray.envs import make_env, parse_perturb
 from rma3c_ray.errors import UserError
 from rma3c_ray.runs.train import _parse_overrides, build_config
 
+pytestmark = pytest.mark.unit
+
 KEYS = ["actor_lr", "critic_lr", "gamma", "tau", "d", "warmup_steps", "buffer_size", "train_every",
         "train_batch_size_per_learner", "hidden", "gda_steps", "adversary_lr", "episode_len", "noise_std",
         "steps_per_iteration", "clip_param", "num_epochs", "entropy_coeff", "lambda_", "grad_clip", "grad_clip_per",

@@ -38,7 +38,7 @@ import pytest
 from rma3c_ray.envs.rollout import random_returns
 from rma3c_ray.orchestration.evaluation import evaluate, train_best_response
 
-pytestmark = [pytest.mark.slow]
+pytestmark = [pytest.mark.slow, pytest.mark.learning]
 
 MEAN_THRESHOLDS = {"train": 25, "clean": 60}
 EACH_THRESHOLDS = {"train": 0, "clean": 20}

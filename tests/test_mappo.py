@@ -54,6 +54,7 @@ def _expected_rows(episodes, agents):
 
 
 # ---------------------------------------------------------------------------------- pure functions
+@pytest.mark.integration
 def test_gae_hand_computed():
     # 3 real steps + the bootstrap row; gamma 0.9, lambda 0.5, V = [0.5, 1.0, -1.0] and V(s_3) = 2.0
     # delta = [1 + .9*1 - .5, 0 + .9*(-1) - 1, 2 + .9*2 + 1] = [1.4, -1.9, 4.8]
@@ -71,6 +72,7 @@ def test_gae_hand_computed():
     np.testing.assert_allclose(adv2[4], 5.0 + 0.9 * 1.0 - 3.0, atol=1e-5)
 
 
+@pytest.mark.integration
 def test_losses_hand_computed():
     # Huber, delta 10: e^2/2 inside, 10 (|e| - 5) outside, symmetric (marlbenchmark's is 0 below -delta)
     np.testing.assert_allclose(huber(torch.tensor([0.5, -3.0, 12.0, -12.0]), 10.0), [0.125, 4.5, 70.0, 70.0])
@@ -85,6 +87,7 @@ def test_losses_hand_computed():
     assert ppo_clip_loss(ratio, torch.tensor([-1.0, -1.0]), 0.2).item() == pytest.approx(1.15)
 
 
+@pytest.mark.integration
 def test_value_norm_hand_computed():
     vn = ValueNorm(beta=0.5)
     vn.update(torch.tensor([1.0, 3.0]))  # mean 1 / 0.5 = 2, mean sq 2.5 / 0.5 = 5 -> var 1
@@ -98,6 +101,7 @@ def test_value_norm_hand_computed():
 
 
 # ---------------------------------------------------------------------------------- config
+@pytest.mark.integration
 def test_defaults_are_marlbenchmark_mpe():
     cfg = MAPPOConfig()
     assert (cfg.actor_lr, cfg.critic_lr, cfg.gamma, cfg.lambda_, cfg.clip_param, cfg.num_epochs, cfg.num_mini_batch,
@@ -107,6 +111,7 @@ def test_defaults_are_marlbenchmark_mpe():
     assert cfg.algo_name == "mappo" and cfg.has_adversary is False and cfg.steps_per_iteration == 3200
 
 
+@pytest.mark.integration
 def test_competitive_tasks_are_refused():
     for task in ("ka", "pd"):
         with pytest.raises(UserError, match=rf"^mappo supports cooperative tasks only \(cn, cn4, cn6, et\), as in "
@@ -114,9 +119,10 @@ def test_competitive_tasks_are_refused():
             mappo_config(task)
 
 
+@pytest.mark.integration
 def test_bad_configs_are_user_errors(tmp_path):
     for settings, needle in [
-        ({"actor_lr": -1}, "actor_lr must be > 0"),
+        ({"actor_lr": -1}, "actor_lr must be a finite number > 0"),
         ({"critic_lr": 0}, "critic_lr"),
         ({"gamma": 1.5}, "gamma must be in"),
         ({"lambda_": 2.0}, "lambda_"),
@@ -141,11 +147,9 @@ def test_bad_configs_are_user_errors(tmp_path):
         mappo_config("nope")
 
 
+@pytest.mark.integration
 def test_registered_for_the_cli():
     from rma3c_ray.algorithms import ALGORITHMS
-
-    if "mappo" not in ALGORITHMS:
-        pytest.skip("mappo is not in rma3c_ray.algorithms.registry yet")
     from rma3c_ray.runs.settings import build_config
 
     spec = ALGORITHMS["mappo"]
@@ -157,6 +161,7 @@ def test_registered_for_the_cli():
 
 
 # ---------------------------------------------------------------------------------- on Ray
+@pytest.mark.integration
 @pytest.mark.parametrize("task", ["cn", "cn4", "cn6", "et"])
 def test_smoke_every_cooperative_task(task):
     cfg = mappo_config(task)
@@ -180,6 +185,7 @@ def test_smoke_every_cooperative_task(task):
         algo.stop()
 
 
+@pytest.mark.integration
 def test_same_seed_same_first_iterations():
     runs = []
     for _ in range(2):
@@ -194,6 +200,7 @@ def test_same_seed_same_first_iterations():
         assert runs[0][k] == runs[1][k], k
 
 
+@pytest.mark.integration
 def test_central_value_sees_true_joint_obs_and_stays_on_the_learner():
     """Under w/ N the actor's observations are perturbed; the value input of every row is nonetheless the
     concatenation of ALL agents' TRUE observations at that row's timestep. The critic exists on the learner
@@ -246,6 +253,7 @@ def test_central_value_sees_true_joint_obs_and_stays_on_the_learner():
         algo.stop()
 
 
+@pytest.mark.integration
 def test_gae_uses_the_central_value():
     """End to end on sampled episodes (finished episodes and chunks cut mid-episode): advantages and value targets
     equal a hand-written GAE loop over V = ValueNorm.denormalize(central_vf(true joint obs))."""
@@ -300,6 +308,7 @@ def test_gae_uses_the_central_value():
         algo.stop()
 
 
+@pytest.mark.integration
 def test_perturbation_modes_noise_and_chi_star(tmp_path):
     from rma3c_ray.algorithms.core import StackedMLP
     from rma3c_ray.perturbation.chi_star import load_adversaries
@@ -351,6 +360,7 @@ def test_perturbation_modes_noise_and_chi_star(tmp_path):
         mappo_config("cn4", perturb=f"adversary:{ckpt}")
 
 
+@pytest.mark.integration
 def test_checkpoint_round_trip_and_resume(tmp_path):
     from ray.rllib.core import COMPONENT_LEARNER, COMPONENT_OPTIMIZER, COMPONENT_RL_MODULE
 
@@ -425,6 +435,7 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
         other.stop()
 
 
+@pytest.mark.integration
 def test_crashed_env_runner_is_restarted_with_the_current_actor():
     import os
     import signal
@@ -450,6 +461,7 @@ def test_crashed_env_runner_is_restarted_with_the_current_actor():
         algo.stop()
 
 
+@pytest.mark.integration
 def test_non_finite_loss_stops_training_with_a_clear_error():
     from rma3c_ray.errors import NumericalFault
 
@@ -467,6 +479,7 @@ def test_non_finite_loss_stops_training_with_a_clear_error():
 LEARN_ITERS, LEARN_MARGIN = 20, 50.0
 
 
+@pytest.mark.learning
 def test_learning_on_cn_beats_random():
     from rma3c_ray.envs.rollout import random_returns
 

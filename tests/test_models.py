@@ -15,6 +15,8 @@ import torch
 from conftest import cli_in_process, tiny_config
 from rma3c_ray.algorithms import ALGORITHMS
 
+pytestmark = pytest.mark.integration
+
 REPO = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
 TINY_SETS = ["--set", "warmup_steps=256", "--set", "buffer_size=5000", "--set", "train_batch_size_per_learner=64",

@@ -83,6 +83,7 @@ def _cpuinfo(*flag_sets):
     return "".join(f"processor\t: {i}\nmodel name\t: X\nflags\t\t: {' '.join(f)}\n\n" for i, f in enumerate(flag_sets))
 
 
+@pytest.mark.unit
 def test_bf16_needs_native_units_on_every_cpu():
     avx2 = ("fpu", "sse2", "avx2", "fma")
     assert cpu_has_bf16(_cpuinfo(avx2 + ("avx512f", "avx512_bf16"), avx2 + ("avx512f", "avx512_bf16")))
@@ -96,6 +97,7 @@ def test_bf16_needs_native_units_on_every_cpu():
     assert not cpu_has_bf16("flags : avx512_bf16x\n")  # whole flags only
 
 
+@pytest.mark.unit
 def test_bf16_unsupported_names_the_reason_for_other_devices():
     assert "only supported on cpu and cuda" in bf16_unsupported("meta")
     if not torch.cuda.is_available():
@@ -103,6 +105,7 @@ def test_bf16_unsupported_names_the_reason_for_other_devices():
 
 
 # ---- the mechanics -------------------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_bf16_nets_keep_fp32_parameters_gradients_and_adam_state():
     nets = cn_nets()
     nets.set_precision("bf16")
@@ -131,6 +134,7 @@ def test_bf16_nets_keep_fp32_parameters_gradients_and_adam_state():
         nets.set_precision("fp16")
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("name", list(RULES))
 def test_one_round_in_bf16_is_fp32s_within_the_stated_tolerance(name):
     """Same weights, batch and Gumbel noise; learning rates 0, so each network's gradient of the round's last
@@ -163,6 +167,7 @@ def test_one_round_in_bf16_is_fp32s_within_the_stated_tolerance(name):
         assert m16[k] == pytest.approx(m32[k], rel=0.02, abs=2e-3), k
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("name", ["maddpg", "rma3c"])
 def test_the_critic_step_keeps_q_at_fp32_resolution_at_cns_scale(name):
     """Why the critics' heads stay fp32 (nets.LOWP_LAYERS): with Q near -50, bf16 rounds Q to steps of 0.25,
@@ -176,6 +181,7 @@ def test_the_critic_step_keeps_q_at_fp32_resolution_at_cns_scale(name):
     assert critic_grad_error(rule, -50.0, lowp_head=True) > 0.15  # a bf16 head: about 32%
 
 
+@pytest.mark.unit
 def test_the_own_action_critic_in_bf16_is_the_critic_in_bf16():
     """OwnActionCritic casts the frozen critic once per round: the same function as the bf16 critic itself."""
     from rma3c_ray.algorithms.core import OwnActionCritic, prepare_batch, replace_own_action
@@ -198,6 +204,7 @@ def test_the_own_action_critic_in_bf16_is_the_critic_in_bf16():
 
 
 # ---- the config setting, over the registry ---------------------------------------------------------------
+@pytest.mark.integration
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
 def test_precision_setting_over_the_registry(algo, ray_local):
     from conftest import tiny_config
@@ -231,6 +238,7 @@ def test_precision_setting_over_the_registry(algo, ray_local):
         algo_obj.stop()
 
 
+@pytest.mark.unit
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 @pytest.mark.parametrize("name", ["maddpg", "rma3c"])
 def test_cuda_bf16_round_is_fp32s_within_the_stated_tolerance(name):

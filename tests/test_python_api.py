@@ -8,7 +8,7 @@ import pytest
 
 from rma3c_ray.errors import UserError
 
-pytestmark = pytest.mark.usefixtures("ray_local")
+pytestmark = [pytest.mark.usefixtures("ray_local"), pytest.mark.integration]
 TINY = dict(warmup_steps=256, buffer_size=5000, train_batch_size_per_learner=64, steps_per_iteration=200,
             hidden=[16, 16], num_envs_per_env_runner=2)
 

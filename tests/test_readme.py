@@ -2,10 +2,13 @@
 
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 TEST_CMD = "bash .ci/setup && .venv/bin/python -m pytest -q"
 
 
+@pytest.mark.unit
 def test_ci_runs_the_readme_test_command():
     readme = (ROOT / "README.md").read_text()
     assert TEST_CMD in readme
@@ -13,11 +16,13 @@ def test_ci_runs_the_readme_test_command():
     assert TEST_CMD in ci
 
 
+@pytest.mark.unit
 def test_readme_main_job_uses_the_console_script():
     readme = (ROOT / "README.md").read_text()
     assert "bash .ci/setup && .venv/bin/rma3c-ray " in readme
 
 
+@pytest.mark.integration
 def test_readme_result_tables_are_the_committed_scripts_output():
     """The README's tables of issue #14 are printed by scripts from the committed reports (no figure typed in by
     hand): each line the script prints is in the README."""

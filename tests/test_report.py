@@ -14,6 +14,8 @@ from conftest import has_reference_line
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import stats
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope="module", autouse=True)
 def _short_stand_still():

@@ -18,6 +18,7 @@ from rma3c_ray.orchestration.report.data import TrialResult
 # ---------------------------------------------------------------------------------------------- t and Welch
 
 
+@pytest.mark.unit
 def test_t_interval_by_hand():
     # [1..5]: mean 3, s = sqrt(2.5) = 1.58114, t(0.975, 4) = 2.77645, half width 2.77645 * 1.58114 / sqrt(5)
     lo, hi = stats.t_interval([1, 2, 3, 4, 5])
@@ -31,6 +32,7 @@ def test_t_interval_by_hand():
     assert stats.t_interval([1.0, float("nan"), 3.0]) == stats.t_interval([1.0, 3.0])  # NaN seeds are dropped
 
 
+@pytest.mark.unit
 def test_welch_interval_by_hand():
     # x = [1..5]: mean 3, s^2 = 2.5, n 5; y = [2, 4, 6]: mean 4, s^2 = 4, n 3
     # v_x = 2.5 / 5 = 0.5, v_y = 4 / 3; se = sqrt(11 / 6); df = (11/6)^2 / (0.5^2 / 4 + (4/3)^2 / 2) = 3.53285
@@ -57,12 +59,14 @@ def test_welch_interval_by_hand():
     assert same["ci"] == (-2.0, -2.0) and same["p"] == 0.0
 
 
+@pytest.mark.unit
 def test_welch_satterthwaite_df():
     assert stats.welch_df([(1.0, 4), (1.0, 4)]) == pytest.approx(8.0)  # equal parts: df adds up
     assert stats.welch_df([(1.0, 4), (0.0, 1)]) == pytest.approx(4.0)  # a part without variance adds nothing
     assert math.isnan(stats.welch_df([(0.0, 4)]))
 
 
+@pytest.mark.unit
 def test_permutation_p_value_by_hand():
     # pooled {1, 2, 3, 4, 5}, x takes 2 of them: C(5, 2) = 10 splits; diff(x = {a, b}) = (5 (a + b) - 30) / 6,
     # |diff| >= |diff observed| = 2.5 only for a + b = 3 ({1, 2}, the observed) or 9 ({4, 5}): p = 2 / 10
@@ -85,6 +89,7 @@ def test_permutation_p_value_by_hand():
 P_CLEAN, P_WORST, S, S_SE = [-480.0, -500.0], [-1300.0, -1340.0], -690.0, 3.0  # C_P = -490, W_P = -1320
 
 
+@pytest.mark.unit
 def test_mixture_line_ends():
     assert stats.mixture_line(-490.0, -490.0, -1320.0, S) == pytest.approx(-1320.0)  # t = 0: MADDPG
     assert stats.mixture_line(S, -490.0, -1320.0, S) == pytest.approx(S)  # t = 1: standing still
@@ -92,6 +97,7 @@ def test_mixture_line_ends():
     assert stats.mixture_line(-590.0, -490.0, -1320.0, S) == pytest.approx(-1005.0)
 
 
+@pytest.mark.unit
 def test_margin_over_the_mixture_by_hand():
     from scipy.stats import t
 
@@ -114,6 +120,7 @@ def test_margin_over_the_mixture_by_hand():
     assert r["ci"][0] > 0  # robust beyond the coin flip here
 
 
+@pytest.mark.unit
 def test_margin_outside_the_segment_says_what_it_compares_with():
     # cleaner than MADDPG: the margin is W_m - W_P, Welch: se^2 = 200/2 + 800/2, df = 500^2 / (100^2 + 400^2)
     up = stats.mixture_margin([-470.0, -460.0], [-1200.0, -1220.0], P_CLEAN, P_WORST, S, S_SE, 1999)
@@ -146,6 +153,7 @@ def _suite(clean, worst):
     return {"test/none/mean": clean, "test/noise/mean": worst + 50, "test/best_response/mean": worst}
 
 
+@pytest.mark.unit
 def test_worst_case_is_the_minimum_over_a_data_driven_suite():
     from rma3c_ray.orchestration.report import cells, robustness
 
@@ -165,6 +173,7 @@ def test_worst_case_is_the_minimum_over_a_data_driven_suite():
     assert "r0" not in md and "minimum over random vertex, MAD (PGD on KL), critic PGD, best response, zz new" in md
 
 
+@pytest.mark.unit
 def test_threat_models_never_share_a_row():
     from rma3c_ray.orchestration.report import cells, robustness, tables
 
@@ -195,6 +204,7 @@ def _mixture_grid():
     return cells.Grid.build(trials)
 
 
+@pytest.mark.unit
 def test_robustness_table_margin_column_by_hand():
     from rma3c_ray.orchestration.report import comparison, robustness
 
@@ -221,6 +231,7 @@ def test_robustness_table_margin_column_by_hand():
     assert "| variant | CN | worst case | MADDPG [paper] |" in comparison.stats_md(s, grid)
 
 
+@pytest.mark.unit
 def test_frontier_draws_the_mixture_segment_and_the_references(tmp_path, monkeypatch):
     from matplotlib.axes import Axes
 
@@ -247,6 +258,7 @@ def test_frontier_draws_the_mixture_segment_and_the_references(tmp_path, monkeyp
 # ---------------------------------------------------------------------------------------------- reading runs
 
 
+@pytest.mark.unit
 def test_runs_are_read_with_their_threat_model_code_version_and_restarts():
     from rma3c_ray.orchestration.report.data import _trial_from_run, metric_key
 
@@ -281,6 +293,7 @@ def _records(path, commit, dirty, seed):
     return str(path / "trials.json")
 
 
+@pytest.mark.unit
 def test_merge_warns_once_about_different_or_dirty_code(tmp_path, capsys):
     from rma3c_ray.cli import main
 
@@ -312,6 +325,7 @@ def _git(where, *args):
                    check=True, capture_output=True)
 
 
+@pytest.mark.integration
 def test_code_version_with_and_without_git(tmp_path, monkeypatch):
     from rma3c_ray.runs.tracking import code_version
 
@@ -338,6 +352,7 @@ def test_code_version_with_and_without_git(tmp_path, monkeypatch):
     assert code_version(repo / "pkg") == {"git_commit": "unknown", "git_dirty": "unknown"}
 
 
+@pytest.mark.unit
 def test_training_runs_are_tagged_with_the_code_version(tmp_path, monkeypatch):
     """A new run starts with git_commit / git_dirty among its tags; a resume adds resume_git_*: the MLflow calls
     of runs.loop, with MLflow replaced by a recorder (no store, no training)."""

@@ -27,6 +27,7 @@ from conftest import tiny_config
 
 
 # ---- pure losses, by hand ----------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_anchored_actor_loss_by_hand():
     # one agent: Q on rho 2, on o 4; logits^2 means 1 (rho) and 2 (o); k = 0.25, reg = 0.1
     # 0.75 * (-2 + 0.1 * 1) + 0.25 * (-4 + 0.1 * 2) = -1.425 - 0.95 = -2.375
@@ -39,6 +40,7 @@ def test_anchored_actor_loss_by_hand():
     assert anchored_actor_loss(q_r, q_c, l_r, l_c, 1.0, 0.1).item() == pytest.approx(-4 + 0.2)
 
 
+@pytest.mark.unit
 def test_smoothness_penalty_by_hand():
     # sample 0: softmax(0, 0) = (.5, .5) vs softmax(ln 3, 0) = (.75, .25): (.25^2 + .25^2) = 0.125; sample 1: equal
     clean = torch.tensor([[[0.0, 0.0], [1.0, 2.0]]])
@@ -47,6 +49,7 @@ def test_smoothness_penalty_by_hand():
     assert smoothness_penalty(clean, clean).item() == 0.0
 
 
+@pytest.mark.unit
 def test_saturation_penalty_by_hand():
     # one agent, 2 real coordinates of 3 (the third is padding), batch of 2: (1 + 4 + 9 + 0) / (2 * 2) = 3.5
     chi = torch.tensor([[[1.0, 2.0, 5.0], [3.0, 0.0, 7.0]]])
@@ -54,6 +57,7 @@ def test_saturation_penalty_by_hand():
     assert saturation_penalty(chi, mask).item() == pytest.approx(3.5)
 
 
+@pytest.mark.unit
 def test_linf_pgd_step_by_hand():
     # d = 1, step 0.75: 0.5 + 0.75 -> 1 (clamped), -0.5 - 0.75 -> -1 (clamped), 0.1 + 0.75 = 0.85, a zero
     # gradient stays at 0.2, the padded coordinate stays 0 whatever its gradient
@@ -64,6 +68,7 @@ def test_linf_pgd_step_by_hand():
     assert torch.allclose(out, torch.tensor([[[1.0, -1.0, 0.85, 0.2, 0.0]]]))
 
 
+@pytest.mark.unit
 def test_worst_smoothness_obs_stays_in_the_ball_and_moves_the_policy_more_than_the_adversary():
     from rma3c_ray.algorithms.core.update import worst_smoothness_obs
 
@@ -86,6 +91,7 @@ def test_worst_smoothness_obs_stays_in_the_ball_and_moves_the_policy_more_than_t
     assert (moved > by_adversary).all(), (moved, by_adversary)
 
 
+@pytest.mark.unit
 def test_ramped_budget_by_hand():
     assert ramped_budget(1.0, 250, 1000) == pytest.approx(0.25)
     assert ramped_budget(2.0, 0, 1000) == 0.0
@@ -107,12 +113,14 @@ def _round(rule_cls, **kw):
     return torch.cat([p.detach().flatten() for p in nets.parameters()]), m
 
 
+@pytest.mark.unit
 def test_robust_rule_with_zero_weights_is_the_papers_rule_bit_for_bit():
     base, m0 = _round(RMA3CUpdate)
     same, m1 = _round(RobustRMA3CUpdate)
     assert torch.equal(base, same) and m0 == m1
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("kw,metric", [({"clean_anchor": 0.5}, "actor_clean_q_mean"),
                                        ({"smooth_weight": 2.0}, "actor_smoothness"),
                                        ({"smooth_weight": 2.0, "smooth_pgd_steps": 2}, "actor_smoothness"),
@@ -124,6 +132,7 @@ def test_each_robust_term_changes_the_update_and_reports_itself(kw, metric):
     assert not torch.equal(base, moved)
 
 
+@pytest.mark.unit
 def test_pgd_moves_the_smoothness_term_off_the_adversarys_point():
     smooth, m_adv = _round(RobustRMA3CUpdate, smooth_weight=2.0)
     pgd, m = _round(RobustRMA3CUpdate, smooth_weight=2.0, smooth_pgd_steps=2)
@@ -131,6 +140,7 @@ def test_pgd_moves_the_smoothness_term_off_the_adversarys_point():
     assert m["actor_smoothness"] > m_adv["actor_smoothness"]  # the worst case of the ball is farther
 
 
+@pytest.mark.unit
 def test_clean_anchor_one_trains_the_actor_on_true_observations_only():
     """k = 1: the actor's gradient is MADDPG's on o; the adversary does not reach the actor's loss at all."""
     torch.manual_seed(0)
@@ -151,6 +161,7 @@ def test_clean_anchor_one_trains_the_actor_on_true_observations_only():
     assert torch.allclose(grads[0], grads[1])
 
 
+@pytest.mark.unit
 def test_the_learner_picks_the_robust_rule_only_when_a_term_is_on():
     from rma3c_ray.algorithms.rma3c.learner import RMA3CTorchLearner
 
@@ -163,6 +174,7 @@ def test_the_learner_picks_the_robust_rule_only_when_a_term_is_on():
 
 
 # ---- settings ----------------------------------------------------------------------------------------------
+@pytest.mark.unit
 @pytest.mark.parametrize("settings,msg", [
     ({"clean_anchor": 1.5}, "clean_anchor must be a number in [0, 1]"),
     ({"smooth_weight": -1}, "smooth_weight must be a finite number >= 0"),
@@ -183,6 +195,7 @@ def test_bad_variant_settings_are_one_line_errors(settings, msg):
     assert msg in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.unit
 def test_variant_settings_default_to_the_paper_and_are_logged_as_params():
     cfg = build_config("rma3c", "cn", 0, "none", {})
     assert (cfg.clean_anchor, cfg.smooth_weight, cfg.smooth_pgd_steps, cfg.saturation_weight,
@@ -192,6 +205,7 @@ def test_variant_settings_default_to_the_paper_and_are_logged_as_params():
     assert params["clean_anchor"] == "0.5" and params["d_ramp_episodes"] == "100" and params["preset"] == "none"
 
 
+@pytest.mark.unit
 def test_authors_preset_sets_their_settings_and_a_given_setting_wins():
     cfg = build_config("rma3c", "cn", 0, "none", {"preset": "authors"})
     assert (cfg.adversary_lr, cfg.grad_clip_per, cfg.init, cfg.noise_std, cfg.noise_in_rollouts) == \
@@ -203,6 +217,7 @@ def test_authors_preset_sets_their_settings_and_a_given_setting_wins():
     assert maddpg.init == "glorot" and not hasattr(maddpg, "adversary_lr")
 
 
+@pytest.mark.unit
 def test_glorot_init_is_tf_glorot_uniform_with_zero_biases():
     net = StackedMLP(2, 10, 4, (64,), in_dims=[10, 6], generator=torch.Generator().manual_seed(0), init="glorot")
     assert all(torch.count_nonzero(b) == 0 for b in net.biases)
@@ -214,6 +229,7 @@ def test_glorot_init_is_tf_glorot_uniform_with_zero_biases():
         assert torch.count_nonzero(w0[i, fan_in:]) == 0  # padded rows stay zero
 
 
+@pytest.mark.unit
 def test_noise_in_rollouts_false_leaves_the_env_runner_clean_and_the_learner_noisy():
     cfg = tiny_config("maddpg", perturb="noise", noise_in_rollouts=False)
     nets = JointNets([18, 18, 18], 5, hidden=(16, 16))
@@ -221,6 +237,7 @@ def test_noise_in_rollouts_false_leaves_the_env_runner_clean_and_the_learner_noi
     assert isinstance(build_perturber(cfg, nets), NoisePerturber)
 
 
+@pytest.mark.unit
 def test_adversary_env_fraction_perturbs_only_the_first_env_copies():
     from rma3c_ray.algorithms.maddpg.module import JointModule, module_spec_kwargs
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
@@ -234,6 +251,7 @@ def test_adversary_env_fraction_perturbs_only_the_first_env_copies():
 
 
 # ---- the authors' protocol: random chi*, noise then adversary -----------------------------------------------
+@pytest.mark.unit
 def test_random_chi_star_is_seeded_glorot_and_leaves_the_global_rng_alone():
     assert parse_perturb("adversary:random").random_seed == 0
     assert parse_perturb("adversary:random:7").random_seed == 7
@@ -253,6 +271,7 @@ def test_random_chi_star_is_seeded_glorot_and_leaves_the_global_rng_alone():
     assert all(torch.equal(chi_star_state("random:7", info)[k], a[k]) for k in a)
 
 
+@pytest.mark.unit
 def test_noise_then_adversary_is_noise_first_then_chi_on_the_noised_observation():
     cfg = tiny_config("maddpg", perturb="noise+adversary:random:3", noise_std=1.0)
     nets = JointNets([18, 18, 18], 5, hidden=(16, 16))
@@ -269,6 +288,7 @@ def test_noise_then_adversary_is_noise_first_then_chi_on_the_noised_observation(
 
 
 # ---- one short training with every variant on (real local Ray) ------------------------------------------------
+@pytest.mark.integration
 @pytest.mark.usefixtures("ray_local")
 def test_every_variant_on_trains_and_the_budget_ramps():
     cfg = tiny_config("rma3c", clean_anchor=0.5, smooth_weight=1.0, smooth_pgd_steps=2, saturation_weight=0.1,
@@ -299,6 +319,7 @@ def _spec(**top):
     return parse_spec(data, "x.yaml")
 
 
+@pytest.mark.unit
 def test_sweep_chi_group_points_every_variant_at_the_paper_runs_adversary():
     spec = _spec(chi_group="paper", eval={"modes": ["none", "own", "noise+own", "chi*", "noise+chi*"]},
                  groups=[{"name": "paper", "algorithms": ["maddpg", "rma3c"]},
@@ -311,6 +332,7 @@ def test_sweep_chi_group_points_every_variant_at_the_paper_runs_adversary():
     assert any("own-adversary tests of maddpg" in what for what, _ in spec.skipped)
 
 
+@pytest.mark.unit
 def test_sweep_refuses_a_chi_group_without_rma3c_and_names_the_field():
     with pytest.raises(UserError) as e:
         _spec(algorithms=["maddpg"], chi_group="base", eval={"modes": ["chi*"]},
@@ -319,12 +341,14 @@ def test_sweep_refuses_a_chi_group_without_rma3c_and_names_the_field():
     assert "add rma3c to group 'base'" in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.unit
 def test_sweep_random_chi_train_mode_needs_no_rma3c_run():
     spec = _spec(algorithms=["maddpg"], train_modes=["chi*-random"], eval={"modes": ["none", "chi*-random"]})
     t = spec.trial("main.maddpg-cn-s1-chirandom-d1")
     assert t.depends_on is None and not t.needs_chi
 
 
+@pytest.mark.unit
 def test_robustness_table_and_frontier_plot_with_the_random_reference(tmp_path):
     from rma3c_ray.orchestration.report import cells, robustness
     from rma3c_ray.orchestration.report.data import TrialResult
@@ -357,6 +381,7 @@ def test_robustness_table_and_frontier_plot_with_the_random_reference(tmp_path):
     assert plain.shape == marked.shape and (plain != marked).any()  # the stand-still point and its legend entry
 
 
+@pytest.mark.unit
 def test_the_report_keeps_only_the_sweeps_own_tests(tmp_path):
     """A test logged by hand on a trial's run (``evaluate``, 50 episodes) used to land in the sweep's tables next
     to the sweep's own 2 x 400-episode tests."""

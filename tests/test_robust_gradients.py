@@ -21,6 +21,8 @@ from rma3c_ray.algorithms.core import JointNets, OwnActionCritic, UpdateConfig, 
 from rma3c_ray.algorithms.core.update import penalised_adversary_step, robust_actor_step
 from rma3c_ray.algorithms.rma3c.robust import RobustRMA3CUpdate
 
+pytestmark = pytest.mark.unit
+
 F64 = torch.float64
 OBS_DIMS = (5, 3)  # agent 1 has 2 padded coordinates: the penalties must ignore them
 ACT, B, D, REG = 4, 16, 1.0, 0.1  # D: the paper's d on cn

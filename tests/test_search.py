@@ -19,6 +19,7 @@ FIXED = ["--set", "warmup_steps=1100", "--set", "hidden=[16,16]", "--set", "step
          "--set", "buffer_size=5000", "--set", "num_envs_per_env_runner=2"]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
 def test_every_algorithm_declares_a_valid_search_space(algo):
     from rma3c_ray.runs.settings import build_config
@@ -33,6 +34,7 @@ def test_every_algorithm_declares_a_valid_search_space(algo):
         build_config(algo, "cn", 0, "none", {**fixed, **params})  # every suggestion is a valid config
 
 
+@pytest.mark.unit
 def test_a_continued_study_proposes_new_points_and_a_new_one_is_reproducible(tmp_path):
     """Continuing a study (a second ``tune`` run, or a second driver) used to rebuild TPE with the same seed, so
     its random start proposed exactly the points the study had already tried."""
@@ -55,6 +57,7 @@ def test_a_continued_study_proposes_new_points_and_a_new_one_is_reproducible(tmp
     assert session("fresh") == first  # a new study with the same seed: the same points (reproducible)
 
 
+@pytest.mark.unit
 def test_export_of_a_study_with_a_fixed_budget_d_is_a_valid_sweep(tmp_path):
     """``tune --set d=0.5 --export`` used to write d under algo_settings, which the sweep parser refuses: the
     study could never be exported. d is the sweep's own field."""
@@ -66,6 +69,7 @@ def test_export_of_a_study_with_a_fixed_budget_d_is_a_valid_sweep(tmp_path):
     assert {t.d for t in spec.trials} == {0.5} and spec.trials[0].settings["actor_lr"] == 0.02
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_tune_study_runs_continues_and_exports(tmp_path):
     storage = f"sqlite:///{tmp_path / 'optuna.db'}"
@@ -128,6 +132,7 @@ BAD_TUNE_INPUT = [
 ]
 
 
+@pytest.mark.integration
 def test_tune_bad_input_one_line(tmp_path):
     """Side by side: each case is the CLI's start-up and a one-line refusal."""
     dirs = [tmp_path / f"c{i}" for i in range(len(BAD_TUNE_INPUT))]
@@ -139,6 +144,7 @@ def test_tune_bad_input_one_line(tmp_path):
         assert msg in r.stderr and "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0, (args, r.stderr)
 
 
+@pytest.mark.unit
 def test_tune_uses_only_public_optuna_apis():
     """Private pieces (``optuna.Trial(study, id)``, ``study._storage``, ``trial._trial_id``) break on Optuna
     upgrades; the search asks, tells and reports through the public API only."""
@@ -159,6 +165,7 @@ def _running_trial(st, owner=None):
     return t
 
 
+@pytest.mark.integration
 def test_abandoned_trials_fail_and_live_drivers_keep_theirs(tmp_path):
     """Drivers sharing one study: a trial whose driver is gone (dead pid on this host, a stale heartbeat from
     any host, or no owner long after its start) is marked FAIL; trials of live drivers stay RUNNING."""
@@ -192,6 +199,7 @@ def test_abandoned_trials_fail_and_live_drivers_keep_theirs(tmp_path):
         live.kill()
 
 
+@pytest.mark.integration
 def test_tune_marks_a_killed_drivers_trial_failed(tmp_path):
     """The CLI reaps a trial left RUNNING by a driver of this host that is gone, and says so in one line."""
     import socket
@@ -211,6 +219,7 @@ def test_tune_marks_a_killed_drivers_trial_failed(tmp_path):
         optuna.trial.TrialState.FAIL
 
 
+@pytest.mark.integration
 def test_ctrl_c_fails_the_drivers_own_trials_and_kills_the_parent_run(tmp_path):
     """SIGINT mid-search: the driver's running trial ends FAIL (not RUNNING), its study parent run KILLED."""
     import signal
@@ -238,6 +247,7 @@ def test_ctrl_c_fails_the_drivers_own_trials_and_kills_the_parent_run(tmp_path):
     assert df[df["tags.rma3c.role"] == "optuna-study"]["status"].tolist() == ["KILLED"]
 
 
+@pytest.mark.unit
 def test_an_interrupt_swallowed_by_a_library_still_stops_the_search_loop():
     """The tune loop polls _Interrupts: a KeyboardInterrupt that some callee catches is not lost."""
     import os
@@ -261,6 +271,7 @@ def test_an_interrupt_swallowed_by_a_library_still_stops_the_search_loop():
     assert signal.getsignal(signal.SIGINT) is before
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_two_drivers_share_one_study_on_postgresql(pg_database, tmp_path):
     """cluster/README.md section 4: two ``tune --parallel 2`` drivers started together on one Ray cluster, one

@@ -29,6 +29,7 @@ PW = f"planted {secrets.token_hex(6)}@pw"
 PW_IN_URL = PW.replace("@", "%40")
 
 
+@pytest.mark.unit
 def test_redact_and_reveal_hand_values(monkeypatch):
     assert redact("postgresql+psycopg2://u:s3cr3t@h:5432/db") == "postgresql+psycopg2://u:***@h:5432/db"
     assert redact("a http://x:y@h/p and mysql://r:z@h/d.") == "a http://x:***@h/p and mysql://r:***@h/d."
@@ -118,6 +119,7 @@ def _group_cmdlines(pgid: int) -> list[str]:
     return out
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_a_planted_password_appears_nowhere(databases, tmp_path):
     mlf, opt = databases["mlflow"], databases["optuna"]

@@ -36,6 +36,7 @@ def base(**over) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ spec
+@pytest.mark.unit
 @pytest.mark.parametrize(
     "over, field",
     [
@@ -85,6 +86,7 @@ def test_bad_sweep_fields_name_the_field(over, field):
     assert field in msg, msg
 
 
+@pytest.mark.integration
 def test_bad_sweep_file_cli_one_line(tmp_path):
     f = tmp_path / "bad.yaml"
     f.write_text("name: x\nalgorithms: [rma3c]\ntasks: [cn]\nepisodes: 10\nseeds: [0, -1]\n")
@@ -97,6 +99,7 @@ def test_bad_sweep_file_cli_one_line(tmp_path):
     assert r.returncode == 2 and "not valid YAML (line" in r.stderr and r.stderr.strip().count("\n") == 0
 
 
+@pytest.mark.integration
 def test_a_sweep_directory_resumes_only_as_itself(tmp_path):
     """``sweep DIR --resume`` takes the spec DIR's sweep.json holds (resumed for real in the killed-midway test);
     anything else about a directory is one line, exit 2, before any Ray cluster."""
@@ -117,6 +120,7 @@ def test_a_sweep_directory_resumes_only_as_itself(tmp_path):
     assert r.returncode == 0 and "main.maddpg-cn-s0-none-d1: 1100 episodes" in r.stdout, r.stderr
 
 
+@pytest.mark.unit
 def test_expansion_and_dependencies():
     spec = parse_spec(base(seeds=[3, 5], d=[0.5, 1.0]))
     keys = [t.key for t in spec.trials]
@@ -128,6 +132,7 @@ def test_expansion_and_dependencies():
     assert {t.train_mode for t in spec.trials if t.algo == "rma3c"} == {"none"}
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("over, field, needle", [
     ({"episodes": 200}, "episodes", "rma3c trains nothing in 200 episodes: its first update comes after the replay "
                                     "warm-up of 25600 transitions (1024 episodes of 25 steps)"),
@@ -145,6 +150,7 @@ def test_a_budget_inside_the_replay_warm_up_is_refused(over, field, needle):
     assert msg.startswith(f"s.yaml: {field}: ") and needle in msg and "\n" not in msg, msg
 
 
+@pytest.mark.unit
 def test_a_group_adds_to_the_top_level_mappings_instead_of_replacing_them():
     """A group with its own ``settings``/``eval`` used to drop the top-level ones silently (here: hidden and
     warmup_steps, so the groups' networks differed; the eval modes and br_episodes fell back to defaults)."""
@@ -165,12 +171,14 @@ def test_a_group_adds_to_the_top_level_mappings_instead_of_replacing_them():
     assert h.settings["hidden"] == [8] and h.settings["warmup_steps"] == 5000 and h.eval_modes == ("none",)
 
 
+@pytest.mark.unit
 def test_mappo_is_skipped_on_competitive_tasks():
     spec = parse_spec(base(algorithms=["rma3c", "mappo"], tasks=["cn", "ka"], seeds=1))
     assert {(t.algo, t.task) for t in spec.trials} == {("rma3c", "cn"), ("rma3c", "ka"), ("mappo", "cn")}
     assert any("mappo on ka" in what for what, _ in spec.skipped)
 
 
+@pytest.mark.unit
 def test_shipped_sweep_files():
     paper = load_spec(ROOT / "sweeps" / "paper.yaml")
     # independently: main 4 tasks (MAPPO on cn, et), cnscale 2 tasks, budget 3 d on cn; 10 seeds
@@ -263,6 +271,7 @@ def _kill_session(sid: int, timeout: float = 20.0) -> None:
     raise AssertionError(f"processes of session {sid} still alive after SIGKILL")
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     """SIGKILL the sweep driver while trainings run; --resume finishes every trial with exactly one FINISHED
@@ -327,6 +336,7 @@ def test_sweep_killed_midway_resumes_to_one_run_per_trial(tmp_path):
     # (a finished sweep resumed again runs nothing: tests/test_secrets.py, which resumes one anyway)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
 def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_line(tmp_path, sig):
     """While a sweep runs, ``sweep --resume`` of it from another process is refused in one line (before: it ran
@@ -403,6 +413,7 @@ def _tune_trial_processes(cluster) -> list[int]:
     return pids
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server, monkeypatch):
     """A sweep on a two-node ray.cluster_utils.Cluster (1 CPU each) whose jobs share no filesystem: each works in
@@ -514,6 +525,7 @@ def test_sweep_on_two_nodes_without_a_shared_filesystem(tmp_path, mlflow_server,
     assert not records["missing_tests"], records["missing_tests"]
 
 
+@pytest.mark.integration
 def test_no_shared_fs_needs_a_tracking_server(tmp_path):
     """--no-shared-fs on a file store (sqlite: only this machine sees it) is one line, before Ray starts."""
     f = _write_sweep(tmp_path, name="nofs")
@@ -526,6 +538,7 @@ def test_no_shared_fs_needs_a_tracking_server(tmp_path):
 _side_by_side = side_by_side
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_env_runner_actors_are_inside_each_jobs_reservation(tmp_path):
     """Each training with num_env_runners: 1 starts an env-runner actor (1 CPU) besides its own process. Tune
@@ -548,6 +561,7 @@ def test_env_runner_actors_are_inside_each_jobs_reservation(tmp_path):
     assert summary["max_concurrent_evaluations"] == 2  # evaluations run in their process alone
 
 
+@pytest.mark.integration
 def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
     f = _write_sweep(tmp_path, name="unreach")
     cmd = CLI + ["sweep", str(f), "--address", "127.0.0.1:9"]
@@ -560,6 +574,7 @@ def test_unreachable_ray_address_is_one_line_and_writes_nothing(tmp_path):
     assert not (tmp_path / "sweeps_out").exists() and not (tmp_path / "mlflow.db").exists()
 
 
+@pytest.mark.integration
 def test_unusable_tracking_uri_is_one_line_and_writes_nothing(tmp_path):
     f = _write_sweep(tmp_path, name="badtrack")
     # no such store; a server that is not there; a database server that is not there (MLflow's store retried it
@@ -567,13 +582,19 @@ def test_unusable_tracking_uri_is_one_line_and_writes_nothing(tmp_path):
     uris = ("bogus://x", "http://127.0.0.1:9", "postgresql://postgres:s3cret PW@127.0.0.1:9/test",
             "postgresql://postgres@127.0.0.1:5432/rma3c_no_such_db")
     cmds = [CLI + ["sweep", str(f), "--num-cpus", "1", "--tracking-uri", uri] for uri in uris]
-    for r, seconds in _side_by_side(cmds, tmp_path, 180):
-        assert r.returncode == 2 and "MLflow tracking URI" in r.stderr and r.stderr.strip().count("\n") == 0, r.stderr
+    for uri, (r, seconds) in zip(uris, _side_by_side(cmds, tmp_path, 180)):
+        lines = r.stderr.strip().splitlines()
+        # a password on the command line also gets the one-line warning that it shows in ps
+        warned = lines[:-1] == ["rma3c-ray: warning: a URL with a password on the command line shows in ps (and in "
+                                "Ray's job list): give it in $MLFLOW_TRACKING_URI / $OPTUNA_STORAGE instead"]
+        assert r.returncode == 2 and "MLflow tracking URI" in lines[-1], r.stderr
+        assert (warned if "s3cret" in uri else len(lines) == 1), r.stderr
         assert "s3cret" not in r.stderr and "WARNING" not in r.stderr and "Traceback" not in r.stderr
         assert seconds < 90
     assert not (tmp_path / "sweeps_out").exists()
 
 
+@pytest.mark.integration
 def test_seeds_select_a_chunk_of_the_file(tmp_path, capsys):
     from rma3c_ray.cli import main
 
@@ -599,6 +620,7 @@ def test_seeds_select_a_chunk_of_the_file(tmp_path, capsys):
         assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, (value, r.stderr)
 
 
+@pytest.mark.integration
 def test_a_chunk_takes_chi_star_from_an_earlier_sweeps_copies(demo, tmp_path):
     """The demo sweep keeps its chi* adversaries under chi/<key>/ (the final policy.pt + manifest); a chunk of
     another sweep that does not run its chi group takes them with --chi-from, and its baseline trains and is
@@ -644,6 +666,7 @@ def test_a_chunk_takes_chi_star_from_an_earlier_sweeps_copies(demo, tmp_path):
     assert r.returncode == 2 and "started without --train-chi" in r.stderr and r.stderr.count("\n") == 1, r.stderr
 
 
+@pytest.mark.integration
 def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_path):
     """--train-chi: a chunk without its chi group trains that group's RMA3C run of its seed for the adversary
     alone (no tests; first, so the chi* baseline can train against it), keeps the copy under chi/ for later
@@ -701,12 +724,14 @@ def test_train_chi_trains_a_chunks_chi_star_sources_without_reporting_them(tmp_p
     assert "nothing left to run" in r.stdout + r.stderr  # and, every job done, it started no Ray cluster
 
 
+@pytest.mark.integration
 def test_resume_needs_the_same_file_and_a_sweep(tmp_path):
     f = _write_sweep(tmp_path, name="rs")
     r = subprocess.run(CLI + ["sweep", str(f), "--resume"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "nothing to resume" in r.stderr
 
 
+@pytest.mark.unit
 def test_every_job_reserves_the_actors_it_starts_and_check_refuses_what_cannot_be_placed(tmp_path, capsys):
     """Issue #33 item 4: an evaluation's best-response trainer with ``br_settings: {num_env_runners: 1}`` started an
     env runner outside its job's placement group ("placement group bundle index 1 is invalid", on every attempt)

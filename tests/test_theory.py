@@ -10,6 +10,8 @@ from rma3c_ray.theory import (GameError, SAMG, check_adversary, check_policy, do
                               robust_agent_policy, stage_wise_conflict, state_values, toy_policies, toy_report,
                               truthful_adversary, two_state_game, uniform_policy, worst_case_value)
 
+pytestmark = pytest.mark.unit
+
 G = 0.99
 EXACT = dict(rel=1e-12, abs=1e-10)
 

@@ -25,6 +25,7 @@ def _rollout_obs(task: str, episodes: int = 20, seed: int = 0) -> dict[str, np.n
     return random_team_observations(task, episodes, seed)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("task", list(TASKS))
 def test_uninformative_coordinates_are_the_constant_ones(task):
     """The declared layout (``TaskSpec.uninformative``) is exactly the set of coordinates that never change."""
@@ -37,6 +38,7 @@ def test_uninformative_coordinates_are_the_constant_ones(task):
         assert uninformative_coords("cn", agents) == [CN_COMM] * 3
 
 
+@pytest.mark.unit
 def test_reference_std_file_is_what_its_command_measures():
     doc = json.loads(REFERENCE_STD_FILE.read_text())
     assert "python -m rma3c_ray.envs.threat --write" in doc["made_by"]
@@ -48,6 +50,7 @@ def test_reference_std_file_is_what_its_command_measures():
         np.testing.assert_allclose(f[:14], std[:14], rtol=0.2)  # 200 vs 1000 episodes of the same process
 
 
+@pytest.mark.unit
 def test_budget_scale_combines_scope_units_and_agents():
     agents, dims = ["agent_0", "agent_1", "agent_2"], [18] * 3
     assert all((b == 1).all() for b in budget_scale("cn", agents, dims))
@@ -65,6 +68,7 @@ def test_budget_scale_combines_scope_units_and_agents():
             budget_scale("cn", agents, dims, kw["scope"], kw["units"], kw.get("attacked_agents"))
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("units", ["abs", "std"])
 def test_env_side_noise_stays_in_the_scaled_box_and_off_the_comm_channel(units):
     agents = ["agent_0", "agent_1", "agent_2"]
@@ -89,6 +93,7 @@ def _config(algo="rma3c", **settings):
     return build_config(algo, "cn", 0, "none", {"hidden": [16, 16], **settings})
 
 
+@pytest.mark.unit
 def test_own_adversary_and_w_n_follow_the_threat_model():
     """RMA3C's own adversary (``JointNets.perturb``) and the w/ N torch perturber under informative + std: never
     the comm channel, every coordinate within d * std; the paper's threat model still moves the comm channel."""
@@ -116,6 +121,7 @@ def test_own_adversary_and_w_n_follow_the_threat_model():
     assert ((rho - obs).abs() <= torch.as_tensor(0.5 * ref, dtype=torch.float32) + 1e-6).all()
 
 
+@pytest.mark.unit
 def test_paper_threat_model_is_unchanged():
     """all + abs + every agent: no scale in the config (the networks' budget is the padding mask itself)."""
     from rma3c_ray.algorithms.core import JointNets
@@ -138,6 +144,7 @@ def _kl(nets, obs, rho):
     return float((lp.exp() * (lp - lq)).sum(-1).mean())
 
 
+@pytest.mark.unit
 def test_attacks_stay_admissible_and_mad_and_critic_beat_random_corners():
     """Every attack lies in the box d * b; random-vertex on its corners; mad finds a larger KL than random corners
     and than its own random start; critic finds a lower Q than random corners (same budget, same states)."""
@@ -185,6 +192,7 @@ def test_attacks_stay_admissible_and_mad_and_critic_beat_random_corners():
         make_attack("fgsm", d, budget)
 
 
+@pytest.mark.integration
 def test_attack_suite_on_a_trained_maddpg(trained):
     """The demo's MADDPG (trained w/ N at d = 0.25, seed 0, 3000 episodes; the demo trains no clean one), tested
     at the paper's d = 1: the critic attack lowers the return far more than the truncated-normal noise and random
@@ -208,6 +216,7 @@ def test_attack_suite_on_a_trained_maddpg(trained):
     assert mean["critic"] < mean["critic-one"] - 3 * np.hypot(se["critic"], se["critic-one"])
 
 
+@pytest.mark.integration
 def test_evaluate_cli_runs_the_suite_and_refuses_what_a_policy_cannot(trained, tmp_path):
     from conftest import cli_in_process
 
@@ -227,6 +236,7 @@ def test_evaluate_cli_runs_the_suite_and_refuses_what_a_policy_cannot(trained, t
         assert r.returncode != 0 and msg in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
 
 
+@pytest.mark.unit
 def test_the_strongest_restart_is_chosen_on_episodes_no_test_plays():
     """Best-response restarts are ranked on selection episodes (seed + SELECT_SEED_OFFSET) and only the chosen one
     is tested: its index is the argmin of those selection means, and they are not the test episodes' means (three
@@ -242,6 +252,7 @@ def test_the_strongest_restart_is_chosen_on_episodes_no_test_plays():
     assert chosen == int(np.argmin(again)) and not np.allclose(means, test)
 
 
+@pytest.mark.unit
 def test_unattacked_agents_add_no_nan_and_the_exported_adversary_keeps_the_threat_model():
     """An agent outside attacked_agents has no perturbable coordinate: its saturation penalty is 0 (was 0/0 = NaN,
     which poisoned its adversary). The exported policy's adversary (the MLflow model's ``perturbed``) moves only

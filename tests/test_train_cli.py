@@ -28,6 +28,7 @@ def run(args, cwd, timeout=300):
                           timeout=timeout)
 
 
+@pytest.mark.integration
 def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     run = cli_in_process
     args = ["train", "--algo", "rma3c", "--env", "cn", "--episodes", "40", "--seed", "2", "--checkpoint-every", "1",
@@ -169,6 +170,7 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     assert bare.returncode == 2 and "train needs --algo, --env" in bare.stderr, bare.stderr
 
 
+@pytest.mark.unit
 def test_adversary_collapse_note():
     from rma3c_ray.runs.loop import adversary_collapse_note
 
@@ -209,6 +211,7 @@ BAD_TRAIN_INPUT = [
 ]
 
 
+@pytest.mark.integration
 def test_train_bad_input(tmp_path):
     """Each bad input: one line naming it, exit 2, no run written, refused before a Ray cluster starts. The
     cases run in this process, each in its own directory (a fresh process's start-up adds nothing to a refusal:
@@ -229,6 +232,7 @@ def test_train_bad_input(tmp_path):
         assert not (d / "runs").exists() or not any((d / "runs").rglob("run.json")), args
 
 
+@pytest.mark.integration
 def test_train_bad_yaml_config(tmp_path):
     (tmp_path / "c.yaml").write_text("actor_lr: [1, 2\n")
     (tmp_path / "d.yaml").write_text("unknown_key: 3\n")
@@ -238,6 +242,7 @@ def test_train_bad_yaml_config(tmp_path):
     assert bad_key.returncode == 2 and "unknown maddpg setting 'unknown_key'" in bad_key.stderr
 
 
+@pytest.mark.integration
 def test_numerical_fault_marks_run_failed_and_keeps_last_checkpoint(tmp_path):
     args = ["train", "--algo", "maddpg", "--env", "cn", "--episodes", "400", "--checkpoint-every", "1",
             "--num-cpus", "2", *TINY_SETS[:10], "--set", "critic_lr=1e30", "--set", "actor_lr=1e30"]
@@ -256,6 +261,7 @@ def test_numerical_fault_marks_run_failed_and_keeps_last_checkpoint(tmp_path):
     verify(tmp_path / "runs" / "maddpg-cn-s0-none" / "checkpoints" / latest)  # the last good one is intact
 
 
+@pytest.mark.integration
 def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path, ray_per_test):
     run = cli_in_process
     out = run(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "24", "--num-cpus", "2", *TINY_SETS[:10]],
@@ -308,6 +314,7 @@ def test_evaluate_protocol_from_run_dir_logs_to_mlflow(tmp_path, ray_per_test):
     assert client.get_run(r.info.run_id).data.metrics["test/none/mean"] == pytest.approx(res["mean"])
 
 
+@pytest.mark.integration
 def test_sigkill_driver_then_resume_continues_the_same_run(tmp_path):
     import os
     import signal
@@ -365,6 +372,7 @@ def small_disk(tmp_path):
     subprocess.run(["umount", "-l", str(mnt)])
 
 
+@pytest.mark.integration
 def test_full_disk_stops_with_one_line_and_keeps_the_last_checkpoint(tmp_path, small_disk):
     from mlflow.tracking import MlflowClient
 
@@ -388,6 +396,7 @@ def test_full_disk_stops_with_one_line_and_keeps_the_last_checkpoint(tmp_path, s
     assert run_.info.status == "FAILED" and "No space left" in run_.data.tags["failure_reason"]
 
 
+@pytest.mark.integration
 def test_a_live_run_refuses_a_second_resume_and_sigterm_stops_it_like_ctrl_c(tmp_path):
     """While a training runs, a second ``--resume`` of it is refused in one line (it used to train the same run a
     second time: the same checkpoints, every later metric logged twice). Then SIGTERM (kill, a scheduler, docker
@@ -415,6 +424,7 @@ def test_a_live_run_refuses_a_second_resume_and_sigterm_stops_it_like_ctrl_c(tmp
     assert r.info.status == "KILLED"
 
 
+@pytest.mark.unit
 def test_run_dir_lock_is_exclusive_released_and_writes_nothing(tmp_path):
     from rma3c_ray.errors import UserError
     from rma3c_ray.runs.rundir import RunDir
@@ -432,6 +442,7 @@ def test_run_dir_lock_is_exclusive_released_and_writes_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("algo", list(ALGORITHMS))
 def test_user_settings_are_declared_once_and_anything_else_is_refused(algo):
     """What ``--set`` may change is the config's declared ``user_settings()``: each exists, takes its own default

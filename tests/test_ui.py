@@ -172,6 +172,7 @@ def optuna_storage(tmp_path_factory):
     return {"url": url, "study": "maddpg-cn-uitest"}
 
 
+@pytest.mark.integration
 def test_mlflow_ui_shows_sweep_runs_in_a_browser(mlflow_store, tmp_path):
     port = free_port()
     proc = _ui("--tracking-uri", mlflow_store["uri"], "--port", str(port), "--log", str(tmp_path / "server.log"))
@@ -222,6 +223,7 @@ def test_mlflow_ui_shows_sweep_runs_in_a_browser(mlflow_store, tmp_path):
     assert not listen_addresses(port)
 
 
+@pytest.mark.integration
 def test_optuna_dashboard(optuna_storage, tmp_path):
     port = free_port()
     proc = _ui("--optuna", "--storage", optuna_storage["url"], "--port", str(port))
@@ -253,6 +255,7 @@ def test_optuna_dashboard(optuna_storage, tmp_path):
     assert not listen_addresses(port)
 
 
+@pytest.mark.integration
 def test_start_ui_and_stop_ui(optuna_storage):
     proc, url = start_ui(optuna_storage["url"], kind="optuna")
     try:
@@ -266,6 +269,7 @@ def test_start_ui_and_stop_ui(optuna_storage):
     assert not _wait_gone(group, timeout=5)
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("args", [
     ["--host", "0.0.0.0"],
     ["--host", "192.0.2.10"],
@@ -282,6 +286,7 @@ def test_non_loopback_host_needs_expose(args, mlflow_store, optuna_storage):
     assert "ready" not in r.stdout and not listen_addresses(port)
 
 
+@pytest.mark.unit
 def test_port_in_use(mlflow_store):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -293,6 +298,7 @@ def test_port_in_use(mlflow_store):
     assert f"port {port}" in line and "in use" in line
 
 
+@pytest.mark.integration
 def test_unusable_stores(tmp_path, mlflow_store, optuna_storage):
     not_db = tmp_path / "notes.db"
     not_db.write_text("hello, not a database\n")
@@ -315,6 +321,7 @@ def test_unusable_stores(tmp_path, mlflow_store, optuna_storage):
         start_ui(f"sqlite:///{tmp_path}/missing/m.db")
 
 
+@pytest.mark.integration
 def test_server_that_exits_early_reports_its_error(tmp_path):
     """MLflow refuses the store scheme and exits: its exception, one line, no traceback."""
     r = _ui_run("--tracking-uri", "nosuchscheme://db", "--port", str(free_port()), timeout=120)
@@ -323,6 +330,7 @@ def test_server_that_exits_early_reports_its_error(tmp_path):
     assert "exited before it was ready" in line and "nosuchscheme" in line, line
 
 
+@pytest.mark.unit
 def test_first_error_line():
     tb = ("[MLflow] Security middleware enabled with default settings (localhost-only).\n"
           "Traceback (most recent call last):\n  File \"x.py\", line 1, in <module>\n"
@@ -334,6 +342,7 @@ def test_first_error_line():
     assert first_error_line(gunicorn) == "Connection in use: ('127.0.0.1', 8080)"
 
 
+@pytest.mark.unit
 def test_loopback_rule():
     for h in ("127.0.0.1", "127.1.2.3", "::1", "[::1]", "localhost"):
         assert is_loopback(h), h
@@ -344,6 +353,7 @@ def test_loopback_rule():
     assert "orderByKey=tags.%60mlflow.runName%60" in url and "searchFilter=" in url
 
 
+@pytest.mark.unit
 def test_add_ui_parser_and_exposed_command():
     import argparse
 
@@ -364,14 +374,14 @@ def test_add_ui_parser_and_exposed_command():
     assert cmd[cmd.index("--host") + 1] == "0.0.0.0"
 
 
+@pytest.mark.unit
 def test_cli_wiring():
-    """Once cli.py registers the subcommand, `rma3c-ray ui` parses to the same command."""
+    """cli.py registers the subcommand: `rma3c-ray ui` parses to the same command."""
     from rma3c_ray import cli
 
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
-    if "ui" not in sub.choices:
-        pytest.skip("rma3c-ray ui is not wired into rma3c_ray/cli.py yet")
+    assert "ui" in sub.choices
     from rma3c_ray.orchestration.ui import _cmd_ui
 
     a = parser.parse_args(["ui", "--optuna", "--port", "0"])
@@ -379,6 +389,7 @@ def test_cli_wiring():
     assert cli.main(["ui", "--host", "0.0.0.0"]) == 2
 
 
+@pytest.mark.unit
 def test_saved_views_are_valid_mlflow_searches(mlflow_store):
     """dashboards/mlflow_views.json: every filter and sort key is one MLflow's search accepts, with the tags
     and metrics rma3c-ray sweep logs."""
@@ -427,6 +438,7 @@ def mlflow_host_check():
     return pytest.importorskip("mlflow.server.security_utils").is_allowed_host_header
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("host,allowed,want", HOST_RULE)
 def test_host_rule_of_both_uis(host, allowed, want, mlflow_host_check):
     """One rule: the Optuna wrapper's check (``host_allowed``) and the MLflow server's, given the list
@@ -438,6 +450,7 @@ def test_host_rule_of_both_uis(host, allowed, want, mlflow_host_check):
     assert mlflow_host_check(host_patterns(allowed), host) is want
 
 
+@pytest.mark.integration
 def test_start_ui_passes_the_host_rule_to_both_servers(tmp_path, monkeypatch):
     """The command start_ui builds hands each server ``host_patterns`` of the --allowed-hosts given (no server
     starts: the spawn is replaced)."""
