@@ -32,6 +32,7 @@ def test_demo_sweep_runs_and_links(demo):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "[train]" in r.stdout and "[eval]" in r.stdout and "== report" in r.stdout  # progress throughout
     assert f"rma3c-ray ui --tracking-uri {demo['uri']}" in r.stdout
+    from rma3c_ray.orchestration.ui import mlflow_runs_url
     print(f"demo wall time {demo['seconds']:.0f} s")
     df = _runs(demo)
     parent = df[df["tags.rma3c.role"] == "sweep"]
@@ -39,6 +40,9 @@ def test_demo_sweep_runs_and_links(demo):
     assert len(parent) == 1 and parent["status"].iloc[0] == "FINISHED"
     assert len(kids) == 9 and set(kids["status"]) == {"FINISHED"}
     assert set(kids["tags.mlflow.parentRunId"]) == {parent["run_id"].iloc[0]}
+    # the printed page is the flat runs view of this sweep's trials
+    url = mlflow_runs_url("http://127.0.0.1:5000", parent["experiment_id"].iloc[0], parent["run_id"].iloc[0])
+    assert f"   then its trials: {url}" in r.stdout
     got = sorted(zip(kids["tags.algo"], kids["tags.train_mode"], kids["tags.seed"]))
     want = sorted([("rma3c", "none", str(s)) for s in range(3)] + [("maddpg", m, str(s)) for m in ("noise", "chi*")
                                                                      for s in range(3)])

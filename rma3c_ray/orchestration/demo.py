@@ -10,6 +10,7 @@ Rerunning it continues (or just re-reports) the same sweep.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -17,6 +18,8 @@ from rma3c_ray.orchestration.report import build_report, resolve_sweep
 from rma3c_ray.orchestration.sweep.run import run_sweep
 from rma3c_ray.orchestration.sweep.state import SWEEP_FILE
 from rma3c_ray.orchestration.sweep.spec import load_spec
+from rma3c_ray.orchestration.ui import DEFAULT_PORTS, mlflow_runs_url
+from rma3c_ray.orchestration.ui_checks import DEFAULT_HOST
 
 DEMO_SPEC = Path(__file__).parent / "sweep" / "demo.yaml"
 
@@ -58,7 +61,14 @@ def _cmd_demo(a) -> int:
     total = time.time() - t0
     print(f"== demo done in {total:.0f} s. Report: {sweep_dir / 'report' / 'report.md'} "
           f"({len(rep['files'])} files, also logged to the sweep's parent MLflow run)", flush=True)
-    print(f"== open the MLflow UI on these runs:  rma3c-ray ui --tracking-uri {summary['tracking_uri']}", flush=True)
+    exe = Path(sys.executable).with_name("rma3c-ray")  # the venv's command: a fresh shell has no venv on PATH
+    print(f"== open the MLflow UI on these runs:  {exe if exe.is_file() else 'rma3c-ray'} ui --tracking-uri "
+          f"{summary['tracking_uri']}", flush=True)
+    # the experiment's own page opens MLflow's GenAI overview; this view lists the sweep's trials as rows
+    base = f"http://{DEFAULT_HOST}:{DEFAULT_PORTS['mlflow']}"
+    if sweep.get("experiment_id") and sweep.get("parent_run_id"):
+        url = mlflow_runs_url(base, sweep["experiment_id"], sweep["parent_run_id"])
+        print(f"   then its trials: {url}", flush=True)
     print(json.dumps({"status": summary["status"], "seconds": total, "sweep_seconds": summary["seconds"],
                       "dir": str(sweep_dir), "clearly_above_random": learned}), flush=True)
     return 0 if summary["status"] == "FINISHED" else 1

@@ -124,7 +124,7 @@ def _write_report(sweep: dict, uri: str, data: dict, out: Path, log) -> dict:
     report_md = _report_md(sweep, uri, data, grid, table_list, stat_rows, stat_files, plot_files, out, robust_md)
     report_md += (_reference_md(random, "a uniformly random policy")
                   + ("\n" + tables.vs_random_md(vs_random) if vs_random else "")
-                  + _reference_md(still, "a team that stands still", STILL_TEXT))
+                  + _reference_md(still, "a team that stands still", still_text(plot_files)))
     _write(out / "report.md", report_md, files, log)
     records = trial_records(sweep, uri, data)
     _write(out / RECORDS_FILE, json.dumps(_jsonable(records)) + "\n", files, log)
@@ -269,9 +269,13 @@ def code_versions(trials) -> dict:
     return dict(sorted(out.items()))
 
 
-STILL_TEXT = ("Every agent takes no-op every step. It reads nothing, so no perturbation changes its return: a "
-              "policy that stops when its input is perturbed gets this under any attack (the x on the frontier plot, "
-              "one end of the coin-flip segment, S in the margin over the mixture).")
+def still_text(plot_files: list) -> str:
+    """What the stand-still reference means; the frontier plot is named only when this report drew one."""
+    frontier = any(Path(p).name.startswith("frontier_") for p in plot_files)
+    return ("Every agent takes no-op every step. It reads nothing, so no perturbation changes its return: a "
+            "policy that stops when its input is perturbed gets this under any attack ("
+            + ("the x on the frontier plot, " if frontier else "") +
+            "one end of the coin-flip segment, S in the margin over the mixture).")
 
 
 def _reference_md(ref: dict, who: str, text: str = "") -> str:

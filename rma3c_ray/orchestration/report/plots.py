@@ -140,14 +140,15 @@ def robustness_bars(grid: Grid, out: Path, random: dict | None = None) -> list[P
         for i, m in enumerate(methods):
             means = [grid.get(rk, m, e).mean if grid.get(rk, m, e) else np.nan for e in modes]
             errs = [_half_width(grid.get(rk, m, e)) for e in modes]
-            ax.bar(x - 0.4 + width * (i + 0.5), means, width, yerr=errs, capsize=3, label=_label(m),
-                   color=_color(grid, m))
+            # dots with intervals, not bars from 0: returns are negative, and bars from 0 hide differences of
+            # a few points between methods behind a common length of hundreds
+            ax.errorbar(x - 0.4 + width * (i + 0.5), means, yerr=errs, fmt="o", capsize=3, label=_label(m),
+                        color=_color(grid, m))
         ax.set_xticks(x)
         ax.set_xticklabels([_label(eval_label(e)) for e in modes], fontsize=7 if len(modes) > 6 else None)
         ax.set_xlabel("test perturbation")
         ax.set_ylabel("mean test episode return")
-        ax.set_title(f"Robustness: {_row_title(grid, rk)} (error bar: 95% t interval over seeds)", fontsize=9)
-        ax.axhline(0, color="black", lw=0.6)
+        ax.set_title(f"Robustness: {_row_title(grid, rk)} (mean, 95% t interval over seeds)", fontsize=9)
         _random_line(ax, random, rk[1])
         ax.grid(axis="y", alpha=0.3)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=min(len(methods), 4),
