@@ -4,7 +4,7 @@ What is checked: the hardware check (a pure function of /proc/cpuinfo's text), t
 gradients, Adam state and outputs; env runners untouched), one update round of every rule against fp32 from
 the same weights and noise within a stated tolerance, and the config setting over the registry (accepted where
 the machine has bf16 units, refused in one line where it has not or where the algorithm has no such setting).
-Learning parity is an experiment, not a test: sweeps/bf16_parity.yaml, README "bf16 learner".
+Learning parity is an experiment, not a test: sweeps/bf16_parity.yaml, docs/bf16.md.
 """
 
 from __future__ import annotations

@@ -24,13 +24,13 @@ def test_readme_main_job_uses_the_console_script():
 
 @pytest.mark.integration
 def test_readme_result_tables_are_the_committed_scripts_output():
-    """The README's tables of issue #14 are printed by scripts from the committed reports (no figure typed in by
-    hand): each line the script prints is in the README."""
+    """The result tables (docs/results/README.md, the index of studies) are printed by scripts from the committed
+    reports (no figure typed in by hand): each line a script prints is in that file."""
     import os
     import subprocess
     import sys
 
-    readme = (ROOT / "README.md").read_text()
+    readme = (ROOT / "docs" / "results" / "README.md").read_text()
     for script in ("docs/results/robust/readme_table.py", "docs/results/authors/paper_table.py"):
         r = subprocess.run([sys.executable, script], cwd=ROOT, capture_output=True, text=True, timeout=120,
                            env={**os.environ, "PYTHONPATH": str(ROOT)})

@@ -32,7 +32,7 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
     logits_reg 1e-3 (actor logits regulariser), init "torch" (nn.Linear's default; "glorot": TF's glorot-uniform
     weights and zero biases, as openai/maddpg and the authors' code).
     precision "fp32" (the learner's matmuls; "bf16": in bf16 with fp32 master weights and Adam state, on CPUs
-    with native bf16 units or CUDA: ``JointNets.set_precision``, README "bf16 learner"; env runners stay fp32).
+    with native bf16 units or CUDA: ``JointNets.set_precision``, docs/bf16.md; env runners stay fp32).
     steps_per_iteration: env steps sampled per ``train()`` iteration (1000 = 40 episodes).
     """
 
