@@ -687,7 +687,7 @@ def test_the_round_places_every_tensor_on_the_nets_device(algorithm, simultaneou
 def test_the_default_device_trap_catches_a_tensor_made_on_the_default_device(monkeypatch):
     import rma3c_ray.algorithms.core.update as U
 
-    monkeypatch.setattr(U, "_noise", lambda nets, B, generator: U.sample_uniform((nets.n, B, nets.act_dim),
+    monkeypatch.setattr(U, "gumbel_noise", lambda nets, B, generator: U.sample_uniform((nets.n, B, nets.act_dim),
                                                                                   dtype=nets.dtype))
     nets = small_nets()
     with pytest.raises(RuntimeError, match="meta"):

@@ -70,7 +70,7 @@ def test_linf_pgd_step_by_hand():
 
 @pytest.mark.unit
 def test_worst_smoothness_obs_stays_in_the_ball_and_moves_the_policy_more_than_the_adversary():
-    from rma3c_ray.algorithms.core.update import worst_smoothness_obs
+    from rma3c_ray.algorithms.rma3c.robust import worst_smoothness_obs
 
     torch.manual_seed(0)
     nets = JointNets([6, 4], 5, hidden=(16, 16), adversary=True)  # agent 1 has 2 padded coordinates
@@ -146,7 +146,8 @@ def test_clean_anchor_one_trains_the_actor_on_true_observations_only():
     torch.manual_seed(0)
     nets = JointNets([4], 3, hidden=(8,), adversary=True)
     p_obs = torch.randn(1, 16, 4)
-    from rma3c_ray.algorithms.core.update import OwnActionCritic, PreparedBatch, robust_actor_step
+    from rma3c_ray.algorithms.core.update import OwnActionCritic, PreparedBatch
+    from rma3c_ray.algorithms.rma3c.robust import robust_actor_step
     p = PreparedBatch(p_obs, p_obs[0], torch.softmax(torch.randn(16, 1, 3), -1), torch.zeros(1, 16, 1), p_obs,
                       p_obs[0], torch.zeros(1, 16, 1), p_obs)
     own = OwnActionCritic(nets, p)

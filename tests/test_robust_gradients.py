@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from rma3c_ray.algorithms.core import JointNets, OwnActionCritic, UpdateConfig, prepare_batch
-from rma3c_ray.algorithms.core.update import penalised_adversary_step, robust_actor_step
+from rma3c_ray.algorithms.rma3c.robust import penalised_adversary_step, robust_actor_step
 from rma3c_ray.algorithms.rma3c.robust import RobustRMA3CUpdate
 
 pytestmark = pytest.mark.unit

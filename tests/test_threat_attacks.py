@@ -199,7 +199,8 @@ def test_attack_suite_on_a_trained_maddpg(trained):
     corners of the same ball; with the comm channel left out it still bites; attacking agent 0 alone is far
     weaker (on a clean-trained MADDPG, 300 episodes: critic -933.6, noise -592.2, random corners -600.8, critic
     informative -921.9, agent 0 alone -652.1; standard errors 5-9). mad's own objective
-    is checked on fixed states above (on this task it barely moves the return: docs/results/README.md, attack strength). Same seeds,
+    is checked on fixed states above (on this task it barely moves the return: docs/results/README.md, attack
+    strength). Same seeds,
     300 episodes each."""
     from rma3c_ray.orchestration.evaluation import evaluate
 

@@ -1,4 +1,5 @@
-"""Stress check of the fault table's promise (docs/operations.md) (not a timed test; pytest does not collect it): a sweep stopped by
+"""Stress check of the fault table's promise (docs/operations.md) (not a timed test; pytest does not collect it): a
+sweep stopped by
 SIGTERM (or SIGINT) to its process group ends with exit 130, the one line ``rma3c-ray: interrupted`` and no
 MLflow run left RUNNING. Runs the scenario of tests/test_sweep.py's
 ``test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_line`` N times (a 4-trial sweep on

@@ -14,7 +14,7 @@ from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip
 from .nets import PRECISIONS, JointNets, StackedMLP, make_sequential
 from .runtime import bf16_unsupported, tune_malloc
 from .update import (CLIPPERS, OwnActionCritic, Perturber, PreparedBatch, UpdateConfig, actor_step,
-                     adversarial_joint_action, adversary_diagnostics, adversary_step, critic_step, grad_reverse,
+                     adversary_diagnostics, adversary_step, critic_step, grad_reverse,
                      make_optimizers, mean_metrics, next_joint_action, polyak_pairs, prepare_batch,
                      simultaneous_gda_step)
 
@@ -24,6 +24,6 @@ __all__ = [
     "adversary_loss", "replace_own_action", "m3ddpg_shift", "polyak_", "clip_grad_norm_per_agent_",
     "clip_grad_norm_per_tensor_", "UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "OwnActionCritic",
     "next_joint_action", "critic_step", "actor_step", "adversary_step", "simultaneous_gda_step",
-    "adversarial_joint_action", "polyak_pairs", "mean_metrics", "adversary_diagnostics", "make_optimizers",
+    "polyak_pairs", "mean_metrics", "adversary_diagnostics", "make_optimizers",
     "grad_reverse", "CLIPPERS", "tune_malloc", "bf16_unsupported", "PRECISIONS",
 ]

@@ -2,12 +2,12 @@
 
 Pure torch. The update rules that compose these steps into a round are classes in the algorithms' folders
 (``maddpg/update_rule.py``: critic step, one actor step, polyak; ``m3ddpg/update_rule.py``: the minimax shift of
-the joint action; ``rma3c/update_rule.py``: the GDA loop); docs/algorithms.md has the equations. The steps:
+the joint action, ``adversarial_joint_action``; ``rma3c/update_rule.py``: the GDA loop; ``rma3c/robust.py``: the
+robust variants' steps); docs/algorithms.md has the equations. The steps:
   * ``next_joint_action`` + ``critic_step``: Bellman regression of every Q_i on a target built from target
     networks (paper Algorithm 1, "MGD_Optimizer");
   * ``actor_step`` / ``adversary_step`` / ``simultaneous_gda_step``: one policy step of every actor / adversary
     / both at once (Algorithm 1, "GDA_Optimizer");
-  * ``adversarial_joint_action``: M3DDPG's linearised worst case of the other agents' actions;
   * ``polyak_pairs``: the soft update of every target network.
 A step gets what varies between algorithms as arguments: the observation the policies see (true, perturbed by
 a fixed perturber, or by RMA3C's adversary), the target joint action, the value the actor maximises.
@@ -37,15 +37,14 @@ import torch
 from rma3c_ray.perturbation.spec import check_budget
 from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
-from .losses import (actor_loss, adversary_loss, anchored_actor_loss, clip_grad_norm_per_agent_,
-                     clip_grad_norm_per_tensor_, critic_loss, gumbel_softmax, m3ddpg_shift, polyak_,
-                     replace_own_action, sample_uniform, saturation_penalty, smoothness_penalty, td_target,
-                     linf_pgd_step)
+from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip_grad_norm_per_tensor_,
+                     critic_loss, gumbel_softmax, polyak_, replace_own_action, sample_uniform,
+                     td_target)
 from .nets import JointNets, StackedMLP
 
 __all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "OwnActionCritic", "next_joint_action",
            "critic_step", "actor_step", "adversary_step", "simultaneous_gda_step",
-           "robust_actor_step", "penalised_adversary_step", "adversarial_joint_action",
+           "gumbel_noise", "zero_grad", "clip_and_step",
            "polyak_pairs", "mean_metrics", "make_optimizers", "grad_reverse", "adversary_diagnostics", "CLIPPERS"]
 
 # UpdateConfig.grad_clip_per -> how a network's gradients are clipped (per agent network, or per tensor slice)
@@ -198,30 +197,21 @@ class OwnActionCritic:
         return torch.baddbmm(b, h_mean, w).to(self.out_dtype)
 
 
-def _noise(nets: JointNets, B: int, generator) -> torch.Tensor:
+def gumbel_noise(nets: JointNets, B: int, generator) -> torch.Tensor:
     return sample_uniform((nets.n, B, nets.act_dim), device=nets.device, dtype=nets.dtype, generator=generator)
 
 
-def _zero_grad(net) -> None:
+def zero_grad(net) -> None:
     for p in net.parameters():  # = opt.zero_grad(set_to_none=True) for an optimizer over net, minus overhead
         p.grad = None
 
 
-def _clip_and_step(opt, net, cfg: UpdateConfig) -> None:
+def clip_and_step(opt, net, cfg: UpdateConfig) -> None:
     if cfg.grad_clip is not None:
         CLIPPERS[cfg.grad_clip_per](net.parameters(), cfg.grad_clip)
     opt.step()
 
 
-def adversarial_joint_action(critics: StackedMLP, nets: JointNets, flat_obs: torch.Tensor, joint: torch.Tensor,
-                             rate: torch.Tensor) -> torch.Tensor:
-    """M3DDPG (Li et al. 2019): the other agents' actions moved one normalised step along d(-Q_i)/d a_j of
-    ``critics`` (frozen); the shift is a constant (no gradient through its direction). joint (n, B, n, A)."""
-    probe = joint.detach().requires_grad_(True)
-    with torch.enable_grad():
-        q = critics(nets.critic_input(flat_obs, probe), frozen=True)
-        (g,) = torch.autograd.grad(-q.sum(), probe)
-    return m3ddpg_shift(joint, g, rate)
 
 
 # ---- 1. critic ---------------------------------------------------------------------------------------------
@@ -230,7 +220,7 @@ def next_joint_action(nets: JointNets, seen_next: torch.Tensor, generator) -> to
     """a'_j = GS(pi'_j(seen_next_j)) for every agent, as every critic's joint action (n_critics, B, n, A).
     ``seen_next``: the next observations as the target actors see them (RMA3C: o' + d tanh chi'(o'))."""
     n, B = nets.n, seen_next.shape[1]
-    a_next = gumbel_softmax(nets.target_actors(seen_next, frozen=True), _noise(nets, B, generator))  # (n, B, A)
+    a_next = gumbel_softmax(nets.target_actors(seen_next, frozen=True), gumbel_noise(nets, B, generator))  # (n, B, A)
     return a_next.transpose(0, 1).unsqueeze(0).expand(n, -1, -1, -1)
 
 
@@ -242,9 +232,9 @@ def critic_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, joint
         y = td_target(p.rewards, p.dones, q_next, cfg.gamma)
     q = nets.critics(nets.critic_input(p.flat_obs, p.actions))
     loss = critic_loss(q, y)
-    _zero_grad(nets.critics)
+    zero_grad(nets.critics)
     loss.sum().backward()
-    _clip_and_step(opt, nets.critics, cfg)
+    clip_and_step(opt, nets.critics, cfg)
     return {"critic_loss": loss.detach().mean(), "q_mean": q.detach().mean(), "target_mean": y.mean()}
 
 
@@ -258,12 +248,12 @@ def actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, o_pi: 
     GS(pi_i(o_pi_i)), loss ``actor_loss(value(a), logits)``; ``value`` evaluates the frozen critic (paper
     eq. (61); MADDPG: a_-i from the buffer, M3DDPG: a_-i shifted)."""
     logits = nets.actors(o_pi)
-    a = gumbel_softmax(logits, _noise(nets, o_pi.shape[1], generator))
+    a = gumbel_softmax(logits, gumbel_noise(nets, o_pi.shape[1], generator))
     q = value(a)
     loss = actor_loss(q, logits, cfg.logits_reg)
-    _zero_grad(nets.actors)
+    zero_grad(nets.actors)
     loss.sum().backward()
-    _clip_and_step(opt, nets.actors, cfg)
+    clip_and_step(opt, nets.actors, cfg)
     return {"actor_loss": loss.detach().mean(), "actor_q_mean": q.detach().mean()}
 
 
@@ -273,81 +263,18 @@ def adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, ow
     actor and critic frozen, rho = o + d tanh(chi(o)) with chi live (``rho``: that tensor, already built)."""
     if rho is None:
         rho = nets.perturb(p.obs, cfg.d, target=False, frozen=False)
-    a = gumbel_softmax(nets.actors(rho, frozen=True), _noise(nets, rho.shape[1], generator))
+    a = gumbel_softmax(nets.actors(rho, frozen=True), gumbel_noise(nets, rho.shape[1], generator))
     loss = adversary_loss(own.batch_mean(a))
-    _zero_grad(nets.adversaries)
+    zero_grad(nets.adversaries)
     loss.sum().backward()
-    _clip_and_step(opt, nets.adversaries, cfg)
+    clip_and_step(opt, nets.adversaries, cfg)
     return {"adversary_loss": loss.detach().mean()}
 
 
-def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, rho: torch.Tensor,
-                      own: OwnActionCritic, generator) -> Metrics:
-    """One step of every actor with the robust terms of RMA3C's variants (rho: the adversary's perturbed
-    observation, no gradient into it):
-        (1 - k) L(Q(o, GS(pi(rho)))) + k L(Q(o, GS(pi(o)))) + w_s mean_b ||softmax pi(o) - softmax pi(rho_s)||^2,
-    L the paper's actor loss (``anchored_actor_loss``, ``smoothness_penalty``; k = ``clean_anchor``, w_s =
-    ``smooth_weight``); rho_s = rho, or with ``smooth_pgd_steps`` the worst case of the ball around o
-    (``worst_smoothness_obs``). The Gumbel draws: rho's first (as ``actor_step``), then o's (only when k > 0)."""
-    k, w_s = float(cfg.clean_anchor), float(cfg.smooth_weight)
-    logits_r = nets.actors(rho)
-    q_r = own.batch_mean(gumbel_softmax(logits_r, _noise(nets, rho.shape[1], generator)))
-    logits_c = nets.actors(p.obs_in) if (k > 0 or w_s > 0) else None
-    out: Metrics = {}
-    if k > 0:
-        q_c = own.batch_mean(gumbel_softmax(logits_c, _noise(nets, rho.shape[1], generator)))
-        loss = anchored_actor_loss(q_r, q_c, logits_r, logits_c, k, cfg.logits_reg)
-        out["actor_clean_q_mean"] = q_c.detach().mean()
-    else:
-        loss = actor_loss(q_r, logits_r, cfg.logits_reg)
-    if w_s > 0:
-        logits_s = logits_r
-        if int(cfg.smooth_pgd_steps) > 0:
-            logits_s = nets.actors(worst_smoothness_obs(nets, p.obs, rho, cfg.d, int(cfg.smooth_pgd_steps),
-                                                      logits_c.detach()))
-        smooth = smoothness_penalty(logits_c, logits_s)
-        loss = loss + w_s * smooth
-        out["actor_smoothness"] = smooth.detach().mean()
-    _zero_grad(nets.actors)
-    loss.sum().backward()
-    _clip_and_step(opt, nets.actors, cfg)
-    return {"actor_loss": loss.detach().mean(), "actor_q_mean": q_r.detach().mean(), **out}
 
 
-def worst_smoothness_obs(nets: JointNets, obs: torch.Tensor, rho: torch.Tensor, d: float, steps: int,
-                         logits_clean: torch.Tensor | None = None) -> torch.Tensor:
-    """SA-DDPG's inner maximisation (Zhang et al., NeurIPS 2020): o + delta with delta in the L-inf
-    ball of radius d (real coordinates) that moves the actor's action distribution most,
-    max_delta ||softmax pi(o) - softmax pi(o + delta)||^2, by ``steps`` steps of ``linf_pgd_step`` of size
-    2.5 d / steps (Madry et al.), started from the adversary's own move rho - o. The learned adversary
-    optimises Q, not this distance, and may have collapsed: smoothness against it alone leaves the rest of the
-    ball unguarded. Actors frozen (no parameter gradient); the result carries no graph. ``logits_clean``: pi(o)
-    if the caller has it (the actor step does), else computed here."""
-    mask = nets.budget
-    with torch.no_grad():
-        p_clean = torch.softmax(nets.actors(obs) if logits_clean is None else logits_clean, dim=-1)
-    delta = (rho - obs).detach()
-    step = 2.5 * d / steps
-    for _ in range(steps):
-        delta.requires_grad_(True)
-        dist = (p_clean - torch.softmax(nets.actors(obs + delta, frozen=True), dim=-1)).pow(2).sum()
-        (grad,) = torch.autograd.grad(dist, delta)
-        delta = linf_pgd_step(delta.detach(), grad, step, d, mask)
-    return obs + delta
 
 
-def penalised_adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, own: OwnActionCritic,
-                             generator, chi: torch.Tensor) -> Metrics:
-    """``adversary_step`` plus the anti-saturation term: loss = mean Q_i(o, GS(pi_i(rho_i)), a_-i) +
-    w chi^2 (``saturation_penalty``, w = ``saturation_weight``), chi = chi(o) live, rho built from it."""
-    rho = perturb_obs(p.obs, chi, cfg.d, nets.budget)
-    a = gumbel_softmax(nets.actors(rho, frozen=True), _noise(nets, rho.shape[1], generator))
-    pen = saturation_penalty(chi, nets.perturbable)
-    loss = adversary_loss(own.batch_mean(a)) + float(cfg.saturation_weight) * pen
-    _zero_grad(nets.adversaries)
-    loss.sum().backward()
-    _clip_and_step(opt, nets.adversaries, cfg)
-    return {"adversary_loss": loss.detach().mean(), "adversary_preact_sq": pen.detach().mean()}
 
 
 class _GradReverse(torch.autograd.Function):
@@ -379,14 +306,14 @@ def simultaneous_gda_step(nets: JointNets, opts: Mapping, p: PreparedBatch, cfg:
     """
     rho = perturb_obs(p.obs, nets.adversaries(p.obs_in), cfg.d, nets.budget, on_delta=grad_reverse)
     logits = nets.actors(rho)
-    a = gumbel_softmax(logits, _noise(nets, rho.shape[1], generator))
+    a = gumbel_softmax(logits, gumbel_noise(nets, rho.shape[1], generator))
     q = own.batch_mean(a)
     loss = actor_loss(q, logits, cfg.logits_reg)
-    _zero_grad(nets.actors)
-    _zero_grad(nets.adversaries)
+    zero_grad(nets.actors)
+    zero_grad(nets.adversaries)
     loss.sum().backward()
-    _clip_and_step(opts["actor"], nets.actors, cfg)
-    _clip_and_step(opts["adversary"], nets.adversaries, cfg)
+    clip_and_step(opts["actor"], nets.actors, cfg)
+    clip_and_step(opts["adversary"], nets.adversaries, cfg)
     qm = q.detach().flatten(1).mean(dim=1)
     return {"actor_loss": loss.detach().mean(), "actor_q_mean": qm.mean(), "adversary_loss": qm.mean()}
 

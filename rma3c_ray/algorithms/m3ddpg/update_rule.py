@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import torch
 
-from rma3c_ray.algorithms.core.losses import replace_own_action
-from rma3c_ray.algorithms.core.nets import JointNets
-from rma3c_ray.algorithms.core.update import OwnActionCritic, PreparedBatch, adversarial_joint_action
+from rma3c_ray.algorithms.core.losses import m3ddpg_shift, replace_own_action
+from rma3c_ray.algorithms.core.nets import JointNets, StackedMLP
+from rma3c_ray.algorithms.core.update import OwnActionCritic, PreparedBatch
 from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
 
 
@@ -54,3 +54,14 @@ class M3DDPGUpdate(MADDPGUpdate):
         rate = self.actor_rate(nets.n, nets.device, nets.dtype)
         joint = adversarial_joint_action(nets.critics, nets, p.flat_obs, replace_own_action(p.actions, a), rate)
         return nets.critics(nets.critic_input(p.flat_obs, joint), frozen=True)
+
+
+def adversarial_joint_action(critics: StackedMLP, nets: JointNets, flat_obs: torch.Tensor, joint: torch.Tensor,
+                             rate: torch.Tensor) -> torch.Tensor:
+    """M3DDPG (Li et al. 2019): the other agents' actions moved one normalised step along d(-Q_i)/d a_j of
+    ``critics`` (frozen); the shift is a constant (no gradient through its direction). joint (n, B, n, A)."""
+    probe = joint.detach().requires_grad_(True)
+    with torch.enable_grad():
+        q = critics(nets.critic_input(flat_obs, probe), frozen=True)
+        (g,) = torch.autograd.grad(-q.sum(), probe)
+    return m3ddpg_shift(joint, g, rate)
