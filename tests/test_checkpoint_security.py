@@ -15,8 +15,6 @@ from rma3c_ray.checkpoints import KEY_ENV, KEY_FILE_ENV, MANIFEST, verify, write
 from rma3c_ray.errors import CheckpointError
 from rma3c_ray.runs.rundir import RunDir
 
-pytestmark = pytest.mark.unit
-
 
 @pytest.fixture
 def ckpt(tmp_path, monkeypatch):
@@ -37,11 +35,13 @@ def _refused(d, needle):
     assert needle in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
+@pytest.mark.unit
 def test_an_unlisted_file_is_refused(ckpt):
     (ckpt / "learner_group" / "extra.pkl").write_bytes(b"cos\nsystem\n(S'echo pwned'\ntR.")
     _refused(ckpt, "holds 'learner_group/extra.pkl', which its MANIFEST.json does not list")
 
 
+@pytest.mark.unit
 def test_a_missing_file_and_an_empty_manifest_are_refused(ckpt):
     (ckpt / "policy.pt").unlink()
     _refused(ckpt, "policy.pt is missing")
@@ -49,6 +49,7 @@ def test_a_missing_file_and_an_empty_manifest_are_refused(ckpt):
     _refused(ckpt, "lists no files")
 
 
+@pytest.mark.unit
 def test_a_listed_path_outside_the_checkpoint_is_refused(ckpt, tmp_path):
     (tmp_path / "elsewhere.pkl").write_bytes(b"x")
     files = json.loads((ckpt / MANIFEST).read_text())["files"]
@@ -57,6 +58,7 @@ def test_a_listed_path_outside_the_checkpoint_is_refused(ckpt, tmp_path):
     _refused(ckpt, "lists '../../../elsewhere.pkl', which is not a file inside it")
 
 
+@pytest.mark.unit
 def test_a_modified_pickle_with_a_recomputed_plain_manifest_is_refused_when_signing_is_on(ckpt, tmp_path, monkeypatch):
     key = tmp_path / "key"  # outside the run directory
     key.write_text("s3cret-key-material")
@@ -79,6 +81,7 @@ def test_a_modified_pickle_with_a_recomputed_plain_manifest_is_refused_when_sign
     verify(ckpt)  # the key may also come from the environment directly
 
 
+@pytest.mark.unit
 def test_a_key_file_inside_the_run_directory_is_refused(ckpt, monkeypatch):
     inside = ckpt.parent.parent / "key"
     inside.write_text("k")
@@ -86,6 +89,7 @@ def test_a_key_file_inside_the_run_directory_is_refused(ckpt, monkeypatch):
     _refused(ckpt, "lies inside the run directory")
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("pointer", ["../../../etc", "/tmp", "ckpt_000001/../../x", "policy.pt", "ckpt_1"])
 def test_latest_may_only_name_a_checkpoint_of_the_run(ckpt, pointer):
     run = RunDir(ckpt.parent.parent)
@@ -96,6 +100,7 @@ def test_latest_may_only_name_a_checkpoint_of_the_run(ckpt, pointer):
         run.latest()
 
 
+@pytest.mark.unit
 def test_latest_naming_a_link_out_of_the_run_is_refused(ckpt, tmp_path):
     run = RunDir(ckpt.parent.parent)
     outside = tmp_path / "outside"
@@ -106,6 +111,7 @@ def test_latest_naming_a_link_out_of_the_run_is_refused(ckpt, tmp_path):
         run.latest()
 
 
+@pytest.mark.unit
 def test_a_manifest_names_its_run_and_iteration(ckpt, monkeypatch):
     """Issue #34 item 2: a bound manifest is accepted only for its own run and iteration; without a key a
     manifest from before binding passes (anyone could rewrite it), with a key it must be bound."""
@@ -125,6 +131,7 @@ def test_a_manifest_names_its_run_and_iteration(ckpt, monkeypatch):
     verify(ckpt, bind)
 
 
+@pytest.mark.unit
 def test_checkpoints_and_latest_must_be_real(ckpt, tmp_path):
     """Issue #34 item 2: run A's checkpoints/ as a link to run B's was read, written and rotated; ``latest`` as a
     link was followed, as a FIFO it hung ``evaluate --run-dir``."""
@@ -160,6 +167,7 @@ def test_checkpoints_and_latest_must_be_real(ckpt, tmp_path):
         signal.signal(signal.SIGALRM, old)
 
 
+@pytest.mark.unit
 def test_a_private_copy_is_what_gets_loaded(ckpt, monkeypatch):
     """Issue #34 item 1: the bytes read after the check are the ones checked, whatever happens to the original."""
     from rma3c_ray import checkpoints
@@ -178,8 +186,11 @@ def test_a_private_copy_is_what_gets_loaded(ckpt, monkeypatch):
             pass
 
 
-def test_a_snapshot_from_the_store_is_untrusted_input(tmp_path, monkeypatch):
-    """Issue #34 item 4, on a real (sqlite) MLflow store: restoring a run directory unpickles its checkpoint,
+@pytest.mark.parametrize("store", [pytest.param("sqlite", marks=pytest.mark.unit),
+                                   pytest.param("mlflow server", marks=pytest.mark.integration)])
+def test_a_snapshot_from_the_store_is_untrusted_input(tmp_path, monkeypatch, request, store):
+    """Issue #34 item 4, on a real MLflow store (sqlite, and a real ``mlflow server`` on PostgreSQL that proxies
+    its artifacts): restoring a run directory unpickles its checkpoint,
     and the sha256 that guards the tar sits in the same store, so whoever writes the store could run code. A
     snapshot is restored only signed (the key set) or with --trust-store; the directory here is replaced only by
     one that passed; a tar with a '../' member and malformed tags are one line, nothing left behind."""
@@ -191,8 +202,12 @@ def test_a_snapshot_from_the_store_is_untrusted_input(tmp_path, monkeypatch):
     from rma3c_ray.errors import UserError
     from rma3c_ray.runs.transport import STATE_DIR, STATE_TAG, download_run_dir, upload_run_dir
 
-    client = MlflowClient(f"sqlite:///{tmp_path / 'm.db'}")
-    exp = client.create_experiment("e", artifact_location=(tmp_path / "artifacts").as_uri())
+    if store == "sqlite":
+        client = MlflowClient(f"sqlite:///{tmp_path / 'm.db'}")
+        exp = client.create_experiment("e", artifact_location=(tmp_path / "artifacts").as_uri())
+    else:  # what a cluster without a shared filesystem uses: a real server on PostgreSQL, proxying artifacts
+        client = MlflowClient(request.getfixturevalue("mlflow_server")["uri"])
+        exp = client.create_experiment("e")
     rid = client.create_run(exp).info.run_id
     src = RunDir(tmp_path / "src")
     src.root.mkdir()

@@ -361,40 +361,6 @@ def test_a_live_sweep_refuses_a_second_driver_and_sigterm_to_its_group_is_one_li
     assert set(df[df["tags.rma3c.role"] == "sweep"]["status"]) == {"KILLED"}
 
 
-@pytest.fixture
-def mlflow_server(tmp_path, pg_database):
-    """A real ``mlflow server`` on PostgreSQL that proxies its artifact store (``--artifacts-destination``):
-    the one thing every node of a cluster without a shared filesystem reaches."""
-    import urllib.request
-
-    from rma3c_ray.orchestration.ui import free_port
-
-    port = free_port()
-    log = open(tmp_path / "mlflow_server.log", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "mlflow", "server", "--backend-store-uri", pg_database,
-                             "--artifacts-destination", str(tmp_path / "artifact_store"), "--host", "127.0.0.1",
-                             "--port", str(port), "--workers", "1"], stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-    uri = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.time() + 120
-        while True:
-            try:
-                urllib.request.urlopen(uri + "/health", timeout=2)
-                break
-            except OSError:
-                assert proc.poll() is None and time.time() < deadline, (tmp_path / "mlflow_server.log").read_text()
-                time.sleep(0.5)
-        yield {"uri": uri, "artifacts": tmp_path / "artifact_store"}
-    finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-        log.close()
-
-
 def _tune_trial_processes(cluster) -> list[int]:
     """Pids of the cluster's Ray workers running a Tune trial (a killed driver's jobs, until Ray reaps them):
     children of the cluster's raylets (other Ray clusters on the machine have their own)."""
