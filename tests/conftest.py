@@ -46,6 +46,8 @@ def pytest_collection_modifyitems(config, items):
     if wrong:
         raise pytest.UsageError(f"{len(wrong)} test(s) without exactly one tier marker {TIERS}: "
                                 + "; ".join(wrong[:10]))
+
+
 RAY_FIXTURES = {"ray_local", "ray_per_test"}
 
 

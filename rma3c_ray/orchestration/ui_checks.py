@@ -8,9 +8,7 @@ import os
 import re
 import socket
 import sqlite3
-import urllib.error
 import urllib.parse
-import urllib.request
 from pathlib import Path
 
 from rma3c_ray.errors import UserError

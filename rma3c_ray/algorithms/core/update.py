@@ -212,9 +212,9 @@ def clip_and_step(opt, net, cfg: UpdateConfig) -> None:
     opt.step()
 
 
-
-
 # ---- 1. critic ---------------------------------------------------------------------------------------------
+
+
 @torch.no_grad()
 def next_joint_action(nets: JointNets, seen_next: torch.Tensor, generator) -> torch.Tensor:
     """a'_j = GS(pi'_j(seen_next_j)) for every agent, as every critic's joint action (n_critics, B, n, A).
@@ -269,12 +269,6 @@ def adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, ow
     loss.sum().backward()
     clip_and_step(opt, nets.adversaries, cfg)
     return {"adversary_loss": loss.detach().mean()}
-
-
-
-
-
-
 
 
 class _GradReverse(torch.autograd.Function):
