@@ -398,7 +398,7 @@ def test_each_setting_accepts_its_valid_values_and_refuses_the_rest(algo, settin
 
 # ------------------------------------------------------------------------------------------ sweep files / CLI
 SWEEP_KEYS = ["name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
-              "eval", "resources", "checkpoint_every", "groups", "experiment", "algos", "bogus"]
+              "eval", "resources", "checkpoint_every", "snapshot_every", "groups", "experiment", "algos", "bogus"]
 LEAF = st.one_of(st.integers(-3, 50), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=6),
                  st.booleans(), st.none(),
                  st.sampled_from(["rma3c", "maddpg", "mappo", "cn", "ka", "chi*", "noise", "best-response"]))
@@ -431,7 +431,8 @@ def test_random_sweep_files_pass_or_name_the_field(changes, drop):
     from rma3c_ray.orchestration.sweep.spec import EVAL_MODES, NAME_RE, TRAIN_MODES
 
     assert spec.trials and len({t.key for t in spec.trials}) == len(spec.trials)
-    assert NAME_RE.fullmatch(spec.name) and spec.cpus_per_trial > 0 and spec.checkpoint_every >= 1
+    assert NAME_RE.fullmatch(spec.name) and spec.cpus_per_trial > 0
+    assert spec.checkpoint_every >= 1 and spec.snapshot_every >= 1
     for t in spec.trials:  # every accepted trial is one the tools can run
         assert t.algo in ALGORITHMS and t.task in TASKS and t.train_mode in TRAIN_MODES
         assert isinstance(t.seed, int) and t.seed >= 0 and 0 <= t.d <= 1e6 and t.episodes >= 1

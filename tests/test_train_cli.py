@@ -170,6 +170,27 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     assert bare.returncode == 2 and "train needs --algo, --env" in bare.stderr, bare.stderr
 
 
+@pytest.mark.integration
+def test_snapshot_every_uploads_every_kth_checkpoint_and_the_last(tmp_path, ray_per_test):
+    """--snapshots --snapshot-every 2 with a checkpoint every iteration: a snapshot at checkpoints 2 and 4 and
+    at the final one (5), each sized in the snapshot_bytes metric; the metrics of the checkpoints in between
+    reach MLflow with the next upload, so none is missing and none is doubled; the tag names the last one."""
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    r = cli_in_process(["train", "--algo", "maddpg", "--env", "cn", "--episodes", "40", "--checkpoint-every", "1",
+                        "--snapshots", "--snapshot-every", "2", "--num-cpus", "2", "--tracking-uri", uri, "--json",
+                        *TINY_SETS[:10]], tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout)
+    assert res["iterations"] == 5
+    client = MlflowClient(uri)
+    sizes = client.get_metric_history(res["run_id"], "snapshot_bytes")
+    assert sorted(m.step for m in sizes) == [2, 4, 5] and all(m.value > 0 for m in sizes)
+    assert [m.step for m in client.get_metric_history(res["run_id"], "episode_return_mean")] == [1, 2, 3, 4, 5]
+    assert client.get_run(res["run_id"]).data.tags["rma3c.state"].split()[1] == "ckpt_000005"
+
+
 @pytest.mark.unit
 def test_adversary_collapse_note():
     from rma3c_ray.runs.loop import adversary_collapse_note
@@ -204,6 +225,7 @@ BAD_TRAIN_INPUT = [
         "no exported policy",
     ),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--resume"], "nothing to resume"),
+    (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--snapshot-every", "0"], "--snapshot-every"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--tracking-uri", "bogus://x"], "tracking URI"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--out", "/dev/null/x"], "cannot write"),
     (["train", "--algo", "maddpg", "--env", "cn", "--episodes", "5", "--name", "../escape"], "--name must be"),

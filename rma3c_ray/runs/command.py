@@ -32,6 +32,10 @@ def add_train_parser(sub) -> None:
     p.add_argument("--out", default="runs", help="parent of the run directory (checkpoints, run.json)")
     p.add_argument("--name", help="run directory name (default algo-task-sSEED-mode)")
     p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints")
+    p.add_argument("--snapshot-every", type=int, default=1,
+                   help="with --snapshots: upload every k-th checkpoint (and the final one); a resume elsewhere "
+                        "continues from the last uploaded one, and the metrics after it reach MLflow with the "
+                        "next upload (default 1: every checkpoint)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in the run directory (its seed, perturbation and settings come from "
                         "run.json; --episodes may raise its budget)")
@@ -70,7 +74,7 @@ def _cmd_train(a) -> int:
                      config_file=a.config_file, overrides=a.overrides, tracking_uri=a.tracking_uri,
                      experiment=a.experiment, out=a.out, name=a.name, checkpoint_every=a.checkpoint_every,
                      resume=a.resume, num_cpus=a.num_cpus, address=a.address, quiet=a.quiet,
-                     mlflow_state=a.snapshots, from_run=a.from_run,
+                     mlflow_state=a.snapshots, snapshot_every=a.snapshot_every, from_run=a.from_run,
                      trust_store=a.trust_store, perturb_origin=origin)
     try:
         summary = train(args)

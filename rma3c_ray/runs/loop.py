@@ -203,9 +203,13 @@ def _iterate(args: TrainArgs, run_dir: RunDir, algo, log: MetricLog, window: deq
         collapsed = collapsed or _note_collapse(args, it, fam)
         if it % args.checkpoint_every == 0:
             _checkpoint(run_dir, algo, window, log)
-            if args.mlflow_state:  # the copy a resume elsewhere restores first: metrics never run ahead of it
-                upload_run_dir(log.client, log.run_id, run_dir)
-            log.flush()
+            if not args.mlflow_state:
+                log.flush()
+            elif (it // args.checkpoint_every) % args.snapshot_every == 0:
+                # the copy a resume elsewhere restores first: metrics never run ahead of it, so those of the
+                # checkpoints in between stay pending (saved in each checkpoint) until this upload
+                _upload(log, run_dir)
+                log.flush()
     return last
 
 
@@ -230,6 +234,19 @@ def _note_collapse(args: TrainArgs, it: int, fam: dict) -> bool:
     return note is not None
 
 
+def _upload(log: MetricLog, run_dir: RunDir) -> None:
+    """A snapshot of the run directory into the run (``runs.transport``); its size as ``snapshot_bytes``."""
+    held, size = upload_run_dir(log.client, log.run_id, run_dir)
+    log.client.log_metric(log.run_id, "snapshot_bytes", size, step=int(held.split("_")[1]) if held != "-" else 0)
+    log.snapshot = held
+
+
+def _uploaded(log: MetricLog, run_dir: RunDir) -> bool:
+    """Whether the last snapshot holds the latest checkpoint."""
+    latest = run_dir.latest()
+    return latest is not None and log.snapshot == latest.name
+
+
 def _checkpoint(run_dir: RunDir, algo, window: deque, log: MetricLog) -> Path:
     return run_dir.save(algo, extra={WINDOW_FILE: list(window), PENDING_FILE: log.pending})
 
@@ -242,8 +259,8 @@ def _finish(args: TrainArgs, run_dir: RunDir, algo, log: MetricLog, window: dequ
     final = run_dir.latest()
     if final is None or final.name != f"ckpt_{algo.iteration:06d}":  # else just saved: not twice
         final = _checkpoint(run_dir, algo, window, log)
-        if args.mlflow_state:  # as in _iterate: before its metrics
-            upload_run_dir(log.client, log.run_id, run_dir)
+    if args.mlflow_state and not _uploaded(log, run_dir):  # as in _iterate: before its metrics
+        _upload(log, run_dir)
     log.flush()
     if window:
         mlflow.log_metrics({f"train/return_last{WINDOW}": float(sum(window) / len(window)),

@@ -25,6 +25,7 @@ class MetricLog:
     def __init__(self, client, run_id: str):
         self.client, self.run_id = client, run_id
         self.pending: list = []  # [step, {metric: value}]
+        self.snapshot: str | None = None  # the checkpoint the run's last snapshot holds (runs.transport)
 
     def add(self, step: int, metrics: dict) -> None:
         self.pending.append([step, metrics])

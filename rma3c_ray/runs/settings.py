@@ -36,6 +36,7 @@ class TrainArgs:
     parent_run_id: str | None = None
     on_iteration: object = None  # callable(family_metrics) after every iteration (sweeps report progress)
     mlflow_state: bool = False  # snapshot the run directory into its MLflow run (no shared FS: runs.transport)
+    snapshot_every: int = 1  # with mlflow_state: a snapshot every k-th checkpoint (and the final one)
     from_run: str | None = None  # resume: rebuild the run directory from this MLflow run's snapshot first
     trust_store: bool = False  # from_run without a signing key: the snapshot's pickles are trusted (runs.transport)
     perturb_origin: str | None = None  # the adversary source as given (models:/..., a run id) before it was fetched

@@ -30,6 +30,8 @@ def train(args: TrainArgs) -> dict:
         raise UserError(f"--episodes must be a positive integer, got {args.episodes!r}")
     if args.checkpoint_every < 1:
         raise UserError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    if isinstance(args.snapshot_every, bool) or not isinstance(args.snapshot_every, int) or args.snapshot_every < 1:
+        raise UserError(f"--snapshot-every must be an integer >= 1, got {args.snapshot_every!r}")
     if args.name is not None and safe_name(args.name) is None:  # it becomes a directory under --out
         raise UserError(f"--name must be letters, digits, '_', '-' or '.' (not first), at most 128, got {args.name!r}")
     if args.from_run is not None:

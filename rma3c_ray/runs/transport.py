@@ -17,7 +17,11 @@ restored only when its checkpoints' manifests are signed with the key this proce
 says they trust whoever can write to the store (``--trust-store``). Unpacked and verified aside first: the run
 directory here is replaced only by a snapshot that passed.
 
-Cost: the replay buffer goes up with every checkpoint (a sweep's ``checkpoint_every`` sets how often); with a
+Cost: the replay buffer goes up with every snapshot, each one's size logged as the run's ``snapshot_bytes``
+metric. ``snapshot_every`` k (``train --snapshot-every``, a sweep's ``snapshot_every``) uploads every k-th
+checkpoint and the final one: the bytes sent fall k-fold, and a resume on another node continues from the last
+uploaded checkpoint (up to k - 1 checkpoints of training are done again); the metrics of the checkpoints in
+between reach MLflow with the next upload, so the history never runs ahead of what a resume restores. With a
 shared filesystem none of this runs."""
 
 from __future__ import annotations
@@ -39,8 +43,9 @@ STATE_TAG = "rma3c.state"  # "<sha256 of the tar> <latest checkpoint name or -> 
 _ROOT_FILE = "snapshot.json"  # inside the tar: the directory it was taken from
 
 
-def upload_run_dir(client, run_id: str, run_dir: RunDir) -> str:
-    """Snapshot ``run_dir`` into its MLflow run (see the module doc); returns the checkpoint name it holds."""
+def upload_run_dir(client, run_id: str, run_dir: RunDir) -> tuple[str, int]:
+    """Snapshot ``run_dir`` into its MLflow run (see the module doc); returns the checkpoint name it holds and
+    the bytes sent."""
     latest = run_dir.latest()
     with tempfile.TemporaryDirectory() as d:
         tar, root = Path(d) / f"run_dir_{time.time_ns()}.tar", Path(d) / _ROOT_FILE
@@ -55,13 +60,14 @@ def upload_run_dir(client, run_id: str, run_dir: RunDir) -> str:
             chi = run_dir.root / CHI_STAR_DIR
             if chi.is_dir():
                 tf.add(chi, CHI_STAR_DIR)
+        size = tar.stat().st_size
         client.log_artifact(run_id, str(tar), STATE_DIR)
         held = latest.name if latest is not None else "-"
         client.set_tag(run_id, STATE_TAG, f"{sha256_file(tar)} {held} {tar.name}")  # after the upload: a complete file
     for old in client.list_artifacts(run_id, STATE_DIR):  # the previous one, and any a killed writer left
         if Path(old.path).name != tar.name:
             _delete(client, run_id, old.path)
-    return held
+    return held, size
 
 
 def _delete(client, run_id: str, path: str) -> None:

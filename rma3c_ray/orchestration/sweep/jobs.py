@@ -115,7 +115,7 @@ def train_job(config: dict, ctx: dict) -> None:
                      settings=dict(t.settings), tracking_uri=tracking_uri, experiment=ctx["experiment"],
                      out=str(run_dir.parent), name=t.key, checkpoint_every=ctx["checkpoint_every"],
                      resume=resume, quiet=True, parent_run_id=ctx["parent_run_id"], tags=tags,
-                     on_iteration=progress, mlflow_state=remote)
+                     on_iteration=progress, mlflow_state=remote, snapshot_every=ctx.get("snapshot_every", 1))
     try:
         summary = train(args)
     finally:

@@ -350,7 +350,8 @@ def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | 
     exp_id, parent_id = _open_parent_run(spec, out, path, stored, tracking_uri, client, quiet, chunk or {}, transport)
     ctx = {"dir": str(out.root), "name": spec.name, "tracking_uri": redact(tracking_uri),
            "experiment": spec.experiment, "experiment_id": exp_id, "parent_run_id": parent_id,
-           "checkpoint_every": spec.checkpoint_every, "trials": {t.key: t.to_dict() for t in spec.trials}, **transport}
+           "checkpoint_every": spec.checkpoint_every, "snapshot_every": spec.snapshot_every,
+           "trials": {t.key: t.to_dict() for t in spec.trials}, **transport}
     sd = sweep_state(ctx, client)
     if stored is not None:
         stale = _close_stale_runs(client, sd, spec, parent_id, exp_id)

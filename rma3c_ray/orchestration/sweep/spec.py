@@ -18,6 +18,7 @@ the top-level ones; any other key replaces the top-level value::
            br_settings: {}}    # the best-response trainer's RMA3C settings (e.g. warmup_steps)
     resources: {cpus_per_trial: 1, max_concurrent: null}
     checkpoint_every: 10
+    snapshot_every: 1                # --no-shared-fs: upload every k-th checkpoint to MLflow (and the final one)
     groups: [{name: main}, {name: budget, d: [0.5, 1.0], train_modes: [none]}]
 
 ``chi*`` (train or test) is the RMA3C adversary of the same group, task, seed and d: it needs rma3c among the
@@ -60,7 +61,7 @@ def _merge_group(defaults: dict, g: dict) -> dict:
 
 GROUP_KEYS = ("name", "algorithms", "tasks", "seeds", "train_modes", "episodes", "d", "settings", "algo_settings",
               "eval", "chi_group")
-TOP_KEYS = GROUP_KEYS + ("description", "experiment", "groups", "resources", "checkpoint_every")
+TOP_KEYS = GROUP_KEYS + ("description", "experiment", "groups", "resources", "checkpoint_every", "snapshot_every")
 EVAL_KEYS = ("modes", "episodes", "runs", "br_episodes", "br_settings", "br_restarts")
 RESOURCE_KEYS = ("cpus_per_trial", "max_concurrent")
 TRAIN_MODES = ("none", "noise", "chi*", "chi*-random")
@@ -137,6 +138,7 @@ class SweepSpec:
     cpus_per_trial: float
     max_concurrent: int | None
     checkpoint_every: int
+    snapshot_every: int
     trials: list
     skipped: list  # (what, why) pairs: combinations left out on purpose (MAPPO on competitive tasks)
     raw: dict  # the file's content (what is stored with the sweep and compared on --resume)
@@ -293,6 +295,7 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
     if max_conc is not None:
         _pos_int(w, "resources.max_concurrent", max_conc)
     ckpt_every = _pos_int(w, "checkpoint_every", data.get("checkpoint_every", 10))
+    snap_every = _pos_int(w, "snapshot_every", data.get("snapshot_every", 1))
 
     defaults = {k: data[k] for k in GROUP_KEYS if k in data and k != "name"}
     groups = data.get("groups")
@@ -327,7 +330,8 @@ def parse_spec(data, path: str = "<sweep>") -> SweepSpec:
             w.fail(field, f"{t.key} tests or trains against chi*, the adversary of {t.chi_key}, which the sweep "
                           f"does not train: add rma3c to group {t.chi_group or t.group!r}")
     return SweepSpec(name=name, experiment=experiment, description=description, cpus_per_trial=float(cpus),
-                     max_concurrent=max_conc, checkpoint_every=ckpt_every, trials=trials, skipped=skipped, raw=data)
+                     max_concurrent=max_conc, checkpoint_every=ckpt_every, snapshot_every=snap_every,
+                     trials=trials, skipped=skipped, raw=data)
 
 
 def _expand_group(w, gname: str, field, merged: dict, trials: list, skipped: list) -> None:
