@@ -11,16 +11,8 @@ from rma3c_ray.orchestration.report import stats
 from rma3c_ray.orchestration.report.cells import Grid, TASK_LABELS, THREAT_COLUMNS, eval_label, setting_key
 from rma3c_ray.orchestration.report.data import RMA3C
 from rma3c_ray.orchestration.report.tables import threat_caption
-from rma3c_ray.orchestration.report.formatting import (
-    ci_cells,
-    ci_text,
-    fmt,
-    fmt_d,
-    md_escape,
-    md_method,
-    num,
-    tex_escape,
-)
+from rma3c_ray.orchestration.report.formatting import (ci_cells, ci_text, fmt, fmt_d, md_escape, md_method, num,
+                                                       tex_escape)
 
 
 STATS_HEADER = ["group", "task", "d", "evaluation", "baseline", "baseline_group", "rma3c_mean", "rma3c_n",

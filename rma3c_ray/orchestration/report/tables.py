@@ -9,16 +9,8 @@ import math
 from dataclasses import dataclass, field
 from rma3c_ray.orchestration.report.cells import (Cell, EVAL_LABELS_MD, Grid, RowKey, TASK_LABELS, THREAT_COLUMNS,
                                                   eval_label)
-from rma3c_ray.orchestration.report.formatting import (
-    ci_cells,
-    ci_nums,
-    fmt,
-    fmt_d,
-    md_escape,
-    md_method,
-    num,
-    tex_escape,
-)
+from rma3c_ray.orchestration.report.formatting import (ci_cells, ci_nums, fmt, fmt_d, md_escape, md_method, num,
+                                                       tex_escape)
 
 
 @dataclass
