@@ -82,10 +82,11 @@ class UpdateConfig:
     #                                   many PGD steps from the adversary's (``worst_smoothness_obs``)
 
     def __post_init__(self):
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must lie in [0, 1], got {self.gamma}")
-        if not 0.0 <= self.tau <= 1.0:
-            raise ValueError(f"tau must lie in [0, 1], got {self.tau}")
+        # the same ranges as the configs' validate() (maddpg/config.py): one rule, two checks
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must lie in [0, 1), got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
         check_budget(self.d)
         if int(self.gda_steps) < 1:
             raise ValueError(f"gda_steps must be >= 1, got {self.gda_steps}")
