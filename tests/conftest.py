@@ -41,7 +41,7 @@ TIERS = ("unit", "integration", "learning")  # pyproject.toml's markers: each te
 
 def pytest_collection_modifyitems(config, items):
     """Refuse a collection in which a test has no tier or two: ``-m unit`` must select what it says."""
-    wrong = [f"{it.nodeid} ({', '.join(t) or 'none'})" for it in items
+    wrong = [f"{it.nodeid} ({', '.join(sorted(t)) or 'none'})" for it in items
              if len(t := [m.name for m in it.iter_markers() if m.name in TIERS]) != 1]
     if wrong:
         raise pytest.UsageError(f"{len(wrong)} test(s) without exactly one tier marker {TIERS}: "

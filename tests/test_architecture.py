@@ -81,7 +81,7 @@ def test_a_test_without_exactly_one_tier_is_refused(tmp_path):
                           "-c", str(ini), str(tmp_path)], cwd=tmp_path, capture_output=True, text=True)
     assert run.returncode != 0
     assert "2 test(s) without exactly one tier marker" in run.stdout + run.stderr
-    assert "test_none (none)" in run.stdout + run.stderr and "test_two (unit, learning)" in run.stdout + run.stderr
+    assert "test_none (none)" in run.stdout + run.stderr and "test_two (learning, unit)" in run.stdout + run.stderr
 
 
 @pytest.mark.unit
