@@ -1,6 +1,7 @@
 """Commands never join a stranger's Ray (issue "Cluster hygiene", item 1): without --address each one starts a
 local cluster of its own in a private temp dir, beside a cluster that `ray start` or ray.cluster_utils registered
-on the machine (/tmp/ray/ray_current_cluster), or a stale registration of a dead one."""
+on the machine (/tmp/ray/ray_current_cluster), or a stale registration of a dead one; and commands started
+together on a new sqlite store do not break each other's table creation."""
 
 from __future__ import annotations
 
@@ -128,3 +129,30 @@ def test_plain_postgresql_urls_work_with_the_installed_drivers(pg_database):
         with psycopg.connect(host=PG["host"], port=PG["port"], user=PG["user"], dbname=PG["dbname"],
                              autocommit=True) as con:
             con.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+OPEN_AT = """
+import sys, time
+from rma3c_ray.runs.tracking import open_experiment
+start = float(sys.argv[2])
+while time.time() < start:  # every process opens the store in the same few milliseconds
+    time.sleep(0.002)
+client, exp = open_experiment(sys.argv[1], "rma3c-ray")
+print(exp)
+"""
+
+
+def test_commands_opening_a_new_sqlite_store_together_all_succeed(tmp_path):
+    """Four processes (as four `train` started together) open a fresh sqlite store at once, the way every
+    command does (runs.tracking.open_experiment): all succeed, with one experiment. Without the lock around the
+    store's first opening, 3 of 4 failed in each of 3 rounds (MLflow's table creation and migration racing:
+    `duplicate column name: step`)."""
+    import time
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    start = time.time() + 6  # past the imports of all four
+    procs = [subprocess.Popen([sys.executable, "-c", OPEN_AT, uri, str(start)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(4)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0] * 4, [e[-300:] for _, e in outs]
+    assert len({o.strip() for o, _ in outs}) == 1  # one experiment id for all

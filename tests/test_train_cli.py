@@ -132,8 +132,12 @@ def test_train_logs_to_mlflow_and_resumes(tmp_path, ray_per_test):
     for key in ("loss/critic_loss", "loss/actor_loss", "loss/adversary_loss", "env_steps_per_s",
                 "agent_return/agent_0", "adversary_saturation", "adversary_spread"):
         assert key in r.data.metrics, key
-    arts = {a.path for a in client.list_artifacts(r.info.run_id, "checkpoint")}
-    assert "checkpoint/policy.pt" in arts and "checkpoint/learner_group" in arts
+    # policy.pt once in MLflow outside the snapshot: in the logged models, not again in a checkpoint/ artifact
+    # (with --snapshots the snapshot holds the final checkpoint whole; without, checkpoint/ leaves policy.pt out)
+    assert "checkpoint" not in {a.path for a in client.list_artifacts(r.info.run_id)}
+    arts = {a.path for a in client.list_artifacts(chi_run_id, "checkpoint")}
+    assert "checkpoint/learner_group" in arts and "checkpoint/MANIFEST.json" in arts
+    assert "checkpoint/policy.pt" not in arts and "checkpoint/replay_buffer.npz" not in arts
 
     # another machine: this one's run directory is gone; --from-run rebuilds it from the MLflow run's snapshot
     # (sha256-checked, latest checkpoint with its replay buffer) and continues the same MLflow run
@@ -396,6 +400,8 @@ def small_disk(tmp_path):
 
 @pytest.mark.integration
 def test_full_disk_stops_with_one_line_and_keeps_the_last_checkpoint(tmp_path, small_disk):
+    """Here the disk fills while a checkpoint's policy.pt is written (torch's writer said only "basic_ios::clear:
+    iostream error", which escaped as a traceback) or its replay buffer: either way one line, exit 2."""
     from mlflow.tracking import MlflowClient
 
     from rma3c_ray.checkpoints import verify

@@ -7,6 +7,7 @@ policy file), which this module calls and knows nothing else about."""
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Callable
 
@@ -23,10 +24,14 @@ Resolver = Callable[[str], str]  # a source reference -> a checkpoint directory 
 def save_policy(path: Path, state_dict: dict, meta: dict) -> None:
     """Export a checkpoint's inference part (actors, and for RMA3C the adversaries) with what is needed to
     rebuild it (``meta``: algo, task, obs_dims, settings). Read by evaluation and by baselines w/ chi*.
-    Temp file + rename: a kill mid-write leaves no half file."""
-    tmp = path.with_name(path.name + ".tmp")
+    Temp file + rename: a kill mid-write leaves no half file. Serialised in memory first, so that a full disk
+    is an OSError (ENOSPC) of the write, as for every other file of a checkpoint (torch's own file writer says
+    only "basic_ios::clear: iostream error")."""
+    buf = io.BytesIO()
     torch.save({"state_dict": {k: torch.as_tensor(v).detach().cpu() for k, v in state_dict.items()},
-                "meta": meta}, tmp)
+                "meta": meta}, buf)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buf.getbuffer())
     tmp.replace(path)
 
 

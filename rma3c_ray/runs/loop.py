@@ -254,8 +254,8 @@ def _checkpoint(run_dir: RunDir, algo, window: deque, log: MetricLog) -> Path:
 # ------------------------------------------------------------------------------------------ after the loop
 def _finish(args: TrainArgs, run_dir: RunDir, algo, log: MetricLog, window: deque) -> Path:
     """The final checkpoint (unless the last iteration just wrote it), the last metrics, the paper's
-    last-1000-episodes return, the checkpoint, model (``runs.models``) and curve artifacts and the
-    ``checkpoint_path`` tag."""
+    last-1000-episodes return, the checkpoint (unless a snapshot holds it), model (``runs.models``) and curve
+    artifacts and the ``checkpoint_path`` tag."""
     final = run_dir.latest()
     if final is None or final.name != f"ckpt_{algo.iteration:06d}":  # else just saved: not twice
         final = _checkpoint(run_dir, algo, window, log)
@@ -265,7 +265,8 @@ def _finish(args: TrainArgs, run_dir: RunDir, algo, log: MetricLog, window: dequ
     if window:
         mlflow.log_metrics({f"train/return_last{WINDOW}": float(sum(window) / len(window)),
                             f"train/episodes_last{WINDOW}": float(len(window))}, step=algo.iteration)
-    log_checkpoint(final)
+    if not args.mlflow_state:  # else the last snapshot holds this checkpoint whole
+        log_checkpoint(final)
     log_models(final)
     log_curve(log.client, log.run_id, args.run_name())
     mlflow.set_tag("checkpoint_path", str(final.resolve()))

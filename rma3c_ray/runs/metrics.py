@@ -48,10 +48,11 @@ class MetricLog:
         self.flush()
 
 
-def log_checkpoint(path: Path) -> None:
-    """The checkpoint as an MLflow artifact, without the replay buffer (it stays in the run directory)."""
+def log_checkpoint(path: Path, leave_out: tuple = ("replay_buffer.npz", "policy.pt")) -> None:
+    """The checkpoint as an MLflow artifact, without the replay buffer (it stays in the run directory) and
+    without policy.pt (each logged model carries it; MANIFEST.json records its sha256)."""
     for f in sorted(path.rglob("*")):
-        if f.is_file() and f.name != "replay_buffer.npz":
+        if f.is_file() and f.name not in leave_out:
             rel = f.parent.relative_to(path)
             mlflow.log_artifact(
                 str(f), artifact_path=str(Path("checkpoint") / rel) if str(rel) != "." else "checkpoint"

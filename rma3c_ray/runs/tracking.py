@@ -10,6 +10,8 @@ MLflow takes seconds.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import socket
 import subprocess
@@ -112,6 +114,26 @@ _DEFAULT_PORT = {"postgresql": 5432, "mysql": 3306, "mariadb": 3306}
 EXPERIMENT_KIND = {"mlflow.experimentKind": "custom_model_development"}
 
 
+@contextlib.contextmanager
+def store_init_lock(uri: str):
+    """Held while a process opens an sqlite store for the first time: MLflow creates and migrates a new file's
+    tables on first use, and two processes doing that at once break it (seen: two ``train`` started together on
+    a fresh ``mlflow.db``: ``duplicate column name: step``). A lock file beside the database; other stores
+    guard themselves."""
+    prefix = "sqlite:///"
+    if not uri.startswith(prefix) or uri[len(prefix):] in ("", ":memory:"):
+        yield
+        return
+    lock = Path(uri[len(prefix):].split("?")[0] + ".init-lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def get_or_create_experiment(client, name: str) -> str:
     """The id of experiment ``name``, made (as a model-training experiment) when missing."""
     from mlflow.exceptions import MlflowException  # deferred: MLflow is slow to import
@@ -135,8 +157,9 @@ def open_experiment(uri: str, name: str):
 
     check_tracking_server(uri)
     try:
-        client = MlflowClient(uri)
-        return client, get_or_create_experiment(client, name)
+        with store_init_lock(uri):
+            client = MlflowClient(uri)
+            return client, get_or_create_experiment(client, name)
     except Exception as e:  # noqa: BLE001 - an unreachable or invalid store is bad input
         raise UserError(f"MLflow tracking URI {uri!r} is not usable: "
                         f"{str(e).strip().splitlines()[0][:200]}") from None

@@ -33,7 +33,7 @@ from rma3c_ray.orchestration.sweep.state import (CHI_DIR, DEFAULT_OUT, DEFAULT_S
 from rma3c_ray.runs.ray_utils import init_ray, leave_ray
 from rma3c_ray.runs.rundir import ensure_writable, lock_dir
 from rma3c_ray.runs.tracking import (absolute_uri, check_tracking_server, close_dead_runs, default_tracking_uri,
-                                     export_secret, get_or_create_experiment, redact, reveal)
+                                     export_secret, get_or_create_experiment, redact, reveal, store_init_lock)
 from rma3c_ray.runs.transport import check_snapshot_trust
 
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
@@ -125,8 +125,9 @@ def _mlflow_client(uri: str):
 
     check_tracking_server(uri)
     try:
-        client = MlflowClient(uri)
-        client.search_experiments(max_results=1)
+        with store_init_lock(uri):
+            client = MlflowClient(uri)
+            client.search_experiments(max_results=1)
         return client
     except Exception as e:  # noqa: BLE001 - an unreachable or invalid store is bad input
         raise UserError(f"MLflow tracking URI {uri!r} is not usable: {str(e).strip().splitlines()[0][:200]}") from None
