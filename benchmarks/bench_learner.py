@@ -466,7 +466,7 @@ def main(argv=None):
     tuned = False if args.no_malloc_tune else tune_malloc()
     dev = torch.device(args.device)
     n, obs, act, B = args.agents, args.obs, args.act, args.batch
-    rule = RULES[args.algorithm](UpdateConfig(gda_steps=args.gda_steps, simultaneous_gda=args.simultaneous))
+    rule = RULES[args.algorithm](gda_steps=args.gda_steps, simultaneous_gda=args.simultaneous)
     cfg = rule.cfg
     gen = torch.Generator(device=dev).manual_seed(0)
     nets = JointNets([obs] * n, act, adversary=rule.has_adversary, device=dev,

@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from rma3c_ray.algorithms.core import JointNets, UpdateConfig
+from rma3c_ray.algorithms.core import JointNets
 from rma3c_ray.algorithms.core.runtime import tune_malloc
 from rma3c_ray.algorithms.core.update import make_optimizers
 from rma3c_ray.algorithms.rma3c.robust import RobustRMA3CUpdate
@@ -47,7 +47,7 @@ def main() -> None:
     for name, (cls, kw) in VARIANTS.items():
         torch.manual_seed(0)
         nets = JointNets([obs] * n, act, hidden=(64, 64), adversary=True)
-        setups[name] = (cls(UpdateConfig(gda_steps=args.gda_steps, **kw)), nets, make_optimizers(nets))
+        setups[name] = (cls(gda_steps=args.gda_steps, **kw), nets, make_optimizers(nets))
     times = {name: [] for name in VARIANTS}
     for rep in range(args.rounds + 1):  # the first repetition warms up
         for name, (rule, nets, opts) in setups.items():

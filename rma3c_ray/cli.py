@@ -98,6 +98,44 @@ def _cmd_envs(args) -> int:
     return 0
 
 
+SETTINGS_DOC_HEAD = """# Settings
+
+What `--set KEY=VALUE`, a `--config` file, a sweep's `settings:` and an Optuna space may set, per algorithm.
+Each setting is declared once, as a field of the algorithm's settings dataclass
+(`rma3c_ray/algorithms/*/settings.py`; the MADDPG family's update-rule settings are in
+`core/update.py:UpdateConfig`), and this table is made from those declarations
+(`rma3c-ray settings --markdown > docs/settings.md`; a test checks that it is current).
+
+Every algorithm also takes the shared task, threat-model and resource settings, documented in
+`rma3c_ray/algorithms/common/task_config.py:TaskSettings`: {shared}.
+
+"""
+
+
+def _cmd_settings(args) -> int:
+    from rma3c_ray.algorithms import ALGORITHMS
+    from rma3c_ray.algorithms.core.settings import declared, table
+
+    algos = args.algo or list(ALGORITHMS)
+    unknown = [a for a in algos if a not in ALGORITHMS]
+    if unknown:
+        raise UserError(f"unknown algorithm {unknown[0]!r}; choose from {', '.join(ALGORITHMS)}")
+    classes = {a: ALGORITHMS[a].config_class() for a in algos}
+    if args.markdown:
+        any_cfg = next(iter(classes.values()))
+        shared = ", ".join(f"`{n}`" for n in any_cfg.TASK_SETTINGS + any_cfg.RLLIB_SETTINGS)
+        rows = ((a, c.SETTINGS_CLASS) for a, c in classes.items())
+        print(SETTINGS_DOC_HEAD.format(shared=shared) + table(rows), end="")
+        return 0
+    for a, c in classes.items():
+        print(f"{a}:")
+        for f in declared(c.SETTINGS_CLASS):
+            ref = f" ({f.metadata['ref']})" if f.metadata["ref"] else ""
+            print(f"  {f.name} = {f.default!r}: {f.metadata['check'].text}{ref}; {f.metadata['doc']}")
+        print(f"  and the shared settings: {', '.join(c.TASK_SETTINGS + c.RLLIB_SETTINGS)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.envs import ACTION_MODES, REWARD_MODES, TASKS
 
@@ -123,6 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=seed_type, default=0)
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_envs)
+
+    st = sub.add_parser("settings", help="each algorithm's settings (--set names): default, values, meaning")
+    st.add_argument("algo", nargs="*", metavar="ALGO", help="subset of the algorithms (default: all)")
+    st.add_argument("--markdown", action="store_true", help="one markdown table (docs/settings.md)")
+    st.set_defaults(func=_cmd_settings)
 
     from rma3c_ray.orchestration.demo import add_demo_parser
     from rma3c_ray.orchestration.evaluate_cli import add_evaluate_parser

@@ -5,6 +5,7 @@ frozen networks, the perturbation formula and noise, and the batched update agai
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib.util
 import math
 from pathlib import Path
@@ -21,6 +22,7 @@ from rma3c_ray.algorithms.core import (JointNets, OwnActionCritic, StackedMLP, U
                                        replace_own_action, sample_gumbel_softmax, simultaneous_gda_step, td_target)
 from rma3c_ray.algorithms.m3ddpg.update_rule import M3DDPGUpdate
 from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
+from rma3c_ray.algorithms.rma3c.settings import RMA3CSettings
 from rma3c_ray.algorithms.rma3c.update_rule import RMA3CUpdate
 from rma3c_ray.perturbation.torch_perturber import ChiStarPerturber, NoisePerturber, perturb_obs
 
@@ -38,8 +40,10 @@ ALGORITHMS = tuple(RULES)
 
 
 def rule(algorithm: str = "rma3c", **settings) -> MADDPGUpdate:
-    """The update rule of ``algorithm`` with ``settings`` (UpdateConfig's fields)."""
-    return RULES[algorithm](UpdateConfig(**settings))
+    """The update rule of ``algorithm`` with those of ``settings`` its settings dataclass has (the tests give
+    RMA3C's gda_steps and simultaneous_gda to every rule of a parametrized test)."""
+    has = {f.name for f in dataclasses.fields(RULES[algorithm].SETTINGS)}
+    return RULES[algorithm](**{k: v for k, v in settings.items() if k in has})
 
 
 def perturber(mode, d, mask, generator=None, adversary=None):
@@ -552,8 +556,12 @@ def test_benchmark_flop_count_is_what_the_round_runs(algorithm, simultaneous):
 def test_update_config_validation():
     with pytest.raises(TypeError, match="algorithm"):  # the rule's class is the algorithm, not a field
         UpdateConfig(algorithm="ppo")
-    with pytest.raises(ValueError, match="gda_steps"):
-        UpdateConfig(gda_steps=0)
+    with pytest.raises(ValueError, match="gda_steps must be an integer >= 1"):  # the setting's own check
+        RMA3CSettings(gda_steps=0)
+    with pytest.raises(TypeError, match="gda_steps"):  # not a setting of the family's shared part
+        UpdateConfig(gda_steps=2)
+    with pytest.raises(TypeError, match="RMA3CUpdate reads RMA3CSettings, got UpdateConfig"):
+        RULES["rma3c"](UpdateConfig())
     with pytest.raises(ValueError, match="budget d"):  # perturbation.spec.check_budget, the one check of d
         UpdateConfig(d=-0.5)
     nets = small_nets(adversary=False)

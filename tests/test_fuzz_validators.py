@@ -322,8 +322,48 @@ def _known_gap(algo: str, setting: str, value) -> str | None:
     return None
 
 
+def rule_from_check(check) -> Rule:
+    """The Rule an algorithm setting's declared check implies (``core.settings``), for a setting that has no
+    hand-written RULES entry: values at and inside its bounds are valid, values past them (and non-values) are
+    not. The checks themselves are tested against hand-listed values (``test_the_checks_mean_what_they_say``)."""
+    from rma3c_ray.algorithms.core.settings import Flag, Integer, Layers, OneOf, Real
+
+    if isinstance(check, Real):
+        lo = check.ge if check.ge is not None else check.gt
+        hi = check.le if check.le is not None else check.lt
+        inner = [x for x in ((lo + (hi - lo) / 2) if lo is not None and hi is not None else None,
+                             (lo + 1) if lo is not None and hi is None else None,
+                             (hi - 1) if hi is not None and lo is None else None) if x is not None] or [0.5]
+        valid = (*inner, *(b for b in (check.ge, check.le) if b is not None))
+        out = (*((check.ge - 1e-3,) if check.ge is not None else ((check.gt, check.gt - 1e-3) if check.gt is not None
+                                                                  else ())),
+               *((check.le + 1e-3,) if check.le is not None else ((check.lt, check.lt + 1e-3)
+                                                                  if check.lt is not None else ())))
+        return Rule(valid, (*out, NAN, -INF, *((INF,) if check.finite else ()), *NOT_A_NUMBER))
+    if isinstance(check, Integer):
+        return _integer(check.ge, check.ge, check.ge + 1)
+    if isinstance(check, Flag):
+        return _flag()
+    if isinstance(check, OneOf):
+        return _choice(*check.values, invalid=tuple(v.upper() for v in check.values))
+    if isinstance(check, Layers):
+        return Rule(([8], (16, 16)), ([], [0], [-3], [True], [1.5], "abc", 64, None, True))
+    raise TypeError(f"no rule for a {type(check).__name__} check")
+
+
+def _declared_check(algo: str, setting: str):
+    import dataclasses
+
+    cls = ALGORITHMS[algo].config_class().SETTINGS_CLASS
+    return next((f.metadata["check"] for f in dataclasses.fields(cls) if f.name == setting), None)
+
+
 def _rule(algo: str, setting: str) -> Rule:
-    return RULE_OVERRIDES.get((algo, setting), RULES[setting])
+    """The hand-written rule of ``setting`` (``RULE_OVERRIDES``, ``RULES``), else the one its declaration
+    implies: a new algorithm setting is tested by its one declaration."""
+    if (algo, setting) in RULE_OVERRIDES:
+        return RULE_OVERRIDES[(algo, setting)]
+    return RULES[setting] if setting in RULES else rule_from_check(_declared_check(algo, setting))
 
 
 def _declared(algo: str) -> tuple:
@@ -345,12 +385,13 @@ def _same(got, want) -> bool:
 
 
 def test_every_declared_setting_has_a_tested_constraint():
-    """A setting added to an algorithm without a RULES entry fails here: its constraint must be tested."""
+    """Every setting has a rule: the shared task and RLlib settings a hand-written RULES entry, an algorithm's
+    own setting its entry or the rule its declared check implies (so adding one is one declaration)."""
     for algo in ALGORITHMS:
         cls = ALGORITHMS[algo].config_class()
         assert type(build_config(algo, "cn", 0, "none", {})) is cls
-        missing = [s for s in cls.user_settings() if s not in RULES]
-        assert not missing, f"{algo} declares settings with no entry in RULES: {missing}"
+        missing = [s for s in cls.user_settings() if s not in RULES and _declared_check(algo, s) is None]
+        assert not missing, f"{algo} declares settings with no entry in RULES and no declared check: {missing}"
     declared = {s for algo in ALGORITHMS for s in _declared(algo)}
     assert not set(RULES) - declared, f"RULES entries no algorithm declares: {sorted(set(RULES) - declared)}"
     assert {a for a, _ in RULE_OVERRIDES} <= ALL and all(s in RULES for _, s in RULE_OVERRIDES)
@@ -455,3 +496,36 @@ def test_random_cli_arguments_fail_cleanly(argv):
         assert _one_line(e), str(e)
     except SystemExit as e:  # --help
         assert e.code == 0
+
+
+def test_the_checks_mean_what_they_say():
+    """The declared checks (``core.settings``) against values listed by hand, and the one line they make."""
+    import dataclasses
+
+    from rma3c_ray.algorithms.core.settings import Flag, Integer, Layers, OneOf, Real, problem, setting
+
+    cases = [
+        (Real(gt=0), (1e-9, 3.0, 7), (0, -1e-9, INF, NAN, True, "1", None), "a finite number > 0"),
+        (Real(ge=0, lt=1), (0, 0.0, 0.999), (1, 1.0, -1e-9, NAN), "a number in [0, 1)"),
+        (Real(gt=0, le=1), (1, 1e-6), (0, 1.0001, INF), "a number in (0, 1]"),
+        (Real(ge=0), (0, 5e9), (-1e-12, INF, -INF), "a finite number >= 0"),
+        (Real(gt=0, finite=False), (0.2, INF), (0, -INF, NAN), "a number > 0"),
+        (Real(gt=0, none_ok=True), (None, 0.5), (0, INF), "a finite number > 0"),
+        (Integer(ge=1), (1, 20), (0, 1.0, 1.5, True, "2"), "an integer >= 1"),
+        (Integer(ge=0), (0, 3), (-1, False), "an integer >= 0"),
+        (Flag(), (True, False), (0, 1, "true", None), "true or false"),
+        (OneOf(("a", "b")), ("a", "b"), ("A", 1, None), "one of a, b"),
+        (Layers(), ([64], (64, 64)), ([], [0], [True], [1.5], 64), "a list of positive layer sizes"),
+    ]
+    for check, good, bad, text in cases:
+        assert check.text == text
+        assert all(check.ok(v) for v in good), (check, good)
+        assert not any(check.ok(v) for v in bad), (check, [v for v in bad if check.ok(v)])
+
+    @dataclasses.dataclass
+    class S:
+        k: float = setting(0.5, Real(ge=0, le=1), "a weight", "0: off")
+
+    f = dataclasses.fields(S)[0]
+    assert problem(f, 0.5) is None
+    assert problem(f, 2) == "k must be a number in [0, 1] (0: off), got 2"

@@ -114,7 +114,7 @@ def test_bf16_nets_keep_fp32_parameters_gradients_and_adam_state():
         for net in (getattr(nets, kind), getattr(nets, "target_" + kind)):
             assert net.compute_dtype == torch.bfloat16
     opts = make_optimizers(nets)
-    RMA3CUpdate(UpdateConfig(gda_steps=2)).round(nets, opts, cn_batch(), generator=torch.Generator().manual_seed(1))
+    RMA3CUpdate(gda_steps=2).round(nets, opts, cn_batch(), generator=torch.Generator().manual_seed(1))
     for p in nets.parameters():
         assert p.dtype == torch.float32
         assert p.grad is None or p.grad.dtype == torch.float32
@@ -141,7 +141,7 @@ def test_one_round_in_bf16_is_fp32s_within_the_stated_tolerance(name):
     step of it is taken at the same weights in both precisions. Adam, clipping and polyak then run in fp32 on
     fp32 gradients in both, so the gradients are where bf16 can differ. Also the round's metrics."""
     cls, settings = RULES[name]
-    rule = cls(UpdateConfig(**settings))
+    rule = cls(**settings)
     base = cn_nets(adversary=rule.has_adversary)
     out = {}
     for prec in ("fp32", "bf16"):
@@ -173,7 +173,7 @@ def test_the_critic_step_keeps_q_at_fp32_resolution_at_cns_scale(name):
     """Why the critics' heads stay fp32 (nets.LOWP_LAYERS): with Q near -50, bf16 rounds Q to steps of 0.25,
     as large as the TD errors (about 0.3), and the critic's gradient is then mostly rounding."""
     cls, settings = RULES[name]
-    rule = cls(UpdateConfig(**settings))
+    rule = cls(**settings)
     shipped = cn_nets()
     shipped.set_precision("bf16")
     assert not shipped.critics.lowp_head and not shipped.target_critics.lowp_head and shipped.actors.lowp_head
@@ -246,7 +246,7 @@ def test_cuda_bf16_round_is_fp32s_within_the_stated_tolerance(name):
     if bf16_unsupported("cuda") is not None:
         pytest.skip(bf16_unsupported("cuda"))
     cls, settings = RULES[name]
-    rule = cls(UpdateConfig(**settings))
+    rule = cls(**settings)
     base = cn_nets(adversary=rule.has_adversary).cuda()
     grads = {}
     for prec in ("fp32", "bf16"):

@@ -39,3 +39,20 @@ def test_readme_result_tables_are_the_committed_scripts_output():
         assert len(lines) >= 4
         missing = [line for line in lines if line not in readme]
         assert not missing, (script, missing[:2])
+
+
+@pytest.mark.unit
+def test_the_settings_table_is_made_from_the_declarations(capsys):
+    """docs/settings.md is `rma3c-ray settings --markdown`, made from each algorithm's settings dataclass: a
+    setting declared (or changed) without regenerating the file fails here. An unknown algorithm is one line."""
+    from rma3c_ray.cli import main
+
+    assert main(["settings", "--markdown"]) == 0
+    made = capsys.readouterr().out
+    regenerate = "regenerate it: rma3c-ray settings --markdown > docs/settings.md"
+    assert (ROOT / "docs" / "settings.md").read_text() == made, regenerate
+    for name in ("gda_steps", "clean_anchor", "adv_eps", "vf_clip_param", "gamma"):
+        assert f"| `{name}` |" in made
+    assert main(["settings", "zz"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown algorithm 'zz'" in err and err.count("\n") == 1

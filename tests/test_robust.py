@@ -12,11 +12,12 @@ import torch
 
 from rma3c_ray.algorithms.common.perturbers import (RANDOM_CHI_HIDDEN, build_perturber, chi_star_state,
                                                     random_adversary_state)
-from rma3c_ray.algorithms.core import JointNets, StackedMLP, UpdateConfig
+from rma3c_ray.algorithms.core import JointNets, StackedMLP
 from rma3c_ray.algorithms.core.losses import (actor_loss, anchored_actor_loss, linf_pgd_step, saturation_penalty,
                                               smoothness_penalty)
 from rma3c_ray.algorithms.core.update import make_optimizers
 from rma3c_ray.algorithms.rma3c.robust import RobustRMA3CUpdate
+from rma3c_ray.algorithms.rma3c.settings import RMA3CSettings
 from rma3c_ray.algorithms.rma3c.update_rule import RMA3CUpdate
 from rma3c_ray.errors import UserError
 from rma3c_ray.perturbation import parse_perturb, ramped_budget
@@ -109,7 +110,7 @@ def _round(rule_cls, **kw):
     batch = {"obs": torch.randn(B, 2, 6, generator=g), "next_obs": torch.randn(B, 2, 6, generator=g),
              "actions": torch.softmax(torch.randn(B, 2, 5, generator=g), -1), "rewards": torch.randn(B, 2, generator=g),
              "dones": torch.zeros(B)}
-    m = rule_cls(UpdateConfig(gda_steps=3, **kw)).round(nets, opts, batch, generator=torch.Generator().manual_seed(5))
+    m = rule_cls(gda_steps=3, **kw).round(nets, opts, batch, generator=torch.Generator().manual_seed(5))
     return torch.cat([p.detach().flatten() for p in nets.parameters()]), m
 
 
@@ -155,7 +156,7 @@ def test_clean_anchor_one_trains_the_actor_on_true_observations_only():
     rho_a, rho_b = p_obs + 0.5, p_obs - 0.5
     grads = []
     for rho in (rho_a, rho_b):
-        robust_actor_step(nets, opt, p, UpdateConfig(clean_anchor=1.0, grad_clip=None), rho, own,
+        robust_actor_step(nets, opt, p, RMA3CSettings(clean_anchor=1.0, grad_clip=None), rho, own,
                           torch.Generator().manual_seed(3))
         grads.append(torch.cat([q.grad.flatten() for q in nets.actors.parameters()]))
     # the same Gumbel draws reach o in both calls (rho's draw comes first and only feeds a zero-weight term)
@@ -163,15 +164,16 @@ def test_clean_anchor_one_trains_the_actor_on_true_observations_only():
 
 
 @pytest.mark.unit
-def test_the_learner_picks_the_robust_rule_only_when_a_term_is_on():
+def test_the_learner_runs_one_rule_whose_hooks_alone_decide_each_term():
+    """One dispatch: RMA3C's learner always runs the robust rule (with zero weights it is the paper's, bit for
+    bit: above); only a term that is on needs alternating GDA."""
     from rma3c_ray.algorithms.rma3c.learner import RMA3CTorchLearner
 
-    class Probe(RMA3CTorchLearner):
-        def __init__(self, cfg):  # only what rule_class reads
-            self.update_cfg = cfg
-
-    assert Probe(UpdateConfig()).rule_class() is RMA3CUpdate
-    assert Probe(UpdateConfig(saturation_weight=0.1)).rule_class() is RobustRMA3CUpdate
+    assert RMA3CTorchLearner.UPDATE_RULE is RobustRMA3CUpdate
+    nets = JointNets([6, 6], 5, hidden=(8,), adversary=True)
+    RobustRMA3CUpdate(simultaneous_gda=True).check(nets, None)  # the paper's simultaneous GDA: allowed
+    with pytest.raises(ValueError, match="alternating GDA"):
+        RobustRMA3CUpdate(simultaneous_gda=True, saturation_weight=0.1).check(nets, None)
 
 
 # ---- settings ----------------------------------------------------------------------------------------------

@@ -17,9 +17,10 @@ from __future__ import annotations
 import pytest
 import torch
 
-from rma3c_ray.algorithms.core import JointNets, OwnActionCritic, UpdateConfig, prepare_batch
+from rma3c_ray.algorithms.core import JointNets, OwnActionCritic, prepare_batch
 from rma3c_ray.algorithms.rma3c.robust import penalised_adversary_step, robust_actor_step
 from rma3c_ray.algorithms.rma3c.robust import RobustRMA3CUpdate
+from rma3c_ray.algorithms.rma3c.settings import RMA3CSettings
 
 pytestmark = pytest.mark.unit
 
@@ -143,7 +144,7 @@ def test_robust_actor_step_gradient_is_the_hand_composed_loss(case):
     # the smoothness term is a sizeable part of the gradient, so a wrong sign/weight/cut cannot hide in rtol
     without = _flat(_grads(_actor_objective(nets, p, rho, _gen(7), k, 0.0, steps), nets.actors))
     assert (want - without).norm() > 0.1 * want.norm()
-    cfg = UpdateConfig(d=D, clean_anchor=k, smooth_weight=w_s, smooth_pgd_steps=steps, logits_reg=REG,
+    cfg = RMA3CSettings(d=D, clean_anchor=k, smooth_weight=w_s, smooth_pgd_steps=steps, logits_reg=REG,
                        grad_clip=None)
     m = robust_actor_step(nets, _sgd(nets.actors), p, cfg, rho, own, _gen(7))
     got = _flat([w.grad for w in nets.actors.parameters()])
@@ -162,7 +163,7 @@ def test_smoothness_gradient_reaches_the_policy_through_both_sides():
     w_s = 2.0
 
     def step_grad(w):
-        robust_actor_step(nets, _sgd(nets.actors), p, UpdateConfig(d=D, smooth_weight=w, logits_reg=REG,
+        robust_actor_step(nets, _sgd(nets.actors), p, RMA3CSettings(d=D, smooth_weight=w, logits_reg=REG,
                                                                   grad_clip=None), rho, own, _gen(1))
         return _flat([t.grad for t in nets.actors.parameters()])
 
@@ -180,7 +181,7 @@ def test_penalised_adversary_step_gradient_is_the_hand_composed_loss(w_c):
     want = _flat(_grads(_adversary_objective(nets, p, _gen(9), w_c), nets.adversaries))
     without = _flat(_grads(_adversary_objective(nets, p, _gen(9), 0.0), nets.adversaries))
     assert (want - without).norm() > 0.05 * want.norm()
-    cfg = UpdateConfig(d=D, saturation_weight=w_c, grad_clip=None)
+    cfg = RMA3CSettings(d=D, saturation_weight=w_c, grad_clip=None)
     m = penalised_adversary_step(nets, _sgd(nets.adversaries), p, cfg, own, _gen(9), nets.adversaries(p.obs_in))
     got = _flat([w.grad for w in nets.adversaries.parameters()])
     torch.testing.assert_close(got, want, rtol=1e-9, atol=1e-12)
@@ -211,7 +212,7 @@ def test_robust_gda_iteration_is_the_two_hand_composed_steps_in_order():
     g_adv = _grads(_adversary_objective(ref, p, g, w_c), ref.adversaries)
     chi1 = [w.detach() - lr_c * gw for w, gw in zip(nets.adversaries.parameters(), g_adv)]
 
-    cfg = UpdateConfig(d=D, clean_anchor=k, smooth_weight=w_s, smooth_pgd_steps=steps, saturation_weight=w_c,
+    cfg = RMA3CSettings(d=D, clean_anchor=k, smooth_weight=w_s, smooth_pgd_steps=steps, saturation_weight=w_c,
                        logits_reg=REG, grad_clip=None)
     opts = {"actor": _sgd(nets.actors, lr_a), "adversary": _sgd(nets.adversaries, lr_c)}
     RobustRMA3CUpdate(cfg).gda_step(nets, opts, p, own, _gen(11))
@@ -228,7 +229,7 @@ def test_one_actor_step_with_smooth_weight_lowers_the_smoothness_term():
     rho = nets.perturb(p.obs, D).detach()
     with torch.no_grad():
         before = _smooth(nets.actors(p.obs), nets.actors(rho))
-    cfg = UpdateConfig(d=D, smooth_weight=20.0, logits_reg=REG, grad_clip=None)
+    cfg = RMA3CSettings(d=D, smooth_weight=20.0, logits_reg=REG, grad_clip=None)
     m = robust_actor_step(nets, _sgd(nets.actors, 1e-3), p, cfg, rho, own, _gen(5))
     with torch.no_grad():
         after = _smooth(nets.actors(p.obs), nets.actors(rho))
@@ -242,7 +243,7 @@ def test_one_adversary_step_with_saturation_weight_lowers_the_saturation_penalty
     nets, p, own = _setup(seed=5, chi_scale=4.0)
     with torch.no_grad():
         before = _saturation(nets.adversaries(p.obs))
-    cfg = UpdateConfig(d=D, saturation_weight=0.5, grad_clip=None)
+    cfg = RMA3CSettings(d=D, saturation_weight=0.5, grad_clip=None)
     m = penalised_adversary_step(nets, _sgd(nets.adversaries, 1e-3), p, cfg, own, _gen(6),
                                  nets.adversaries(p.obs_in))
     with torch.no_grad():

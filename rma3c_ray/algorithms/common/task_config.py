@@ -10,6 +10,7 @@ import math
 from ray.rllib.algorithms.algorithm_config import NotProvided
 
 from rma3c_ray.algorithms.common.presets import PRESETS
+from rma3c_ray.algorithms.core.settings import declared, first_problem, names
 from rma3c_ray.envs import TASKS, MPETask
 from rma3c_ray.envs.threat import budget_scale as threat_scale
 from rma3c_ray.envs.threat import check_threat_model
@@ -38,17 +39,18 @@ class TaskSettings:
     which coordinates of which agents every perturbation may move, and d in absolute or per-coordinate std units;
     the paper's is all, abs, every agent).
 
-    What a user may set (``--set``, ``--config``, sweep files, Optuna spaces) is declared once per config class:
-    ``TASK_SETTINGS`` + ``RLLIB_SETTINGS`` + the algorithm's own ``SETTINGS``. Every other attribute (RLlib's
-    generic ``lr``, derived or internal fields) is refused rather than silently ignored. ``task``, ``seed`` and
-    ``train_perturb`` have their own flags."""
+    What a user may set (``--set``, ``--config``, sweep files, Optuna spaces) is ``TASK_SETTINGS`` +
+    ``RLLIB_SETTINGS`` + the fields of the algorithm's settings dataclass ``SETTINGS_CLASS`` (``core.settings``:
+    each declared once, with its default, values and docstring). Every other attribute (RLlib's generic ``lr``,
+    derived or internal fields) is refused rather than silently ignored. ``task``, ``seed`` and ``train_perturb``
+    have their own flags."""
 
     TASK_SETTINGS = ("preset", "reward_mode", "episode_len", "d", "noise_std", "noise_low", "noise_high",
                      "noise_in_rollouts", "perturb_scope", "d_units", "attacked_agents")
     # RLlib's own settings that these algorithms do read: resources, sampling, fault tolerance
     RLLIB_SETTINGS = ("num_env_runners", "num_envs_per_env_runner", "num_gpus_per_learner", "num_learners",
                       "restart_failed_env_runners")
-    SETTINGS: tuple = ()
+    SETTINGS_CLASS: type | None = None  # the algorithm's settings dataclass (core.settings)
     SETTING_HINTS: dict = {}  # a name users try that the config derives or lacks -> what to set instead
     algo_name: str
     has_adversary = False  # trains its own adversary (RMA3C): then no fixed training perturbation
@@ -95,8 +97,24 @@ class TaskSettings:
                 f"least {w} episodes or lower warmup_steps")
 
     @classmethod
+    def algo_settings(cls) -> tuple:
+        """The algorithm's own settings, in declaration order."""
+        return names(cls.SETTINGS_CLASS) if cls.SETTINGS_CLASS is not None else ()
+
+    @classmethod
     def user_settings(cls) -> tuple:
-        return cls.TASK_SETTINGS + cls.RLLIB_SETTINGS + cls.SETTINGS
+        return cls.TASK_SETTINGS + cls.RLLIB_SETTINGS + cls.algo_settings()
+
+    def init_algo_settings(self) -> None:
+        """Every declared setting at its default."""
+        for f in declared(self.SETTINGS_CLASS):
+            setattr(self, f.name, f.default)
+
+    def check_algo_settings(self) -> None:
+        """Each declared setting's own check (ranges, types); what relates two settings the config checks."""
+        why = first_problem(self.SETTINGS_CLASS, self, user_only=True)
+        if why:
+            raise UserError(why)
 
     def init_task_settings(self) -> None:
         self.task = "cn"

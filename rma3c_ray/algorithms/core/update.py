@@ -41,6 +41,7 @@ from .losses import (actor_loss, adversary_loss, clip_grad_norm_per_agent_, clip
                      critic_loss, gumbel_softmax, polyak_, replace_own_action, sample_uniform,
                      td_target)
 from .nets import JointNets, StackedMLP
+from .settings import CheckedSettings, Flag, OneOf, Real, setting
 
 __all__ = ["UpdateConfig", "Perturber", "PreparedBatch", "prepare_batch", "OwnActionCritic", "next_joint_action",
            "critic_step", "actor_step", "adversary_step", "simultaneous_gda_step",
@@ -56,50 +57,29 @@ Metrics = dict  # name -> 0-d tensor (a step's output); ``mean_metrics`` turns r
 
 
 @dataclass
-class UpdateConfig:
-    """Every hyperparameter of one update round (defaults: the paper's table); a rule reads what it needs.
-    Which algorithm runs is the update rule's class, not a field here."""
+class UpdateConfig(CheckedSettings):
+    """The settings every rule of the MADDPG family reads (defaults: the paper's table), declared once here
+    (``core.settings``); each algorithm's settings dataclass extends it (``maddpg/settings.py``,
+    ``m3ddpg/settings.py``, ``rma3c/settings.py``), and an instance of that dataclass is the config its rule
+    runs on. Which algorithm runs is the update rule's class, not a field here."""
 
-    gamma: float = 0.95               # discount
-    tau: float = 0.01                 # polyak coefficient of every target network
-    d: float = 1.0                    # L-inf perturbation radius of the RMA3C adversary
-    gda_steps: int = 20               # RMA3C: GDA iterations per round on the same minibatch
-    logits_reg: float = 1e-3          # actor logits^2 regulariser (openai/maddpg)
-    grad_clip: Optional[float] = 0.5  # grad-norm clip of every network; None = off
-    grad_clip_per: str = "network"    # "network": each agent's network as a whole; "tensor": each agent's slice
-    #                                   of each weight/bias on its own (openai/maddpg and the authors' code)
-    simultaneous_gda: bool = False    # RMA3C: one forward/backward for both players (paper eq. (64))
-    adv_eps: float = 1e-3             # M3DDPG step size: critic target (all other agents), actor (opponents)
-    adv_eps_s: float = 1e-5           # M3DDPG step size for teammates in the actor loss
+    gamma: float = setting(0.95, Real(ge=0, lt=1), "discount", "paper: 0.95")
+    tau: float = setting(0.01, Real(gt=0, le=1), "polyak coefficient of every target network", "paper: 0.01")
+    logits_reg: float = setting(1e-3, Real(ge=0), "weight of the actors' logits^2 regulariser (openai/maddpg)",
+                                "paper: 1e-3")
+    grad_clip: Optional[float] = setting(0.5, Real(gt=0, none_ok=True),
+                                         "grad-norm clip of every network (None in the rule: off)", "paper: 0.5")
+    grad_clip_per: str = setting("network", OneOf(tuple(CLIPPERS)),
+                                 "network: clip each agent's network as a whole; tensor: each agent's slice of "
+                                 "each weight and bias on its own (openai/maddpg and the authors' code)")
+    train_actors: bool = setting(True, Flag(), "false: the actors are frozen and only critics (and adversaries) "
+                                 "learn: RMA3C's adversary update against a fixed policy (Prop 4.1: a best response)")
+    d: float = setting(1.0, None, "L-inf radius of the perturbation (a task setting: TaskSettings)", user=False)
     teams: Optional[Sequence[int]] = field(default=None)  # team id per agent; None = one team
-    train_actors: bool = True         # False: actors frozen, only critics (+ adversaries) learn, i.e. RMA3C's
-    #                                   adversary update against a FIXED policy (best response, Prop 4.1)
-    # robust variants of RMA3C (issue #14; 0 = off, the paper's losses): see the RMA3C config
-    clean_anchor: float = 0.0         # k of ``anchored_actor_loss``: weight of the actor's clean-observation loss
-    smooth_weight: float = 0.0        # weight of ``smoothness_penalty`` ||pi(o) - pi(rho)||^2 in the actor loss
-    saturation_weight: float = 0.0    # weight of ``saturation_penalty`` mean chi(o)^2 in the adversary loss
-    smooth_pgd_steps: int = 0         # > 0: the smoothness term's rho is the worst case in the ball found by this
-    #                                   many PGD steps from the adversary's (``worst_smoothness_obs``)
 
     def __post_init__(self):
-        # the same ranges as the configs' validate() (maddpg/config.py): one rule, two checks
-        if not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"gamma must lie in [0, 1), got {self.gamma}")
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must lie in (0, 1], got {self.tau}")
-        check_budget(self.d)
-        if int(self.gda_steps) < 1:
-            raise ValueError(f"gda_steps must be >= 1, got {self.gda_steps}")
-        if self.grad_clip is not None and self.grad_clip <= 0:
-            raise ValueError(f"grad_clip must be > 0 or None, got {self.grad_clip}")
-        if self.grad_clip_per not in CLIPPERS:
-            raise ValueError(f"grad_clip_per must be one of {tuple(CLIPPERS)}, got {self.grad_clip_per!r}")
-        if not 0.0 <= self.clean_anchor <= 1.0:
-            raise ValueError(f"clean_anchor must lie in [0, 1], got {self.clean_anchor}")
-        if self.smooth_weight < 0 or self.saturation_weight < 0:
-            raise ValueError("smooth_weight and saturation_weight must be >= 0")
-        if int(self.smooth_pgd_steps) < 0:
-            raise ValueError(f"smooth_pgd_steps must be >= 0, got {self.smooth_pgd_steps}")
+        super().__post_init__()
+        check_budget(self.d)  # the one check of d (its message names the budget)
 
 
 class PreparedBatch(NamedTuple):

@@ -12,6 +12,7 @@ import torch
 from rma3c_ray.algorithms.core.losses import m3ddpg_shift, replace_own_action
 from rma3c_ray.algorithms.core.nets import JointNets, StackedMLP
 from rma3c_ray.algorithms.core.update import OwnActionCritic, PreparedBatch
+from rma3c_ray.algorithms.m3ddpg.settings import M3DDPGSettings
 from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
 
 
@@ -29,6 +30,7 @@ class M3DDPGUpdate(MADDPGUpdate):
     """
 
     name = "m3ddpg"
+    SETTINGS = M3DDPGSettings
 
     def critic_rate(self, n: int, device=None, dtype=None) -> torch.Tensor:
         """Critic-target rates eps_ij: adv_eps for every other agent, 0 on the diagonal."""

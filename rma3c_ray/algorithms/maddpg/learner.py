@@ -38,7 +38,7 @@ class MADDPGTorchLearner(TorchLearner):
         super().build()
         cfg = self.config
         self.update_cfg = self._update_config()
-        self.update_rule = self.rule_class()(self.update_cfg)
+        self.update_rule = self.UPDATE_RULE(self.update_cfg)
         self._set_precision(self.module[MODULE_ID].nets, cfg.precision)
         self.perturber = build_perturber(cfg, self.module[MODULE_ID].nets, device=self._device)
         self.generator = torch.Generator(device=self._device)
@@ -55,26 +55,22 @@ class MADDPGTorchLearner(TorchLearner):
                 raise UserError(f"precision {precision} refused on this learner: {why}; use precision fp32")
         nets.set_precision(precision)
 
-    def rule_class(self) -> type[MADDPGUpdate]:
-        """hook: the rule class this learner runs for its config (``UPDATE_RULE``, or a variant of it)."""
-        return self.UPDATE_RULE
-
     def set_budget(self, d: float) -> bool:
         """The budget d of the rule's perturbation from now on (RMA3C's budget ramp)."""
         self.update_cfg.d = float(d)
         return True
 
     def _update_config(self) -> UpdateConfig:
-        """The rule's hyperparameters from the config's ``update_kwargs()``. A config may still name its
-        algorithm there (``algorithm=``): the rule class decides, and a mismatch (a config whose learner runs
-        another algorithm's rule) is refused rather than trained."""
-        kwargs = dict(self.config.update_kwargs())
-        named = kwargs.pop("algorithm", None)
-        if named is not None and named != self.UPDATE_RULE.name:
-            raise ValueError(f"{type(self).__name__} runs {self.UPDATE_RULE.__name__} ({self.UPDATE_RULE.name!r}) "
-                             f"but the config is {named!r}: its get_default_learner_class must return the "
-                             f"learner whose UPDATE_RULE implements {named!r}")
-        return UpdateConfig(**kwargs)
+        """The rule's settings: the config's settings dataclass (``rule_settings()``). A config whose settings
+        lack what the rule reads (a config whose learner runs another algorithm's rule) is refused rather than
+        trained."""
+        cfg = self.config.rule_settings()
+        if not isinstance(cfg, self.UPDATE_RULE.SETTINGS):
+            raise ValueError(f"{type(self).__name__} runs {self.UPDATE_RULE.__name__}, which reads "
+                             f"{self.UPDATE_RULE.SETTINGS.__name__}, but the config's settings are "
+                             f"{type(cfg).__name__}: its get_default_learner_class must return the learner of "
+                             f"its own algorithm")
+        return cfg
 
     def compute_loss_for_module(self, *, module_id, config, batch, fwd_out):
         raise NotImplementedError("the family's losses are in core.losses; _update runs the whole round")

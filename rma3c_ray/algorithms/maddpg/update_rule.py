@@ -39,9 +39,14 @@ class MADDPGUpdate:
 
     name = "maddpg"        # the algorithm this rule implements (the registry's name)
     has_adversary = False  # True: the nets must carry adversaries (JointNets(..., adversary=True))
+    SETTINGS: type[UpdateConfig] = UpdateConfig  # the settings dataclass this rule reads (a variant's: its own)
 
     def __init__(self, cfg: UpdateConfig | None = None, **settings):
-        self.cfg = cfg if cfg is not None else UpdateConfig(**settings)
+        """``cfg``: an instance of ``SETTINGS`` (or a subclass: an algorithm's whole settings); else made from
+        ``settings`` by name."""
+        self.cfg = cfg if cfg is not None else self.SETTINGS(**settings)
+        if not isinstance(self.cfg, self.SETTINGS):
+            raise TypeError(f"{type(self).__name__} reads {self.SETTINGS.__name__}, got {type(self.cfg).__name__}")
 
     def round(self, nets: JointNets, opts: Mapping, batch, perturber: Perturber | None = None,
               generator: torch.Generator | None = None) -> dict[str, float]:

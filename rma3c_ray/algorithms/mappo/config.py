@@ -36,6 +36,7 @@ from rma3c_ray.algorithms.mappo.env_runner import MAPPOEnvRunner
 from rma3c_ray.algorithms.mappo.learner import MAPPOTorchLearner
 from rma3c_ray.algorithms.mappo.module import POLICY_ID, module_specs
 from rma3c_ray.algorithms.mappo.perturb import FrozenChiStar
+from rma3c_ray.algorithms.mappo.settings import MAPPOSettings
 from rma3c_ray.envs import TASKS, MPETask, parse_perturb
 from rma3c_ray.envs.rllib_env import register
 from rma3c_ray.errors import UserError
@@ -48,25 +49,18 @@ def _mapping_fn(agent_id, episode=None, **kwargs):
 
 
 class MAPPOConfig(TaskSettings, PPOConfig):
-    """Every hyperparameter has one documented home here (RLlib's PPO names where the meaning is the same).
+    """MAPPO's RLlib config. Its settings are declared once, in ``SETTINGS_CLASS`` (``settings.MAPPOSettings``:
+    default, values and docstring of each; docs/settings.md is made from it); the task and perturbation settings
+    are TaskSettings'.
 
     Env: task (cooperative only: cn, cn4, cn6, et), reward_mode "paper" (shared team reward, required: the
-    centralized V is shared by all agents), episode_len 25, discrete actions.
-    steps_per_iteration 3200 env steps per ``train()`` (marlbenchmark: 128 rollout threads x 25 steps); it is
-    the on-policy batch (RLlib's ``train_batch_size_per_learner`` is derived from it: any value set there is
-    replaced). num_env_runners 0 (sample in the driver) with num_envs_per_env_runner 8 vectorized envs, RLlib's
-    MultiAgentEnvRunner on one torch thread (``env_runner.py``).
-    actor_lr 7e-4, critic_lr 7e-4 (RLlib's ``lr`` is unused), opti_eps 1e-5 (Adam eps).
-    gamma 0.99, lambda_ 0.95 (GAE), clip_param 0.2 (PPO ratio clip), num_epochs 10 (ppo_epoch),
-    num_mini_batch 1 (minibatches per epoch; RLlib's ``minibatch_size`` is derived: rows / num_mini_batch),
-    entropy_coeff 0.01, grad_clip 10 (max_grad_norm, per network, global norm), vf_loss_coeff 1.0
-    (value_loss_coef), vf_clip_param 0.2 (value clipping range in normalised value units: marlbenchmark clips
-    V - V_old by clip_param; NOT RLlib PPO's clip of the squared error), huber_delta 10.0,
-    use_valuenorm True, value_norm_beta 0.99999, hidden (64,) ReLU, layer_norm True.
-    No KL penalty (use_kl_loss False), as marlbenchmark.
-    train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint>`` ("w/ N", "w/ chi*"), applied in the
-    env runners before the actor sees the observation; the value function always sees the true observations.
-    d 1.0 (L-inf budget), noise_std / noise_low / noise_high: the truncated normal (lambda 0.5, [-1, 1]).
+    centralized V is shared by all agents), episode_len 25, discrete actions. num_env_runners 0 (sample in the
+    driver) with num_envs_per_env_runner 8 vectorized envs, RLlib's MultiAgentEnvRunner on one torch thread
+    (``env_runner.py``). RLlib's ``train_batch_size_per_learner`` and ``minibatch_size`` are derived from
+    steps_per_iteration and num_mini_batch; RLlib's ``lr`` is unused. No KL penalty (use_kl_loss False), as
+    marlbenchmark. train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint>`` ("w/ N", "w/ chi*"),
+    applied in the env runners before the actor sees the observation; the value function always sees the true
+    observations.
     """
 
     algo_name = "mappo"
@@ -74,46 +68,25 @@ class MAPPOConfig(TaskSettings, PPOConfig):
     SETTING_HINTS = {"train_batch_size_per_learner": "steps_per_iteration (the on-policy batch; RLlib's batch size "
                                                      "is derived from it)",
                      "minibatch_size": "num_mini_batch (minibatches per epoch; the size is derived from it)"}
-    SETTINGS = ("steps_per_iteration", "actor_lr", "critic_lr", "opti_eps", "gamma", "lambda_", "clip_param",
-                "num_epochs", "num_mini_batch", "entropy_coeff", "grad_clip", "vf_loss_coeff", "vf_clip_param",
-                "huber_delta", "use_valuenorm", "value_norm_beta", "hidden", "layer_norm")
+    SETTINGS_CLASS = MAPPOSettings
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or self.default_algo())
         self.init_task_settings()  # task, reward_mode, episode_len, train_perturb, d, noise_* (TaskSettings)
+        self.init_algo_settings()  # settings.MAPPOSettings
         # sampling
-        self.steps_per_iteration = 3200
         self.num_env_runners = 0
         self.num_envs_per_env_runner = 8
         self.rollout_fragment_length = "auto"
         self.batch_mode = "truncate_episodes"
         self.env_runner_cls = MAPPOEnvRunner  # RLlib's MultiAgentEnvRunner on one torch thread
-        # optimisation (marlbenchmark MPE)
-        self.actor_lr = 7e-4
-        self.critic_lr = 7e-4
         self.lr = 7e-4  # RLlib's generic lr, unused: actor_lr / critic_lr govern
-        self.opti_eps = 1e-5
-        self.gamma = 0.99
-        self.lambda_ = 0.95
-        self.clip_param = 0.2
-        self.num_epochs = 10
-        self.num_mini_batch = 1
         self.minibatch_size = None  # derived per iteration from num_mini_batch
-        self.entropy_coeff = 0.01
-        self.grad_clip = 10.0
         self.grad_clip_by = "global_norm"
-        self.vf_loss_coeff = 1.0
-        self.vf_clip_param = 0.2
-        self.huber_delta = 10.0
-        self.use_valuenorm = True
-        self.value_norm_beta = 0.99999
         self.use_kl_loss = False
         self.kl_coeff = 0.0
         self.use_critic = True
         self.use_gae = True
-        # networks
-        self.hidden = (64,)
-        self.layer_norm = True
         self.multi_agent(policies={"shared_policy"}, policy_mapping_fn=_mapping_fn)
 
     def task_info(self) -> dict:
@@ -190,59 +163,13 @@ class MAPPOConfig(TaskSettings, PPOConfig):
             if not cond:
                 raise UserError(msg)
 
-        def number(v):
-            return isinstance(v, (int, float)) and not isinstance(v, bool)
-
         need(self.task in COOPERATIVE_TASKS,
              f"mappo supports cooperative tasks only ({', '.join(COOPERATIVE_TASKS)}), as in the paper; "
              f"got {self.task!r}")
         need(self.reward_mode == "paper",
              f"mappo's centralized value is shared by all agents and needs the shared team reward: set reward_mode "
              f"to 'paper' (got {self.reward_mode!r})")
-        for name in ("actor_lr", "critic_lr"):
-            v = getattr(self, name)
-            need(number(v) and 0 < v < float("inf"),
-                 f"{name} must be a finite number > 0 (marlbenchmark MPE: 7e-4), got {v!r}")
-        need(number(self.opti_eps) and 0 < self.opti_eps < float("inf"),
-             f"opti_eps must be a finite number > 0 (marlbenchmark: 1e-5), got {self.opti_eps!r}")
-        need(
-            number(self.gamma) and 0.0 <= self.gamma < 1.0,
-            f"gamma must be in [0, 1) (marlbenchmark: 0.99), got {self.gamma!r}",
-        )
-        need(number(self.lambda_) and 0.0 <= self.lambda_ <= 1.0,
-             f"lambda_ (GAE lambda) must be in [0, 1] (marlbenchmark: 0.95), got {self.lambda_!r}")
-        need(
-            number(self.clip_param) and self.clip_param > 0,
-            f"clip_param must be > 0 (marlbenchmark: 0.2), got {self.clip_param!r}",
-        )
-        need(number(self.vf_clip_param) and self.vf_clip_param > 0,
-             f"vf_clip_param (value clipping) must be > 0 (marlbenchmark: 0.2), got {self.vf_clip_param!r}")
-        need(isinstance(self.num_epochs, int) and not isinstance(self.num_epochs, bool) and self.num_epochs >= 1,
-             f"num_epochs must be a positive integer (marlbenchmark ppo_epoch: 10), got {self.num_epochs!r}")
-        need(isinstance(self.num_mini_batch, int) and not isinstance(self.num_mini_batch, bool)
-             and self.num_mini_batch >= 1,
-             f"num_mini_batch must be a positive integer (marlbenchmark MPE: 1), got {self.num_mini_batch!r}")
-        need(number(self.entropy_coeff) and 0 <= self.entropy_coeff < float("inf"),
-             f"entropy_coeff must be a finite number >= 0 (marlbenchmark: 0.01), got {self.entropy_coeff!r}")
-        need(number(self.grad_clip) and 0 < self.grad_clip < float("inf"),
-             f"grad_clip (max grad norm) must be a finite number > 0 (marlbenchmark: 10), got {self.grad_clip!r}")
-        need(number(self.vf_loss_coeff) and 0 < self.vf_loss_coeff < float("inf"),
-             f"vf_loss_coeff must be a finite number > 0 (marlbenchmark value_loss_coef: 1), "
-             f"got {self.vf_loss_coeff!r}")
-        need(number(self.huber_delta) and 0 < self.huber_delta < float("inf"),
-             f"huber_delta must be a finite number > 0 (marlbenchmark: 10), got {self.huber_delta!r}")
-        need(number(self.value_norm_beta) and 0 < self.value_norm_beta < 1,
-             f"value_norm_beta must be in (0, 1) (marlbenchmark: 0.99999), got {self.value_norm_beta!r}")
-        need(isinstance(self.steps_per_iteration, int) and not isinstance(self.steps_per_iteration, bool)
-             and self.steps_per_iteration >= 1,
-             f"steps_per_iteration must be a positive integer of env steps (marlbenchmark: 128 x 25 = 3200), "
-             f"got {self.steps_per_iteration!r}")
-        hidden = self.hidden
-        need(isinstance(hidden, (list, tuple)) and len(hidden) >= 1
-             and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden),
-             f"hidden must be a list of positive layer sizes (paper: [64]), got {hidden!r}")
-        need(isinstance(self.use_valuenorm, bool), f"use_valuenorm must be true or false, got {self.use_valuenorm!r}")
-        need(isinstance(self.layer_norm, bool), f"layer_norm must be true or false, got {self.layer_norm!r}")
+        self.check_algo_settings()  # each declared setting's own values (settings.MAPPOSettings)
         need(self.use_kl_loss is False, "mappo has no KL penalty (marlbenchmark); set use_kl_loss to False")
         info = self.task_info()
         need(len(set(info["obs_dims"])) == 1 and len(set(info["act_dims"])) == 1,

@@ -3,8 +3,9 @@
 At the paper's budget d = 1 on cn, the max-min objective alone gives an actor that ignores its observations
 (adversary lr 0.001) or an adversary saturated into a constant shift (lr 0.01) (docs/results/README.md,
 "RMA3C at the paper's d = 1"). The terms below are the single-agent remedies of SA-DRL (Zhang et al., NeurIPS
-2020), each a weight of the RMA3C config that is 0 by default; any weight > 0 makes the learner run this rule instead of
-``RMA3CUpdate`` (``RMA3CTorchLearner.rule_class``), so the paper's RMA3C runs its own rule untouched:
+2020), each a weight of RMA3C's settings (``settings.RMA3CSettings``) that is 0 by default. RMA3C's learner always
+runs this rule; each hook below is the one place that decides whether its term is on, and with every weight 0
+each falls through to ``RMA3CUpdate``'s step, so the paper's RMA3C runs bit for bit (a test checks it):
   * ``clean_anchor`` k: the actor also maximises Q on the TRUE observation (``anchored_actor_loss``);
   * ``smooth_weight``: ||pi(o) - pi(rho)||^2 in the actor loss (``smoothness_penalty``), with
     ``smooth_pgd_steps`` rho the worst case of the ball instead of the adversary's move (``worst_smoothness_obs``);
@@ -22,12 +23,11 @@ import torch
 from rma3c_ray.algorithms.core.losses import (actor_loss, adversary_loss, anchored_actor_loss, gumbel_softmax,
                                               linf_pgd_step, saturation_penalty, smoothness_penalty)
 from rma3c_ray.algorithms.core.nets import JointNets
-from rma3c_ray.algorithms.core.update import (Metrics, OwnActionCritic, Perturber, PreparedBatch, UpdateConfig,
-                                              clip_and_step, gumbel_noise, zero_grad)
+from rma3c_ray.algorithms.core.update import (Metrics, OwnActionCritic, Perturber, PreparedBatch, clip_and_step,
+                                              gumbel_noise, zero_grad)
+from rma3c_ray.algorithms.rma3c.settings import RMA3CSettings
 from rma3c_ray.algorithms.rma3c.update_rule import RMA3CUpdate
 from rma3c_ray.perturbation.torch_perturber import perturb_obs
-
-ROBUST_WEIGHTS = ("clean_anchor", "smooth_weight", "saturation_weight")  # UpdateConfig fields this rule reads
 
 
 class RobustRMA3CUpdate(RMA3CUpdate):
@@ -35,7 +35,7 @@ class RobustRMA3CUpdate(RMA3CUpdate):
 
     def check(self, nets: JointNets, perturber: Perturber | None) -> None:
         super().check(nets, perturber)
-        if self.cfg.simultaneous_gda:
+        if self.cfg.simultaneous_gda and self.cfg.robust_terms():
             raise ValueError("the robust terms of RMA3C need alternating GDA (simultaneous_gda=False)")
 
     def actor_gda(self, nets: JointNets, opt, p: PreparedBatch, own: OwnActionCritic, rho: torch.Tensor,
@@ -51,7 +51,7 @@ class RobustRMA3CUpdate(RMA3CUpdate):
         return penalised_adversary_step(nets, opt, p, self.cfg, own, generator, chi)
 
 
-def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, rho: torch.Tensor,
+def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: RMA3CSettings, rho: torch.Tensor,
                       own: OwnActionCritic, generator) -> Metrics:
     """One step of every actor with the robust terms of RMA3C's variants (rho: the adversary's perturbed
     observation, no gradient into it):
@@ -106,7 +106,7 @@ def worst_smoothness_obs(nets: JointNets, obs: torch.Tensor, rho: torch.Tensor, 
     return obs + delta
 
 
-def penalised_adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: UpdateConfig, own: OwnActionCritic,
+def penalised_adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: RMA3CSettings, own: OwnActionCritic,
                              generator, chi: torch.Tensor) -> Metrics:
     """``adversary_step`` plus the anti-saturation term: loss = mean Q_i(o, GS(pi_i(rho_i)), a_-i) +
     w chi^2 (``saturation_penalty``, w = ``saturation_weight``), chi = chi(o) live, rho built from it."""

@@ -14,6 +14,7 @@ from rma3c_ray.algorithms.core.nets import JointNets, StackedMLP
 from rma3c_ray.algorithms.core.update import (Metrics, OwnActionCritic, Perturber, PreparedBatch,
                                               adversary_diagnostics, adversary_step, simultaneous_gda_step)
 from rma3c_ray.algorithms.maddpg.update_rule import MADDPGUpdate
+from rma3c_ray.algorithms.rma3c.settings import RMA3CSettings
 from rma3c_ray.perturbation.torch_perturber import perturb_obs
 
 
@@ -36,6 +37,7 @@ class RMA3CUpdate(MADDPGUpdate):
 
     name = "rma3c"
     has_adversary = True
+    SETTINGS = RMA3CSettings
 
     def check(self, nets: JointNets, perturber: Perturber | None) -> None:
         if nets.adversaries is None:
