@@ -400,3 +400,23 @@ def test_the_report_keeps_only_the_sweeps_own_tests(tmp_path):
     t = _trial_from_run(client.get_run(run.info.run_id), "g.rma3c", {"eval_modes": ["none", "best-response"]})
     assert t.test("none")["mean"] == -600.0 and t.test("noise_own") is None
     assert t.metrics["train/return_last1000"] == -640.0
+
+
+@pytest.mark.unit
+def test_the_smoothness_pgd_step_is_its_setting_times_d_over_the_steps():
+    """smooth_pgd_step s: one PGD step moves each coordinate of delta by at most s d / steps from where it
+    starts (the adversary's move), and stays in the ball; a larger s walks farther."""
+    from rma3c_ray.algorithms.rma3c.robust import worst_smoothness_obs
+
+    torch.manual_seed(0)
+    nets = JointNets([6, 6], 5, hidden=(16,), adversary=True)
+    obs = torch.randn(2, 32, 6)
+    rho = obs + 0.1 * torch.rand_like(obs) - 0.05
+    d = 0.5
+    moved = {}
+    for s in (0.2, 2.5):
+        out = worst_smoothness_obs(nets, obs, rho, d, steps=1, step_scale=s)
+        moved[s] = (out - rho).abs().max().item()
+        assert moved[s] <= s * d + 1e-6 and (out - obs).abs().max().item() <= d + 1e-6
+    assert moved[0.2] < moved[2.5]
+    assert RMA3CSettings().smooth_pgd_step == 2.5  # the default is the step the term always used

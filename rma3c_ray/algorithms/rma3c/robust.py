@@ -74,7 +74,7 @@ def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: RMA3CSettings
         logits_s = logits_r
         if int(cfg.smooth_pgd_steps) > 0:
             logits_s = nets.actors(worst_smoothness_obs(nets, p.obs, rho, cfg.d, int(cfg.smooth_pgd_steps),
-                                                      logits_c.detach()))
+                                                      logits_c.detach(), step_scale=float(cfg.smooth_pgd_step)))
         smooth = smoothness_penalty(logits_c, logits_s)
         loss = loss + w_s * smooth
         out["actor_smoothness"] = smooth.detach().mean()
@@ -85,11 +85,11 @@ def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: RMA3CSettings
 
 
 def worst_smoothness_obs(nets: JointNets, obs: torch.Tensor, rho: torch.Tensor, d: float, steps: int,
-                         logits_clean: torch.Tensor | None = None) -> torch.Tensor:
+                         logits_clean: torch.Tensor | None = None, step_scale: float = 2.5) -> torch.Tensor:
     """SA-DDPG's inner maximisation (Zhang et al., NeurIPS 2020): o + delta with delta in the L-inf
     ball of radius d (real coordinates) that moves the actor's action distribution most,
     max_delta ||softmax pi(o) - softmax pi(o + delta)||^2, by ``steps`` steps of ``linf_pgd_step`` of size
-    2.5 d / steps (Madry et al.), started from the adversary's own move rho - o. The learned adversary
+    step_scale d / steps (``smooth_pgd_step``; Madry et al.'s 2.5), started from the adversary's own move rho - o. The learned adversary
     optimises Q, not this distance, and may have collapsed: smoothness against it alone leaves the rest of the
     ball unguarded. Actors frozen (no parameter gradient); the result carries no graph. ``logits_clean``: pi(o)
     if the caller has it (the actor step does), else computed here."""
@@ -97,7 +97,7 @@ def worst_smoothness_obs(nets: JointNets, obs: torch.Tensor, rho: torch.Tensor, 
     with torch.no_grad():
         p_clean = torch.softmax(nets.actors(obs) if logits_clean is None else logits_clean, dim=-1)
     delta = (rho - obs).detach()
-    step = 2.5 * d / steps
+    step = step_scale * d / steps
     for _ in range(steps):
         delta.requires_grad_(True)
         dist = (p_clean - torch.softmax(nets.actors(obs + delta, frozen=True), dim=-1)).pow(2).sum()

@@ -26,6 +26,9 @@ class RMA3CSettings(MADDPGSettings):
                                    "the adversary cannot move far", "0: off")
     smooth_pgd_steps: int = setting(0, Integer(ge=0), "with smooth_weight: that term's rho is the worst case of the "
                                     "whole ball, found by this many PGD steps (SA-DDPG's inner max)", "0: off")
+    smooth_pgd_step: float = setting(2.5, Real(gt=0), "the smoothness PGD's step size, in units of d / "
+                                     "smooth_pgd_steps (Madry et al.'s 2.5: the walk can cross the ball)",
+                                     "SA-DDPG: 2.5")
     saturation_weight: float = setting(0.0, Real(ge=0), "mean chi(o)^2 in the adversary loss: keeps its tanh out "
                                        "of saturation, so it stays state-dependent", "0: off")
     adversary_env_fraction: float = setting(1.0, Real(gt=0, le=1), "the share of each env runner's env copies that "
