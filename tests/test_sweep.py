@@ -20,7 +20,7 @@ import yaml
 
 from conftest import cli_in_process, side_by_side
 from rma3c_ray.errors import UserError
-from rma3c_ray.orchestration.sweep.spec import load_spec, parse_spec
+from rma3c_ray.orchestration.sweep.spec import load_spec, parse_spec, select_chunk
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "rma3c_ray.cli"]
@@ -719,3 +719,105 @@ def test_every_job_reserves_the_actors_it_starts_and_check_refuses_what_cannot_b
     err = capsys.readouterr().err
     assert "cannot place eval:main.rma3c-cn-s0-none-d0.5 needs 2 CPUs (2 bundles, the largest 1)" in err, err
     assert err.count("\n") == 1
+
+
+@pytest.mark.unit
+def test_a_clean_training_is_shared_across_budgets_and_threat_models():
+    """MADDPG under none at two budgets and two threat models is one training; RMA3C (its own adversary reads d)
+    and a baseline under noise are not shared; a chunk without the owner trains its trials itself."""
+    spec = select_chunk(parse_spec(base(seeds=1, train_modes=["none", "noise"], d=[0.25, 0.5],
+                                        groups=[{"name": "abs"},
+                                                {"name": "std", "settings": {"perturb_scope": "informative",
+                                                                             "d_units": "std"}}])))
+    by = {t.key: t.trained_by for t in spec.trials}
+    owner = "abs.maddpg-cn-s0-none-d0.25"
+    assert by[owner] == "" and {k for k, v in by.items() if v} == {
+        "abs.maddpg-cn-s0-none-d0.5", "std.maddpg-cn-s0-none-d0.25", "std.maddpg-cn-s0-none-d0.5"}
+    assert set(v for v in by.values() if v) == {owner}
+    assert not any(by[k] for k in by if "rma3c" in k or "-noise-" in k)
+    alone = select_chunk(parse_spec(base(seeds=1, train_modes=["none"], d=[0.25, 0.5],
+                                         groups=[{"name": "abs"}, {"name": "std"}])), groups=["std"])
+    assert [t.trained_by for t in alone.trials if t.algo == "maddpg"] == ["", "std.maddpg-cn-s0-none-d0.25"]
+
+
+@pytest.mark.integration
+def test_a_shared_training_is_trained_once_and_tested_under_each_groups_threat_model(tmp_path):
+    """Two groups (d 0.25 absolute; d 0.5 per-coordinate std, comm channel left out) of one clean MADDPG: one
+    training job; both trials get a FINISHED run with the training's curve and params of their own threat
+    model; each is tested under its own (the noise tests differ, the clean ones agree); the report has both."""
+    from mlflow.tracking import MlflowClient
+
+    f = _write_sweep(tmp_path, name="share", seeds=1, algorithms=["maddpg"], train_modes=["none"], d=0.25,
+                     eval={"modes": ["none", "noise"], "episodes": 16, "runs": 1},
+                     groups=[{"name": "abs"}, {"name": "std", "d": 0.5,
+                                                "settings": {"perturb_scope": "informative", "d_units": "std"}}])
+    r = subprocess.run(CLI + ["sweep", str(f), "--num-cpus", "1", "--json"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "1 share another group's identical training" in r.stdout + r.stderr
+    root = tmp_path / "sweeps_out" / "share"
+    a, b = "abs.maddpg-cn-s0-none-d0.25", "std.maddpg-cn-s0-none-d0.5"
+    done_a, done_b = (json.loads((root / "trials" / k / "done.json").read_text()) for k in (a, b))
+    assert done_b["trained_by"] == a and done_b["checkpoint"] == done_a["checkpoint"]
+    assert not (root / "trials" / b / "checkpoints").exists()  # nothing trained there
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    ra, rb = client.get_run(done_a["run_id"]), client.get_run(done_b["run_id"])
+    assert rb.info.status == "FINISHED" and rb.data.tags["trained_by_run"] == ra.info.run_id
+    assert (rb.data.params["d"], rb.data.params["perturb_scope"], rb.data.params["d_units"]) == \
+        ("0.5", "informative", "std")
+    assert (ra.data.params["d"], ra.data.params["perturb_scope"]) == ("0.25", "all")
+    curve = [(m.step, m.value) for m in client.get_metric_history(ra.info.run_id, "episode_return_mean")]
+    assert curve and [(m.step, m.value) for m in client.get_metric_history(rb.info.run_id,
+                                                                            "episode_return_mean")] == curve
+    ev = {k: {m: json.loads((root / "eval" / k / f"{m}.json").read_text())["mean"] for m in ("none", "noise")}
+          for k in (a, b)}
+    assert ev[a]["none"] == pytest.approx(ev[b]["none"])  # one policy, the same clean test seeds
+    assert ev[a]["noise"] != pytest.approx(ev[b]["noise"])  # each under its own budget and threat model
+    assert rb.data.metrics["test/noise/mean"] == pytest.approx(ev[b]["noise"])
+    rep = subprocess.run(CLI + ["report", str(root), "--out", str(tmp_path / "rep"), "--tracking-uri",
+                                f"sqlite:///{tmp_path / 'mlflow.db'}"], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=300)
+    assert rep.returncode == 0, rep.stderr[-2000:]
+    rows = json.loads((tmp_path / "rep" / "trials.json").read_text())["runs"]
+    assert {(x["group"], x["d_units"]) for x in rows} == {("abs", "abs"), ("std", "std")}
+
+
+@pytest.mark.integration
+def test_a_shared_training_is_adopted_through_mlflow_without_a_shared_filesystem(tmp_path):
+    """--no-shared-fs keeps the sweep's record in MLflow tags: the adopting trial's run gets the done record (in
+    its DONE tag, pointing at the training's model URI), the training's metric history and its own params, and
+    the training's tests stay with the training's run; a second call adopts nothing more."""
+    from mlflow.tracking import MlflowClient
+
+    from rma3c_ray.orchestration.sweep.jobs import adopt_training
+    from rma3c_ray.orchestration.sweep.state import DONE_TAG, MlflowSweepState
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(uri)
+    exp = client.create_experiment("s")
+    parent = client.create_run(exp, tags={"rma3c.role": "sweep"}).info.run_id
+    spec = select_chunk(parse_spec({"name": "s", "algorithms": ["maddpg"], "tasks": ["cn"], "seeds": [0],
+                                    "train_modes": ["none"], "episodes": 1100, "d": [0.25, 0.5]}))
+    owner, shared = spec.trials
+    assert shared.trained_by == owner.key
+    src = client.create_run(exp, tags={"mlflow.parentRunId": parent, "trial": owner.key, "group": "default",
+                                       "algo": "maddpg", "task": "cn", "seed": "0", "rma3c.role": "trial",
+                                       "model/policy": "models:/m-1", "rma3c.eval/none": "{}"}).info.run_id
+    for step in (1, 2, 3):
+        client.log_metric(src, "episode_return_mean", -600.0 + step, step=step)
+    client.log_metric(src, "test/none/mean", -500.0)
+    record = {"run_id": src, "checkpoint": "models:/m-1", "started": 1.0, "ended": 2.0}
+    client.set_tag(src, DONE_TAG, json.dumps(record))
+    sd = MlflowSweepState(client, exp, parent)
+    ctx = {"tracking_uri": uri, "no_shared_fs": True}
+    adopt_training(sd, shared, ctx)
+    sd.refresh()
+    got = sd.done(shared.key)
+    assert got["trained_by"] == owner.key and got["checkpoint"] == "models:/m-1" and got["run_id"] != src
+    run = client.get_run(got["run_id"])
+    assert run.info.status == "FINISHED" and run.data.tags["trial"] == shared.key and run.data.params["d"] == "0.5"
+    assert [m.value for m in client.get_metric_history(run.info.run_id, "episode_return_mean")] == [-599, -598, -597]
+    assert "test/none/mean" not in run.data.metrics and "rma3c.eval/none" not in run.data.tags
+    adopt_training(sd, shared, ctx)
+    sd.refresh()
+    assert len(sd.runs()[shared.key]) == 1

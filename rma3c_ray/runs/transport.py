@@ -17,13 +17,13 @@ restored only when its checkpoints' manifests are signed with the key this proce
 says they trust whoever can write to the store (``--trust-store``). Unpacked and verified aside first: the run
 directory here is replaced only by a snapshot that passed.
 
-Cost: the replay buffer goes up with every snapshot (its next_obs stored by reference, about 300 bytes per row
-on cn: ``algorithms.common.buffer``), each one's size logged as the run's ``snapshot_bytes`` metric; the final
-checkpoint is not logged again beside it. ``snapshot_every`` k (``train --snapshot-every``, a sweep's ``snapshot_every``) uploads every k-th
-checkpoint and the final one: the bytes sent fall k-fold, and a resume on another node continues from the last
-uploaded checkpoint (up to k - 1 checkpoints of training are done again); the metrics of the checkpoints in
-between reach MLflow with the next upload, so the history never runs ahead of what a resume restores. With a
-shared filesystem none of this runs."""
+Cost: the replay buffer goes up with every snapshot (its next_obs stored by reference, about 300 bytes per row on
+cn: ``algorithms.common.buffer``), each one's size logged as the run's ``snapshot_bytes`` metric; the final
+checkpoint is not logged again beside it. ``snapshot_every`` k (``train --snapshot-every``, a sweep's
+``snapshot_every``) uploads every k-th checkpoint and the final one: the bytes sent fall k-fold, and a resume on
+another node continues from the last uploaded checkpoint (up to k - 1 checkpoints of training are done again); the
+metrics of the checkpoints in between reach MLflow with the next upload, so the history never runs ahead of what a
+resume restores. With a shared filesystem none of this runs."""
 
 from __future__ import annotations
 

@@ -86,13 +86,13 @@ def robust_actor_step(nets: JointNets, opt, p: PreparedBatch, cfg: RMA3CSettings
 
 def worst_smoothness_obs(nets: JointNets, obs: torch.Tensor, rho: torch.Tensor, d: float, steps: int,
                          logits_clean: torch.Tensor | None = None, step_scale: float = 2.5) -> torch.Tensor:
-    """SA-DDPG's inner maximisation (Zhang et al., NeurIPS 2020): o + delta with delta in the L-inf
-    ball of radius d (real coordinates) that moves the actor's action distribution most,
-    max_delta ||softmax pi(o) - softmax pi(o + delta)||^2, by ``steps`` steps of ``linf_pgd_step`` of size
-    step_scale d / steps (``smooth_pgd_step``; Madry et al.'s 2.5), started from the adversary's own move rho - o. The learned adversary
-    optimises Q, not this distance, and may have collapsed: smoothness against it alone leaves the rest of the
-    ball unguarded. Actors frozen (no parameter gradient); the result carries no graph. ``logits_clean``: pi(o)
-    if the caller has it (the actor step does), else computed here."""
+    """SA-DDPG's inner maximisation (Zhang et al., NeurIPS 2020): o + delta with delta in the L-inf ball of radius d
+    (real coordinates) that moves the actor's action distribution most, max_delta ||softmax pi(o) - softmax pi(o +
+    delta)||^2, by ``steps`` steps of ``linf_pgd_step`` of size step_scale d / steps (``smooth_pgd_step``; Madry et
+    al.'s 2.5), started from the adversary's own move rho - o. The learned adversary optimises Q, not this distance,
+    and may have collapsed: smoothness against it alone leaves the rest of the ball unguarded. Actors frozen (no
+    parameter gradient); the result carries no graph. ``logits_clean``: pi(o) if the caller has it (the actor step
+    does), else computed here."""
     mask = nets.budget
     with torch.no_grad():
         p_clean = torch.softmax(nets.actors(obs) if logits_clean is None else logits_clean, dim=-1)

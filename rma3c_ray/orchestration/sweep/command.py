@@ -61,10 +61,13 @@ def _cmd_sweep(a) -> int:
                             frozenset(chi_copies(a.chi_from)), a.train_chi)
         for t in spec.trials:
             tests = "for its chi* adversaries only, no tests" if t.chi_only else f"eval {', '.join(t.eval_modes)}"
-            print(f"{t.key}: {t.episodes} episodes, {tests}")
+            trains = f"the training of {t.trained_by}" if t.trained_by else f"{t.episodes} episodes"
+            print(f"{t.key}: {trains}, {tests}")
         for what, why in spec.skipped:
             print(f"skipped {what}: {why}")
-        print(f"{len(spec.trials)} trainings")
+        shared = sum(bool(t.trained_by) for t in spec.trials)
+        print(f"{len(spec.trials) - shared} trainings" + (f" ({shared} more trials tested on another group's "
+                                                           f"identical training)" if shared else ""))
         # what the jobs' placement groups need against the cluster named (--address) or this machine's CPUs
         if a.address:
             init_ray(a.address, None)

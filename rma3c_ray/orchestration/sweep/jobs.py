@@ -9,11 +9,11 @@ import time
 from pathlib import Path
 
 from rma3c_ray.errors import UserError, redact_log_records
-from rma3c_ray.orchestration.sweep.spec import ATTACK_MODES, EVAL_METRIC_KEY, SweepSpec, Trial
+from rma3c_ray.orchestration.sweep.spec import ATTACK_MODES, EVAL_METRIC_KEY, THREAT_KEYS, SweepSpec, Trial
 from rma3c_ray.orchestration.sweep.state import (CHI_DIR, DONE_FILE, DONE_TAG, EVAL_TAG, MlflowSweepState, SweepDir,
                                                  scratch_dir, sweep_state, write_json)
 from rma3c_ray.runs.rundir import RunDir
-from rma3c_ray.runs.settings import TrainArgs, build_config
+from rma3c_ray.runs.settings import TrainArgs, build_config, config_params
 from rma3c_ray.runs.tracking import reveal
 
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
@@ -134,6 +134,55 @@ def train_job(config: dict, ctx: dict) -> None:
     tune.report({"episodes": summary["episodes"], "done": 1})
 
 
+# what an adopting trial's run does not copy from the training's: its tests and the sweep's record of them
+_OWN = ("test/", "rma3c.eval/", "eval_modes", DONE_TAG, "mlflow.runName")
+
+
+def adopt_training(sd, t: Trial, ctx: dict) -> None:
+    """Trial ``t`` shares the finished training of ``t.trained_by`` (``spec.share_trainings``): it gets an MLflow
+    run of its own under the sweep's parent, with the training's params, tags and metric histories (its curve,
+    its train/ metrics) and its own group, d and threat model, and a done record that points at the training's
+    policy. Its tests then run on that policy under its own threat model (``eval_job``). In the driver, after
+    the train stage; idempotent (a killed adoption leaves a run without a done record, closed FAILED and
+    replaced)."""
+    from mlflow.entities import Metric, Param  # deferred: MLflow is slow to import
+
+    from rma3c_ray.runs.tracking import owner_tags
+
+    done = sd.done(t.trained_by)
+    if done is None or sd.done(t.key) is not None:
+        return
+    client = sd.client if isinstance(sd, MlflowSweepState) else _client(ctx)
+    src = client.get_run(done["run_id"])
+    tags = {k: v for k, v in src.data.tags.items() if not k.startswith(_OWN)}
+    tags.update({"trial": t.key, "group": t.group, "d": f"{t.d:g}", "trained_by": t.trained_by,
+                 "trained_by_run": done["run_id"], **owner_tags()})
+    run = client.create_run(src.info.experiment_id, run_name=t.key, tags=tags)
+    rid = run.info.run_id
+    # its params are the ones its own training would have logged: the same but for d and the threat model
+    params = [Param(k, v) for k, v in config_params(build_config(t.algo, t.task, t.seed, "none",
+                                                                 dict(t.settings))).items()]
+    for i in range(0, len(params), 100):  # MLflow's batch limits
+        client.log_batch(rid, params=params[i:i + 100])
+    metrics = [Metric(k, m.value, m.timestamp, m.step) for k in src.data.metrics if not k.startswith("test/")
+               for m in client.get_metric_history(done["run_id"], k)]
+    for i in range(0, len(metrics), 1000):
+        client.log_batch(rid, metrics=metrics[i:i + 1000])
+    record = {**done, "run_id": rid, "trained_by": t.trained_by, "trained_by_run": done["run_id"]}
+    if isinstance(sd, MlflowSweepState):
+        client.set_tag(rid, DONE_TAG, json.dumps(record))
+    else:
+        write_json(sd.trial_dir(t.key) / "run.json", {"mlflow_run_id": rid, "trained_by": t.trained_by})
+        write_json(sd.trial_dir(t.key) / DONE_FILE, record)
+    client.set_terminated(rid, "FINISHED")
+
+
+def _client(ctx: dict):
+    from mlflow.tracking import MlflowClient  # deferred: MLflow is slow to import
+
+    return MlflowClient(reveal(ctx["tracking_uri"]))
+
+
 def eval_job(config: dict, ctx: dict) -> None:
     """Evaluate one trained policy under each of its evaluation modes; each finished mode is logged to the
     trial's MLflow run and recorded (eval/<key>/<mode>.json; no shared FS: a tag of the run) and skipped when
@@ -157,6 +206,9 @@ def eval_job(config: dict, ctx: dict) -> None:
     if done is None:
         raise RuntimeError(f"{t.key} has no finished training to evaluate")
     remote = bool(ctx.get("no_shared_fs"))
+    # a shared training's policy carries the threat model of the trial that trained it: test under this one's
+    over = {"d": t.d, "threat": {k: t.settings[k] for k in THREAT_KEYS[1:] if k in t.settings}} if t.trained_by \
+        else {}
     work = scratch_dir(ctx, t.key + ".eval", ray.get_runtime_context().get_node_id()) if remote else None
     started = time.time()
     try:
@@ -183,15 +235,15 @@ def eval_job(config: dict, ctx: dict) -> None:
                     br_dir = ((work if remote else sd.eval_file(t.key, mode).parent)
                               / ("best_response_adversary" + (f"_r{r}" if r else "")))
                     train_best_response(policy, str(br_dir), episodes=t.br_episodes, seed=t.seed + r,
-                                        settings=dict(t.br_settings))
+                                        settings=dict(t.br_settings), **over)
                     if remote:  # kept with the run: nothing of the node-local directory survives the job
                         client.log_artifact(done["run_id"], str(br_dir / "policy.pt"),
                                             f"eval/{k}_adversary" + (f"_r{r}" if r else ""))
                     dirs.append(br_dir)
-                chosen, select = (strongest_adversary(policy, dirs, episodes=t.eval_episodes, seed=100_000 + t.seed)
-                                  if len(dirs) > 1 else (0, []))
+                chosen, select = (strongest_adversary(policy, dirs, episodes=t.eval_episodes, seed=100_000 + t.seed,
+                                                      **over) if len(dirs) > 1 else (0, []))
                 res = evaluate_protocol(policy, f"adversary:{dirs[chosen]}", episodes=t.eval_episodes,
-                                        runs=t.eval_runs, seed=100_000 + t.seed, parallel=False)
+                                        runs=t.eval_runs, seed=100_000 + t.seed, parallel=False, **over)
                 res.update(br_restarts=t.br_restarts, worst_restart=chosen, restart_select_means=select)
                 if select:
                     client.log_batch(done["run_id"], metrics=[
@@ -199,7 +251,7 @@ def eval_job(config: dict, ctx: dict) -> None:
                         for r, m in enumerate(select)])
             else:
                 res = evaluate_protocol(policy, perturb, episodes=t.eval_episodes, runs=t.eval_runs,
-                                        seed=100_000 + t.seed, parallel=False)
+                                        seed=100_000 + t.seed, parallel=False, **over)
             client.log_batch(done["run_id"], metrics=result_metrics(k, res))
             client.set_tag(done["run_id"], f"test/{k}/protocol", f"{res['runs']}x{res['episodes']}")
             record = {**res, "mode": mode, "started": started, "ended": time.time()}

@@ -26,7 +26,8 @@ from pathlib import Path
 
 from rma3c_ray.checkpoints import verify
 from rma3c_ray.errors import UserError
-from rma3c_ray.orchestration.sweep.jobs import alive_node_cpus, check_placement, job_bundles, keep_chi_copy, sweep_job
+from rma3c_ray.orchestration.sweep.jobs import (adopt_training, alive_node_cpus, check_placement, job_bundles,
+                                                keep_chi_copy, sweep_job)
 from rma3c_ray.orchestration.sweep.spec import CHI_MODES, SweepSpec, load_spec, parse_spec, select_chunk
 from rma3c_ray.orchestration.sweep.state import (CHI_DIR, DEFAULT_OUT, DEFAULT_SCRATCH, SWEEP_FILE, SweepDir,
                                                  read_json, scratch_dir, sweep_state, write_json)
@@ -421,6 +422,9 @@ def _print_plan(spec: SweepSpec, sd, tracking_uri: str, total_cpus: float | None
              "no shared filesystem: jobs work in node-local scratch, everything through MLflow")
     n_chi = sum(t.chi_only for t in spec.trials)
     chi = f"; {n_chi} of the trainings for their chi* adversaries alone (--train-chi)" if n_chi else ""
+    n_shared = sum(bool(t.trained_by) for t in spec.trials)
+    if n_shared:  # spec.share_trainings
+        chi += f"; {n_shared} share another group's identical training and are only tested"
     cluster = ("nothing left to run" if total_cpus is None else
                f"{spec.cpus_per_trial:g} CPU per job on a cluster of {total_cpus:g} CPUs")
     print(f"sweep {spec.name}: {len(spec.trials)} trainings ({n_done} already done{chi}), {cluster}; "
@@ -456,9 +460,14 @@ def _run_stages(spec: SweepSpec, sd, ctx: dict, quiet: bool) -> None:
         return [f"eval:{t.key}" for t in spec.trials if sd.done(t.key) is not None and not sd.evals_done(t)
                 and all(chi_ready(t.chi_key) for m in t.eval_modes if m in CHI_MODES)]
 
-    _run_stage("train", [f"train:{t.key}" for t in spec.trials if t.depends_on is None and sd.done(t.key) is None],
-               ctx, spec, quiet)
+    _run_stage("train", [f"train:{t.key}" for t in spec.trials
+                         if t.depends_on is None and not t.trained_by and sd.done(t.key) is None], ctx, spec, quiet)
     sd.refresh()
+    shared = [t for t in spec.trials if t.trained_by and sd.done(t.key) is None]
+    for t in shared:  # the trials that share a finished training: a run of their own, tested under their d
+        adopt_training(sd, t, ctx)
+    if shared:
+        sd.refresh()
     _export_chi(spec, sd, ctx)
     second = [f"train:{t.key}" for t in spec.trials if t.depends_on is not None and sd.done(t.key) is None
               and chi_ready(t.depends_on)]
@@ -486,7 +495,7 @@ def _params(spec: SweepSpec) -> list:
 
 def _summary(sd, spec: SweepSpec, seconds: float) -> dict:
     done = {t.key: sd.done(t.key) for t in spec.trials}
-    intervals = [(d["started"], d["ended"]) for d in done.values() if d]
+    intervals = [(d["started"], d["ended"]) for d in done.values() if d and not d.get("trained_by")]
     ev = []  # one interval per evaluation job (its modes run one after another)
     for t in spec.trials:
         rs = [r for r in (sd.eval_result(t.key, m) for m in t.eval_modes) if r]

@@ -101,6 +101,7 @@ class Trial:
     br_settings: dict = dc_field(default_factory=dict)  # RMA3C settings of the best-response adversary's trainer
     br_restarts: int = 1  # independently seeded best responses; the test result is the worst
     chi_only: bool = False  # trained only as a chunk's chi* source (sweep --train-chi): no tests, not reported
+    trained_by: str = ""  # the trial whose training this one shares (``share_trainings``): tested, not trained
 
     @property
     def chi_key(self) -> str:
@@ -421,14 +422,38 @@ def _check_best_response_budget(w, field: str, br_episodes: int, settings: dict,
         w.fail(f"{field}.br_episodes", reason)
 
 
+# settings that only say where and how hard a perturbation acts: a training under none never reads them
+THREAT_KEYS = ("d", "perturb_scope", "d_units", "attacked_agents")
+
+
+def share_trainings(spec: SweepSpec) -> SweepSpec:
+    """Each training once: a trial that trains under no perturbation with an algorithm that has no adversary of
+    its own (MADDPG, M3DDPG, MAPPO under ``none``) never reads the budget or the threat model, so the same
+    algorithm, task, seed, budget of episodes and other settings in another group (another d or threat model)
+    is the same training. The first such trial of the sweep trains; the others name it in ``trained_by`` and
+    are only tested, under their own group's d and threat model, in an MLflow run of their own that holds a
+    copy of the training's params and metrics (``jobs.adopt_training``)."""
+    owners: dict = {}
+    out = []
+    for t in spec.trials:
+        if t.train_mode == "none" and not ALGORITHMS[t.algo].has_adversary and not t.chi_only:
+            rest = tuple(sorted((k, repr(v)) for k, v in t.settings.items() if k not in THREAT_KEYS))
+            owner = owners.setdefault((t.algo, t.task, t.seed, t.episodes, rest), t.key)
+            if owner != t.key:
+                t = replace(t, trained_by=owner)
+        out.append(t)
+    return replace(spec, trials=out)
+
+
 def select_chunk(spec: SweepSpec, seeds: list[int] | None = None, groups: list[str] | None = None,
                  provided: frozenset[str] = frozenset(), train_chi: bool = False) -> SweepSpec:
-    """The sweep restricted to ``seeds`` and ``groups`` (a chunk of a sweep too long for one sitting; the trial
-    keys stay those of the whole sweep, so the chunks' reports merge into its table: ``report --merge``). A
-    chunk must hold the chi group of its chi* tests (they need that group's RMA3C run of the same seed), unless
-    those RMA3C trials' adversaries are ``provided`` (keys; ``sweep --chi-from``: an earlier chunk's), or
-    ``train_chi``: then the chunk trains those RMA3C trials too, for their adversaries only (``chi_only``: no
-    tests of their own, left out of the report, so a chunk's report never repeats another chunk's trial)."""
+    """The sweep restricted to ``seeds`` and ``groups``, each training once within it (``share_trainings``): a chunk
+    of a sweep too long for one sitting; the trial keys stay those of the whole sweep, so the chunks' reports merge
+    into its table (``report --merge``). A chunk must hold the chi group of its chi* tests (they need that group's
+    RMA3C run of the same seed), unless those RMA3C trials' adversaries are ``provided`` (keys; ``sweep
+    --chi-from``: an earlier chunk's), or ``train_chi``: then the chunk trains those RMA3C trials too, for their
+    adversaries only (``chi_only``: no tests of their own, left out of the report, so a chunk's report never repeats
+    another chunk's trial)."""
     trials = spec.trials
     for flag, want, have in (("--seeds", seeds, sorted({t.seed for t in trials})),
                              ("--groups", groups, sorted({t.group for t in trials}, key=str))):
@@ -440,13 +465,13 @@ def select_chunk(spec: SweepSpec, seeds: list[int] | None = None, groups: list[s
     keys = {t.key for t in trials}
     missing = sorted({t.chi_key for t in trials if t.needs_chi and t.chi_key not in keys | provided})
     if missing and train_chi:  # first in the list: the train stage starts the chi* sources first
-        return replace(spec, trials=[replace(t, eval_modes=(), chi_only=True) for t in spec.trials
-                                     if t.key in missing] + trials)
+        return share_trainings(replace(spec, trials=[replace(t, eval_modes=(), chi_only=True) for t in spec.trials
+                                                     if t.key in missing] + trials))
     if missing:
         lacking = sorted({k.split(".")[0] for k in missing})
         raise UserError(f"--groups: the chunk's chi* tests need group(s) {','.join(lacking)} in the same chunk, "
                         f"or their adversaries from --chi-from, or --train-chi (missing: {', '.join(missing)})")
-    return replace(spec, trials=trials)
+    return share_trainings(replace(spec, trials=trials))
 
 
 def load_spec(path: str | Path) -> SweepSpec:
