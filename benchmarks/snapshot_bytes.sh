@@ -8,10 +8,10 @@ base=${1:-2162ae8}
 here=$(cd "$(dirname "$0")/.." && pwd)
 py=${PYTHON:-$here/.venv/bin/python}
 work=$(mktemp -d)
-trap 'git -C "$here" worktree remove --force "$work/base" >/dev/null 2>&1 || true; rm -rf "$work"' EXIT
-git -C "$here" worktree add --detach "$work/base" "$base" >/dev/null 2>&1
+trap 'git -C "$here" worktree remove --force "$work/src_base" >/dev/null 2>&1 || true; rm -rf "$work"' EXIT
+git -C "$here" worktree add --detach "$work/src_base" "$base" >/dev/null 2>&1
 for side in base head; do
-  src=$([ $side = base ] && echo "$work/base" || echo "$here")
+  src=$([ $side = base ] && echo "$work/src_base" || echo "$here")
   mkdir "$work/$side"
   (cd "$work/$side" && PYTHONPATH=$src "$py" -m rma3c_ray.cli train --algo maddpg --env cn --episodes 800 \
      --seed 0 --checkpoint-every 8 --snapshots --num-cpus 1 --tracking-uri "sqlite:///$work/$side/mlflow.db" \

@@ -3,7 +3,8 @@
 # coordinates, absolute) and at d = 0.1 and 0.25 in per-coordinate std units with the dead communication
 # channel left out (informative / std: rma3c_ray/envs/threat.py). Each group trains and tests under its own
 # threat model (the variant's own adversary and its smoothness PGD use the same scaled box); MADDPG trains clean,
-# so its three groups differ only in their tests. Test protocol of the screen (400 episodes x 2 runs per attack,
+# so its three groups differ only in their tests: the sweep trains it once per seed (spec.share_trainings; the
+# seed-0 chunk, from before that, trained it three times, to the same clean return -542.2). Test protocol of the screen (400 episodes x 2 runs per attack,
 # best response 1500 episodes, one restart: the budget curve that would justify more is not measured yet).
 # Seeds 0-4 in chunks, e.g.:
 #   rma3c-ray sweep sweeps/threat_suite.yaml --seeds 0 --out sweeps_out/threat_s0 --num-cpus 2

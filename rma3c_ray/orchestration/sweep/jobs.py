@@ -14,7 +14,7 @@ from rma3c_ray.orchestration.sweep.state import (CHI_DIR, DONE_FILE, DONE_TAG, E
                                                  scratch_dir, sweep_state, write_json)
 from rma3c_ray.runs.rundir import RunDir
 from rma3c_ray.runs.settings import TrainArgs, build_config, config_params
-from rma3c_ray.runs.tracking import reveal
+from rma3c_ray.runs.tracking import owner_tags, reveal
 
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
 # the CLI imports this module to build its parser.
@@ -146,8 +146,6 @@ def adopt_training(sd, t: Trial, ctx: dict) -> None:
     the train stage; idempotent (a killed adoption leaves a run without a done record, closed FAILED and
     replaced)."""
     from mlflow.entities import Metric, Param  # deferred: MLflow is slow to import
-
-    from rma3c_ray.runs.tracking import owner_tags
 
     done = sd.done(t.trained_by)
     if done is None or sd.done(t.key) is not None:
