@@ -124,7 +124,7 @@ def test_bad_configs_are_user_errors(tmp_path):
     for settings, needle in [
         ({"actor_lr": -1}, "actor_lr must be a finite number > 0"),
         ({"critic_lr": 0}, "critic_lr"),
-        ({"gamma": 1.5}, "gamma must be a number in [0, 1) (marlbenchmark: 0.99)"),
+        ({"gamma": 1.5}, r"gamma must be a number in \[0, 1\) \(marlbenchmark: 0\.99\)"),
         ({"lambda_": 2.0}, "lambda_"),
         ({"clip_param": 0}, "clip_param"),
         ({"num_epochs": 0}, "num_epochs"),
