@@ -22,7 +22,7 @@ class RMA3CConfig(MADDPGConfig):
         super().validate()
         if self.smooth_pgd_steps and not self.smooth_weight:
             raise UserError("smooth_pgd_steps needs smooth_weight > 0 (it chooses where that term looks)")
-        if self.simultaneous_gda and (self.clean_anchor or self.smooth_weight or self.saturation_weight):
+        if self.simultaneous_gda and RMA3CSettings.robust_terms(self):  # the rule's own test of "any term on"
             raise UserError("clean_anchor, smooth_weight and saturation_weight need alternating GDA; set "
                             "simultaneous_gda to false")
         f, E = self.adversary_env_fraction, self.num_envs_per_env_runner
