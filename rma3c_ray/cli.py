@@ -170,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     from rma3c_ray.orchestration.demo import add_demo_parser
     from rma3c_ray.orchestration.evaluate_cli import add_evaluate_parser
     from rma3c_ray.orchestration.report import add_report_parser
-    from rma3c_ray.orchestration.search import add_tune_parser
+    from rma3c_ray.orchestration.tune_command import add_tune_parser
     from rma3c_ray.orchestration.sweep.command import add_sweep_parser
     from rma3c_ray.orchestration.ui import add_ui_parser
     from rma3c_ray.runs.command import add_register_parser, add_train_parser

@@ -280,7 +280,7 @@ def test_runs_are_read_with_their_threat_model_code_version_and_restarts():
 
 
 def _records(path, commit, dirty, seed):
-    from rma3c_ray.orchestration.report.data import RECORDS_FORMAT
+    from rma3c_ray.orchestration.report.records import RECORDS_FORMAT
 
     run = {"key": f"g.maddpg-cn-s{seed}", "run_id": f"r{seed}", "group": "g", "algo": "maddpg", "task": "cn",
            "seed": seed, "train_mode": "none", "d": 1.0, "metrics": {"test/none/mean": -500.0 - seed}}

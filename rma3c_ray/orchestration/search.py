@@ -32,15 +32,14 @@ from pathlib import Path
 import yaml
 
 from rma3c_ray.algorithms import get_algorithm
-from rma3c_ray.argtypes import add_json_flag, print_result, safe_name, seed_type
+from rma3c_ray.argtypes import safe_name
 from rma3c_ray.envs import get_task
 from rma3c_ray.errors import UserError, raise_interrupt, redact_log_records
 from rma3c_ray.orchestration.sweep.spec import parse_spec
 from rma3c_ray.runs.ray_utils import init_ray
-from rma3c_ray.runs.settings import TrainArgs, build_config, parse_overrides
-from rma3c_ray.runs.tracking import (DEFAULT_TRACKING_URI, HOST_TAG, OPTUNA_ENV, PID_TAG, TRACKING_ENV, absolute_uri,
-                                    default_tracking_uri, export_secret, open_experiment, owner_tags, pid_alive,
-                                    redact, reveal)
+from rma3c_ray.runs.settings import TrainArgs, build_config
+from rma3c_ray.runs.tracking import (HOST_TAG, OPTUNA_ENV, PID_TAG, absolute_uri, default_tracking_uri, export_secret,
+                                    open_experiment, owner_tags, pid_alive, redact, reveal)
 
 # Optuna, Ray and the training module (MLflow, torch) are imported inside the functions that use them: the
 # CLI imports this module to build its parser.
@@ -478,39 +477,3 @@ def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, st
     except OSError as e:
         raise UserError(f"cannot write {path}: {e.strerror}") from None
     return str(p)
-
-
-def add_tune_parser(sub) -> None:
-    p = sub.add_parser("tune", help="Optuna hyperparameter search (trials on Ray, tracked in MLflow)")
-    p.add_argument("--algo", required=True)
-    p.add_argument("--env", required=True)
-    p.add_argument("--trials", type=int, required=True, help="new trials to run (0: only report / export)")
-    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES,
-                   help=f"training budget of every trial, the same for every algorithm (default {DEFAULT_EPISODES})")
-    p.add_argument("--storage", default=None,
-                   help=f"Optuna storage URL (sqlite for one machine, an RDB for a cluster; default ${OPTUNA_ENV}, "
-                        f"else {DEFAULT_STORAGE}); one with a password: give it in ${OPTUNA_ENV}, not here, where ps "
-                        f"shows it")
-    p.add_argument("--study", default=None, help="study name (default ALGO-ENV); an existing study continues")
-    p.add_argument("--seed", type=seed_type, default=0)
-    p.add_argument("--parallel", type=int, default=None, help="trials at once (default: the cluster's CPUs)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="fixed setting for every trial (repeatable)")
-    p.add_argument("--tracking-uri", default=None,
-                   help=f"MLflow store (default ${TRACKING_ENV}, else {DEFAULT_TRACKING_URI}; one with a password: in "
-                        f"${TRACKING_ENV})")
-    p.add_argument("--out", default="tune_out", help="parent of the trials' run directories")
-    p.add_argument("--address", default=None)
-    p.add_argument("--num-cpus", type=int, default=None)
-    p.add_argument("--export", default=None, metavar="SWEEP.yaml", help="write the best configuration as a sweep file")
-    p.add_argument("--quiet", action="store_true")
-    add_json_flag(p)
-    p.set_defaults(func=_cmd_tune)
-
-
-def _cmd_tune(a) -> int:
-    summary = run_search(a.algo, a.env, a.trials, episodes=a.episodes, storage=a.storage, study=a.study, seed=a.seed,
-                         parallel=a.parallel, settings=parse_overrides(a.overrides), tracking_uri=a.tracking_uri,
-                         out=a.out, address=a.address, num_cpus=a.num_cpus, export=a.export, quiet=a.quiet)
-    print_result(summary)
-    return 0

@@ -13,8 +13,8 @@ from rma3c_ray.algorithms.common.presets import PRESETS
 from rma3c_ray.envs.rollout import idle_returns, random_returns
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.report import cells, comparison, formatting, plots, robustness, tables
-from rma3c_ray.orchestration.report.data import (RECORDS_FILE, UNKNOWN, merge_records, one_line, open_client,
-                                                 read_curves, read_trials, trial_records, version_warning)
+from rma3c_ray.orchestration.report.data import UNKNOWN, one_line, open_client, read_curves, read_trials
+from rma3c_ray.orchestration.report.records import RECORDS_FILE, merge_records, trial_records, version_warning
 from rma3c_ray.orchestration.report.stats import BOOTSTRAP_SEED, CONFIDENCE, EXACT_SPLITS, N_RESAMPLES
 from rma3c_ray.runs.rundir import ensure_writable
 from rma3c_ray.runs.tracking import redact, reveal

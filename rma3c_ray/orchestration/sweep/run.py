@@ -28,13 +28,14 @@ from rma3c_ray.checkpoints import verify
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.jobs import (adopt_training, alive_node_cpus, check_placement, job_bundles,
                                                 keep_chi_copy, sweep_job)
+from rma3c_ray.orchestration.sweep.parent_run import (chunk_text, close_stale_runs, mark_killed, mlflow_client,
+                                                      open_parent_run, parent_metrics)
 from rma3c_ray.orchestration.sweep.spec import CHI_MODES, SweepSpec, load_spec, parse_spec, select_chunk
 from rma3c_ray.orchestration.sweep.state import (CHI_DIR, DEFAULT_OUT, DEFAULT_SCRATCH, SWEEP_FILE, SweepDir,
                                                  read_json, scratch_dir, sweep_state, write_json)
-from rma3c_ray.runs.ray_utils import init_ray, leave_ray
+from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.rundir import ensure_writable, lock_dir
-from rma3c_ray.runs.tracking import (absolute_uri, check_tracking_server, close_dead_runs, default_tracking_uri,
-                                     export_secret, get_or_create_experiment, redact, reveal, store_init_lock)
+from rma3c_ray.runs.tracking import absolute_uri, default_tracking_uri, export_secret, redact, reveal
 from rma3c_ray.runs.transport import check_snapshot_trust
 
 # Ray, MLflow and the training / evaluation modules (torch) are imported inside the functions that use them:
@@ -121,61 +122,6 @@ def _run_stage(stage: str, jobs: list[str], ctx: dict, spec: SweepSpec, quiet: b
     tuner.fit()
 
 
-def _mlflow_client(uri: str):
-    from mlflow.tracking import MlflowClient  # deferred: MLflow is slow to import
-
-    check_tracking_server(uri)
-    try:
-        with store_init_lock(uri):
-            client = MlflowClient(uri)
-            client.search_experiments(max_results=1)
-        return client
-    except Exception as e:  # noqa: BLE001 - an unreachable or invalid store is bad input
-        raise UserError(f"MLflow tracking URI {uri!r} is not usable: {str(e).strip().splitlines()[0][:200]}") from None
-
-
-def _close_stale_runs(client, sd, spec: SweepSpec, parent_id: str, exp_id: str) -> int:
-    """Runs of this sweep left RUNNING by a killed driver: trials with a run.json (no shared FS: a snapshot)
-    are resumed (their run is reopened by the training), anything else is marked FAILED."""
-    owned = {sd.run_id(t.key) for t in spec.trials} - {None}
-    n = 0
-    for r in client.search_runs([exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}'", max_results=50000):
-        if r.info.status == "RUNNING" and r.info.run_id not in owned:
-            client.set_tag(r.info.run_id, "failure_reason", "orphaned: its driver was killed before it was recorded")
-            client.set_terminated(r.info.run_id, "FAILED")
-            n += 1
-    return n
-
-
-def _mark_killed(client, sd, spec: SweepSpec, exp_id: str, parent_id: str) -> None:
-    """On interrupt: unfinished trial runs become KILLED (resumable with --resume), never stay RUNNING; so does
-    a run a job made in the last moment, before its run directory recorded it. Ray is left first (a local
-    cluster's workers are gone then), and the store is searched twice: a worker of a remote cluster outlives its
-    driver for a moment, and one caught between creating its run and its first write would be missed once."""
-    leave_ray()
-    sd.refresh()
-    ids = {sd.run_id(t.key) for t in spec.trials if sd.done(t.key) is None} - {None}
-    closed: set[str] = set()
-    for search in range(2):
-        if search:
-            time.sleep(1.0)
-        for attempt in range(3):  # a trial that was writing to a sqlite store may have held its lock
-            try:
-                ids |= {r.info.run_id for r in client.search_runs(
-                    [exp_id], f"tags.`mlflow.parentRunId` = '{parent_id}' and attributes.status = 'RUNNING'")}
-                break
-            except Exception:  # noqa: BLE001 - the store went away too: --resume closes them
-                time.sleep(0.5 * (attempt + 1))
-        for run_id in ids - closed:
-            for attempt in range(5):
-                try:
-                    client.set_terminated(run_id, "KILLED")
-                    closed.add(run_id)
-                    break
-                except Exception:  # noqa: BLE001 - given up after the tries: --resume closes it
-                    time.sleep(0.5 * (attempt + 1))
-
-
 def concurrency(intervals: list[tuple[float, float]]) -> int:
     """Largest number of overlapping [start, end) intervals."""
     events = sorted([(s, 1) for s, _ in intervals] + [(e, -1) for _, e in intervals], key=lambda x: (x[0], x[1]))
@@ -233,8 +179,8 @@ def run_sweep(path: str, *, out: str | None = None, address: str | None = None, 
                             "or start a new sweep (another name or --out)")
         for flag, given in (("seeds", seeds), ("groups", groups)):
             if given is not None and given != stored.get(flag):
-                raise UserError(f"the sweep in {sd.root} runs {flag} {_chunk_text(stored.get(flag))}; --{flag} "
-                                f"{_chunk_text(given)} differs (leave it out to resume the same chunk)")
+                raise UserError(f"the sweep in {sd.root} runs {flag} {chunk_text(stored.get(flag))}; --{flag} "
+                                f"{chunk_text(given)} differs (leave it out to resume the same chunk)")
         seeds, groups = stored.get("seeds"), stored.get("groups")
         if train_chi and not stored.get("train_chi"):
             raise UserError(f"the sweep in {sd.root} was started without --train-chi; it cannot change on resume "
@@ -289,7 +235,7 @@ def run_sweep(path: str, *, out: str | None = None, address: str | None = None, 
         if not (resume and not transport["no_shared_fs"] and _nothing_left(spec, sd)):
             init_ray(address, num_cpus)  # before anything is written: an unreachable cluster leaves no trace
             check_placement(spec, alive_node_cpus())  # a job the cluster cannot hold: refused, not waited for
-        client = _mlflow_client(tracking_uri)
+        client = mlflow_client(tracking_uri)
         ensure_writable(sd.root, "sweep directory")
         with held or lock_dir(sd.root, in_use):
             return _run_sweep_locked(spec, sd, path, stored, tracking_uri, client, quiet,
@@ -340,23 +286,19 @@ def _export_chi(spec: SweepSpec, sd, ctx: dict) -> None:
             keep_chi_copy(ctx, key, done["checkpoint"], done["run_id"])
 
 
-def _chunk_text(values: list | None) -> str:
-    return "all" if values is None else ",".join(map(str, values))
-
-
 def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
                       quiet: bool, chunk: dict | None = None, transport: dict | None = None) -> dict:
     import ray  # deferred: Ray is slow to import
 
     transport = transport or {"no_shared_fs": False, "scratch": None, "chi_from": None, "chi_sources": {}}
-    exp_id, parent_id = _open_parent_run(spec, out, path, stored, tracking_uri, client, quiet, chunk or {}, transport)
+    exp_id, parent_id = open_parent_run(spec, out, path, stored, tracking_uri, client, quiet, chunk or {}, transport)
     ctx = {"dir": str(out.root), "name": spec.name, "tracking_uri": redact(tracking_uri),
            "experiment": spec.experiment, "experiment_id": exp_id, "parent_run_id": parent_id,
            "checkpoint_every": spec.checkpoint_every, "snapshot_every": spec.snapshot_every,
            "trials": {t.key: t.to_dict() for t in spec.trials}, **transport}
     sd = sweep_state(ctx, client)
     if stored is not None:
-        stale = _close_stale_runs(client, sd, spec, parent_id, exp_id)
+        stale = close_stale_runs(client, sd, spec, parent_id, exp_id)
         if stale and not quiet:
             print(f"marked {stale} orphaned run(s) FAILED", flush=True)
     if not quiet:
@@ -369,7 +311,7 @@ def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | 
         summary = _summary(sd, spec, time.time() - t0)
         ok = summary["trainings_failed"] == 0 and summary["evaluations_missing"] == 0
         status = "FINISHED" if ok else "FAILED"
-        client.log_batch(parent_id, metrics=_parent_metrics(summary))
+        client.log_batch(parent_id, metrics=parent_metrics(summary))
         if not ok:
             client.set_tag(parent_id, "failure_reason", f"{summary['trainings_failed']} training(s) and "
                            f"{summary['evaluations_missing']} evaluation(s) unfinished; rerun with --resume")
@@ -380,39 +322,10 @@ def _run_sweep_locked(spec: SweepSpec, out: SweepDir, path: str, stored: dict | 
         return summary
     except KeyboardInterrupt:
         status = "KILLED"
-        _mark_killed(client, sd, spec, exp_id, parent_id)
+        mark_killed(client, sd, spec, exp_id, parent_id)
         raise
     finally:
         client.set_terminated(parent_id, status)
-
-
-def _open_parent_run(spec: SweepSpec, sd: SweepDir, path: str, stored: dict | None, tracking_uri: str, client,
-                     quiet: bool, chunk: dict | None = None, transport: dict | None = None) -> tuple[str, str]:
-    """(experiment id, parent run id): a new sweep makes its parent MLflow run and writes sweep.json; a resumed
-    one reopens its parent and closes what the killed driver left RUNNING."""
-    if stored is None:
-        exp_id = get_or_create_experiment(client, spec.experiment)
-        tags = {"rma3c.role": "sweep", "sweep": spec.name, "sweep_file": str(Path(path).resolve())}
-        chunk = chunk or {}
-        tags.update({k: "true" if v is True else _chunk_text(v) for k, v in chunk.items() if v is not None})
-        if (transport or {}).get("no_shared_fs"):
-            tags["no_shared_fs"] = "true"
-        if (transport or {}).get("chi_from"):
-            tags["chi_from"] = transport["chi_from"]
-        parent = client.create_run(exp_id, run_name=f"sweep-{spec.name}", tags=tags)
-        parent_id = parent.info.run_id
-        client.log_batch(parent_id, params=_params(spec))
-        write_json(sd.root / SWEEP_FILE, {
-            "name": spec.name, "experiment": spec.experiment, "experiment_id": exp_id,
-            "tracking_uri": redact(tracking_uri), "parent_run_id": parent_id,
-            "spec": json.loads(json.dumps(spec.raw, default=str)), "seeds": chunk.get("seeds"),
-            "groups": chunk.get("groups"), "train_chi": bool(chunk.get("train_chi")), **(transport or {}),
-            "trials": [t.to_dict() for t in spec.trials], "skipped": spec.skipped})
-        return exp_id, parent_id
-    exp_id, parent_id = stored["experiment_id"], stored["parent_run_id"]
-    client.update_run(parent_id, status="RUNNING")
-    close_dead_runs(client, exp_id)  # the killed driver's trials: FAILED until their training resumes
-    return exp_id, parent_id
 
 
 def _print_plan(spec: SweepSpec, sd, tracking_uri: str, total_cpus: float | None) -> None:
@@ -481,18 +394,6 @@ def _run_stages(spec: SweepSpec, sd, ctx: dict, quiet: bool) -> None:
         _clean_scratch(ctx)
 
 
-def _params(spec: SweepSpec) -> list:
-    from mlflow.entities import Param  # deferred: MLflow is slow to import
-
-    tested = [t for t in spec.trials if not t.chi_only]  # chi*-only sources: their own param
-    algos = sorted({t.algo for t in tested})
-    tasks = sorted({t.task for t in tested})
-    return [Param("trials", str(len(tested))), Param("algorithms", ",".join(algos)),
-            Param("tasks", ",".join(tasks)), Param("cpus_per_trial", str(spec.cpus_per_trial)),
-            Param("groups", ",".join(sorted({t.group for t in tested}))),
-            Param("chi_only_trainings", str(len(spec.trials) - len(tested)))]
-
-
 def _summary(sd, spec: SweepSpec, seconds: float) -> dict:
     done = {t.key: sd.done(t.key) for t in spec.trials}
     intervals = [(d["started"], d["ended"]) for d in done.values() if d and not d.get("trained_by")]
@@ -511,9 +412,3 @@ def _summary(sd, spec: SweepSpec, seconds: float) -> dict:
             "max_concurrent_evaluations": concurrency(ev)}
 
 
-def _parent_metrics(summary: dict):
-    from mlflow.entities import Metric  # deferred: MLflow is slow to import
-
-    ts = int(time.time() * 1000)
-    return [Metric(k, float(summary[k]), ts, 0) for k in
-            ("trainings_done", "evaluations_done", "max_concurrent_trainings", "seconds")]
