@@ -103,17 +103,19 @@ SETTINGS_DOC_HEAD = """# Settings
 What `--set KEY=VALUE`, a `--config` file, a sweep's `settings:` and an Optuna space may set, per algorithm.
 Each setting is declared once, as a field of the algorithm's settings dataclass
 (`rma3c_ray/algorithms/*/settings.py`; the MADDPG family's update-rule settings are in
-`core/update.py:UpdateConfig`), and this table is made from those declarations
+`core/update.py:UpdateConfig`), and these tables are made from those declarations
 (`rma3c-ray settings --markdown > docs/settings.md`; a test checks that it is current).
 
-Every algorithm also takes the shared task, threat-model and resource settings, documented in
-`rma3c_ray/algorithms/common/task_config.py:TaskSettings`: {shared}.
+Every algorithm also takes the shared task, threat-model and resource settings, declared in
+`rma3c_ray/algorithms/common/task_settings.py` (the first table). `task`, `seed` and `train_perturb` have flags
+of their own (`rma3c-ray train --help`).
 
 """
 
 
 def _cmd_settings(args) -> int:
     from rma3c_ray.algorithms import ALGORITHMS
+    from rma3c_ray.algorithms.common.task_settings import ResourceFields, TaskFields
     from rma3c_ray.algorithms.core.settings import declared, table
 
     algos = args.algo or list(ALGORITHMS)
@@ -122,10 +124,9 @@ def _cmd_settings(args) -> int:
         raise UserError(f"unknown algorithm {unknown[0]!r}; choose from {', '.join(ALGORITHMS)}")
     classes = {a: ALGORITHMS[a].config_class() for a in algos}
     if args.markdown:
-        any_cfg = next(iter(classes.values()))
-        shared = ", ".join(f"`{n}`" for n in any_cfg.TASK_SETTINGS + any_cfg.RLLIB_SETTINGS)
+        shared = [(a, cls, c.SHARED_DEFAULTS) for cls in (TaskFields, ResourceFields) for a, c in classes.items()]
         rows = ((a, c.SETTINGS_CLASS) for a, c in classes.items())
-        print(SETTINGS_DOC_HEAD.format(shared=shared) + table(rows), end="")
+        print(SETTINGS_DOC_HEAD + "## Shared\n\n" + table(shared) + "\n## Per algorithm\n\n" + table(rows), end="")
         return 0
     for a, c in classes.items():
         print(f"{a}:")

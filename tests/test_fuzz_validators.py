@@ -498,10 +498,28 @@ def test_random_cli_arguments_fail_cleanly(argv):
         assert e.code == 0
 
 
+def test_the_shared_settings_start_at_their_declared_defaults():
+    """Every config's task, threat-model and resource settings come from ``task_settings.py``'s declarations
+    (or the config's SHARED_DEFAULTS), and only those are the shared user settings."""
+    from rma3c_ray.algorithms.common.task_settings import ResourceFields, TaskFields
+    from rma3c_ray.algorithms.core.settings import declared
+
+    fields = declared(TaskFields) + declared(ResourceFields)
+    for algo in ALGORITHMS:
+        cls = ALGORITHMS[algo].config_class()
+        cfg = cls()
+        assert cls.TASK_SETTINGS + cls.RLLIB_SETTINGS == tuple(f.name for f in fields)
+        assert set(cls.SHARED_DEFAULTS) <= {f.name for f in fields}
+        for f in fields:
+            assert _same(getattr(cfg, f.name), cls.SHARED_DEFAULTS.get(f.name, f.default)), (algo, f.name)
+    assert ALGORITHMS["mappo"].config_class()().num_envs_per_env_runner == 8
+
+
 def test_the_checks_mean_what_they_say():
     """The declared checks (``core.settings``) against values listed by hand, and the one line they make."""
     import dataclasses
 
+    from rma3c_ray.algorithms.common.task_settings import Agents
     from rma3c_ray.algorithms.core.settings import Flag, Integer, Layers, OneOf, Real, problem, setting
 
     cases = [
@@ -513,6 +531,9 @@ def test_the_checks_mean_what_they_say():
         (Real(gt=0, none_ok=True), (None, 0.5), (0, INF), "a finite number > 0"),
         (Integer(ge=1), (1, 20), (0, 1.0, 1.5, True, "2"), "an integer >= 1"),
         (Integer(ge=0), (0, 3), (-1, False), "an integer >= 0"),
+        (Integer(ge=0, le=1), (0, 1), (2, -1, True), "an integer in [0, 1]"),
+        (Agents(), ("all", [0], (0, 2)), ("All", [], [0, 0], [-1], [True], 0, None),
+         "all or a non-empty list of distinct agent indices >= 0"),
         (Flag(), (True, False), (0, 1, "true", None), "true or false"),
         (OneOf(("a", "b")), ("a", "b"), ("A", 1, None), "one of a, b"),
         (Layers(), ([64], (64, 64)), ([], [0], [True], [1.5], 64), "a list of positive layer sizes"),

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import difflib
 import inspect
-import math
 
 from ray.rllib.algorithms.algorithm_config import NotProvided
 
 from rma3c_ray.algorithms.common.presets import PRESETS
+from rma3c_ray.algorithms.common.task_settings import ResourceFields, TaskFields
 from rma3c_ray.algorithms.core.settings import declared, first_problem, names
 from rma3c_ray.envs import TASKS, MPETask
 from rma3c_ray.envs.threat import budget_scale as threat_scale
@@ -27,29 +27,20 @@ RLLIB_STRUCTURE = ("model", "optimizer", "replay_buffer_config", "learner_class"
 
 
 class TaskSettings:
-    """task, reward_mode ("paper"), episode_len (25): the env (``rma3c_ray.envs``);
-    train_perturb: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint | random[:seed]>`` (baselines "w/ N",
-    "w/ chi*") | ``noise+adversary:<...>`` (noise, then chi*: the authors' "RMA3C w/ N", a test perturbation);
-    d 1.0: the L-inf budget of every perturbation; noise_std / noise_low / noise_high: the truncated normal
-    of "w/ N" (lambda 0.5, [-1, 1]); noise_in_rollouts true: a "w/ N" baseline also acts on noised observations
-    (false: only its updates see the noise, as the authors' code); preset "none": a named bundle of these
-    settings (``common.presets``: "authors" is the authors' code), applied before the other settings given.
-    perturb_scope "all" / d_units "abs" / attacked_agents "all" (or a list of indices): the threat model
-    (``rma3c_ray.envs.threat``:
-    which coordinates of which agents every perturbation may move, and d in absolute or per-coordinate std units;
-    the paper's is all, abs, every agent).
+    """The settings every algorithm shares (declared in ``task_settings.py``: ``TaskFields`` and the RLlib
+    ``ResourceFields``), mixed into each algorithm's AlgorithmConfig. Besides them: ``task`` and ``seed``, and
+    ``train_perturb``: ``none`` | ``noise`` | ``adversary:<RMA3C checkpoint | random[:seed]>`` (baselines "w/ N",
+    "w/ chi*") | ``noise+adversary:<...>`` (noise, then chi*: the authors' "RMA3C w/ N", a test perturbation),
+    each with its own flag.
 
-    What a user may set (``--set``, ``--config``, sweep files, Optuna spaces) is ``TASK_SETTINGS`` +
-    ``RLLIB_SETTINGS`` + the fields of the algorithm's settings dataclass ``SETTINGS_CLASS`` (``core.settings``:
-    each declared once, with its default, values and docstring). Every other attribute (RLlib's generic ``lr``,
-    derived or internal fields) is refused rather than silently ignored. ``task``, ``seed`` and ``train_perturb``
-    have their own flags."""
+    What a user may set (``--set``, ``--config``, sweep files, Optuna spaces) is those two dataclasses' fields and
+    those of the algorithm's ``SETTINGS_CLASS`` (``core.settings``: each declared once, with its default, values
+    and docstring). Every other attribute (RLlib's generic ``lr``, derived or internal fields) is refused rather
+    than silently ignored."""
 
-    TASK_SETTINGS = ("preset", "reward_mode", "episode_len", "d", "noise_std", "noise_low", "noise_high",
-                     "noise_in_rollouts", "perturb_scope", "d_units", "attacked_agents")
-    # RLlib's own settings that these algorithms do read: resources, sampling, fault tolerance
-    RLLIB_SETTINGS = ("num_env_runners", "num_envs_per_env_runner", "num_gpus_per_learner", "num_learners",
-                      "restart_failed_env_runners")
+    TASK_SETTINGS = names(TaskFields)
+    RLLIB_SETTINGS = names(ResourceFields)
+    SHARED_DEFAULTS: dict = {}  # a shared setting whose default differs for this algorithm -> its default
     SETTINGS_CLASS: type | None = None  # the algorithm's settings dataclass (core.settings)
     SETTING_HINTS: dict = {}  # a name users try that the config derives or lacks -> what to set instead
     algo_name: str
@@ -117,15 +108,10 @@ class TaskSettings:
             raise UserError(why)
 
     def init_task_settings(self) -> None:
-        self.task = "cn"
-        self.reward_mode = "paper"
-        self.episode_len = 25
-        self.train_perturb = "none"
-        self.d = 1.0
-        self.noise_std, self.noise_low, self.noise_high = 0.5, -1.0, 1.0
-        self.noise_in_rollouts = True
-        self.preset = "none"
-        self.perturb_scope, self.d_units, self.attacked_agents = "all", "abs", "all"
+        """task cn, no training perturbation, and every shared setting at its default."""
+        self.task, self.train_perturb = "cn", "none"
+        for f in declared(TaskFields) + declared(ResourceFields):
+            setattr(self, f.name, self.SHARED_DEFAULTS.get(f.name, f.default))
 
     def settings(self, **kwargs):
         """Set user settings by name (``user_settings()``); an unknown name is a UserError. A ``preset`` is applied
@@ -218,59 +204,28 @@ class TaskSettings:
                                                  self.d_units, self.attacked())]
 
     def validate_task_settings(self) -> None:
+        """Each shared setting against its declaration, then what relates them or needs the task."""
         if self.task not in TASKS:
             raise UserError(f"unknown task {self.task!r}; set task to one of {', '.join(TASKS)}")
-        if not (isinstance(self.episode_len, int) and not isinstance(self.episode_len, bool) and self.episode_len >= 1):
-            raise UserError(f"episode_len must be a positive integer (paper: 25), got {self.episode_len!r}")
         if isinstance(self.attacked_agents, tuple):  # RLlib's copy of a config may make a list a tuple
             self.attacked_agents = list(self.attacked_agents)
+        if not isinstance(self.d, str):
+            check_budget(self.d)  # the budget's one validation, every layer's (its messages name "budget d")
+        why = first_problem(TaskFields, self, user_only=True) or first_problem(ResourceFields, self, user_only=True)
+        if why:
+            raise UserError(why)
         check_threat_model(self.perturb_scope, self.d_units, self.attacked(), len(self.task_info()["agents"]))
         if self.d_units == "std":
             self.budget_scale()  # the reference std must exist for this task: fail here, not in a worker
-        if isinstance(self.d, bool) or not isinstance(self.d, (int, float)):  # "0.5" would stay text in the config
-            raise UserError(f"budget d must be a number, got {self.d!r}")
-        check_budget(self.d)
-        self._validate_rllib_settings()
-        if not isinstance(self.noise_in_rollouts, bool):
-            raise UserError(f"noise_in_rollouts must be true or false, got {self.noise_in_rollouts!r}")
         spec = parse_perturb(self.train_perturb)
         if self.has_adversary and spec.mode != "none":
             raise UserError(f"{self.algo_name} trains its own adversary; set train_perturb to 'none' "
                             f"(got {self.train_perturb!r})")
-
-        def finite(v):
-            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-        noisy = spec.mode in ("noise", "noise+adversary")
-        if noisy and not (finite(self.noise_std) and finite(self.noise_low) and finite(self.noise_high)
-                          and self.noise_std > 0 and self.noise_low < self.noise_high):
-            raise UserError(f"noise needs finite noise_std > 0 and noise_low < noise_high (paper: 0.5, -1, 1), got "
-                            f"noise_std {self.noise_std!r}, noise_low {self.noise_low!r}, "
+        if spec.mode in ("noise", "noise+adversary") and not self.noise_low < self.noise_high:
+            raise UserError(f"noise needs noise_low < noise_high (paper: -1, 1), got noise_low {self.noise_low!r}, "
                             f"noise_high {self.noise_high!r}")
         if spec.uses_adversary and spec.random_seed is None:  # fail now, not in a worker: a missing or wrong chi*
             load_adversaries(spec.source, {"obs_dims": self.task_info()["obs_dims"]})
-
-    def _validate_rllib_settings(self) -> None:
-        def integer(v, lo):
-            return isinstance(v, int) and not isinstance(v, bool) and v >= lo
-
-        if not integer(self.num_env_runners, 0):
-            raise UserError(f"num_env_runners must be an integer >= 0 (0: sample in the driver), "
-                            f"got {self.num_env_runners!r}")
-        if not integer(self.num_envs_per_env_runner, 1):
-            raise UserError(f"num_envs_per_env_runner must be a positive integer, got {self.num_envs_per_env_runner!r}")
-        if not (integer(self.num_learners, 0) and self.num_learners <= 1):
-            raise UserError(
-                f"{self.algo_name} trains on one learner (its update rounds are not data-parallel); set "
-                f"num_learners to 0 (in the driver) or 1 (a remote learner actor), got {self.num_learners!r}"
-            )
-        g = self.num_gpus_per_learner
-        if not (isinstance(g, (int, float)) and not isinstance(g, bool) and 0 <= g < float("inf")):
-            raise UserError(f"num_gpus_per_learner must be a finite number >= 0, got {g!r}")
-        if not isinstance(self.restart_failed_env_runners, bool):
-            raise UserError(
-                f"restart_failed_env_runners must be true or false, got {self.restart_failed_env_runners!r}"
-            )
 
 
 def unknown_setting(algo: str, key: str, allowed, hints: dict | None = None) -> str:

@@ -59,13 +59,14 @@ class Real:
 @dataclass(frozen=True)
 class Integer:
     ge: int = 0
+    le: int | None = None
 
     def ok(self, v) -> bool:
-        return _integer(v) and v >= self.ge
+        return _integer(v) and v >= self.ge and (self.le is None or v <= self.le)
 
     @property
     def text(self) -> str:
-        return f"an integer >= {self.ge}"
+        return f"an integer >= {self.ge}" if self.le is None else f"an integer in [{self.ge}, {self.le}]"
 
 
 @dataclass(frozen=True)
@@ -147,14 +148,16 @@ class CheckedSettings:
             raise ValueError(why)
 
 
-def table(rows: Iterable[tuple[str, Any]]) -> str:
-    """A markdown table of (algorithms, settings dataclass) rows: name, default, values, what it does."""
+def table(rows: Iterable[tuple]) -> str:
+    """A markdown table of (algorithms, settings dataclass[, defaults that differ from the declared]) rows: name,
+    default, values, what it does; the algorithms that share a setting's every column share its line."""
     out = ["| setting | algorithms | default | values | what it does |", "|---|---|---|---|---|"]
     seen: dict[str, list] = {}
-    for algos, cls in rows:
+    for algos, cls, *other in rows:
+        defaults = other[0] if other else {}
         for f in declared(cls):
             ref = f" ({f.metadata['ref']})" if f.metadata["ref"] else ""
-            key = (f.name, repr(f.default), f.metadata["check"].text + ref, f.metadata["doc"])
+            key = (f.name, repr(defaults.get(f.name, f.default)), f.metadata["check"].text + ref, f.metadata["doc"])
             seen.setdefault(key, []).append(algos)
     for (name, default, text, doc), algos in seen.items():
         out.append(f"| `{name}` | {', '.join(algos)} | `{default}` | {text} | {doc} |")

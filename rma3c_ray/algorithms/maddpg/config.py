@@ -37,10 +37,8 @@ class MADDPGConfig(TaskSettings, AlgorithmConfig):
         self.init_task_settings()
         self.init_algo_settings()
         self.lr = 0.01  # RLlib's generic lr, unused: actor_lr / critic_lr govern
-        # sampling: one local env runner with 4 vectorized env copies; remote runners via env_runners()
-        self.num_env_runners = 0
-        self.num_envs_per_env_runner = 4
-        self.restart_failed_env_runners = True
+        # sampling: one local env runner with 4 vectorized env copies (task_settings.ResourceFields); remote
+        # runners via env_runners()
         self.min_time_s_per_iteration = None
         self.min_sample_timesteps_per_iteration = 0
         self.min_train_timesteps_per_iteration = 0

@@ -69,14 +69,13 @@ class MAPPOConfig(TaskSettings, PPOConfig):
                                                      "is derived from it)",
                      "minibatch_size": "num_mini_batch (minibatches per epoch; the size is derived from it)"}
     SETTINGS_CLASS = MAPPOSettings
+    SHARED_DEFAULTS = {"num_envs_per_env_runner": 8}  # on-policy: more env copies per iteration's batch
 
     def __init__(self, algo_class=None):
         super().__init__(algo_class=algo_class or self.default_algo())
-        self.init_task_settings()  # task, reward_mode, episode_len, train_perturb, d, noise_* (TaskSettings)
+        self.init_task_settings()  # the shared settings (task_settings.py), with SHARED_DEFAULTS
         self.init_algo_settings()  # settings.MAPPOSettings
         # sampling
-        self.num_env_runners = 0
-        self.num_envs_per_env_runner = 8
         self.rollout_fragment_length = "auto"
         self.batch_mode = "truncate_episodes"
         self.env_runner_cls = MAPPOEnvRunner  # RLlib's MultiAgentEnvRunner on one torch thread
