@@ -14,7 +14,12 @@
 # - the screen tests 400 x 1 episodes per attack (the headline: 2000 x 10) and leaves out uniform noise
 #   (random-vertex, the corners of the same box, is the stronger random attack): it only has to find where
 #   attacks matter;
-# - the best response stays at one restart of 1500 episodes until docs/results/br_budget says otherwise.
+# - the best response is one restart of 1500 episodes, as the issue asks of the screen. The budget curve
+#   (docs/results/br_budget) says that is weak: the replay warm-up takes 1024 of them, and against MADDPG at
+#   d = 0.25 std it reached -569.9 (threat suite, seed 0) where 20k episodes reach -686.3. A 20k one costs
+#   about 21 CPU-min, and 24 trials per seed would add 8 h per seed. So the screen's worst case is mostly its
+#   per-state attacks (critic, mad), which at 0.1-0.25 std were the worst case in the threat suite; the
+#   headline uses the curve's 20k (sweeps/threat_suite.yaml).
 # Estimate: per seed about 200 CPU-min of training and 24 trials x ~6 CPU-min of tests, about 3 h on 2 cores;
 # the three seeds about 9 h in three chunks (--seeds 0, 1, 2), each run in the background with --resume:
 #   rma3c-ray sweep sweeps/budget_screen.yaml --seeds 0 --out sweeps_out/screen_s0 --num-cpus 2

@@ -19,6 +19,7 @@ import pytest
 import yaml
 
 from conftest import cli_in_process, side_by_side
+from rma3c_ray.algorithms.core import bf16_unsupported
 from rma3c_ray.errors import UserError
 from rma3c_ray.orchestration.sweep.spec import load_spec, parse_spec, select_chunk
 
@@ -191,8 +192,12 @@ def test_shipped_sweep_files():
     main_eval = [t for t in paper.trials if t.group == "main" and t.algo != "mappo"]
     assert all(set(t.eval_modes) == {"none", "noise", "chi*", "best-response"} for t in main_eval)
     assert all(t.eval_episodes == 2000 and t.eval_runs == 10 for t in paper.trials)
-    for f in ("smoke.yaml",):
-        assert load_spec(ROOT / "sweeps" / f).trials
+    for f in sorted((ROOT / "sweeps").glob("*.yaml")):  # every committed sweep file still parses
+        if f.name == "bf16_parity.yaml" and bf16_unsupported():  # a CPU without bf16 units refuses it, one line
+            with pytest.raises(UserError, match="no native bf16 units"):
+                load_spec(f)
+            continue
+        assert load_spec(f).trials, f
     from rma3c_ray.orchestration.demo import DEMO_SPEC
 
     assert len(load_spec(DEMO_SPEC).trials) == 9

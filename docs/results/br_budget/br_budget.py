@@ -60,7 +60,12 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--num-cpus", type=int, default=2)
     ap.add_argument("--out", default=str(Path(__file__).parent))
+    ap.add_argument("--table", action="store_true", help="print --out's results.json as the README's markdown "
+                    "table and exit (runs nothing)")
     a = ap.parse_args(argv)
+    if a.table:
+        print(table(json.loads((Path(a.out) / "results.json").read_text())), end="")
+        return 0
     budgets = sorted(int(b) for b in a.budgets.split(","))
     threat = {k: v for k, v in (("perturb_scope", a.perturb_scope), ("d_units", a.d_units)) if v}
     import ray
@@ -115,6 +120,19 @@ def main(argv=None) -> int:
     _plot(res, out / "br_budget.png")
     print(f"wrote {path} and {out / 'br_budget.png'}")
     return 0
+
+
+def table(res: dict) -> str:
+    """Test return under the best response at each budget: one row per restart, then the strongest on selection
+    (the restart it chose in brackets)."""
+    b = res["budgets"]
+    out = ["| policy, restart | " + " | ".join(str(x) for x in b) + " |", "|---|" + "---|" * len(b)]
+    for label, p in res["policies"].items():
+        for r, curve in enumerate(p["restarts"]):
+            out.append(f"| {label} {r} | " + " | ".join(f"{v:.1f}" for v in curve) + " |")
+        out.append(f"| {label}, strongest on selection | " + " | ".join(
+            f"{v:.1f} (r{c})" for v, c in zip(p["strongest"], p["chosen_restart"])) + " |")
+    return "\n".join(out) + "\n"
 
 
 def _plot(res: dict, path: Path) -> None:
