@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import subprocess
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -350,6 +351,27 @@ def test_code_version_with_and_without_git(tmp_path, monkeypatch):
     assert code_version(repo / ".venv" / "site" / "pkg")["git_commit"] == "unknown"
     monkeypatch.setenv("PATH", str(tmp_path / "no-bin"))  # no git at all
     assert code_version(repo / "pkg") == {"git_commit": "unknown", "git_dirty": "unknown"}
+
+
+@pytest.mark.integration
+def test_what_the_default_store_leaves_in_a_checkout_keeps_it_clean(tmp_path, monkeypatch):
+    """The default sqlite store and the lock file its first open leaves beside it (``store_init_lock``) are
+    ignored by the project's .gitignore: else every later run in the checkout would be tagged git_dirty."""
+    from rma3c_ray.runs.tracking import code_version, store_init_lock
+
+    monkeypatch.setenv("GIT_CEILING_DIRECTORIES", str(tmp_path))
+    repo = tmp_path / "repo"
+    (repo / "pkg").mkdir(parents=True)
+    (repo / "pkg" / "mod.py").write_text("x = 1\n")
+    (repo / ".gitignore").write_text((Path(__file__).resolve().parents[1] / ".gitignore").read_text())
+    _git(repo, "init", "-q")
+    _git(repo, "add", ".")
+    _git(repo, "commit", "-q", "-m", "one")
+    with store_init_lock(f"sqlite:///{repo / 'mlflow.db'}"):
+        (repo / "mlflow.db").write_bytes(b"")
+    assert sorted(x.name for x in repo.iterdir()) == [".git", ".gitignore", "mlflow.db", "mlflow.db.init-lock",
+                                                      "pkg"]
+    assert code_version(repo / "pkg")["git_dirty"] == "false"
 
 
 @pytest.mark.unit
