@@ -125,11 +125,93 @@ BAD_TUNE_INPUT = [
      "Optuna storage"),
     (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--storage", "nosuchdb://x"], "Optuna storage"),
     (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--study", "../up"], "--study must be"),
+    (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--objective", "worst-case", "--attacks", "best-response"],
+     "--attacks takes per-state attacks"),
     # two configurations used to "complete" with the random policy's identical value
     (["--algo", "maddpg", "--env", "cn", "--trials", "2", "--episodes", "200"],
      "--episodes: maddpg trains nothing in 200 episodes: its first update comes after the replay warm-up of 25600 "
      "transitions (1024 episodes of 25 steps)"),
 ]
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("algo,kw,msg", [
+    ("maddpg", {"objective": "clean"}, "--objective must be one of train, worst-case"),
+    ("maddpg", {"perturb": "adversary:x"}, "--perturb must be none or noise"),
+    ("maddpg", {"seeds": [0, 1]}, "--seeds belongs to --objective worst-case"),
+    ("maddpg", {"test_episodes": 10}, "--test-episodes belongs to --objective worst-case"),
+    ("maddpg", {"objective": "worst-case", "attacks": ["mad", "mad"]}, "--attacks must name distinct attacks"),
+    ("maddpg", {"objective": "worst-case", "attacks": []}, "--attacks must name distinct attacks"),
+    ("maddpg", {"objective": "worst-case", "attacks": ["noise"]}, "--attacks takes per-state attacks"),
+    ("mappo", {"objective": "worst-case", "attacks": ["critic"]}, "the critic attack is not available for MAPPO"),
+    ("maddpg", {"objective": "worst-case", "test_episodes": 0}, "--test-episodes must be a positive integer"),
+    ("maddpg", {"objective": "worst-case", "seeds": [1, 1]}, "--seeds must name distinct seeds"),
+])
+def test_the_objective_is_checked_before_anything_runs(algo, kw, msg):
+    from rma3c_ray.errors import UserError
+    from rma3c_ray.orchestration.robust_objective import objective_record
+
+    args = {"objective": "train", "perturb": "none", "seeds": None, "attacks": None, "test_episodes": None, **kw}
+    with pytest.raises(UserError, match=msg.replace("(", r"\(")):
+        objective_record(ALGORITHMS[algo], args["objective"], args["perturb"], 0, args["seeds"], args["attacks"],
+                         args["test_episodes"])
+
+
+@pytest.mark.unit
+def test_the_worst_case_objective_defaults_to_every_attack_of_the_algorithm():
+    from rma3c_ray.orchestration.robust_objective import objective_record
+
+    rec = objective_record(ALGORITHMS["mappo"], "worst-case", "noise", 3, None, None, None)
+    assert rec == {"objective": "worst-case", "perturb": "noise", "seeds": [3], "attacks": ["random-vertex", "mad"],
+                   "test_episodes": 400}
+
+
+@pytest.mark.integration
+def test_tune_on_the_worst_case_scores_each_trial_by_its_attacked_tests(tmp_path, ray_per_test):
+    """``--objective worst-case`` (issue #32, item 2): a trial trains w/ N at each of its seeds and is scored by
+    the mean over seeds of its worst attack, read back here from the tests each seed's MLflow run logged; the
+    clean return is recorded beside it, nothing is pruned, the export trains as the study did, and the study
+    refuses to continue under another objective."""
+    from conftest import cli_in_process
+    from mlflow.tracking import MlflowClient
+
+    storage = f"sqlite:///{tmp_path / 'optuna.db'}"
+    base = ["tune", "--algo", "maddpg", "--env", "cn", "--episodes", "48", "--storage", storage, *FIXED,
+            "--set", "d=0.25", "--set", "d_units=std", "--set", "perturb_scope=informative"]
+    robust = ["--objective", "worst-case", "--perturb", "noise", "--seeds", "0,1", "--attacks", "random-vertex,mad",
+              "--test-episodes", "3"]
+    r = cli_in_process(base + robust + ["--trials", "2", "--export", tmp_path / "best.yaml", "--json"], tmp_path)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    st = optuna.load_study(study_name="maddpg-cn", storage=storage)
+    assert summary["complete"] == 2 and summary["pruned"] == 0
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("tune-maddpg-cn")
+    for t in st.trials:
+        assert t.intermediate_values == {}  # nothing reached the pruner
+        runs = client.search_runs([exp.experiment_id], f"tags.optuna_trial = '{t.number}'")
+        assert sorted(x.data.tags["mlflow.runName"] for x in runs) == [f"trial{t.number:04d}-s0",
+                                                                       f"trial{t.number:04d}-s1"]
+        worst, clean = [], []
+        for x in runs:
+            m = x.data.metrics
+            assert x.data.params["train_perturb"] == "noise" and x.data.params["seed"] in ("0", "1")
+            worst.append(min(m["test/random_vertex/mean"], m["test/mad/mean"]))
+            clean.append(m["test/none/mean"])
+            assert m["test/worst/mean"] == pytest.approx(worst[-1])
+        assert t.value == pytest.approx(sum(worst) / 2)
+        assert t.user_attrs["clean"] == pytest.approx(sum(clean) / 2)
+    assert summary["best_value"] == pytest.approx(max(t.value for t in st.trials))
+    assert summary["best_clean"] == pytest.approx(st.best_trial.user_attrs["clean"])
+
+    from rma3c_ray.orchestration.sweep.spec import load_spec
+
+    spec = load_spec(tmp_path / "best.yaml")
+    assert {t.train_mode for t in spec.trials} == {"noise"} and {t.d for t in spec.trials} == {0.25}
+    assert {t.settings["d_units"] for t in spec.trials} == {"std"}
+
+    r = cli_in_process(base + ["--trials", "1"], tmp_path)  # the training-return objective: another study
+    assert r.returncode == 2 and "was made with objective=" in r.stderr and r.stderr.strip().count("\n") == 0
 
 
 @pytest.mark.integration

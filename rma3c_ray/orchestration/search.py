@@ -14,6 +14,8 @@
 - Objective: the mean training return of the last fifth of the trial's episodes (paper units), maximised.
   Pruning: each trial reports the mean of its latest episodes after every iteration (step = episodes so far);
   Optuna's MedianPruner stops trials that fall below the median of earlier trials at the same step.
+  ``--objective worst-case`` scores a trial by its policies' worst case under per-state attacks over several
+  seeds instead, without pruning (``robust_objective``); a study pins its objective with its budget.
 - ``--export FILE`` writes the best configuration as a sweep file (validated like any sweep file).
 """
 
@@ -35,6 +37,7 @@ from rma3c_ray.algorithms import get_algorithm
 from rma3c_ray.argtypes import safe_name
 from rma3c_ray.envs import get_task
 from rma3c_ray.errors import UserError, raise_interrupt, redact_log_records
+from rma3c_ray.orchestration.robust_objective import LEGACY, objective_record, pinned, worst_case_score
 from rma3c_ray.orchestration.sweep.spec import parse_spec
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.settings import TrainArgs, build_config
@@ -125,14 +128,21 @@ def _objective(ctx: dict, number: int, params: dict, board) -> dict:
         if tail and ray.get(board.report.remote(number, int(fam["episodes_lifetime"]), sum(tail) / len(tail))):
             raise optuna.TrialPruned(f"pruned at {fam['episodes_lifetime']} episodes")
 
-    args = TrainArgs(algo=ctx["algo"], env=ctx["env"], episodes=ctx["episodes"], seed=ctx["seed"],
-                     settings={**ctx["settings"], **params}, tracking_uri=reveal(ctx["tracking_uri"]),
-                     experiment=ctx["experiment"], out=ctx["out"], name=f"trial{number:04d}",
-                     checkpoint_every=10_000, quiet=True, parent_run_id=ctx["parent_run_id"],
-                     tags={"rma3c.role": "optuna-trial", "optuna_study": ctx["study"], "optuna_trial": str(number)},
-                     on_iteration=report)
+    rec = ctx["objective"]
+
+    def train_seed(seed: int, on_iteration=None) -> dict:
+        name = f"trial{number:04d}" + (f"-s{seed}" if rec["objective"] != "train" else "")
+        return train(TrainArgs(algo=ctx["algo"], env=ctx["env"], episodes=ctx["episodes"], seed=seed,
+                               perturb=rec["perturb"], settings={**ctx["settings"], **params},
+                               tracking_uri=reveal(ctx["tracking_uri"]), experiment=ctx["experiment"], out=ctx["out"],
+                               name=name, checkpoint_every=10_000, quiet=True, parent_run_id=ctx["parent_run_id"],
+                               tags={"rma3c.role": "optuna-trial", "optuna_study": ctx["study"],
+                                     "optuna_trial": str(number)}, on_iteration=on_iteration))
+
+    if rec["objective"] != "train":  # no pruning: see robust_objective
+        return {"state": "complete", **worst_case_score(rec, train_seed, reveal(ctx["tracking_uri"]))}
     try:
-        train(args)
+        train_seed(ctx["seed"], report)
     except optuna.TrialPruned as e:
         return {"state": "pruned", "message": str(e)}
     return {"state": "complete", "value": sum(tail) / len(tail)}
@@ -238,10 +248,13 @@ def fail_abandoned_trials(st, now: float | None = None) -> list[int]:
 def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPISODES, storage: str | None = None,
                study: str | None = None, seed: int = 0, parallel: int | None = None, settings: dict | None = None,
                tracking_uri: str | None = None, out: str = "tune_out", address: str | None = None,
-               num_cpus: int | None = None, export: str | None = None, quiet: bool = False) -> dict:
+               num_cpus: int | None = None, export: str | None = None, quiet: bool = False,
+               objective: str = "train", perturb: str = "none", seeds: list | None = None,
+               attacks: list | None = None, test_episodes: int | None = None) -> dict:
     """Run ``trials`` new trials of the study (default ALGO-ENV), then report it; see the module doc.
     ``storage`` / ``tracking_uri`` default to $OPTUNA_STORAGE / $MLFLOW_TRACKING_URI, else the local sqlite files;
-    what is printed or recorded carries them without their passwords."""
+    what is printed or recorded carries them without their passwords. ``objective``, ``perturb``, ``seeds``,
+    ``attacks``, ``test_episodes``: ``robust_objective.objective_record``."""
     import optuna  # deferred: Optuna, Ray are slow to import
     import ray
 
@@ -249,6 +262,7 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     env = get_task(env).name
     settings = dict(settings or {})
     _check_request(spec, algo, env, trials, episodes, seed, parallel, settings)
+    rec = objective_record(spec, objective, perturb, seed, seeds, attacks, test_episodes)
     study_name = study or f"{algo}-{env}"
     if safe_name(study_name) is None:  # it names the trials' directory under --out and the MLflow experiment
         raise UserError(f"--study must be letters, digits, '_', '-' or '.' (not first), at most 128, got {study!r}")
@@ -263,14 +277,14 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     st, created = _open_study(study_name, rdb, seed, episodes)
     attrs = st.user_attrs if created else _creators_record(st)
     _pin_study(st, study_name, attrs, {"algo": algo, "env": env, "episodes": episodes, "seed": seed,
-                                       "settings": json.dumps(settings, sort_keys=True)})
+                                       "settings": json.dumps(settings, sort_keys=True), "objective": pinned(rec)})
     reap = _reaper(st, study_name, quiet)
     reap()
     parent_id = _parent_run(client, exp_id, st, attrs, study_name, url, tracking_uri)
     if trials:
         init_ray(address, num_cpus)
     ctx = {"study": study_name, "algo": algo, "env": env, "episodes": episodes, "seed": seed,
-           "settings": settings, "tracking_uri": redact(tracking_uri), "experiment": experiment,
+           "settings": settings, "objective": rec, "tracking_uri": redact(tracking_uri), "experiment": experiment,
            "out": str(Path(out).resolve() / study_name), "parent_run_id": parent_id}
     width = parallel or max(1, int(ray.cluster_resources().get("CPU", 1))) if trials else 1
     t0 = time.time()
@@ -290,7 +304,8 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     if export:
         if "best_params" not in summary:
             raise UserError(f"study {study_name!r} has no complete trial to export yet")
-        summary["exported"] = export_sweep(export, algo, env, episodes, {**settings, **st.best_params}, study_name)
+        summary["exported"] = export_sweep(export, algo, env, episodes, {**settings, **st.best_params}, study_name,
+                                           train_mode=rec["perturb"])
     return summary
 
 
@@ -313,10 +328,11 @@ def _check_request(spec, algo: str, env: str, trials, episodes, seed, parallel, 
 
 
 def _pin_study(st, study_name: str, attrs: dict, want: dict) -> None:
-    """A new study records its algorithm, task, budget, seed and fixed settings; a continued one must match."""
+    """A new study records its algorithm, task, budget, seed, fixed settings and objective; a continued one must
+    match (a study made before objectives were recorded has the training-return objective)."""
     if attrs:
         for k, v in want.items():
-            if attrs.get(k) != v:
+            if attrs.get(k, LEGACY if k == "objective" else None) != v:
                 raise UserError(f"study {study_name!r} was made with {k}={attrs.get(k)!r}, not {v!r}: the same "
                                 "budget and settings keep its trials comparable; use another --study")
     else:
@@ -437,8 +453,11 @@ def _tell(st, tr, ref, study_name: str, quiet: bool) -> None:
         st.tell(tr, state=optuna.trial.TrialState.PRUNED)
         msg = res["message"]
     else:
+        if "per_seed" in res:  # the worst-case objective: the clean return beside it, and each seed's tests
+            for k in ("clean", "worst_case", "per_seed"):
+                tr.set_user_attr(k, res[k])
         st.tell(tr, res["value"])
-        msg = f"value {res['value']:.2f}"
+        msg = f"value {res['value']:.2f}" + (f" (clean {res['clean']:.2f})" if "clean" in res else "")
     if not quiet:
         print(f"[tune {study_name}] trial {tr.number} {res['state']}: {msg}", flush=True)
 
@@ -454,19 +473,23 @@ def _study_summary(st, client, parent_id: str, url: str, seconds: float) -> dict
                "seconds": seconds, "parent_run_id": parent_id}
     if done:
         best = st.best_trial
-        summary.update({"best_value": best.value, "best_params": best.params, "best_trial": best.number})
+        summary.update({"best_value": best.value, "best_params": best.params, "best_trial": best.number,
+                        **({"best_clean": best.user_attrs["clean"]} if "clean" in best.user_attrs else {})})
         client.set_tag(parent_id, "best_params", json.dumps(best.params))
         client.log_metric(parent_id, "best_value", best.value)
     return summary
 
 
-def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, study: str) -> str:
-    """Write the best configuration as a sweep file (10 seeds, the paper's evaluation), validated on the way."""
+def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, study: str,
+                 train_mode: str | None = None) -> str:
+    """Write the best configuration as a sweep file (10 seeds, the paper's evaluation), validated on the way;
+    trained clean and w/ N, or only as the study trained (``train_mode``) when it trained under noise."""
     name = f"best-{study}".replace(".", "-")[:64]
     clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
     d = clean.pop("d", None)  # a sweep sets the budget itself (its own field), not as an algorithm setting
     data = {"name": name, "description": f"best configuration of Optuna study {study}",
-            "algorithms": [algo], "tasks": [env], "seeds": 10, "train_modes": ["none", "noise"],
+            "algorithms": [algo], "tasks": [env], "seeds": 10,
+            "train_modes": [train_mode] if train_mode not in (None, "none") else ["none", "noise"],
             "episodes": episodes, **({"d": d} if d is not None else {}), "algo_settings": {algo: clean}}
     parse_spec(data, path)
     p = Path(path)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from rma3c_ray.argtypes import add_json_flag, print_result, seed_type
+from rma3c_ray.argtypes import add_json_flag, name_list, print_result, seed_list, seed_type
+from rma3c_ray.orchestration.robust_objective import DEFAULT_TEST_EPISODES, OBJECTIVES
 from rma3c_ray.orchestration.search import DEFAULT_EPISODES, DEFAULT_STORAGE, run_search
 from rma3c_ray.runs.settings import parse_overrides
 from rma3c_ray.runs.tracking import DEFAULT_TRACKING_URI, OPTUNA_ENV, TRACKING_ENV
@@ -31,6 +32,18 @@ def add_tune_parser(sub) -> None:
     p.add_argument("--address", default=None)
     p.add_argument("--num-cpus", type=int, default=None)
     p.add_argument("--export", default=None, metavar="SWEEP.yaml", help="write the best configuration as a sweep file")
+    p.add_argument("--objective", choices=OBJECTIVES, default="train",
+                   help="train: the last fifth's training return, with pruning (default); worst-case: per seed the "
+                        "minimum test return over --attacks, averaged over --seeds, the clean return beside it, "
+                        "no pruning")
+    p.add_argument("--perturb", default="none", help="training perturbation of every trial: none (default) | noise")
+    p.add_argument("--seeds", type=seed_list, default=None, metavar="S,S,...",
+                   help="worst-case: the seeds each trial trains and tests (default: --seed)")
+    p.add_argument("--attacks", type=name_list, default=None, metavar="A,A,...",
+                   help="worst-case: the per-state attacks, at the trial's d and threat model (default: all the "
+                        "algorithm's)")
+    p.add_argument("--test-episodes", type=int, default=None,
+                   help=f"worst-case: test episodes per attack and seed (default {DEFAULT_TEST_EPISODES})")
     p.add_argument("--quiet", action="store_true")
     add_json_flag(p)
     p.set_defaults(func=_cmd_tune)
@@ -39,6 +52,8 @@ def add_tune_parser(sub) -> None:
 def _cmd_tune(a) -> int:
     summary = run_search(a.algo, a.env, a.trials, episodes=a.episodes, storage=a.storage, study=a.study, seed=a.seed,
                          parallel=a.parallel, settings=parse_overrides(a.overrides), tracking_uri=a.tracking_uri,
-                         out=a.out, address=a.address, num_cpus=a.num_cpus, export=a.export, quiet=a.quiet)
+                         out=a.out, address=a.address, num_cpus=a.num_cpus, export=a.export, quiet=a.quiet,
+                         objective=a.objective, perturb=a.perturb, seeds=a.seeds, attacks=a.attacks,
+                         test_episodes=a.test_episodes)
     print_result(summary)
     return 0
