@@ -14,8 +14,7 @@
 - Objective: the mean training return of the last fifth of the trial's episodes (paper units), maximised.
   Pruning: each trial reports the mean of its latest episodes after every iteration (step = episodes so far);
   Optuna's MedianPruner stops trials that fall below the median of earlier trials at the same step.
-  ``--objective worst-case`` scores a trial by its policies' worst case under per-state attacks over several
-  seeds instead, without pruning (``robust_objective``); a study pins its objective with its budget.
+  ``--objective worst-case``: per-state attacks' worst case over seeds instead, unpruned (``robust_objective``).
 - ``--export FILE`` writes the best configuration as a sweep file (validated like any sweep file).
 """
 
@@ -253,8 +252,8 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
                attacks: list | None = None, test_episodes: int | None = None) -> dict:
     """Run ``trials`` new trials of the study (default ALGO-ENV), then report it; see the module doc.
     ``storage`` / ``tracking_uri`` default to $OPTUNA_STORAGE / $MLFLOW_TRACKING_URI, else the local sqlite files;
-    what is printed or recorded carries them without their passwords. ``objective``, ``perturb``, ``seeds``,
-    ``attacks``, ``test_episodes``: ``robust_objective.objective_record``."""
+    what is printed or recorded carries them without their passwords. The objective's arguments:
+    ``robust_objective.objective_record``."""
     import optuna  # deferred: Optuna, Ray are slow to import
     import ray
 
@@ -453,9 +452,8 @@ def _tell(st, tr, ref, study_name: str, quiet: bool) -> None:
         st.tell(tr, state=optuna.trial.TrialState.PRUNED)
         msg = res["message"]
     else:
-        if "per_seed" in res:  # the worst-case objective: the clean return beside it, and each seed's tests
-            for k in ("clean", "worst_case", "per_seed"):
-                tr.set_user_attr(k, res[k])
+        for k in ("clean", "worst_case", "per_seed") if "per_seed" in res else ():  # the worst-case objective's
+            tr.set_user_attr(k, res[k])
         st.tell(tr, res["value"])
         msg = f"value {res['value']:.2f}" + (f" (clean {res['clean']:.2f})" if "clean" in res else "")
     if not quiet:

@@ -27,17 +27,21 @@ import time
 from pathlib import Path
 
 
-def restart_curve(ckpt: str, seed: int, budgets: list, threat: dict, d, episodes: int, runs: int) -> dict:
+def restart_curve(ckpt: str, seed: int, budgets: list, threat: dict, d, episodes: int, runs: int,
+                  br_settings: dict | None = None) -> dict:
     """One restart: a best response trained to budgets[-1] (copies at the others), each copy's selection mean
-    (seeds no test plays) and test mean (the sweep's test seeds)."""
+    (seeds no test plays) and test mean (the sweep's test seeds); ``br_settings``: the trainer's RMA3C settings
+    (a sweep's ``eval.br_settings``). ``train_cpu_s``: the training's CPU seconds (this process, all threads),
+    which other load on the machine does not inflate as it does the wall time."""
     from rma3c_ray.orchestration.evaluation import SELECT_SEED_OFFSET, evaluate, evaluate_protocol, \
         train_best_response
 
-    t0 = time.time()
+    t0, c0 = time.time(), time.process_time()
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp) / "br"
         train_best_response(ckpt, str(base), episodes=budgets[-1], seed=seed, d=d, threat=threat or None,
-                            save_at=tuple(budgets[:-1]))
+                            save_at=tuple(budgets[:-1]), settings=br_settings or None)
+        train_cpu = time.process_time() - c0
         select, test = [], []
         for b in budgets:
             adv = f"adversary:{base if b == budgets[-1] else Path(f'{base}_at{b}')}"
@@ -45,7 +49,7 @@ def restart_curve(ckpt: str, seed: int, budgets: list, threat: dict, d, episodes
                                          threat=threat or None).mean()))
             test.append(evaluate_protocol(ckpt, adv, episodes=episodes, runs=runs, seed=100_000, d=d,
                                           threat=threat or None, parallel=False)["mean"])
-    return {"seed": seed, "select": select, "test": test, "seconds": time.time() - t0}
+    return {"seed": seed, "select": select, "test": test, "seconds": time.time() - t0, "train_cpu_s": train_cpu}
 
 
 def main(argv=None) -> int:
@@ -56,6 +60,8 @@ def main(argv=None) -> int:
     ap.add_argument("--d-units", choices=("abs", "std"), default=None)
     ap.add_argument("--budgets", default="1000,2500,5000,10000")
     ap.add_argument("--restarts", type=int, default=3)
+    ap.add_argument("--br-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a setting of the best-response trainer (RMA3C's, e.g. gda_steps=5); repeatable")
     ap.add_argument("--episodes", type=int, default=400)
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--num-cpus", type=int, default=2)
@@ -68,6 +74,9 @@ def main(argv=None) -> int:
         return 0
     budgets = sorted(int(b) for b in a.budgets.split(","))
     threat = {k: v for k, v in (("perturb_scope", a.perturb_scope), ("d_units", a.d_units)) if v}
+    from rma3c_ray.runs.settings import parse_overrides
+
+    br_settings = parse_overrides(a.br_set)
     import ray
 
     from rma3c_ray.runs.ray_utils import init_ray
@@ -89,13 +98,13 @@ def main(argv=None) -> int:
     jobs = {}
     for item in a.policies:
         label, _, ckpt = item.partition("=")
-        key = {"checkpoint": ckpt, "d": a.d, "threat": threat}
+        key = {"checkpoint": ckpt, "d": a.d, "threat": threat, **({"br_settings": br_settings} if br_settings else {})}
         done = runs.get(label, {})
         if done.get("key", key) != key:
             raise SystemExit(f"br_budget: {path} holds {label} for {done['key']}, not {key}: use another label")
         for r in range(a.restarts):
             if str(r) not in done.get("curves", {}):
-                jobs[task.remote(ckpt, r, budgets, threat, a.d, a.episodes, a.runs)] = (label, key, r)
+                jobs[task.remote(ckpt, r, budgets, threat, a.d, a.episodes, a.runs, br_settings)] = (label, key, r)
     left = list(jobs)
     print(f"{len(left)} restart(s) to run", flush=True)
     while left:
@@ -111,11 +120,12 @@ def main(argv=None) -> int:
         rs = [runs[label]["curves"][str(r)] for r in range(a.restarts)]
         chosen = [min(range(len(rs)), key=lambda r: rs[r]["select"][i]) for i in range(len(budgets))]
         res["policies"][label] = {
-            "checkpoint": ckpt, "d": a.d, "threat": threat or "the policy's own",
+            "checkpoint": ckpt, "d": a.d, "threat": threat or "the policy's own", "br_settings": br_settings,
             "command": " ".join(["python", *sys.argv]), "commit": commit + (" (dirty)" if dirty else ""),
             "restarts": [x["test"] for x in rs], "select": [x["select"] for x in rs], "chosen_restart": chosen,
             "strongest": [rs[r]["test"][i] for i, r in enumerate(chosen)],
-            "minutes_per_restart": [round(x["seconds"] / 60, 1) for x in rs]}
+            "minutes_per_restart": [round(x["seconds"] / 60, 1) for x in rs],
+            "train_cpu_minutes": [round(x["train_cpu_s"] / 60, 1) if "train_cpu_s" in x else None for x in rs]}
     path.write_text(json.dumps(res, indent=1))
     _plot(res, out / "br_budget.png")
     print(f"wrote {path} and {out / 'br_budget.png'}")
