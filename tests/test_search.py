@@ -127,6 +127,7 @@ BAD_TUNE_INPUT = [
     (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--study", "../up"], "--study must be"),
     (["--algo", "maddpg", "--env", "cn", "--trials", "1", "--objective", "worst-case", "--attacks", "best-response"],
      "--attacks takes per-state attacks"),
+    (["--algo", "rma3c", "--env", "cn", "--trials", "1", "--perturb", "noise"], "rma3c trains its own adversary"),
     # two configurations used to "complete" with the random policy's identical value
     (["--algo", "maddpg", "--env", "cn", "--trials", "2", "--episodes", "200"],
      "--episodes: maddpg trains nothing in 200 episodes: its first update comes after the replay warm-up of 25600 "
@@ -146,6 +147,8 @@ BAD_TUNE_INPUT = [
     ("mappo", {"objective": "worst-case", "attacks": ["critic"]}, "the critic attack is not available for MAPPO"),
     ("maddpg", {"objective": "worst-case", "test_episodes": 0}, "--test-episodes must be a positive integer"),
     ("maddpg", {"objective": "worst-case", "seeds": [1, 1]}, "--seeds must name distinct seeds"),
+    ("maddpg", {"objective": "worst-case", "seeds": [-1]}, "--seeds: each seed must be an integer in"),
+    ("maddpg", {"objective": "worst-case", "attacks": "mad"}, "--attacks and --seeds take lists"),
 ])
 def test_the_objective_is_checked_before_anything_runs(algo, kw, msg):
     from rma3c_ray.errors import UserError
@@ -164,6 +167,23 @@ def test_the_worst_case_objective_defaults_to_every_attack_of_the_algorithm():
     rec = objective_record(ALGORITHMS["mappo"], "worst-case", "noise", 3, None, None, None)
     assert rec == {"objective": "worst-case", "perturb": "noise", "seeds": [3], "attacks": ["random-vertex", "mad"],
                    "test_episodes": 400}
+    # the same sets in another order are the same objective (a study continues under either)
+    again = objective_record(ALGORITHMS["mappo"], "worst-case", "noise", 0, [3], ["mad", "random-vertex"], 400)
+    assert again == rec
+
+
+@pytest.mark.unit
+def test_a_study_made_before_objectives_were_pinned_continues_only_under_the_training_return():
+    from rma3c_ray.errors import UserError
+    from rma3c_ray.orchestration.robust_objective import LEGACY, pinned
+    from rma3c_ray.orchestration.search import _pin_study
+
+    old = {"algo": "maddpg", "episodes": 48}  # no "objective": it was made before there was a choice
+    _pin_study(None, "s", old, {"algo": "maddpg", "objective": pinned({"objective": "train", "perturb": "none"})})
+    noisy = pinned({"objective": "train", "perturb": "noise"})
+    with pytest.raises(UserError, match="was made with objective=") as e:
+        _pin_study(None, "s", old, {"algo": "maddpg", "objective": noisy})
+    assert repr(LEGACY) in str(e.value) and "None" not in str(e.value)
 
 
 @pytest.mark.integration
@@ -194,11 +214,16 @@ def test_tune_on_the_worst_case_scores_each_trial_by_its_attacked_tests(tmp_path
                                                                        f"trial{t.number:04d}-s1"]
         worst, clean = [], []
         for x in runs:
-            m = x.data.metrics
-            assert x.data.params["train_perturb"] == "noise" and x.data.params["seed"] in ("0", "1")
+            m, tags = x.data.metrics, x.data.tags
+            seed = int(x.data.params["seed"])
+            assert x.data.params["train_perturb"] == "noise" and seed in (0, 1)
+            for k in ("none", "random_vertex", "mad"):  # each test: 1 run of 3 episodes, on the tuning's own seeds
+                assert (m[f"test/{k}/episodes"], m[f"test/{k}/runs"]) == (3, 1)
+                assert tags[f"test/{k}/protocol"] == "1x3" and tags[f"test/{k}/seed"] == str(300_000 + seed)
+            assert "test/critic/mean" not in m  # not among --attacks
             worst.append(min(m["test/random_vertex/mean"], m["test/mad/mean"]))
             clean.append(m["test/none/mean"])
-            assert m["test/worst/mean"] == pytest.approx(worst[-1])
+            assert m["tune/worst_case"] == pytest.approx(worst[-1])
         assert t.value == pytest.approx(sum(worst) / 2)
         assert t.user_attrs["clean"] == pytest.approx(sum(clean) / 2)
     assert summary["best_value"] == pytest.approx(max(t.value for t in st.trials))
@@ -209,6 +234,7 @@ def test_tune_on_the_worst_case_scores_each_trial_by_its_attacked_tests(tmp_path
     spec = load_spec(tmp_path / "best.yaml")
     assert {t.train_mode for t in spec.trials} == {"noise"} and {t.d for t in spec.trials} == {0.25}
     assert {t.settings["d_units"] for t in spec.trials} == {"std"}
+    assert list(spec.trials[0].eval_modes) == ["none", "random-vertex", "mad"]  # what it was tuned on
 
     r = cli_in_process(base + ["--trials", "1"], tmp_path)  # the training-return objective: another study
     assert r.returncode == 2 and "was made with objective=" in r.stderr and r.stderr.strip().count("\n") == 0

@@ -2,14 +2,16 @@
 
 Issue #32 asks the baselines to get the tuning effort the robust variants got, with the objective the comparison
 itself uses: a trial trains once per seed of ``--seeds`` (under ``--perturb``: MADDPG w/ N trains under noise),
-tests each policy clean and under each per-state attack of ``--attacks`` (``test_episodes`` episodes each, the
-sweep's test seeds), and scores
+tests each policy clean and under each per-state attack of ``--attacks`` (``test_episodes`` episodes each), and
+scores
 
     objective = mean over seeds of (min over the attacks of the attack's test mean),
 
-the per-seed worst case of the robustness table (``report``: every test but the clean one). The clean return is
-recorded beside it (the trial's user attributes, and each seed's MLflow run holds its test metrics as a sweep
-trial's do), so a configuration that buys its worst case with its clean return shows it.
+the robustness table's per-seed worst case restricted to the per-state attacks. The clean return is recorded
+beside it (the trial's user attributes; each seed's MLflow run holds its tests under the sweep's metric names),
+so a configuration that buys its worst case with its clean return shows it. The tests play episodes of their own
+seeds (``TEST_SEED_OFFSET``), which no sweep test plays: a configuration chosen on them is then reported on
+episodes that did not choose it.
 
 Pruning is off for this objective: the only intermediate values are clean training returns, and stopping a trial
 on them would favour clean return over robustness, the opposite of what the search is for. The best response is
@@ -25,7 +27,7 @@ from rma3c_ray.errors import UserError
 
 OBJECTIVES = ("train", "worst-case")
 DEFAULT_TEST_EPISODES = 400
-TEST_SEED_OFFSET = 100_000  # the sweep's test seeds (sweep.jobs.eval_job): a trial's tests are a sweep trial's
+TEST_SEED_OFFSET = 300_000  # sweeps test from 100_000 + seed (+ 1000 per run), restarts select from 10_100_000
 PER_STATE = ("random-vertex", "mad", "critic")  # the per-state attacks (``perturbation.attacks``)
 
 
@@ -44,7 +46,11 @@ def objective_record(spec, objective: str, perturb: str, seed: int, seeds: list 
         if extra:
             raise UserError(f"{extra[0]} belongs to --objective worst-case (the training return has no tests)")
         return rec
-    seeds = [seed] if seeds is None else list(seeds)
+    if isinstance(attacks, str) or isinstance(seeds, str):
+        raise UserError("--attacks and --seeds take lists (A,A,... and S,S,... on the command line)")
+    if any(isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < 2**32 for x in seeds or ()):
+        raise UserError(f"--seeds: each seed must be an integer in [0, 2**32), got {seeds!r}")
+    seeds = [seed] if seeds is None else sorted(seeds)
     if not seeds or len(set(seeds)) != len(seeds):
         raise UserError(f"--seeds must name distinct seeds, got {','.join(map(str, seeds))}")
     attacks = list(spec.attacks) if attacks is None else list(attacks)
@@ -58,6 +64,7 @@ def objective_record(spec, objective: str, perturb: str, seed: int, seeds: list 
                             f"{', '.join(spec.attacks)})")
     if not attacks or len(set(attacks)) != len(attacks):
         raise UserError(f"--attacks must name distinct attacks, got {','.join(attacks)}")
+    attacks = sorted(attacks, key=PER_STATE.index)  # the same set pins the same study in any order
     test_episodes = DEFAULT_TEST_EPISODES if test_episodes is None else test_episodes
     if isinstance(test_episodes, bool) or not isinstance(test_episodes, int) or test_episodes < 1:
         raise UserError(f"--test-episodes must be a positive integer, got {test_episodes!r}")
@@ -91,10 +98,12 @@ def worst_case_score(rec: dict, train_seed, tracking_uri: str) -> dict:
             key = mode.replace("-", "_")
             client.log_batch(summary["run_id"], metrics=result_metrics(key, res))
             client.set_tag(summary["run_id"], f"test/{key}/protocol", f"1x{rec['test_episodes']}")
+            client.set_tag(summary["run_id"], f"test/{key}/seed", str(TEST_SEED_OFFSET + seed))
             means[mode] = res["mean"]
         worst = min(rec["attacks"], key=lambda a: means[a])
-        client.log_metric(summary["run_id"], "test/worst/mean", means[worst])
-        client.set_tag(summary["run_id"], "test/worst/attack", worst)
+        # not test/worst/...: a report would read that as one more attack
+        client.log_metric(summary["run_id"], "tune/worst_case", means[worst])
+        client.set_tag(summary["run_id"], "tune/worst_attack", worst)
         per_seed.append({"seed": seed, "clean": means["none"], "attacks": {a: means[a] for a in rec["attacks"]},
                          "worst_attack": worst, "worst_case": means[worst], "run_id": summary["run_id"]})
     n = len(per_seed)

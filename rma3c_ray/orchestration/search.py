@@ -30,14 +30,13 @@ import zlib
 from collections import deque
 from pathlib import Path
 
-import yaml
 
 from rma3c_ray.algorithms import get_algorithm
 from rma3c_ray.argtypes import safe_name
 from rma3c_ray.envs import get_task
 from rma3c_ray.errors import UserError, raise_interrupt, redact_log_records
 from rma3c_ray.orchestration.robust_objective import LEGACY, objective_record, pinned, worst_case_score
-from rma3c_ray.orchestration.sweep.spec import parse_spec
+from rma3c_ray.orchestration.tune_export import export_sweep
 from rma3c_ray.runs.ray_utils import init_ray
 from rma3c_ray.runs.settings import TrainArgs, build_config
 from rma3c_ray.runs.tracking import (HOST_TAG, OPTUNA_ENV, PID_TAG, absolute_uri, default_tracking_uri, export_secret,
@@ -260,8 +259,8 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
     spec = get_algorithm(algo)
     env = get_task(env).name
     settings = dict(settings or {})
-    _check_request(spec, algo, env, trials, episodes, seed, parallel, settings)
     rec = objective_record(spec, objective, perturb, seed, seeds, attacks, test_episodes)
+    _check_request(spec, algo, env, trials, episodes, seed, parallel, settings, rec["perturb"])
     study_name = study or f"{algo}-{env}"
     if safe_name(study_name) is None:  # it names the trials' directory under --out and the MLflow experiment
         raise UserError(f"--study must be letters, digits, '_', '-' or '.' (not first), at most 128, got {study!r}")
@@ -304,11 +303,11 @@ def run_search(algo: str, env: str, trials: int, *, episodes: int = DEFAULT_EPIS
         if "best_params" not in summary:
             raise UserError(f"study {study_name!r} has no complete trial to export yet")
         summary["exported"] = export_sweep(export, algo, env, episodes, {**settings, **st.best_params}, study_name,
-                                           train_mode=rec["perturb"])
+                                           train_mode=rec["perturb"], attacks=rec.get("attacks"))
     return summary
 
 
-def _check_request(spec, algo: str, env: str, trials, episodes, seed, parallel, settings: dict) -> None:
+def _check_request(spec, algo: str, env: str, trials, episodes, seed, parallel, settings: dict, perturb: str) -> None:
     if not isinstance(trials, int) or trials < 0:
         raise UserError(f"--trials must be a non-negative integer, got {trials!r}")
     if not isinstance(episodes, int) or episodes < 1:
@@ -320,7 +319,7 @@ def _check_request(spec, algo: str, env: str, trials, episodes, seed, parallel, 
     clash = sorted(set(settings) & {n for n, *_ in spec.search_space})
     if clash:
         raise UserError(f"--set {clash[0]} is searched by tune; fix it only outside the search")
-    cfg = build_config(algo, env, seed, "none", settings)  # validates the fixed settings
+    cfg = build_config(algo, env, seed, perturb, settings)  # validates the fixed settings and the perturbation
     reason = cfg.no_update_reason(episodes)
     if reason:  # every trial would score the random policy's return: a search over nothing
         raise UserError(f"--episodes: {reason}")
@@ -331,8 +330,9 @@ def _pin_study(st, study_name: str, attrs: dict, want: dict) -> None:
     match (a study made before objectives were recorded has the training-return objective)."""
     if attrs:
         for k, v in want.items():
-            if attrs.get(k, LEGACY if k == "objective" else None) != v:
-                raise UserError(f"study {study_name!r} was made with {k}={attrs.get(k)!r}, not {v!r}: the same "
+            had = attrs.get(k, LEGACY if k == "objective" else None)
+            if had != v:
+                raise UserError(f"study {study_name!r} was made with {k}={had!r}, not {v!r}: the same "
                                 "budget and settings keep its trials comparable; use another --study")
     else:
         for k, v in want.items():
@@ -476,25 +476,3 @@ def _study_summary(st, client, parent_id: str, url: str, seconds: float) -> dict
         client.set_tag(parent_id, "best_params", json.dumps(best.params))
         client.log_metric(parent_id, "best_value", best.value)
     return summary
-
-
-def export_sweep(path: str, algo: str, env: str, episodes: int, params: dict, study: str,
-                 train_mode: str | None = None) -> str:
-    """Write the best configuration as a sweep file (10 seeds, the paper's evaluation), validated on the way;
-    trained clean and w/ N, or only as the study trained (``train_mode``) when it trained under noise."""
-    name = f"best-{study}".replace(".", "-")[:64]
-    clean = {k: (float(v) if isinstance(v, float) else v) for k, v in params.items()}
-    d = clean.pop("d", None)  # a sweep sets the budget itself (its own field), not as an algorithm setting
-    data = {"name": name, "description": f"best configuration of Optuna study {study}",
-            "algorithms": [algo], "tasks": [env], "seeds": 10,
-            "train_modes": [train_mode] if train_mode not in (None, "none") else ["none", "noise"],
-            "episodes": episodes, **({"d": d} if d is not None else {}), "algo_settings": {algo: clean}}
-    parse_spec(data, path)
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    try:
-        tmp.write_text(f"# exported by rma3c-ray tune from study {study}\n" + yaml.safe_dump(data, sort_keys=False))
-        tmp.replace(p)
-    except OSError as e:
-        raise UserError(f"cannot write {path}: {e.strerror}") from None
-    return str(p)
