@@ -54,7 +54,7 @@ def restart_curve(ckpt: str, seed: int, budgets: list, threat: dict, d, episodes
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("policies", nargs="+", help="LABEL=CHECKPOINT (a checkpoint directory holding policy.pt)")
+    ap.add_argument("policies", nargs="*", help="LABEL=CHECKPOINT (a checkpoint directory holding policy.pt)")
     ap.add_argument("--d", type=float, default=None, help="budget (default: the policy's own)")
     ap.add_argument("--perturb-scope", choices=("all", "informative"), default=None)
     ap.add_argument("--d-units", choices=("abs", "std"), default=None)
@@ -72,6 +72,8 @@ def main(argv=None) -> int:
     if a.table:
         print(table(json.loads((Path(a.out) / "results.json").read_text())), end="")
         return 0
+    if not a.policies:
+        ap.error("give at least one LABEL=CHECKPOINT (or --table)")
     budgets = sorted(int(b) for b in a.budgets.split(","))
     threat = {k: v for k, v in (("perturb_scope", a.perturb_scope), ("d_units", a.d_units)) if v}
     from rma3c_ray.runs.settings import parse_overrides
