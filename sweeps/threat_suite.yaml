@@ -9,10 +9,12 @@
 # (docs/results/br_budget/README.md, std025_20k) still falls from 10k to 20k against MADDPG (strongest -663.0 ->
 # -686.3), and its 3 restarts spread by 25 at 10k but by 10 at 20k; one 20k restart (-676.5 to -686.3) is
 # stronger than the best of three 10k ones (-663.0), for less CPU. Against anchor8pgd20 the curve is flat from
-# 10k. A best response is still a lower bound on the worst case.
-# Compute (measured, AMD EPYC, one free core): a 20k best response and its tests about 21 CPU-min; an 8k training
+# 10k. A best response is still a lower bound on the worst case. Its trainer runs 5 adversary steps per update
+# round, not RMA3C's 20: at 20k one such restart per policy lies inside the 20-step restarts' spread (MADDPG
+# -682.1, anchor8pgd20 -632.9; docs/results/br_budget/README.md) for 0.41 of the CPU per episode.
+# Compute (measured, AMD EPYC, one free core): a 20k best response about 9 CPU-min plus its test; an 8k training
 # MADDPG 6, anchor8pgd20 19; per-state attacks about 6 per trial. Per seed (1 MADDPG + 3 anchor8pgd20 trainings,
-# 6 trials) about 225 CPU-min, 1.9 h on 2 cores; seeds 0-4 about 9.5 h, one seed per chunk:
+# 6 trials) about 160 CPU-min, 1.4 h on 2 cores; seeds 0-4 about 7 h, one seed per chunk:
 #   rma3c-ray sweep sweeps/threat_suite.yaml --seeds 1 --out sweeps_out/threat_s1 --num-cpus 2
 #   rma3c-ray report sweeps_out/threat_s1/threat_suite --out docs/results/threat_suite/s1
 # and the chunks merged with rma3c-ray report --merge docs/results/threat_suite/s*/trials.json --out
@@ -27,7 +29,8 @@ seeds: [0, 1, 2, 3, 4]
 train_modes: [none]
 episodes: 8000
 algo_settings: {rma3c: {gda_steps: 5, clean_anchor: 0.8, smooth_weight: 20.0, smooth_pgd_steps: 3}}
-eval: {modes: [none, noise, random-vertex, mad, critic, best-response], episodes: 400, runs: 2, br_episodes: 20000, br_restarts: 1}
+eval: {modes: [none, noise, random-vertex, mad, critic, best-response], episodes: 400, runs: 2, br_episodes: 20000,
+       br_restarts: 1, br_settings: {gda_steps: 5}}
 resources: {cpus_per_trial: 1, max_concurrent: 2}
 checkpoint_every: 20
 groups:
