@@ -27,6 +27,7 @@ VARIANTS = {  # name: (rule, settings); the first is the baseline
     "anchor + smooth 5, pgd 3": (RobustRMA3CUpdate, {"clean_anchor": 0.5, "smooth_weight": 5.0,
                                                      "smooth_pgd_steps": 3}),
     "saturation 0.1": (RobustRMA3CUpdate, {"saturation_weight": 0.1}),
+    "critic pgd 3": (RobustRMA3CUpdate, {"critic_pgd_steps": 3}),
 }
 
 

@@ -93,6 +93,67 @@ def test_worst_smoothness_obs_stays_in_the_ball_and_moves_the_policy_more_than_t
 
 
 @pytest.mark.unit
+def test_worst_critic_obs_stays_in_the_box_and_lowers_the_critic_below_the_adversarys_move():
+    from rma3c_ray.algorithms.core.update import OwnActionCritic, prepare_batch
+    from rma3c_ray.algorithms.rma3c.robust import worst_critic_obs
+
+    torch.manual_seed(0)
+    nets = JointNets([6, 4], 5, hidden=(16, 16), adversary=True)  # agent 1 has 2 padded coordinates
+    B = 64
+    obs = torch.randn(B, 2, 6) * nets.obs_mask.squeeze(1)
+    batch = {"obs": obs, "next_obs": torch.randn(B, 2, 6), "actions": torch.softmax(torch.randn(B, 2, 5), -1),
+             "rewards": torch.randn(B, 2), "dones": torch.zeros(B)}
+    p = prepare_batch(nets, batch)
+    own = OwnActionCritic(nets, p)
+    d = 0.5
+    rho = nets.perturb(p.obs, d)
+    before = [x.detach().clone() for x in nets.parameters()]
+    worst = worst_critic_obs(nets, own, p.obs, rho, d, steps=3)
+    delta = worst - p.obs
+    assert not worst.requires_grad and delta.abs().max() <= d + 1e-6
+    assert torch.count_nonzero(delta * (1 - nets.obs_mask)) == 0  # padding untouched
+    assert all(x.grad is None for x in nets.parameters())  # no parameter gradient left behind
+    assert all(torch.equal(a, b) for a, b in zip(before, nets.parameters()))
+
+    def q(x):  # per agent, the mean over the batch of Q_i(o, softmax pi_i(x_i), a_-i)
+        with torch.no_grad():
+            return own(torch.softmax(nets.actors(x), -1)).mean(dim=(1, 2))
+
+    assert (q(worst) < q(rho)).all() and (q(worst) < q(p.obs)).all(), (q(worst), q(rho), q(p.obs))
+
+
+@pytest.mark.unit
+def test_critic_pgd_trains_the_actor_on_the_paper_loss_at_the_critics_worst_point():
+    """The composed step by hand: with critic_pgd_steps K the actor's GDA step is the paper's actor step taken at
+    worst_critic_obs(rho), not at the adversary's rho (the mutation "PGD computed but not used" fails here)."""
+    from rma3c_ray.algorithms.core.update import OwnActionCritic, prepare_batch
+    from rma3c_ray.algorithms.rma3c.robust import worst_critic_obs
+
+    def one_actor_step(rule, use_pgd):
+        torch.manual_seed(0)
+        nets = JointNets([6, 6], 5, hidden=(16, 16), adversary=True)
+        opts = make_optimizers(nets)
+        g = torch.Generator().manual_seed(1)
+        B = 32
+        batch = {"obs": torch.randn(B, 2, 6, generator=g), "next_obs": torch.randn(B, 2, 6, generator=g),
+                 "actions": torch.softmax(torch.randn(B, 2, 5, generator=g), -1),
+                 "rewards": torch.randn(B, 2, generator=g), "dones": torch.zeros(B)}
+        p = prepare_batch(nets, batch)
+        own = OwnActionCritic(nets, p)
+        rho = nets.perturb(p.obs, rule.cfg.d).detach()
+        if use_pgd:
+            rho = worst_critic_obs(nets, own, p.obs, rho, rule.cfg.d, 2)
+        step = RMA3CUpdate.actor_gda if use_pgd else type(rule).actor_gda
+        step(rule, nets, opts["actor"], p, own, rho, torch.Generator().manual_seed(5))
+        return torch.cat([x.detach().flatten() for x in nets.actors.parameters()])
+
+    by_rule = one_actor_step(RobustRMA3CUpdate(critic_pgd_steps=2), use_pgd=False)
+    by_hand = one_actor_step(RMA3CUpdate(), use_pgd=True)
+    at_adversary = one_actor_step(RMA3CUpdate(), use_pgd=False)
+    assert torch.equal(by_rule, by_hand) and not torch.equal(by_rule, at_adversary)
+
+
+@pytest.mark.unit
 def test_ramped_budget_by_hand():
     assert ramped_budget(1.0, 250, 1000) == pytest.approx(0.25)
     assert ramped_budget(2.0, 0, 1000) == 0.0
@@ -125,7 +186,8 @@ def test_robust_rule_with_zero_weights_is_the_papers_rule_bit_for_bit():
 @pytest.mark.parametrize("kw,metric", [({"clean_anchor": 0.5}, "actor_clean_q_mean"),
                                        ({"smooth_weight": 2.0}, "actor_smoothness"),
                                        ({"smooth_weight": 2.0, "smooth_pgd_steps": 2}, "actor_smoothness"),
-                                       ({"saturation_weight": 0.1}, "adversary_preact_sq")])
+                                       ({"saturation_weight": 0.1}, "adversary_preact_sq"),
+                                       ({"critic_pgd_steps": 2}, "actor_q_mean")])
 def test_each_robust_term_changes_the_update_and_reports_itself(kw, metric):
     base, _ = _round(RMA3CUpdate)
     moved, m = _round(RobustRMA3CUpdate, **kw)
@@ -188,6 +250,8 @@ def test_the_learner_runs_one_rule_whose_hooks_alone_decide_each_term():
     ({"smooth_weight": 1.0, "smooth_pgd_steps": -1}, "smooth_pgd_steps must be an integer >= 0"),
     ({"smooth_pgd_steps": 3}, "smooth_pgd_steps needs smooth_weight > 0"),
     ({"clean_anchor": 0.5, "simultaneous_gda": True}, "need alternating GDA"),
+    ({"critic_pgd_steps": 2, "simultaneous_gda": True}, "need alternating GDA"),
+    ({"critic_pgd_steps": -1}, "critic_pgd_steps must be an integer >= 0"),
     ({"init": "xavier"}, "init must be one of torch, glorot"),
     ({"preset": "theirs"}, "unknown preset 'theirs'; choose one of: none, authors"),
     ({"noise_in_rollouts": "no"}, "noise_in_rollouts must be true or false"),

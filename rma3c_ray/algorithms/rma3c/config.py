@@ -23,8 +23,8 @@ class RMA3CConfig(MADDPGConfig):
         if self.smooth_pgd_steps and not self.smooth_weight:
             raise UserError("smooth_pgd_steps needs smooth_weight > 0 (it chooses where that term looks)")
         if self.simultaneous_gda and RMA3CSettings.robust_terms(self):  # the rule's own test of "any term on"
-            raise UserError("clean_anchor, smooth_weight and saturation_weight need alternating GDA; set "
-                            "simultaneous_gda to false")
+            raise UserError("clean_anchor, smooth_weight, saturation_weight and critic_pgd_steps need alternating "
+                            "GDA; set simultaneous_gda to false")
         f, E = self.adversary_env_fraction, self.num_envs_per_env_runner
         if abs(f * E - round(f * E)) > 1e-9:
             raise UserError(f"adversary_env_fraction ({f}) x num_envs_per_env_runner ({E}) must be a whole number "

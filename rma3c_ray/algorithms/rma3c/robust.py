@@ -9,7 +9,11 @@ each falls through to ``RMA3CUpdate``'s step, so the paper's RMA3C runs bit for 
   * ``clean_anchor`` k: the actor also maximises Q on the TRUE observation (``anchored_actor_loss``);
   * ``smooth_weight``: ||pi(o) - pi(rho)||^2 in the actor loss (``smoothness_penalty``), with
     ``smooth_pgd_steps`` rho the worst case of the ball instead of the adversary's move (``worst_smoothness_obs``);
-  * ``saturation_weight``: mean chi(o)^2 in the adversary loss (``saturation_penalty``).
+  * ``saturation_weight``: mean chi(o)^2 in the adversary loss (``saturation_penalty``);
+  * ``critic_pgd_steps``: the actor's attacked term plays the worst case of the ball for its own critic instead of
+    the adversary's move (``worst_critic_obs``): in the budget screen the PGD on the policy's critic was the worst
+    attack on the paper's RMA3C at every budget, far below its learned adversary's best response
+    (docs/results/budget_screen), so the adversary it trains against leaves the strongest perturbations unseen.
 The pure losses are in ``core/losses.py``; the steps that compose them are below (``robust_actor_step``,
 ``worst_smoothness_obs``, ``penalised_adversary_step``), on the generic pieces of ``core/update.py``. The other two
 variants are not losses: ``adversary_env_fraction`` (env copies acting under the own adversary, ``common.env_runner``)
@@ -40,6 +44,8 @@ class RobustRMA3CUpdate(RMA3CUpdate):
 
     def actor_gda(self, nets: JointNets, opt, p: PreparedBatch, own: OwnActionCritic, rho: torch.Tensor,
                   generator) -> Metrics:
+        if int(self.cfg.critic_pgd_steps) > 0:
+            rho = worst_critic_obs(nets, own, p.obs, rho, self.cfg.d, int(self.cfg.critic_pgd_steps))
         if self.cfg.clean_anchor == 0 and self.cfg.smooth_weight == 0:
             return super().actor_gda(nets, opt, p, own, rho, generator)
         return robust_actor_step(nets, opt, p, self.cfg, rho, own, generator)
@@ -104,6 +110,24 @@ def worst_smoothness_obs(nets: JointNets, obs: torch.Tensor, rho: torch.Tensor, 
         (grad,) = torch.autograd.grad(dist, delta)
         delta = linf_pgd_step(delta.detach(), grad, step, d, mask)
     return obs + delta
+
+
+def worst_critic_obs(nets: JointNets, own: OwnActionCritic, obs: torch.Tensor, rho: torch.Tensor, d: float,
+                     steps: int, step_scale: float = 2.5) -> torch.Tensor:
+    """The critic attack's inner minimisation, in training: o + delta with delta in the admissible box that lowers
+    sum_i Q_i(o, softmax pi_i(o_i + delta_i), a_-i) (``own``: critics frozen, the others' actions from the buffer,
+    the true observation as the critic's input), by ``steps`` steps of ``linf_pgd_step`` of size step_scale d /
+    steps down the gradient, started from the adversary's move rho - o. Softmax, not Gumbel-softmax: the attack
+    aims at the mean action (as ``perturbation.attacks.CriticAttack``). Actors frozen; no graph in the result."""
+    mask = nets.budget
+    delta = (rho - obs).detach()
+    step = step_scale * d / steps
+    for _ in range(steps):
+        delta.requires_grad_(True)
+        q = own(torch.softmax(nets.actors(obs + delta, frozen=True), dim=-1)).sum()
+        (grad,) = torch.autograd.grad(q, delta)
+        delta = linf_pgd_step(delta.detach(), -grad, step, d, mask)
+    return (obs + delta).detach()
 
 
 def penalised_adversary_step(nets: JointNets, opt, p: PreparedBatch, cfg: RMA3CSettings, own: OwnActionCritic,

@@ -29,6 +29,10 @@ class RMA3CSettings(MADDPGSettings):
     smooth_pgd_step: float = setting(2.5, Real(gt=0), "the smoothness PGD's step size, in units of d / "
                                      "smooth_pgd_steps (Madry et al.'s 2.5: the walk can cross the ball)",
                                      "SA-DDPG: 2.5")
+    critic_pgd_steps: int = setting(0, Integer(ge=0), "the actor's attacked term plays rho = the worst case of the "
+                                    "ball for its own critic, this many PGD steps from the adversary's move that "
+                                    "lower Q_i(o, pi_i(rho_i), a_-i) (the test suite's critic attack, in training)",
+                                    "0: the adversary's move")
     saturation_weight: float = setting(0.0, Real(ge=0), "mean chi(o)^2 in the adversary loss: keeps its tanh out "
                                        "of saturation, so it stays state-dependent", "0: off")
     adversary_env_fraction: float = setting(1.0, Real(gt=0, le=1), "the share of each env runner's env copies that "
@@ -38,4 +42,4 @@ class RMA3CSettings(MADDPGSettings):
 
     def robust_terms(self) -> bool:
         """Whether any robust loss term is on (the rule then needs alternating GDA)."""
-        return bool(self.clean_anchor or self.smooth_weight or self.saturation_weight)
+        return bool(self.clean_anchor or self.smooth_weight or self.saturation_weight or self.critic_pgd_steps)
