@@ -359,7 +359,7 @@ def test_noise_then_adversary_is_noise_first_then_chi_on_the_noised_observation(
 @pytest.mark.usefixtures("ray_local")
 def test_every_variant_on_trains_and_the_budget_ramps():
     cfg = tiny_config("rma3c", clean_anchor=0.5, smooth_weight=1.0, smooth_pgd_steps=2, saturation_weight=0.1,
-                      adversary_env_fraction=0.5, d_ramp_episodes=32, preset="authors")
+                      critic_pgd_steps=2, adversary_env_fraction=0.5, d_ramp_episodes=32, preset="authors")
     algo = cfg.build_algo()
     try:
         ds, metrics = [], {}
