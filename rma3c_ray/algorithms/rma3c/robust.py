@@ -12,8 +12,8 @@ each falls through to ``RMA3CUpdate``'s step, so the paper's RMA3C runs bit for 
   * ``saturation_weight``: mean chi(o)^2 in the adversary loss (``saturation_penalty``);
   * ``critic_pgd_steps``: the actor's attacked term plays the worst case of the ball for its own critic instead of
     the adversary's move (``worst_critic_obs``): in the budget screen the PGD on the policy's critic was the worst
-    attack on the paper's RMA3C at every budget, far below its learned adversary's best response
-    (docs/results/budget_screen), so the adversary it trains against leaves the strongest perturbations unseen.
+    attack on the paper's RMA3C at every budget, 6 to 100 below its learned adversary's best response
+    (docs/results/budget_screen, seed 0), so the adversary it trains against leaves the strongest perturbations unseen.
 The pure losses are in ``core/losses.py``; the steps that compose them are below (``robust_actor_step``,
 ``worst_smoothness_obs``, ``penalised_adversary_step``), on the generic pieces of ``core/update.py``. The other two
 variants are not losses: ``adversary_env_fraction`` (env copies acting under the own adversary, ``common.env_runner``)
