@@ -130,14 +130,7 @@ def test_critic_pgd_trains_the_actor_on_the_paper_loss_at_the_critics_worst_poin
     from rma3c_ray.algorithms.rma3c.robust import worst_critic_obs
 
     def one_actor_step(rule, use_pgd):
-        torch.manual_seed(0)
-        nets = JointNets([6, 6], 5, hidden=(16, 16), adversary=True)
-        opts = make_optimizers(nets)
-        g = torch.Generator().manual_seed(1)
-        B = 32
-        batch = {"obs": torch.randn(B, 2, 6, generator=g), "next_obs": torch.randn(B, 2, 6, generator=g),
-                 "actions": torch.softmax(torch.randn(B, 2, 5, generator=g), -1),
-                 "rewards": torch.randn(B, 2, generator=g), "dones": torch.zeros(B)}
+        nets, opts, batch = _nets_and_batch()
         p = prepare_batch(nets, batch)
         own = OwnActionCritic(nets, p)
         rho = nets.perturb(p.obs, rule.cfg.d).detach()
@@ -162,7 +155,8 @@ def test_ramped_budget_by_hand():
 
 
 # ---- the rule the variants switch on -----------------------------------------------------------------------
-def _round(rule_cls, **kw):
+def _nets_and_batch():
+    """Two agents' seeded networks, their optimizers and a seeded batch of 32 (the rule tests' common start)."""
     torch.manual_seed(0)
     nets = JointNets([6, 6], 5, hidden=(16, 16), adversary=True)
     opts = make_optimizers(nets)
@@ -171,6 +165,11 @@ def _round(rule_cls, **kw):
     batch = {"obs": torch.randn(B, 2, 6, generator=g), "next_obs": torch.randn(B, 2, 6, generator=g),
              "actions": torch.softmax(torch.randn(B, 2, 5, generator=g), -1), "rewards": torch.randn(B, 2, generator=g),
              "dones": torch.zeros(B)}
+    return nets, opts, batch
+
+
+def _round(rule_cls, **kw):
+    nets, opts, batch = _nets_and_batch()
     m = rule_cls(gda_steps=3, **kw).round(nets, opts, batch, generator=torch.Generator().manual_seed(5))
     return torch.cat([p.detach().flatten() for p in nets.parameters()]), m
 
