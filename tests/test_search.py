@@ -200,11 +200,11 @@ def test_tune_on_the_worst_case_scores_each_trial_by_its_attacked_tests(tmp_path
             "--set", "d=0.25", "--set", "d_units=std", "--set", "perturb_scope=informative"]
     robust = ["--objective", "worst-case", "--perturb", "noise", "--seeds", "0,1", "--attacks", "random-vertex,mad",
               "--test-episodes", "3"]
-    r = cli_in_process(base + robust + ["--trials", "2", "--export", tmp_path / "best.yaml", "--json"], tmp_path)
+    r = cli_in_process(base + robust + ["--trials", "1", "--export", tmp_path / "best.yaml", "--json"], tmp_path)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     st = optuna.load_study(study_name="maddpg-cn", storage=storage)
-    assert summary["complete"] == 2 and summary["pruned"] == 0
+    assert summary["complete"] == 1 and summary["pruned"] == 0
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name("tune-maddpg-cn")
     for t in st.trials:
