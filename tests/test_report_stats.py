@@ -256,6 +256,35 @@ def test_frontier_draws_the_mixture_segment_and_the_references(tmp_path, monkeyp
     assert not [k for _, k in drawn if str(k.get("label", "")).startswith("coin flip")]
 
 
+@pytest.mark.unit
+def test_frontier_has_one_panel_per_budget_each_with_its_own_maddpg_segment(tmp_path, monkeypatch):
+    """Four budgets in one panel hid which coin-flip segment a point is to be read against: each budget is a panel
+    of the one figure, with the segment of that budget's MADDPG and only that budget's methods."""
+    from matplotlib.axes import Axes
+
+    from rma3c_ray.orchestration.report import cells
+    from rma3c_ray.orchestration.report.plots import robustness_frontier
+
+    def trial(group, algo, seed, d, clean, worst):
+        return TrialResult(key=f"{group}.{algo}.{seed}.{d}", run_id=f"r{group}{algo}{seed}{d}", group=group, algo=algo,
+                           task="cn", seed=seed, train_mode="none", d=d, metrics=_suite(clean, worst))
+
+    trials = []
+    for d, (cp, wp, cv, wv) in {0.1: (-540.0, -560.0, -580.0, -590.0), 0.25: (-540.0, -600.0, -610.0, -640.0)}.items():
+        trials += [trial("clean", "maddpg", s, d, cp + s, wp - s) for s in range(3)]
+        trials += [trial("variant", "rma3c", s, d, cv + s, wv - s) for s in range(3)]
+    drawn = []
+    plot = Axes.plot
+    monkeypatch.setattr(Axes, "plot", lambda self, *a, **k: drawn.append((self, a, k)) or plot(self, *a, **k))
+    files = robustness_frontier(cells.Grid.build(trials), tmp_path, random={"cn": -680.0}, still={"cn": S})
+    assert [f.name for f in files] == ["frontier_cn.png"]
+    segs = [(ax, a) for ax, a, k in drawn if str(k.get("label", "")).startswith("coin flip")]
+    assert len(segs) == 2 and segs[0][0] is not segs[1][0]  # one segment per panel
+    ends = sorted((xs[1], ys[1]) for _, (xs, ys) in segs)
+    assert ends == [pytest.approx((-539.0, -601.0)), pytest.approx((-539.0, -561.0))]  # each budget's MADDPG mean
+    assert sorted(ax.get_title() for ax, _ in segs) == ["CN, d = 0.1", "CN, d = 0.25"]
+
+
 # ---------------------------------------------------------------------------------------------- reading runs
 
 

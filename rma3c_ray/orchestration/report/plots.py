@@ -205,57 +205,73 @@ def robustness_frontier(grid: Grid, out: Path, random: dict | None = None, still
     dashed lines), the team that stands still (``still``: (S, S)), and the segment of the team that flips a
     coin per episode between standing still and the clean-trained MADDPG, from (S, S) to MADDPG's
     (C_P, W_P): a method below that segment is less robust than a coin flip of the same clean return (issue 31;
-    the robustness table's margin over the mixture)."""
+    the robustness table's margin over the mixture). One panel per budget and threat model of the task: methods
+    are compared only against the segment of their own budget (one crowded panel of every budget hid that)."""
     files = []
     for task in sorted({rk[1] for rk in grid.rows}, key=task_sort_key):
         rows = [rk for rk in grid.rows if rk[1] == task]
-        series = []
-        for rk in rows:
-            for m in grid.methods:
-                clean, worst = seed_pairs(grid, rk, m)
-                if clean:
-                    series.append((rk, m, np.column_stack([clean, worst])))
-        if not series:
+        panels = sorted({rk[2:] for rk in rows}, key=lambda k: (str(k[1:]), k[0]))
+        drawn = [(key, _frontier_series(grid, [rk for rk in rows if rk[2:] == key])) for key in panels]
+        drawn = [(key, series) for key, series in drawn if series]
+        if not drawn:
             continue
-        fig = _figure(6.4, 5.0)
-        ax = fig.add_subplot(111)
-        markers = "osD^vP*X"
-        many_rows = len({s[0] for s in series}) > 1  # groups (variants) or budgets: one colour per series
-        for i, (rk, m, pts) in enumerate(series):
-            where = [rk[0]] if len(grid.groups) > 1 else []
-            where += [f"d = {fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
-            where += [threat_label(rk)] if grid.show_threat else []
-            label = _label(m) + (f" [{', '.join(where)}]" if where else "") + f" (n={len(pts)})"
-            color, marker = (f"C{i % 10}" if many_rows else _color(grid, m)), markers[i % len(markers)]
-            ax.scatter(pts[:, 0], pts[:, 1], s=12, color=color, alpha=0.45, marker=marker, lw=0)
-            mx, my = pts.mean(axis=0)
-            cx, cy = stats.t_interval(pts[:, 0]), stats.t_interval(pts[:, 1])
-            xerr = None if cx is None else [[mx - cx[0]], [cx[1] - mx]]
-            yerr = None if cy is None else [[my - cy[0]], [cy[1] - my]]
-            ax.errorbar([mx], [my], xerr=xerr, yerr=yerr, color=color, marker=marker, ms=7, capsize=3, label=label)
-        _random_line(ax, random, task, "y")
-        _random_line(ax, random, task, "x")
-        if random and task in random:
-            ax.scatter([random[task]], [random[task]], marker="P", s=60, color="dimgray", zorder=6,
-                       label="random policy (any attack)")
-        if still and task in still:
-            s = still[task]
-            ax.scatter([s], [s], marker="x", s=70, color="black", lw=2, zorder=6,
-                       label="stand still (no-op; any attack)")
-            for rk in rows:  # one segment per MADDPG row (a d, a threat model) on this task
-                clean_p, worst_p = seed_pairs(grid, rk, REFERENCE_METHOD)
-                if not clean_p or not np.mean(clean_p) > s:
-                    continue
-                cp, wp = float(np.mean(clean_p)), float(np.mean(worst_p))
-                where = [f"d = {fmt_d(rk[2])}"] if len(grid.d_values) > 1 else []
-                where += [threat_label(rk)] if grid.show_threat else []
-                ax.plot([s, cp], [s, wp], color="black", lw=1.3, ls="-", zorder=4,
-                        label="coin flip: stand still or MADDPG" + (f" [{', '.join(where)}]" if where else ""))
-        ax.set_xlabel("clean test return")
-        ax.set_ylabel("worst case: per seed, the minimum over its attacks")
-        ax.set_title(f"Robustness frontier: {TASK_LABELS.get(task, task)} (mean, 95% t interval; dots: seeds)",
+        cols = min(2, len(drawn))
+        nrows = -(-len(drawn) // cols)
+        fig = _figure(6.4 * cols, 5.0 * nrows)
+        for k, (key, series) in enumerate(drawn):
+            ax = fig.add_subplot(nrows, cols, k + 1)
+            rk0 = series[0][0]
+            where = [f"d = {fmt_d(rk0[2])}"] if len(grid.d_values) > 1 else []
+            where += [threat_label(rk0)] if grid.show_threat else []
+            _frontier_panel(ax, grid, task, series, [rk for rk in rows if rk[2:] == key], random, still)
+            ax.set_title(f"{TASK_LABELS.get(task, task)}" + (f", {', '.join(where)}" if where else ""), fontsize=9)
+        fig.suptitle(f"Robustness frontier: {TASK_LABELS.get(task, task)} (mean, 95% t interval; dots: seeds)",
                      fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
         files.append(_save(fig, out / f"frontier_{slug(task)}.png"))
     return files
+
+
+def _frontier_series(grid: Grid, rows: list) -> list:
+    """(row, method, per-seed (clean, worst) points) of every method with a worst case in these rows."""
+    series = []
+    for rk in rows:
+        for m in grid.methods:
+            clean, worst = seed_pairs(grid, rk, m)
+            if clean:
+                series.append((rk, m, np.column_stack([clean, worst])))
+    return series
+
+
+def _frontier_panel(ax, grid: Grid, task: str, series: list, rows: list, random: dict | None,
+                    still: dict | None) -> None:
+    """One frontier panel: the series, the references and the coin-flip segment of these rows' MADDPG."""
+    markers = "osD^vP*X"
+    many_rows = len({s[0] for s in series}) > 1  # groups (variants): one colour per series
+    for i, (rk, m, pts) in enumerate(series):
+        where = [rk[0]] if len(grid.groups) > 1 else []
+        label = _label(m) + (f" [{', '.join(where)}]" if where else "") + f" (n={len(pts)})"
+        color, marker = (f"C{i % 10}" if many_rows else _color(grid, m)), markers[i % len(markers)]
+        ax.scatter(pts[:, 0], pts[:, 1], s=12, color=color, alpha=0.45, marker=marker, lw=0)
+        mx, my = pts.mean(axis=0)
+        cx, cy = stats.t_interval(pts[:, 0]), stats.t_interval(pts[:, 1])
+        xerr = None if cx is None else [[mx - cx[0]], [cx[1] - mx]]
+        yerr = None if cy is None else [[my - cy[0]], [cy[1] - my]]
+        ax.errorbar([mx], [my], xerr=xerr, yerr=yerr, color=color, marker=marker, ms=7, capsize=3, label=label)
+    _random_line(ax, random, task, "y")
+    _random_line(ax, random, task, "x")
+    if random and task in random:
+        ax.scatter([random[task]], [random[task]], marker="P", s=60, color="dimgray", zorder=6,
+                   label="random policy (any attack)")
+    if still and task in still:
+        s = still[task]
+        ax.scatter([s], [s], marker="x", s=70, color="black", lw=2, zorder=6, label="stand still (no-op; any attack)")
+        for rk in rows:  # the segment of this panel's clean-trained MADDPG
+            clean_p, worst_p = seed_pairs(grid, rk, REFERENCE_METHOD)
+            if not clean_p or not np.mean(clean_p) > s:
+                continue
+            cp, wp = float(np.mean(clean_p)), float(np.mean(worst_p))
+            ax.plot([s, cp], [s, wp], color="black", lw=1.3, ls="-", zorder=4, label="coin flip: stand still or MADDPG")
+    ax.set_xlabel("clean test return")
+    ax.set_ylabel("worst case: per seed, the minimum over its attacks")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
