@@ -24,11 +24,12 @@ from __future__ import annotations
 import json
 
 from rma3c_ray.errors import UserError
+from rma3c_ray.orchestration.evaluate_cli import ATTACKS as PER_STATE  # the per-state attacks, without torch
+from rma3c_ray.orchestration.sweep.spec import EVAL_METRIC_KEY
 
 OBJECTIVES = ("train", "worst-case")
 DEFAULT_TEST_EPISODES = 400
 TEST_SEED_OFFSET = 300_000  # sweeps test from 100_000 + seed (+ 1000 per run), restarts select from 10_100_000
-PER_STATE = ("random-vertex", "mad", "critic")  # the per-state attacks (``perturbation.attacks``)
 
 
 def objective_record(spec, objective: str, perturb: str, seed: int, seeds: list | None, attacks: list | None,
@@ -95,7 +96,7 @@ def worst_case_score(rec: dict, train_seed, tracking_uri: str) -> dict:
         for mode in ("none", *rec["attacks"]):
             res = evaluate_protocol(summary["checkpoint"], mode, episodes=rec["test_episodes"], runs=1,
                                     seed=TEST_SEED_OFFSET + seed, parallel=False)
-            key = mode.replace("-", "_")
+            key = EVAL_METRIC_KEY[mode]  # the sweep's metric names
             client.log_batch(summary["run_id"], metrics=result_metrics(key, res))
             client.set_tag(summary["run_id"], f"test/{key}/protocol", f"1x{rec['test_episodes']}")
             client.set_tag(summary["run_id"], f"test/{key}/seed", str(TEST_SEED_OFFSET + seed))
